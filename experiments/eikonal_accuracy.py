@@ -16,9 +16,10 @@ References:
    33^3 nodes, 6 tets per hex, fibre speed 3, cross-fibre 1, four seed sets: three faces and one
    point). FIM is itself first-order accurate, so this measures agreement, not error.
 
-Rows: the graph options of :func:`purkinfer.forward.graph.build_graph`, and the ``"tetra"`` backend
-(the default graph plus exact anisotropic face updates, :mod:`purkinfer.forward._eikonal_tetra`),
-with and without re-queueing of settled nodes.
+Rows: the graph stencils of :func:`purkinfer.forward.graph.build_graph` (mesh edges; isotropic rings of
+neighbours; the fibre-aligned ellipsoid, the default), and the ``"tetra"`` backend (the rings graph plus
+exact anisotropic face updates, :mod:`purkinfer.forward._eikonal_tetra`), with and without
+re-queueing of settled nodes.
 
 Errors are relative, (ours - reference) / reference, over nodes farther than 5 mesh spacings from
 the sources. Cost: edges per node (directed) and time per simulation of our numba solver (batch of
@@ -42,14 +43,17 @@ import numpy as np
 from purkinfer.geometry.meshing import unique_edges
 
 OPTIONS = {
-    "mesh edges (1-ring)": {"second_ring": False},
-    "second ring": {"second_ring": True, "reach": None, "prune": 0.0},
-    "second ring, pruned 0.5 %": {"second_ring": True, "reach": None, "prune": 0.005},
-    "second ring + 3rd ring <= 1.8 h, pruned (default)": {"second_ring": True, "reach": 1.8, "prune": 0.005},
-    "second ring + 3rd ring <= 2.2 h, pruned": {"second_ring": True, "reach": 2.2, "prune": 0.005},
-    # backend "tetra": the default graph plus exact anisotropic updates across tetrahedron faces
-    "tetra: default graph + face updates, re-queue (tetra_reopen=True)": {"tetra": {"tetra_reopen": True}},
-    "tetra: default graph + face updates, fast marching (tetra_reopen=False)": {"tetra": {"tetra_reopen": False}},
+    "mesh edges (1-ring)": {"stencil": "mesh"},
+    "second ring": {"stencil": "rings", "reach": None, "prune": 0.0},
+    "second ring, pruned 0.5 %": {"stencil": "rings", "reach": None, "prune": 0.005},
+    "rings: second + 3rd ring <= 1.8 h, pruned (previous default)": {"stencil": "rings", "reach": 1.8},
+    "rings: second + 3rd ring <= 2.2 h, pruned": {"stencil": "rings", "reach": 2.2},
+    "ellipsoid 2.0 x 1.8 h, pruned": {"stencil": "ellipsoid", "stretch": 2.0, "radius": 1.8},
+    "ellipsoid 2.5 x 1.7 h, pruned (default)": {"stencil": "ellipsoid", "stretch": 2.5, "radius": 1.7},
+    "ellipsoid 2.5 x 1.9 h, pruned": {"stencil": "ellipsoid", "stretch": 2.5, "radius": 1.9},
+    # backend "tetra": the rings graph plus exact anisotropic updates across tetrahedron faces
+    "tetra: rings graph + face updates, re-queue (tetra_reopen=True)": {"tetra": {"tetra_reopen": True}},
+    "tetra: rings graph + face updates, fast marching (tetra_reopen=False)": {"tetra": {"tetra_reopen": False}},
 }
 SPEEDS = np.array([0.65, 0.30, 0.20, 1.0, 1.0])
 
@@ -286,7 +290,8 @@ def main(argv=None):
             errs = errors(g, speeds, cs, opt)
             mean = np.mean([e[0] for e in errs])
             mx = np.max([e[1] for e in errs])
-            row.append(f"{100 * mean:+.2f} % / {100 * mx:.1f} %")
+            each = f" ({' '.join(f'{100 * e[0]:+.2f}' for e in errs)})" if len(errs) > 1 else ""
+            row.append(f"{100 * mean:+.2f} %{each} / {100 * mx:.1f} %")
             if len(row) == 3:
                 row.append(" ".join(f"{100 * e[0]:+.1f}" for e in pw) + f" %; {100 * max(e[1] for e in pw):.1f} %")
             if cname == "analytic, unstructured box":
@@ -303,7 +308,7 @@ def main(argv=None):
     table = "| " + " | ".join(header) + " |\n|" + "---|" * len(header) + "\n"
     table += "\n".join("| " + " | ".join(r) + " |" for r in rows) + "\n"
     note = (f"\nthreads {args.threads}, batch {args.batch}, load average {os.getloadavg()}; mean signed "
-            "relative error / max |relative error| (FIM faces: mean over the 3 seed sets, max over them)\n")
+            "relative error / max |relative error| (FIM faces: mean over the 3 seed sets, each in brackets, max over them)\n")
     print(table + note)
     if args.out:
         with open(args.out, "w") as fh:

@@ -12,6 +12,8 @@ from scipy.sparse.csgraph import dijkstra
 from purkinfer import Heart
 from purkinfer.errors import GeometryError, SimulationError
 from purkinfer.forward import SPEED_NAMES, Eikonal, build_graph, graph_from_arrays
+from purkinfer.forward.graph import ellipsoid_neighbours
+from purkinfer.geometry.meshing import unique_edges
 from purkinfer.subjects import data_root
 
 ANISO = np.array([0.65, 0.30, 0.20])
@@ -131,7 +133,7 @@ def test_point_source_matches_analytic_anisotropic_solution(mesh):
     far = np.linalg.norm(d, axis=1) > 5 * h
     speeds = torch.tensor([*ANISO, 1.0, 1.0])
     errs = {}
-    for name, opts in {"default": {}, "mesh edges": {"second_ring": False}}.items():
+    for name, opts in {"default": {}, "mesh edges": {"stencil": "mesh"}}.items():
         lat = Eikonal(heart, backend="numba", **opts)(speeds, torch.tensor([src]), torch.zeros(1))
         rel = (lat[0].double().numpy() - exact)[far] / exact[far]
         errs[name] = rel.mean()
@@ -140,10 +142,68 @@ def test_point_source_matches_analytic_anisotropic_solution(mesh):
     assert errs["mesh edges"] > 0.06, errs  # the metrication error the default graph removes
 
 
-def test_fim_reference_point_seed_agrees():
-    folder = data_root() / "kit-fim-eikonal-box-reference"
-    if not folder.exists():
-        pytest.skip(f"KIT FIM reference not found at {folder}")
+def test_ellipsoid_stencil_is_the_lattice_inside_the_ellipsoid():
+    """Uniform oblique fibre on a structured grid: away from the boundary the stencil of a node is
+    exactly the set of lattice points inside its fibre-aligned ellipsoid (brute force here)."""
+    n, stretch, radius = 14, 2.5, 1.7
+    nodes = grid(n, 1.0)
+    edges = unique_edges(kuhn_tets(n))
+    f = np.array([1.0, 0.6, 0.3]) / np.linalg.norm([1.0, 0.6, 0.3])
+    pairs = ellipsoid_neighbours(edges, nodes, np.tile(f, (len(nodes), 1)), stretch, radius)
+    assert (pairs[:, 0] < pairs[:, 1]).all()
+    got = {i: set() for i in range(len(nodes))}
+    for i, j in pairs:
+        got[i].add(j)
+        got[j].add(i)
+    h = np.sqrt(2.0)  # median incident edge length of an interior Kuhn node (6 x 1, 6 x sqrt 2, 2 x sqrt 3)
+    centre = np.flatnonzero(np.all(np.abs(nodes - n / 2) <= 1.0, axis=1))
+    for i in centre:  # ellipsoid semi-axes 6.0 and 2.4 mm: inside the 14 mm grid
+        d = nodes - nodes[i]
+        along = d @ f
+        q = (d * d).sum(1) - along ** 2 + (along / stretch) ** 2
+        want = set(np.flatnonzero(q <= (radius * h) ** 2)) - {i}
+        assert got[i] == want, (i, len(got[i]), len(want))
+    assert len(centre) >= 8
+
+
+def plane_wave_box(angle_deg, n=20, h=1.4):
+    """(heart, exact LAT, scored mask, source nodes): face x = 0 of a jittered box as a planar source,
+    homogeneous fibres at ``angle_deg`` to the wave normal; exact T = x / sqrt(n^T V^2 n) where the
+    ray from the face (along V^2 n) starts inside the face."""
+    nodes, tets = jittered(n, h, seed=2)
+    a = np.radians(angle_deg)
+    f = np.array([np.cos(a), 0.8 * np.sin(a), 0.6 * np.sin(a)])
+    f /= np.linalg.norm(f)
+    s = np.cross(f, [0.3, -0.5, 0.8])
+    s /= np.linalg.norm(s)
+    frame = (f, s, np.cross(f, s))
+    v2 = sum(v * v * np.outer(b, b) for b, v in zip(frame, ANISO))
+    ray = v2[:, 0]
+    exact = nodes[:, 0] / np.sqrt(v2[0, 0])
+    foot = nodes - (nodes[:, 0] / ray[0])[:, None] * ray
+    mask = np.all((foot[:, 1:] >= 0) & (foot[:, 1:] <= n * h), axis=1) & (nodes[:, 0] > 5 * h)
+    return box_heart(nodes, tets, frame), exact, mask, np.flatnonzero(nodes[:, 0] < 1e-9)
+
+
+@pytest.mark.parametrize("angle", [90.0, 60.0, 30.0, 0.0])
+def test_plane_wave_oblique_to_fibres_within_3_percent(angle):
+    """Planar fronts expose a stencil's direction bias (every node uses the same best direction);
+    the fibre-aligned default keeps it within 3 % at every angle, the isotropic ring stencil does not."""
+    heart, exact, mask, src = plane_wave_box(angle)
+    speeds = torch.tensor([*ANISO, 1.0, 1.0])
+    errs = {}
+    for name, opts in {"default": {}, "rings": {"stencil": "rings"}}.items():
+        eik = Eikonal(heart, backend="numba", **opts)
+        lat = eik(speeds, torch.tensor(src)[None], torch.zeros(1, len(src)))[0].double().numpy()
+        rel = (lat - exact)[mask] / exact[mask]
+        assert rel.min() > -1e-4  # homogeneous medium: never faster than the exact plane wave
+        errs[name] = rel.mean()
+    assert errs["default"] <= 0.03, errs
+    if angle == 30.0:
+        assert errs["rings"] > 0.05, errs  # the bias the fibre-aligned stencil removes
+
+
+def fim_problem(folder):
     meshio = pytest.importorskip("meshio")
     res = meshio.read(str(folder / "example" / "result.vtu"))
     nodes = np.asarray(res.points, np.float64)
@@ -156,14 +216,34 @@ def test_fim_reference_point_seed_agrees():
     s /= np.linalg.norm(s, axis=1, keepdims=True)
     pairs = tets[:, [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]].reshape(-1, 2)
     edges = np.unique(np.sort(pairs, 1), axis=0)
-    g = graph_from_arrays(nodes, edges, f, s, np.cross(f, s))
-    seed = int((folder / "example" / "seeds.txt").read_text().splitlines()[3].split()[0])
-    ref = np.asarray(res.point_data["seed4"], np.float64)
-    lat = Eikonal(g, backend="numba")(torch.tensor([3.0, 1.0, 1.0, 1.0, 1.0]), torch.tensor([seed]),
-                                      torch.zeros(1))[0].double().numpy()
-    far = np.linalg.norm(nodes - nodes[seed], axis=1) > 5 * 8.0
-    rel = (lat[far] - ref[far]) / ref[far]
-    assert abs(rel.mean()) <= 0.03, rel.mean()
+    seeds = [np.array(line.split(), np.int64)
+             for line in (folder / "example" / "seeds.txt").read_text().splitlines() if line.strip()]
+    refs = [np.asarray(res.point_data[f"seed{k + 1}"], np.float64) for k in range(len(seeds))]
+    return graph_from_arrays(nodes, edges, f, s, np.cross(f, s)), nodes, seeds, refs
+
+
+def test_fim_reference():
+    """KIT tetFIM (rotating fibres, anisotropy 3): the three planar face seeds agree with the default
+    graph within 3 % on average. FIM is first order; refining its box (``experiments/fim_convergence.py``)
+    puts its face solutions within 0.4 % of converged but its point-seed solution 4.3-6.5 % too late,
+    so there an accurate solver lies below FIM: the graph may be up to 4.5 % faster than FIM, never slower."""
+    folder = data_root() / "kit-fim-eikonal-box-reference"
+    if not folder.exists():
+        pytest.skip(f"KIT FIM reference not found at {folder}")
+    g, nodes, seeds, refs = fim_problem(folder)
+    eik = Eikonal(g, backend="numba")
+    means = []
+    for seed, ref in zip(seeds, refs):
+        lat = eik(torch.tensor([3.0, 1.0, 1.0, 1.0, 1.0]), torch.tensor(seed)[None],
+                  torch.zeros(1, len(seed)))[0].double().numpy()
+        from scipy.spatial import cKDTree
+
+        far = cKDTree(nodes[seed]).query(nodes)[0] > 5 * 8.0
+        means.append(((lat[far] - ref[far]) / ref[far]).mean())
+    assert len(seeds) == 4 and all(len(s) > 1 for s in seeds[:3]) and len(seeds[3]) == 1
+    assert 0.0 < np.mean(means[:3]) <= 0.03, means
+    assert max(means[:3]) <= 0.035, means
+    assert -0.045 <= means[3] <= 0.0, means
 
 
 # ---------------------------------------------------------------------------- exactness
@@ -193,7 +273,7 @@ def test_backends_and_queues_give_identical_lat(small):
 
 
 def test_fast_endocardium_edges_follow_the_rules(small):
-    g = build_graph(small, second_ring=False, reorder=False)
+    g = build_graph(small, stencil="mesh", reorder=False)
     i, j = g.row, g.nbr
     h = small
     lv, rv = h.lv_endocardium & (h.ab < 0.9), h.rv_endocardium & (h.ab < 0.9)

@@ -1,7 +1,7 @@
 """Benchmark: batched graph Eikonal on the DTI004 heart vs scipy's Dijkstra with a super-source.
 
 Workload: the DTI004 heart (about 37k nodes, our tetrahedralisation) with the default graph
-(mesh edges + second ring), a batch of parameter sets with 4-9 endocardial roots each (times
+(fibre-aligned ellipsoid stencil), a batch of parameter sets with 4-9 endocardial roots each (times
 0-30 ms) and speeds drawn from the paper's ranges. Both sides rebuild the edge weights for every
 parameter set.
 
@@ -39,7 +39,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--baseline-sims", type=int, default=64, help="simulations timed for the baseline")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats of our batch (best is kept)")
-    ap.add_argument("--first-ring-only", action="store_true", help="mesh edges only (not the default graph)")
+    ap.add_argument("--stencil", default="ellipsoid", choices=("ellipsoid", "rings", "mesh"),
+                    help="graph stencil (default: the default graph's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -63,7 +64,7 @@ def main(argv=None):
         print(f"cannot load subject {args.subject!r}: {exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    eik = Eikonal(heart, backend="numba", second_ring=not args.first_ring_only)
+    eik = Eikonal(heart, backend="numba", stencil=args.stencil)
     t_graph = time.perf_counter() - t0
     g = eik.graph
     n = g.n_nodes
@@ -122,7 +123,7 @@ def main(argv=None):
     load = os.getloadavg()
     config = {
         "subject": args.subject, "nodes": n, "undirected_edges": g.n_edges,
-        "edges_per_node": round(g.edges_per_node, 2), "second_ring": not args.first_ring_only,
+        "edges_per_node": round(g.edges_per_node, 2), "stencil": args.stencil,
         "batch": b, "threads": args.threads, "roots": "4-9 endocardial, times 0-30 ms",
         "baseline_sims": nb, "graph_build_s": round(t_graph, 3),
         "max_abs_diff_ms": diff, "loadavg_1_5_15": [round(x, 2) for x in load],

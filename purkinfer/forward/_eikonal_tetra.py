@@ -105,7 +105,7 @@ def _tet_frames(tets, frames):
 
 
 def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_fast=None, dense=None,
-                           second_ring=True, reach=1.8, prune=0.005, reorder=True, source=None,
+                           stencil="rings", reach=1.8, prune=0.005, reorder=True, source=None,
                            options=None) -> TetraMesh:
     """:class:`TetraMesh` from raw arrays.
 
@@ -113,10 +113,11 @@ def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_f
         nodes: (N, 3) mm. tets: (T, 4) int node indices. fibre, sheet, normal: (N, 3) frames.
         lv_fast, rv_fast, dense: (N,) bool fast-layer masks as in
             :func:`~purkinfer.forward.graph.graph_from_arrays`.
-        second_ring, reach, prune, reorder: options of the edge graph (defaults: those of the
-            default graph). Face updates alone (``second_ring=False``) are exact for plane waves
-            but a point source's cone is poorly interpolated on the first faces (+2.7 % structured,
-            +3.3 % unstructured box); the second ring's long edges carry it (+1.3 %).
+        stencil, reach, prune, reorder: options of the edge graph (default: the second ring plus
+            third-ring pairs within 1.8 edge lengths, the graph this solver was measured with).
+            Face updates alone (``stencil="mesh"``) are exact for plane waves but a point source's
+            cone is poorly interpolated on the first faces (+2.7 % structured, +3.3 % unstructured
+            box); the second ring's long edges carry it (+1.3 %).
     """
     nodes = np.asarray(nodes, dtype=np.float64)
     n = len(nodes)
@@ -129,7 +130,7 @@ def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_f
     pairs = tets[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2)
     edges = np.unique(np.sort(pairs, axis=1), axis=0)
     graph = graph_from_arrays(nodes, edges, fibre, sheet, normal, lv_fast=lv_fast, rv_fast=rv_fast,
-                              dense=dense, second_ring=second_ring, reach=reach, prune=prune,
+                              dense=dense, stencil=stencil, reach=reach, prune=prune,
                               reorder=reorder, source=source, options=options)
     frames = [np.asarray(a, dtype=np.float64) for a in (fibre, sheet, normal)]
     tf = _tet_frames(tets, frames)

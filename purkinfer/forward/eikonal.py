@@ -112,7 +112,7 @@ class Eikonal:
         tetra_reopen: ``"tetra"`` only: re-queue settled nodes that a later face update improves
             (default; the most accurate); False is plain fast marching (about 40 % cheaper).
         **graph_options: passed to :func:`~purkinfer.forward.graph.build_graph` (e.g.
-            ``second_ring=False``, ``endo_ab_max=0.9``).
+            ``stencil="mesh"``, ``endo_ab_max=0.9``).
 
     Call with ``speeds`` (B, 5) or (5,) mm/ms in :data:`SPEED_NAMES` order, ``root_nodes`` (B, R)
     or (R,) int node indices padded with -1, and ``root_times`` of the same shape (ms; padding

@@ -1,4 +1,4 @@
-"""The Eikonal graph: mesh edges (plus a second ring), per-edge metric coefficients, fast endocardium.
+"""The Eikonal graph: a fibre-aligned neighbour stencil, per-edge metric coefficients, fast endocardium.
 
 An :class:`EikonalGraph` holds everything a shortest-path Eikonal needs that does not depend on
 the conduction speeds, so that the cost of a directed edge for one parameter set is a three-term
@@ -19,13 +19,16 @@ dot product and a square root:
   ``ab <= 0.4``; RV ``ab <= 0.2`` or free wall ``0.2 < rt < 0.5``) and ``endo_sparse`` otherwise.
 
 Shortest paths along mesh edges overestimate Eikonal times (the path zig-zags; about +8 % on
-tetrahedral meshes whatever the resolution, +17 % on structured ones). The default graph adds the
-second ring of neighbours (every node two edges away) and the third-ring pairs within 1.8 local
-edge lengths, then drops pairs a two-edge path already covers within 0.5 % (near-collinear, no
-new direction): about 55-70 neighbours per node and a mean point-source error of 1.8 % (unstructured)
-to 2.7 % (structured). The error of a graph depends on the direction of travel, so planar fronts
-oblique to strongly anisotropic fibres remain harder (5-15 %); ``experiments/eikonal_accuracy.py``
-has the figures.
+tetrahedral meshes whatever the resolution, +17 % on structured ones), and the error of any graph
+depends on the direction of travel. What matters is how evenly the stencil's directions cover the
+sphere *in the metric of the wave*: fibres are the fast axis, so an isotropic neighbourhood (the
+second ring of neighbours, say) is squashed along the fibre in that metric and leaves planar fronts
+oblique to the fibres 5-11 % slow. The default stencil is therefore an ellipsoid stretched along the
+local fibre (2.5 x 1.7 local edge lengths along it, 1.7 across, reached through mesh edges, pairs
+kept when each end lies in the other's ellipsoid), pruned of near-collinear pairs: about 60-85
+neighbours per node, mean errors 1.5-2 % for point sources, at most 2.3 % for plane waves at any
+angle to the fibres, 2.7 % on the KIT FIM face seeds (``experiments/eikonal_accuracy.py`` has the
+table for every stencil).
 
 Nodes are renumbered internally (reverse Cuthill-McKee) so that neighbours are close in memory;
 ``perm[k]`` is the original index of internal node ``k``. Adjacency is CSR in internal order with
@@ -45,6 +48,8 @@ from ..errors import GeometryError, where
 
 #: Edge kinds.
 TISSUE, DENSE, SPARSE = 0, 1, 2
+#: Neighbourhood choices of :func:`graph_from_arrays` (first: the default).
+STENCILS = ("ellipsoid", "rings", "mesh")
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,6 +186,74 @@ def third_ring_within(edges: np.ndarray, nodes: np.ndarray, reach: float) -> np.
     return np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
 
 
+@njit(cache=True)
+def _ellipsoid_pairs(indptr, idx, nodes, fibre, h, stretch, radius, out):
+    """Directed pairs (i, j): j inside node i's ellipsoid ``(d.f)^2 / stretch^2 + |d - (d.f) f|^2 <=
+    (radius h_i)^2`` (``d = x_j - x_i``, ``f`` the fibre of i) and joined to i through mesh edges
+    inside it. Writes them into ``out`` (P, 2) when it is large enough; returns P."""
+    n = len(indptr) - 1
+    stamp = np.full(n, -1, np.int64)
+    queue = np.empty(n, np.int64)
+    inv_s2 = 1.0 / (stretch * stretch)
+    count = 0
+    for i in range(n):
+        r2 = (radius * h[i]) ** 2
+        f0 = fibre[i, 0]
+        f1 = fibre[i, 1]
+        f2 = fibre[i, 2]
+        stamp[i] = i
+        queue[0] = i
+        head = 0
+        tail = 1
+        while head < tail:
+            u = queue[head]
+            head += 1
+            for p in range(indptr[u], indptr[u + 1]):
+                j = idx[p]
+                if stamp[j] == i:
+                    continue
+                stamp[j] = i
+                d0 = nodes[j, 0] - nodes[i, 0]
+                d1 = nodes[j, 1] - nodes[i, 1]
+                d2 = nodes[j, 2] - nodes[i, 2]
+                df = d0 * f0 + d1 * f1 + d2 * f2
+                if d0 * d0 + d1 * d1 + d2 * d2 - df * df + df * df * inv_s2 <= r2:
+                    queue[tail] = j
+                    tail += 1
+                    if count < out.shape[0]:
+                        out[count, 0] = i
+                        out[count, 1] = j
+                    count += 1
+    return count
+
+
+def ellipsoid_neighbours(edges: np.ndarray, nodes: np.ndarray, fibre: np.ndarray, stretch: float,
+                         radius: float) -> np.ndarray:
+    """(P, 2) unique pairs ``i < j``: j lies in the fibre-aligned ellipsoid of i (semi-axes ``stretch *
+    radius * h_i`` along the fibre, ``radius * h_i`` across it, ``h_i`` the node's median mesh-edge
+    length) and is reached from i through mesh edges without leaving it, and the same from j.
+
+    Graph shortest paths are most accurate in the directions where the stencil is dense *in the
+    metric of the wave*; fibres are the fast axis, so a neighbourhood stretched along them is round
+    in that metric, and following mesh edges keeps chords inside the tissue.
+    """
+    n = len(nodes)
+    a = sp.coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    a = (a + a.T).tocsr()
+    a.sort_indices()
+    length = np.linalg.norm(nodes[edges[:, 1]] - nodes[edges[:, 0]], axis=1)
+    h = _median_incident(edges, length, n)
+    args = (a.indptr.astype(np.int64), a.indices.astype(np.int64), np.ascontiguousarray(nodes, np.float64),
+            np.ascontiguousarray(fibre, np.float64), h, float(stretch), float(radius))
+    total = _ellipsoid_pairs(*args, np.empty((0, 2), np.int64))
+    out = np.empty((total, 2), np.int64)
+    _ellipsoid_pairs(*args, out)
+    # keep a pair only if each end lies in the other's ellipsoid (symmetric, and fewer long chords)
+    fwd = out[:, 0] * n + out[:, 1]
+    both = np.isin(fwd, out[:, 1] * n + out[:, 0])
+    return _unique_pairs(out[both], n)
+
+
 def _median_incident(edges, length, n):
     both = np.concatenate([edges[:, 0], edges[:, 1]])
     lens = np.concatenate([length, length])
@@ -244,8 +317,10 @@ def dense_endocardium(ab: np.ndarray, rt: np.ndarray, lv: np.ndarray, rv: np.nda
 
 def build_graph(
     heart,
-    second_ring: bool = True,
+    stencil: str = "ellipsoid",
     endo_ab_max: float = 0.9,
+    stretch: float = 2.5,
+    radius: float = 1.7,
     reach: float | None = 1.8,
     prune: float = 0.005,
     fast_endocardium: bool = True,
@@ -255,14 +330,17 @@ def build_graph(
 
     Args:
         heart: the geometry (mm; fibre/sheet/normal frame per node; ab, rt; endocardial masks).
-        second_ring: also connect every node to the nodes two mesh edges away (default; cuts the
-            mean metrication error from about 8 % to about 2 %). False: mesh edges only.
+        stencil: the neighbours of a node. ``"ellipsoid"`` (default): mesh edges plus the nodes of a
+            fibre-aligned ellipsoid, ``stretch * radius`` local edge lengths along the fibre and
+            ``radius`` across it (:func:`ellipsoid_neighbours`). ``"rings"``: every node two mesh
+            edges away plus the third-ring nodes within ``reach`` local edge lengths. ``"mesh"``:
+            mesh edges only.
         endo_ab_max: the fast endocardial layer covers endocardial nodes with ``ab < endo_ab_max``.
-        reach: with ``second_ring``, also connect nodes three edges apart that lie within ``reach``
-            times the local median edge length (the mean of the two nodes'); fills the direction
-            gaps that structured meshes leave in the second ring. None: second ring only.
+        stretch, radius: shape of the ``"ellipsoid"`` stencil.
+        reach: ``"rings"`` only: the third-ring radius (local median edge lengths, the mean of the
+            two nodes'); None: second ring only.
         prune: drop pairs that a two-edge path of the graph covers within this relative excess
-            (near-collinear, so no new direction); 0 keeps everything.
+            (near-collinear, so no new direction); 0 keeps everything. Not applied to ``"mesh"``.
         fast_endocardium: if False, endocardial edges are ordinary myocardium.
         reorder: renumber nodes internally by reverse Cuthill-McKee for memory locality.
     """
@@ -279,8 +357,8 @@ def build_graph(
         lv = rv = dense = None
     return graph_from_arrays(
         heart.nodes, heart.edges, heart.fibre, heart.sheet, heart.normal,
-        lv_fast=lv, rv_fast=rv, dense=dense, second_ring=second_ring, reach=reach, prune=prune,
-        reorder=reorder, source=heart.source or heart.name,
+        lv_fast=lv, rv_fast=rv, dense=dense, stencil=stencil, stretch=stretch, radius=radius, reach=reach,
+        prune=prune, reorder=reorder, source=heart.source or heart.name,
         options={"endo_ab_max": endo_ab_max, "fast_endocardium": fast_endocardium},
     )
 
@@ -294,7 +372,9 @@ def graph_from_arrays(
     lv_fast: np.ndarray | None = None,
     rv_fast: np.ndarray | None = None,
     dense: np.ndarray | None = None,
-    second_ring: bool = True,
+    stencil: str = "ellipsoid",
+    stretch: float = 2.5,
+    radius: float = 1.7,
     reach: float | None = 1.8,
     prune: float = 0.005,
     reorder: bool = True,
@@ -308,9 +388,12 @@ def graph_from_arrays(
         fibre, sheet, normal: (N, 3) orthonormal frame per node.
         lv_fast, rv_fast: (N,) bool nodes of the fast LV / RV endocardial layer (None: no layer).
         dense: (N,) bool nodes of the dense region (only read on fast edges).
-        second_ring, reach, prune: neighbourhood options, as in :func:`build_graph` (``reach`` and
-            ``prune`` only apply with ``second_ring``).
+        stencil, stretch, radius, reach, prune: neighbourhood options, as in :func:`build_graph`.
     """
+    if stencil not in STENCILS:
+        raise GeometryError(f"{where(source, 'stencil')}: expected one of {STENCILS}, got {stencil!r}")
+    if stencil == "ellipsoid" and not (stretch >= 1.0 and radius > 0.0):
+        raise GeometryError(f"{where(source, 'stretch')}: expected stretch >= 1 and radius > 0, got {stretch!r}, {radius!r}")
     nodes = np.asarray(nodes, dtype=np.float64)
     n = len(nodes)
     edges = np.asarray(edges)
@@ -331,17 +414,20 @@ def graph_from_arrays(
             f"(sizes {sorted(sizes.tolist(), reverse=True)[:5]}...); nodes outside the component of "
             "the roots would never activate"
         )
-    if second_ring:
-        ring = [add_second_ring(edges, n)]
-        if reach is not None:
-            ring.append(third_ring_within(edges, nodes, reach))
-        edges = _unique_pairs(np.concatenate(ring), n)
-        if prune > 0:
-            edges = prune_collinear(edges, nodes, prune)
     frames = [np.asarray(a, dtype=np.float64) for a in (fibre, sheet, normal)]
     for name, a in zip(("fibre", "sheet", "normal"), frames):
         if a.shape != (n, 3):
             raise GeometryError(f"{where(source, name)}: expected shape ({n}, 3), got {a.shape}")
+    if stencil != "mesh":
+        if stencil == "rings":
+            ring = [add_second_ring(edges, n)]
+            if reach is not None:
+                ring.append(third_ring_within(edges, nodes, reach))
+        else:
+            ring = [edges, ellipsoid_neighbours(edges, nodes, frames[0], stretch, radius)]
+        edges = _unique_pairs(np.concatenate(ring), n)
+        if prune > 0:
+            edges = prune_collinear(edges, nodes, prune)
     i, j = edges[:, 0], edges[:, 1]
     d = nodes[j] - nodes[i]
     length = np.linalg.norm(d, axis=1)
@@ -381,7 +467,8 @@ def graph_from_arrays(
         n_nodes=n, perm=perm, iperm=iperm, indptr=indptr, fast_ptr=fast_ptr, sparse_ptr=sparse_ptr,
         nbr=head.astype(np.int32), coef=np.ascontiguousarray(c2), kind=k2, row=tail.astype(np.int32),
         n_edges=len(edges),
-        options=dict(options or {}, second_ring=second_ring, reach=reach if second_ring else None,
-                     prune=prune if second_ring else 0.0, reorder=reorder),
+        options=dict(options or {}, stencil=stencil, reorder=reorder, prune=prune if stencil != "mesh" else 0.0,
+                     **({"stretch": stretch, "radius": radius} if stencil == "ellipsoid" else {}),
+                     **({"reach": reach} if stencil == "rings" else {})),
         source=source,
     )
