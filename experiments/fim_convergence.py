@@ -8,8 +8,7 @@ on three nested structured boxes (``kuhn_box(n, 256 / n)``, n = 32, 64, 96 cells
 node frames from the analytic fibre field at the nodes, sheet/normal any orthonormal completion,
 irrelevant since both speeds are 1) with our tetrahedral solver in its most converged affordable
 configuration: 1-ring edge graph plus exact anisotropic face updates, label correcting
-(``tetra_mesh_from_arrays(..., stencil="mesh")``, formerly ``second_ring=False``, ``Eikonal(mesh, backend="tetra",
-tetra_reopen=True)``), which is the same discretisation as FIM (they agree to ~0.1-0.3 % on one mesh).
+(``tetra_mesh_from_arrays(..., stencil="mesh")``, ``Eikonal(mesh, backend="tetra", tetra_reopen=True)``), which is the same discretisation as FIM (they agree to ~0.1-0.3 % on one mesh).
 Seeds on every grid: the nodes of the same faces (x = 0, z = 256, y = 256) and the node (128, 128, 136).
 
 Comparison: on the 33^3 coarse nodes (they are nodes of every grid, indices mapped exactly from the
@@ -45,7 +44,6 @@ tetrahedra): peak RSS about 4 GB; the whole run about 2 minutes on 2 threads.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import os
 import sys
@@ -216,9 +214,7 @@ def main(argv=None):
     from purkinfer.subjects import data_root
 
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
-    # the 1-ring (mesh edges only) graph: keyword ``stencil="mesh"``, formerly ``second_ring=False``
-    params = inspect.signature(tetra_mesh_from_arrays).parameters
-    one_ring = {"stencil": "mesh"} if "stencil" in params else {"second_ring": False}
+    one_ring = {"stencil": "mesh"}  # the 1-ring (mesh edges only) graph under the face updates
     t_start = time.perf_counter()
     timings = {}
 
