@@ -371,6 +371,10 @@ def test_bad_graph_input_raises(small):
     cloud = small.replace(tetrahedra=None)
     with pytest.raises(GeometryError, match="tetrahedra"):
         build_graph(cloud)
+    with pytest.raises(GeometryError, match="stencil.*'ellipsoid', 'rings', 'mesh'"):
+        build_graph(small, stencil="sphere")
+    with pytest.raises(GeometryError, match="stretch >= 1"):
+        build_graph(small, stretch=0.5)
 
 
 def test_speed_names_order():

@@ -25,10 +25,10 @@ sphere *in the metric of the wave*: fibres are the fast axis, so an isotropic ne
 second ring of neighbours, say) is squashed along the fibre in that metric and leaves planar fronts
 oblique to the fibres 5-11 % slow. The default stencil is therefore an ellipsoid stretched along the
 local fibre (2.5 x 1.7 local edge lengths along it, 1.7 across, reached through mesh edges, pairs
-kept when each end lies in the other's ellipsoid), pruned of near-collinear pairs: about 60-85
-neighbours per node, mean errors 1.5-2 % for point sources, at most 2.3 % for plane waves at any
-angle to the fibres, 2.7 % on the KIT FIM face seeds (``experiments/eikonal_accuracy.py`` has the
-table for every stencil).
+kept when each end lies in the other's ellipsoid), pruned of near-collinear pairs: 50 neighbours
+per node on DTI004 (76 on a structured box), mean errors 1.5-2 % for point sources, about 2 % for
+plane waves at any angle to the fibres, 2.7 % on the KIT FIM face seeds
+(``experiments/eikonal_accuracy.py`` has the table for every stencil).
 
 Nodes are renumbered internally (reverse Cuthill-McKee) so that neighbours are close in memory;
 ``perm[k]`` is the original index of internal node ``k``. Adjacency is CSR in internal order with
