@@ -47,7 +47,7 @@ from numba import njit, prange
 
 from ..errors import GeometryError, where
 from ._eikonal_numba import _sift_down, _sift_up
-from .graph import EikonalGraph, dense_endocardium, graph_from_arrays
+from .graph import EikonalGraph, fast_layer, graph_from_arrays
 
 #: Smallest accepted decrease of a node's time (ms); bounds the number of re-updates.
 TOL_MS = 1e-6
@@ -186,12 +186,7 @@ def build_tetra_mesh(heart, endo_ab_max: float = 0.9, fast_endocardium: bool = T
             f"{where(heart.source, 'tetrahedra')}: the tetrahedral Eikonal needs tetrahedra and this heart "
             "is a node cloud; tetrahedralise it first (purkinfer.geometry.meshing)"
         )
-    if fast_endocardium:
-        lv = heart.lv_endocardium & (heart.ab < endo_ab_max)
-        rv = heart.rv_endocardium & (heart.ab < endo_ab_max)
-        dense = dense_endocardium(heart.ab, heart.rt, lv, rv)
-    else:
-        lv = rv = dense = None
+    lv, rv, dense = fast_layer(heart, endo_ab_max) if fast_endocardium else (None, None, None)
     return tetra_mesh_from_arrays(
         heart.nodes, heart.tetrahedra, heart.fibre, heart.sheet, heart.normal, lv_fast=lv, rv_fast=rv,
         dense=dense, source=heart.source or heart.name,

@@ -315,6 +315,14 @@ def dense_endocardium(ab: np.ndarray, rt: np.ndarray, lv: np.ndarray, rv: np.nda
     return (lv & (ab <= 0.4)) | (rv & ((ab <= 0.2) | ((rt > 0.2) & (rt < 0.5))))
 
 
+def fast_layer(heart, endo_ab_max: float = 0.9):
+    """(N,) bool masks (LV fast layer, RV fast layer, dense region) of a heart: endocardial nodes with
+    ``ab < endo_ab_max``; dense as in :func:`dense_endocardium`."""
+    lv = heart.lv_endocardium & (heart.ab < endo_ab_max)
+    rv = heart.rv_endocardium & (heart.ab < endo_ab_max)
+    return lv, rv, dense_endocardium(heart.ab, heart.rt, lv, rv)
+
+
 def build_graph(
     heart,
     stencil: str = "ellipsoid",
@@ -349,12 +357,7 @@ def build_graph(
             f"{where(heart.source, 'tetrahedra')}: the graph Eikonal needs mesh edges and this heart "
             "is a node cloud; tetrahedralise it first (purkinfer.geometry.meshing)"
         )
-    if fast_endocardium:
-        lv = heart.lv_endocardium & (heart.ab < endo_ab_max)
-        rv = heart.rv_endocardium & (heart.ab < endo_ab_max)
-        dense = dense_endocardium(heart.ab, heart.rt, lv, rv)
-    else:
-        lv = rv = dense = None
+    lv, rv, dense = fast_layer(heart, endo_ab_max) if fast_endocardium else (None, None, None)
     return graph_from_arrays(
         heart.nodes, heart.edges, heart.fibre, heart.sheet, heart.normal,
         lv_fast=lv, rv_fast=rv, dense=dense, stencil=stencil, stretch=stretch, radius=radius, reach=reach,
