@@ -25,8 +25,11 @@ Errors are relative, (ours - reference) / reference, over nodes farther than 5 m
 the sources. Cost: edges per node (directed) and time per simulation of our numba solver (batch of
 ``--batch`` runs with 6 random roots and random speeds on the 33^3 unstructured box; 37k nodes,
 about the DTI004 heart), in CPU milliseconds summed over threads (wall time on a 2-core machine
-shared with other work is meaningless), plus edges per node and CPU ms per simulation on DTI004 when it can be loaded (4-9 endocardial
-roots, the paper's speed ranges, as in ``experiments/benchmarks/eikonal.py``).
+shared with other work is meaningless), plus edges per node and CPU ms per simulation on DTI004 when
+it can be loaded (4-9 endocardial roots, the paper's speed ranges, as in
+``experiments/benchmarks/eikonal.py``). A heart has no analytic solution, so the last column is each
+option's mean difference from the most accurate one (``tetra``, re-queue) on that workload, relative to
+the time since the first root, over nodes activated more than 5 ms after it.
 
     python experiments/eikonal_accuracy.py [--threads 2] [--batch 32] [--out table.md] [--only tetra]
 """
@@ -55,6 +58,8 @@ OPTIONS = {
     "tetra: rings graph + face updates, re-queue (tetra_reopen=True)": {"tetra": {"tetra_reopen": True}},
     "tetra: rings graph + face updates, fast marching (tetra_reopen=False)": {"tetra": {"tetra_reopen": False}},
 }
+#: The most accurate option: the reference for the DTI004 column (no analytic solution on a heart).
+REFERENCE = "tetra: rings graph + face updates, re-queue (tetra_reopen=True)"
 SPEEDS = np.array([0.65, 0.30, 0.20, 1.0, 1.0])
 
 
@@ -209,15 +214,11 @@ def time_per_sim(graph, batch, rng, opt=None):
     return best / batch  # CPU seconds (all threads): robust to other processes on shared cores
 
 
-def time_heart(heart, opt, batch, rng):
-    """(solver, CPU ms per simulation) on the heart: 4-9 endocardial roots at 0-30 ms and speeds from
-    the paper's ranges, as in ``experiments/benchmarks/eikonal.py``."""
+def heart_workload(heart, batch, rng):
+    """(speeds, root_nodes, root_times) torch tensors on the heart: 4-9 endocardial roots at 0-30 ms and
+    speeds from the paper's ranges, as in ``experiments/benchmarks/eikonal.py``."""
     import torch
 
-    from purkinfer.forward import Eikonal
-
-    gopt = {k: v for k, v in opt.items() if k != "tetra"}
-    eik = Eikonal(heart, backend="tetra", **gopt, **opt["tetra"]) if "tetra" in opt else Eikonal(heart, backend="numba", **gopt)
     endo = np.flatnonzero(heart.endocardium & (heart.ab < 0.8))
     roots = np.full((batch, 9), -1, np.int64)
     times = np.zeros((batch, 9), np.float32)
@@ -227,14 +228,35 @@ def time_heart(heart, opt, batch, rng):
         times[i, :k] = rng.uniform(0.0, 30.0, k)
     speeds = torch.tensor(rng.uniform([0.5, 0.25, 0.4, 1.0, 0.7], [0.8, 0.6, 0.55, 1.9, 1.5], (batch, 5)),
                           dtype=torch.float32)
-    rn, rt = torch.from_numpy(roots), torch.from_numpy(times)
+    return speeds, torch.from_numpy(roots), torch.from_numpy(times)
+
+
+def heart_solver(heart, opt):
+    from purkinfer.forward import Eikonal
+
+    gopt = {k: v for k, v in opt.items() if k != "tetra"}
+    return Eikonal(heart, backend="tetra", **gopt, **opt["tetra"]) if "tetra" in opt else Eikonal(heart, backend="numba", **gopt)
+
+
+def time_heart(eik, workload):
+    """(LAT (B, N) numpy, CPU ms per simulation) of one solver on the heart workload."""
+    speeds, rn, rt = workload
     eik(speeds[:2], rn[:2], rt[:2])
     best = np.inf
     for _ in range(2):
         c0 = time.process_time()
-        eik(speeds, rn, rt)
+        lat = eik(speeds, rn, rt)
         best = min(best, time.process_time() - c0)
-    return eik, 1e3 * best / batch
+    return lat.numpy(), 1e3 * best / len(speeds)
+
+
+def heart_difference(lat, ref, workload):
+    """Mean signed (lat - ref) / (ref - first root time) over nodes activated > 5 ms after the first root."""
+    _, rn, rt = workload
+    first = np.where(rn.numpy() >= 0, rt.numpy(), np.inf).min(1, keepdims=True)
+    elapsed = ref - first
+    m = elapsed > 5.0
+    return ((lat - ref)[m] / elapsed[m]).mean()
 
 
 def main(argv=None):
@@ -272,7 +294,9 @@ def main(argv=None):
 
     header = ["option"] + [f"{c} mean / max" for c in cases] + ["edges/node (unstr. box)", "CPU-ms/sim (unstr. box)"]
     if heart is not None:
-        header += ["edges/node (DTI004)", "CPU-ms/sim (DTI004)"]
+        header += ["edges/node (DTI004)", "CPU-ms/sim (DTI004)", "DTI004: mean vs tetra (re-queue)"]
+        workload = heart_workload(heart, args.batch, rng)
+        heart_ref, _ = time_heart(heart_solver(heart, OPTIONS[REFERENCE]), workload)
     header.insert(3, "analytic plane wave, unstr. box, fibre at 90/60/30/0 deg to the normal: means; max")
     rows = []
     built = {}
@@ -300,9 +324,11 @@ def main(argv=None):
         row.append(f"{graph_of.edges_per_node:.1f}" + (" + faces" if "tetra" in opt else ""))
         row.append(f"{1e3 * time_per_sim(cost_graph, args.batch, rng, opt):.2f}")
         if heart is not None:
-            eik_h, ms = time_heart(heart, opt, args.batch, rng)
+            eik_h = heart_solver(heart, opt)
+            lat_h, ms = time_heart(eik_h, workload)
             row.append(f"{eik_h.graph.edges_per_node:.1f}")
             row.append(f"{ms:.2f}")
+            row.append(f"{100 * heart_difference(lat_h, heart_ref, workload):+.2f} %")
         rows.append(row)
         print(" | ".join(row), flush=True)
     table = "| " + " | ".join(header) + " |\n|" + "---|" * len(header) + "\n"
