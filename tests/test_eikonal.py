@@ -8,6 +8,7 @@ import scipy.sparse as sp
 import torch
 from box_meshes import grid, jittered, kuhn_tets
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from purkinfer import Heart
 from purkinfer.errors import GeometryError, SimulationError
@@ -236,8 +237,6 @@ def test_fim_reference():
     for seed, ref in zip(seeds, refs):
         lat = eik(torch.tensor([3.0, 1.0, 1.0, 1.0, 1.0]), torch.tensor(seed)[None],
                   torch.zeros(1, len(seed)))[0].double().numpy()
-        from scipy.spatial import cKDTree
-
         far = cKDTree(nodes[seed]).query(nodes)[0] > 5 * 8.0
         means.append(((lat[far] - ref[far]) / ref[far]).mean())
     assert len(seeds) == 4 and all(len(s) > 1 for s in seeds[:3]) and len(seeds[3]) == 1
