@@ -134,20 +134,25 @@ def plane_wave_case(angles_deg=(90.0, 60.0, 30.0, 0.0)):
     return out
 
 
-def fim_case(folder):
-    import meshio
-
-    res = meshio.read(os.path.join(folder, "example", "result.vtu"))
-    nodes = np.asarray(res.points, dtype=np.float64)
-    tets = res.cells_dict["tetra"]
-    # Fibre field of the file (SOURCE.md): theta, phi linear in x, y; ISO spherical convention.
+def fim_fibre_frames(nodes):
+    """(fibre, sheet, normal), each (N, 3): the FIM box's fibre field (SOURCE.md: theta, phi linear in
+    x, y; ISO spherical convention) at ``nodes``; sheet/normal any orthonormal completion."""
     theta = 0.0124666 * nodes[:, 0] - 0.0249333
     phi = 0.0124666 * nodes[:, 1] - 0.0249333
     f = np.stack([np.cos(phi) * np.sin(theta), np.sin(phi) * np.sin(theta), np.cos(theta)], axis=1)
     helper = np.where(np.abs(f[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     s = np.cross(f, helper)
     s /= np.linalg.norm(s, axis=1, keepdims=True)
-    nn = np.cross(f, s)
+    return f, s, np.cross(f, s)
+
+
+def fim_case(folder):
+    import meshio
+
+    res = meshio.read(os.path.join(folder, "example", "result.vtu"))
+    nodes = np.asarray(res.points, dtype=np.float64)
+    tets = res.cells_dict["tetra"]
+    f, s, nn = fim_fibre_frames(nodes)
     with open(os.path.join(folder, "example", "seeds.txt")) as fh:
         seeds = [np.array(line.split(), dtype=np.int64) for line in fh if line.strip()]
     h = 8.0

@@ -53,24 +53,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 
-from eikonal_accuracy import fim_case, kuhn_box
+from eikonal_accuracy import fim_case, fim_fibre_frames, kuhn_box
 
 L = 256.0  # box edge
 N_COARSE = 32  # FIM grid: 32 cells, h = 8
 SEED_NAMES = ["face x=0", "face z=256", "face y=256", "point (128,128,136)"]
 SPEEDS = np.array([3.0, 1.0, 1.0, 1.0, 1.0], dtype=np.float32)
 MASK_DIST = 40.0  # 5 coarse spacings
-
-
-def fibre_frames(nodes):
-    """(fibre, sheet, normal), each (N, 3): the analytic fibre field of the FIM box at the nodes."""
-    theta = 0.0124666 * nodes[:, 0] - 0.0249333
-    phi = 0.0124666 * nodes[:, 1] - 0.0249333
-    f = np.stack([np.cos(phi) * np.sin(theta), np.sin(phi) * np.sin(theta), np.cos(theta)], axis=1)
-    helper = np.where(np.abs(f[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    s = np.cross(f, helper)
-    s /= np.linalg.norm(s, axis=1, keepdims=True)
-    return f, s, np.cross(f, s)
 
 
 def grid_index(ijk, n):
@@ -233,7 +222,7 @@ def main(argv=None):
     for n, h in zip(cells, hs):
         t0 = time.perf_counter()
         nodes, tets = kuhn_box(n, h)
-        mesh = tetra_mesh_from_arrays(nodes, tets, *fibre_frames(nodes), **one_ring)
+        mesh = tetra_mesh_from_arrays(nodes, tets, *fim_fibre_frames(nodes), **one_ring)
         del tets
         t1 = time.perf_counter()
         at = grid_index(coarse_ijk * (n // N_COARSE), n)

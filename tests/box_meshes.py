@@ -1,4 +1,4 @@
-"""Tetrahedral box meshes shared by the Eikonal tests (structured Kuhn split and jittered Delaunay)."""
+"""Box meshes shared by the Eikonal tests (structured Kuhn split, jittered Delaunay) and the exact plane wave on them."""
 
 from __future__ import annotations
 
@@ -28,3 +28,25 @@ def jittered(n, h, seed=0):
     inner = np.all((nodes > 0) & (nodes < n * h), axis=1)
     nodes[inner] += rng.uniform(-0.3, 0.3, (inner.sum(), 3)) * h
     return nodes, Delaunay(nodes).simplices
+
+
+def plane_wave_frame(angle_deg):
+    """(fibre, sheet, normal): a homogeneous frame whose fibre makes ``angle_deg`` with the x axis."""
+    a = np.radians(angle_deg)
+    f = np.array([np.cos(a), 0.8 * np.sin(a), 0.6 * np.sin(a)])
+    f /= np.linalg.norm(f)
+    s = np.cross(f, [0.3, -0.5, 0.8])
+    s /= np.linalg.norm(s)
+    return f, s, np.cross(f, s)
+
+
+def plane_wave_exact(nodes, frame, speeds, size, h):
+    """(exact LAT (N,), scored mask (N,)) of the face x = 0 of a box of edge ``size`` fired at t = 0 in a
+    homogeneous medium (``speeds``: fibre, sheet, normal, mm/ms): T = x / sqrt(n^T V^2 n), scored where
+    the ray from the face (along V^2 n) starts inside the face and more than 5 ``h`` from it."""
+    v2 = sum(v * v * np.outer(b, b) for b, v in zip(frame, speeds[:3]))
+    ray = v2[:, 0]
+    exact = nodes[:, 0] / np.sqrt(v2[0, 0])
+    foot = nodes - (nodes[:, 0] / ray[0])[:, None] * ray
+    mask = np.all((foot[:, 1:] >= 0) & (foot[:, 1:] <= size), axis=1) & (nodes[:, 0] > 5 * h)
+    return exact, mask

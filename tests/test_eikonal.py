@@ -6,16 +6,15 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import torch
-from box_meshes import grid, jittered, kuhn_tets
+from box_meshes import grid, jittered, kuhn_tets, plane_wave_exact, plane_wave_frame
+from fim_reference import load_fim
 from scipy.sparse.csgraph import dijkstra
-from scipy.spatial import cKDTree
 
 from purkinfer import Heart
 from purkinfer.errors import GeometryError, SimulationError
 from purkinfer.forward import SPEED_NAMES, Eikonal, build_graph, graph_from_arrays
 from purkinfer.forward.graph import ellipsoid_neighbours
 from purkinfer.geometry.meshing import unique_edges
-from purkinfer.subjects import data_root
 
 ANISO = np.array([0.65, 0.30, 0.20])
 
@@ -169,20 +168,10 @@ def test_ellipsoid_stencil_is_the_lattice_inside_the_ellipsoid():
 
 def plane_wave_box(angle_deg, n=20, h=1.4):
     """(heart, exact LAT, scored mask, source nodes): face x = 0 of a jittered box as a planar source,
-    homogeneous fibres at ``angle_deg`` to the wave normal; exact T = x / sqrt(n^T V^2 n) where the
-    ray from the face (along V^2 n) starts inside the face."""
+    homogeneous fibres at ``angle_deg`` to the wave normal."""
     nodes, tets = jittered(n, h, seed=2)
-    a = np.radians(angle_deg)
-    f = np.array([np.cos(a), 0.8 * np.sin(a), 0.6 * np.sin(a)])
-    f /= np.linalg.norm(f)
-    s = np.cross(f, [0.3, -0.5, 0.8])
-    s /= np.linalg.norm(s)
-    frame = (f, s, np.cross(f, s))
-    v2 = sum(v * v * np.outer(b, b) for b, v in zip(frame, ANISO))
-    ray = v2[:, 0]
-    exact = nodes[:, 0] / np.sqrt(v2[0, 0])
-    foot = nodes - (nodes[:, 0] / ray[0])[:, None] * ray
-    mask = np.all((foot[:, 1:] >= 0) & (foot[:, 1:] <= n * h), axis=1) & (nodes[:, 0] > 5 * h)
+    frame = plane_wave_frame(angle_deg)
+    exact, mask = plane_wave_exact(nodes, frame, ANISO, n * h, h)
     return box_heart(nodes, tets, frame), exact, mask, np.flatnonzero(nodes[:, 0] < 1e-9)
 
 
@@ -204,42 +193,19 @@ def test_plane_wave_oblique_to_fibres_within_3_percent(angle):
         assert errs["rings"] > 0.05, errs  # the bias the fibre-aligned stencil removes
 
 
-def fim_problem(folder):
-    meshio = pytest.importorskip("meshio")
-    res = meshio.read(str(folder / "example" / "result.vtu"))
-    nodes = np.asarray(res.points, np.float64)
-    tets = res.cells_dict["tetra"].astype(np.int64)
-    theta = 0.0124666 * nodes[:, 0] - 0.0249333
-    phi = 0.0124666 * nodes[:, 1] - 0.0249333
-    f = np.stack([np.cos(phi) * np.sin(theta), np.sin(phi) * np.sin(theta), np.cos(theta)], 1)
-    helper = np.where(np.abs(f[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    s = np.cross(f, helper)
-    s /= np.linalg.norm(s, axis=1, keepdims=True)
-    pairs = tets[:, [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]].reshape(-1, 2)
-    edges = np.unique(np.sort(pairs, 1), axis=0)
-    seeds = [np.array(line.split(), np.int64)
-             for line in (folder / "example" / "seeds.txt").read_text().splitlines() if line.strip()]
-    refs = [np.asarray(res.point_data[f"seed{k + 1}"], np.float64) for k in range(len(seeds))]
-    return graph_from_arrays(nodes, edges, f, s, np.cross(f, s)), nodes, seeds, refs
-
-
 def test_fim_reference():
     """KIT tetFIM (rotating fibres, anisotropy 3): the three planar face seeds agree with the default
     graph within 3 % on average. FIM is first order; refining its box (``experiments/fim_convergence.py``)
     puts its face solutions within 0.4 % of converged but its point-seed solution 4.3-6.5 % too late,
     so there an accurate solver lies below FIM: the graph may be up to 4.5 % faster than FIM, never slower."""
-    folder = data_root() / "kit-fim-eikonal-box-reference"
-    if not folder.exists():
-        pytest.skip(f"KIT FIM reference not found at {folder}")
-    g, nodes, seeds, refs = fim_problem(folder)
-    eik = Eikonal(g, backend="numba")
+    nodes, tets, frames, cases = load_fim()
+    eik = Eikonal(graph_from_arrays(nodes, unique_edges(tets), *frames), backend="numba")
     means = []
-    for seed, ref in zip(seeds, refs):
+    for seed, ref, far in cases:
         lat = eik(torch.tensor([3.0, 1.0, 1.0, 1.0, 1.0]), torch.tensor(seed)[None],
                   torch.zeros(1, len(seed)))[0].double().numpy()
-        far = cKDTree(nodes[seed]).query(nodes)[0] > 5 * 8.0
         means.append(((lat[far] - ref[far]) / ref[far]).mean())
-    assert len(seeds) == 4 and all(len(s) > 1 for s in seeds[:3]) and len(seeds[3]) == 1
+    assert len(cases) == 4 and all(len(c[0]) > 1 for c in cases[:3]) and len(cases[3][0]) == 1
     assert 0.0 < np.mean(means[:3]) <= 0.03, means
     assert max(means[:3]) <= 0.035, means
     assert -0.045 <= means[3] <= 0.0, means

@@ -6,12 +6,12 @@ batch consistency and root semantics."""
 import numpy as np
 import pytest
 import torch
-from box_meshes import grid, jittered, kuhn_tets
+from box_meshes import grid, jittered, kuhn_tets, plane_wave_exact, plane_wave_frame
+from fim_reference import load_fim
 
 from purkinfer.errors import SimulationError
 from purkinfer.forward import Eikonal
 from purkinfer.forward._eikonal_tetra import _segment, _triangle, tetra_mesh_from_arrays
-from purkinfer.subjects import data_root
 
 SPEEDS = np.array([0.65, 0.30, 0.20, 1.0, 1.0])
 
@@ -111,17 +111,11 @@ def unstructured_box():
 @pytest.mark.parametrize("angle", [90.0, 60.0, 30.0, 0.0])
 def test_plane_wave_within_1_percent(unstructured_box, angle, reopen):
     """Face x = 0 as source; exact T = x / sqrt(n^T V^2 n) where the ray from the face starts inside it.
-    The graph backend's mean error here is +1 to +12 % depending on the angle; plain fast marching
-    (no re-updates) is allowed 2 %."""
+    The isotropic rings graph is +1 to +12 % off here depending on the angle (the default graph about
+    2 %); plain fast marching (no re-updates) is allowed 2 %."""
     nodes, tets = unstructured_box
-    size = 16 * 1.4
-    a = np.radians(angle)
-    frame = frame_from([np.cos(a), 0.8 * np.sin(a), 0.6 * np.sin(a)], helper=(0.3, -0.5, 0.8))
-    v2 = sum(v * v * np.outer(b, b) for b, v in zip(frame, SPEEDS[:3]))
-    ray = v2[:, 0]
-    exact = nodes[:, 0] / np.sqrt(v2[0, 0])
-    foot = nodes - (nodes[:, 0] / ray[0])[:, None] * ray
-    mask = np.all((foot[:, 1:] >= 0) & (foot[:, 1:] <= size), axis=1) & (nodes[:, 0] > 5 * 1.4)
+    frame = plane_wave_frame(angle)
+    exact, mask = plane_wave_exact(nodes, frame, SPEEDS, 16 * 1.4, 1.4)
     src = np.flatnonzero(nodes[:, 0] < 1e-9)
     mesh = tetra_mesh_from_arrays(nodes, tets, *tiled(frame, len(nodes)))
     rel = (solve(mesh, SPEEDS, src, tetra_reopen=reopen)[mask] - exact[mask]) / exact[mask]
@@ -151,33 +145,14 @@ def test_fast_layer_is_isotropic_on_the_surface():
 
 
 def test_fim_reference():
-    folder = data_root() / "kit-fim-eikonal-box-reference"
-    if not folder.exists():
-        pytest.skip(f"KIT FIM reference not found at {folder}")
-    import meshio
-    from scipy.spatial import cKDTree
-
-    res = meshio.read(str(folder / "example" / "result.vtu"))
-    nodes = np.asarray(res.points, dtype=np.float64)
-    tets = res.cells_dict["tetra"]
-    theta = 0.0124666 * nodes[:, 0] - 0.0249333
-    phi = 0.0124666 * nodes[:, 1] - 0.0249333
-    f = np.stack([np.cos(phi) * np.sin(theta), np.sin(phi) * np.sin(theta), np.cos(theta)], axis=1)
-    helper = np.where(np.abs(f[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    s = np.cross(f, helper)
-    s /= np.linalg.norm(s, axis=1, keepdims=True)
-    mesh = tetra_mesh_from_arrays(nodes, tets, f, s, np.cross(f, s))
-    seeds = [np.array(line.split(), dtype=np.int64)
-             for line in (folder / "example" / "seeds.txt").read_text().splitlines() if line.strip()]
-    eik = Eikonal(mesh, backend="tetra")
+    nodes, tets, frames, cases = load_fim()
+    eik = Eikonal(tetra_mesh_from_arrays(nodes, tets, *frames), backend="tetra")
     speeds = torch.tensor([3.0, 1.0, 1.0, 1.0, 1.0])
-    for k, seed in enumerate(seeds):
-        ref = np.asarray(res.point_data[f"seed{k + 1}"], dtype=np.float64)
-        far = cKDTree(nodes[seed]).query(nodes)[0] > 40.0
+    for k, (seed, ref, far) in enumerate(cases):
         rn = torch.as_tensor(seed)[None]
         t = eik(speeds, rn, torch.zeros(rn.shape)).numpy()[0]
         rel = (t[far] - ref[far]) / ref[far]
-        # faces: planar fronts, where the graph is +7 % off; point: both schemes are first order at the source
+        # faces: planar fronts, exact for face updates; point: both schemes are first order at the source
         assert abs(rel.mean()) <= (0.01 if len(seed) > 1 else 0.03), (k, rel.mean())
 
 
