@@ -16,9 +16,9 @@ References:
    33^3 nodes, 6 tets per hex, fibre speed 3, cross-fibre 1, four seed sets: three faces and one
    point). FIM is itself first-order accurate, so this measures agreement, not error.
 
-Rows: the graph stencils of :func:`purkinfer.forward.graph.build_graph` (mesh edges; isotropic rings of
+Rows: the graph stencils of :func:`purkinfer.forward.stencil.build_graph` (mesh edges; isotropic rings of
 neighbours; the fibre-aligned ellipsoid, the default), and the ``"tetra"`` backend (the rings graph plus
-exact anisotropic face updates, :mod:`purkinfer.forward._eikonal_tetra`), with and without
+exact anisotropic face updates, :mod:`purkinfer.forward.tetra`), with and without
 re-queueing of settled nodes.
 
 Errors are relative, (ours - reference) / reference, over nodes farther than 5 mesh spacings from
@@ -170,10 +170,10 @@ def fim_case(folder):
 def build(nodes, edges, tets, frames, opt):
     """The solver input of one option: an EikonalGraph, or a TetraMesh for the "tetra" rows."""
     if "tetra" in opt:
-        from purkinfer.forward._eikonal_tetra import tetra_mesh_from_arrays
+        from purkinfer.forward.tetra import tetra_mesh_from_arrays
 
         return tetra_mesh_from_arrays(nodes, tets, *frames, **{k: v for k, v in opt.items() if k != "tetra"})
-    from purkinfer.forward.graph import graph_from_arrays
+    from purkinfer.forward.stencil import graph_from_arrays
 
     return graph_from_arrays(nodes, edges, *frames, **opt)
 

@@ -198,8 +198,8 @@ def main(argv=None):
     os.environ.setdefault("NUMBA_NUM_THREADS", str(args.threads))
     import numba
 
-    from purkinfer.forward._eikonal_tetra import tetra_mesh_from_arrays
-    from purkinfer.forward.graph import graph_from_arrays
+    from purkinfer.forward.stencil import graph_from_arrays
+    from purkinfer.forward.tetra import tetra_mesh_from_arrays
     from purkinfer.subjects import data_root
 
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))

@@ -108,7 +108,7 @@ def _add_calibrate(sub):
     p.add_argument("--purkinje-dx", type=float, default=0.1, help="Purkinje cable cube edge, mm")
     p.add_argument("--purkinje-model", default=None, help="ionic model of the Purkinje cable (default: --cell-model)")
     p.add_argument("--compile", action="store_true", help="torch.compile the ionic step")
-    p.add_argument("--out", default=None, help="TOML to write (e.g. models/cells/tt06_dx0.5.toml); default stdout")
+    p.add_argument("--out", default=None, help="TOML to write (e.g. models/calibrations/tt06_dx0.5.toml); default stdout")
 
 
 def _run_calibrate(args):

@@ -30,7 +30,7 @@ from purkinfer.conduction import (
     RuleTable,
     length_from_his,
 )
-from purkinfer.conduction.graph import ventricle_graph
+from purkinfer.conduction.surface_graph import ventricle_graph
 from purkinfer.conduction.tree import BRANCH, TRUNK
 from purkinfer.errors import ConfigError
 from purkinfer.geometry.heart import Heart

@@ -27,7 +27,7 @@ from purkinfer.conduction.export import (
 )
 from purkinfer.conduction.report import read_roots, run_purkinje
 from purkinfer.errors import ConfigError, InputFileError
-from purkinfer.subjects import MODELS_DIR
+from purkinfer.resources import shipped_folder
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def test_points_vtp_has_the_requested_fields(tmp_path):
 @pytest.mark.parametrize("name, mode, speed", [("pk200", "purkinje", 2.0), ("pk400", "purkinje", 4.0),
                                                ("simultaneous", "simultaneous", None)])
 def test_shipped_conduction_tomls_load(name, mode, speed):
-    cfg = ConductionConfig.from_toml(MODELS_DIR / "conduction" / f"{name}.toml")
+    cfg = ConductionConfig.from_toml(shipped_folder("conduction") / f"{name}.toml")
     assert cfg.name == name and cfg.mode == mode
     assert (cfg.lv_spacing_mm, cfg.rv_spacing_mm) == (15.0, 25.0)
     if speed is not None:
@@ -125,7 +125,7 @@ def test_shipped_conduction_tomls_load(name, mode, speed):
 
 
 def test_shipped_rule_table_equals_the_default():
-    table = load_rules(MODELS_DIR / "conduction" / "rules" / "camps2024.toml")
+    table = load_rules(shipped_folder("rules") / "camps2024.toml")
     assert table.rules == DEFAULT_RULES.rules
     assert (table.his, table.apex, table.max_ab) == (DEFAULT_RULES.his, DEFAULT_RULES.apex, DEFAULT_RULES.max_ab)
 
@@ -166,7 +166,7 @@ def test_bullseye_matches_aha_construction():
 
 
 def test_run_purkinje_writes_consistent_files(heart, tmp_path):
-    cfg = ConductionConfig.from_toml(MODELS_DIR / "conduction" / "pk200.toml")
+    cfg = ConductionConfig.from_toml(shipped_folder("conduction") / "pk200.toml")
     system = PurkinjeSystem(heart)
     roots = [int(system.candidates[1]), int(system.candidates[-1])]
     (tmp_path / "roots.json").write_text(json.dumps({"roots": roots}))
@@ -200,7 +200,7 @@ def test_roots_json_is_validated(tmp_path, body, match):
 
 def test_rules_edited_in_toml_reroute_without_code(heart, tmp_path):
     """Copy the shipped table, move the LV free-wall waypoint, point a conduction TOML at it."""
-    text = (MODELS_DIR / "conduction" / "rules" / "camps2024.toml").read_text()
+    text = (shipped_folder("rules") / "camps2024.toml").read_text()
     assert "via = [[0.4, 0.35]]" in text
     (tmp_path / "rules.toml").write_text(text.replace("via = [[0.4, 0.35]]", "via = [[0.6, 0.3]]"))
     (tmp_path / "c.toml").write_text('[conduction]\npurkinje_speed = 3.0\nrules = "rules.toml"\n')

@@ -135,12 +135,12 @@ def test_cli_purkinje_on_dti004(tmp_path):
     import json
 
     from purkinfer.cli import main
-    from purkinfer.subjects import MODELS_DIR
+    from purkinfer.resources import shipped_folder
 
     if not DTI004.exists():
         pytest.skip(f"DTI004 data not found at {DTI004}")
     out = tmp_path / "out"
-    rc = main(["purkinje", "dti004", "--config", str(MODELS_DIR / "conduction" / "pk400.toml"), "--out", str(out)])
+    rc = main(["purkinje", "dti004", "--config", str(shipped_folder("conduction") / "pk400.toml"), "--out", str(out)])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert {p.name for p in out.iterdir()} >= {"candidates.vtp", "network.vtp", "network.txt", "summary.json"}

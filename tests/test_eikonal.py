@@ -13,7 +13,7 @@ from scipy.sparse.csgraph import dijkstra
 from purkinfer import Heart
 from purkinfer.errors import GeometryError, SimulationError
 from purkinfer.forward import SPEED_NAMES, Eikonal, build_graph, graph_from_arrays
-from purkinfer.forward.graph import ellipsoid_neighbours
+from purkinfer.forward.stencil import ellipsoid_neighbours
 from purkinfer.geometry.meshing import unique_edges
 
 ANISO = np.array([0.65, 0.30, 0.20])

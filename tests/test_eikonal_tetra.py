@@ -11,7 +11,7 @@ from fim_reference import load_fim
 
 from purkinfer.errors import SimulationError
 from purkinfer.forward import Eikonal
-from purkinfer.forward._eikonal_tetra import _segment, _triangle, tetra_mesh_from_arrays
+from purkinfer.forward.tetra import _segment, _triangle, tetra_mesh_from_arrays
 
 SPEEDS = np.array([0.65, 0.30, 0.20, 1.0, 1.0])
 

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from purkinfer.errors import ECGError, GeometryError, InputFileError, PurkinferError, UnitError
-from purkinfer.geometry.loaders import load_camps_csv, load_subject_path
+from purkinfer.geometry.loaders_camps import load_camps_csv
 from purkinfer.geometry.loaders_vtk import load_vtk_heart, read_vtk_geometry
+from purkinfer.subjects import load_subject
 
 ORDER = ["LA", "RA", "LL", "RL", "V1", "V2", "V3", "V4", "V5", "V6"]
 
@@ -159,7 +160,7 @@ def test_unknown_unit_in_a_subject_toml(camps, tmp_path):
     toml = tmp_path / "toy.toml"
     toml.write_text(f'name = "toy"\nformat = "camps-csv"\ndata = "{root}"\nunits = "inch"\n')
     with pytest.raises(UnitError) as info:
-        load_subject_path(str(toml))
+        load_subject(str(toml))
     assert_names(info, toml, "units")
 
 

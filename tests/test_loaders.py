@@ -5,8 +5,14 @@ import importlib.util
 import pytest
 
 from purkinfer.errors import ConfigError, GeometryError, InputFileError, UnitError
-from purkinfer.geometry.loaders import FORMATS, read_subject_toml, subject_tomls
-from purkinfer.subjects import DATA_ROOT_ENV, data_root, load_subject
+from purkinfer.subjects import (
+    DATA_ROOT_ENV,
+    FORMATS,
+    data_root,
+    load_subject,
+    read_subject_toml,
+    subject_tomls,
+)
 
 SHIPPED = subject_tomls()
 HAVE_COORDINATES = importlib.util.find_spec("purkinfer.geometry.coordinates") is not None

@@ -195,8 +195,8 @@ def test_slab_calibration_reproduces_targets():
 
 
 def test_shipped_calibration_tomls_are_valid():
-    files = sorted((ROOT / "models" / "cells").glob("*.toml"))
-    assert files, "models/cells/ should ship at least one calibration"
+    files = sorted((ROOT / "models" / "calibrations").glob("*.toml"))
+    assert files, "models/calibrations/ should ship at least one calibration"
     for f in files:
         cal = load_calibration(f)
         for k, target in cal.get("target", {}).items():
@@ -205,7 +205,7 @@ def test_shipped_calibration_tomls_are_valid():
 
 @pytest.mark.slow
 def test_shipped_tt06_calibration_resimulated():
-    cal = load_calibration(ROOT / "models" / "cells" / "tt06_epi_dx0.5_control1.toml")
+    cal = load_calibration(ROOT / "models" / "calibrations" / "tt06_epi_dx0.5_control1.toml")
     speeds = slab_speeds(get_cell_model("tt06:epi"), cal["conductivity"].with_(endo_factor=1.0), 0.5, compile=True)
     for k in ("fibre", "sheet", "normal"):
         assert abs(speeds[k] - cal["target"][k]) <= 0.01

@@ -53,7 +53,7 @@ def main(argv=None):
 
     from purkinfer.errors import PurkinferError
     from purkinfer.forward import Eikonal
-    from purkinfer.forward.graph import DENSE, SPARSE
+    from purkinfer.forward.stencil import DENSE, SPARSE
     from purkinfer.subjects import load_subject
 
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))

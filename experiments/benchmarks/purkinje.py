@@ -34,8 +34,8 @@ def authors_style(heart, table, lv_spacing, rv_spacing, n_roots):
     import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
-    from purkinfer.conduction.graph import ventricle_graph, walk_back
     from purkinfer.conduction.his import his_bundle
+    from purkinfer.conduction.surface_graph import ventricle_graph, walk_back
 
     out = {}
     paths = {}

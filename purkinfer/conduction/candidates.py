@@ -14,7 +14,7 @@ import numpy as np
 from scipy.sparse import csgraph
 
 from ..errors import ConfigError
-from .graph import VentricleGraph
+from .surface_graph import VentricleGraph
 
 METRICS = ("geodesic", "euclidean")
 

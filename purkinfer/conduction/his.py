@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import GeometryError
-from .graph import VentricleGraph, shortest_paths, walk_back
+from .surface_graph import VentricleGraph, shortest_paths, walk_back
 
 
 @dataclass(frozen=True, eq=False)

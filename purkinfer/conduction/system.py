@@ -21,9 +21,9 @@ from ..errors import ConfigError, GeometryError, where
 from .bullseye import bullseye_segments
 from .candidates import sample_candidates
 from .config import ConductionConfig
-from .graph import ventricle_graph
 from .network import PurkinjeNetwork, build_network, length_from_his, times_from_distance
 from .rules import DEFAULT_RULES, RuleTable
+from .surface_graph import ventricle_graph
 from .tree import build_tree
 
 VENTRICLE_CODES = {"lv": 0, "rv": 1}

@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError, GeometryError, where
-from .graph import VentricleGraph, shortest_paths, walk_back
 from .his import Bundle, his_bundle
 from .rules import RuleTable
+from .surface_graph import VentricleGraph, shortest_paths, walk_back
 
 #: ``kind`` codes of a node's path.
 NONE, TRUNK, BRANCH = 0, 1, 2

@@ -2,9 +2,9 @@
 
 from .ecg import PseudoECG, ecg_from_lat, ecg_from_vm, lead_field, lead_matrix, zero_phase_lowpass
 from .eikonal import SPEED_NAMES, Eikonal, EikonalResult, active_roots
-from .graph import EikonalGraph, build_graph, graph_from_arrays
 from .qrs import QRSNormaliser, detect_qrs, extract_qrs, normalise_qrs, qrs_duration
 from .simulator import Simulation, Simulator
+from .stencil import EikonalGraph, build_graph, graph_from_arrays
 
 __all__ = [
     "SPEED_NAMES",

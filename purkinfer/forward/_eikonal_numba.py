@@ -2,7 +2,7 @@
 
 One particle per ``prange`` iteration, so a batch uses every core numba is allowed (set
 ``NUMBA_NUM_THREADS`` or :func:`numba.set_num_threads`). Each particle runs Dijkstra over the CSR
-graph of :mod:`purkinfer.forward.graph`, with Dial's bucket queue (:func:`dial_batch`, the
+graph of :mod:`purkinfer.forward.stencil`, with Dial's bucket queue (:func:`dial_batch`, the
 default: exact, O(1) queue operations) or a binary heap with decrease-key (:func:`heap_batch`).
 Edge costs are computed when an edge is relaxed (three multiply-adds and a square root), never
 stored.

@@ -21,7 +21,7 @@ CHUNK_ELEMENTS = {"cuda": 1 << 28, "cpu": 1 << 25}
 
 
 class TorchGraph:
-    """Device copies of an :class:`~purkinfer.forward.graph.EikonalGraph`'s arrays."""
+    """Device copies of an :class:`~purkinfer.forward.stencil.EikonalGraph`'s arrays."""
 
     def __init__(self, graph, device):
         self.device = torch.device(device)

@@ -5,7 +5,7 @@ parameter sets, each with its own five conduction speeds (mm/ms, order :data:`SP
 its own set of root nodes firing at their own (continuous) times. A root fires at its time unless
 the wave reaches it first; :meth:`Eikonal.solve` reports which roots were active. Times are the
 shortest paths from a virtual super-source joined to each root by an edge of length ``t_root``,
-over the graph of :mod:`purkinfer.forward.graph` (edge costs ``sqrt(sum_a c_a / v_a^2)`` on
+over the graph of :mod:`purkinfer.forward.stencil` (edge costs ``sqrt(sum_a c_a / v_a^2)`` on
 myocardium, ``length / v`` on the fast endocardial layer).
 
 Backends give the same times on the same graph (to float32 rounding):
@@ -14,7 +14,7 @@ Backends give the same times on the same graph (to float32 rounding):
 * ``"torch"``: batched edge relaxation with ``scatter_reduce(amin)``, for GPUs;
 * ``"auto"``: torch for CUDA inputs, numba otherwise;
 * ``"tetra"``: not a graph backend but a more accurate scheme on the same heart: the mesh-edge
-  graph plus exact anisotropic updates across tetrahedron faces (:mod:`._eikonal_tetra`), CPU,
+  graph plus exact anisotropic updates across tetrahedron faces (:mod:`.tetra`), CPU,
   no gradients.
 
 LAT is differentiable with respect to the speeds and the root times: along the shortest-path
@@ -31,9 +31,9 @@ import torch
 
 from ..errors import GeometryError, SimulationError, where
 from . import _eikonal_numba as nb
-from . import _eikonal_tetra as tt
 from . import _eikonal_torch as tk
-from .graph import EikonalGraph, build_graph
+from . import tetra as tt
+from .stencil import EikonalGraph, build_graph
 
 #: Conduction speeds (mm/ms), in the order of the last axis of ``speeds``.
 SPEED_NAMES = ("fibre", "sheet", "normal", "endo_dense", "endo_sparse")
@@ -100,10 +100,10 @@ class Eikonal:
 
     Args:
         heart_or_graph: a :class:`~purkinfer.geometry.Heart` (with tetrahedra) or a prebuilt
-            :class:`~purkinfer.forward.graph.EikonalGraph`.
+            :class:`~purkinfer.forward.stencil.EikonalGraph`.
         backend: ``"auto"`` (torch on CUDA inputs, numba otherwise), ``"numba"``, ``"torch"`` or
             ``"tetra"`` (tetrahedral face updates; needs a Heart with tetrahedra or a prebuilt
-            :class:`~purkinfer.forward._eikonal_tetra.TetraMesh`; graph options as for the graph
+            :class:`~purkinfer.forward.tetra.TetraMesh`; graph options as for the graph
             backends; no gradients).
         queue: numba priority queue, ``"bucket"`` (Dial's exact bucket queue, default) or
             ``"heap"`` (binary heap with decrease-key); both give the same times.
@@ -111,7 +111,7 @@ class Eikonal:
             fraction (plus 1e-6 ms); bounds the re-updates of the label-correcting sweep.
         tetra_reopen: ``"tetra"`` only: re-queue settled nodes that a later face update improves
             (default; the most accurate); False is plain fast marching (about 40 % cheaper).
-        **graph_options: passed to :func:`~purkinfer.forward.graph.build_graph` (e.g.
+        **graph_options: passed to :func:`~purkinfer.forward.stencil.build_graph` (e.g.
             ``stencil="mesh"``, ``endo_ab_max=0.9``).
 
     Call with ``speeds`` (B, 5) or (5,) mm/ms in :data:`SPEED_NAMES` order, ``root_nodes`` (B, R)
@@ -142,7 +142,7 @@ class Eikonal:
             elif isinstance(heart_or_graph, EikonalGraph):
                 raise SimulationError(
                     f"{where(_SRC, 'heart_or_graph')}: backend 'tetra' needs the tetrahedra, so a Heart or a "
-                    "TetraMesh (purkinfer.forward._eikonal_tetra.tetra_mesh_from_arrays), not an EikonalGraph"
+                    "TetraMesh (purkinfer.forward.tetra.tetra_mesh_from_arrays), not an EikonalGraph"
                 )
             else:
                 self.tetra = tt.build_tetra_mesh(heart_or_graph, **graph_options)

@@ -1,6 +1,6 @@
 """Tetrahedral local-update Eikonal: the graph solver plus exact anisotropic face updates.
 
-The graph Eikonal (:mod:`purkinfer.forward.graph`) restricts the wave to straight node-to-node
+The graph Eikonal (:mod:`purkinfer.forward.stencil`) restricts the wave to straight node-to-node
 segments, so its error depends on the direction of travel: a planar front oblique to strongly
 anisotropic fibres uses the same biased stencil direction everywhere (+5-11 %). This solver also
 lets the wave cross a tetrahedron's face: a node ``x`` of a tetrahedron is updated from the
@@ -47,7 +47,7 @@ from numba import njit, prange
 
 from ..errors import GeometryError, where
 from ._eikonal_numba import _sift_down, _sift_up
-from .graph import EikonalGraph, fast_layer, graph_from_arrays
+from .stencil import EikonalGraph, fast_layer, graph_from_arrays
 
 #: Smallest accepted decrease of a node's time (ms); bounds the number of re-updates.
 TOL_MS = 1e-6
@@ -112,7 +112,7 @@ def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_f
     Args:
         nodes: (N, 3) mm. tets: (T, 4) int node indices. fibre, sheet, normal: (N, 3) frames.
         lv_fast, rv_fast, dense: (N,) bool fast-layer masks as in
-            :func:`~purkinfer.forward.graph.graph_from_arrays`.
+            :func:`~purkinfer.forward.stencil.graph_from_arrays`.
         stencil, reach, prune, reorder: options of the edge graph (default: the second ring plus
             third-ring pairs within 1.8 edge lengths, the graph this solver was measured with).
             Face updates alone (``stencil="mesh"``) are exact for plane waves but a point source's
@@ -179,7 +179,7 @@ def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_f
 
 def build_tetra_mesh(heart, endo_ab_max: float = 0.9, fast_endocardium: bool = True, **graph_options) -> TetraMesh:
     """:class:`TetraMesh` of a :class:`~purkinfer.geometry.Heart` with tetrahedra (same fast-layer
-    rules as :func:`~purkinfer.forward.graph.build_graph`; ``graph_options`` as in
+    rules as :func:`~purkinfer.forward.stencil.build_graph`; ``graph_options`` as in
     :func:`tetra_mesh_from_arrays`)."""
     if heart.tetrahedra is None:
         raise GeometryError(
