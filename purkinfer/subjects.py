@@ -52,9 +52,9 @@ from .geometry.loaders_camps import (
     is_camps_folder,
     load_camps_csv,
 )
-from .geometry.loaders_common import read_ecg_rows, read_ecg_table
 from .resources import DATA_ROOT_ENV, data_root, shipped
 from .signals import ECG
+from .signals.readers import read_ecg_rows, read_ecg_table
 from .units import length_scale_to_mm
 
 try:

@@ -4,7 +4,7 @@ import csv
 
 import numpy as np
 import pytest
-from purkinfer.geometry.loaders import load_camps_csv
+from purkinfer.geometry.loaders_camps import load_camps_csv
 
 from purkinfer.subjects import data_root, load_subject
 

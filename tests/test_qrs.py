@@ -1,7 +1,5 @@
 """QRS processing against independent truth: cardiologist marks (LUDB), hand-computed factors."""
 
-import re
-
 import numpy as np
 import pytest
 import torch
@@ -15,71 +13,37 @@ from purkinfer.forward.qrs import (
     normalise_qrs,
     qrs_duration,
 )
-from purkinfer.signals import ECG, STANDARD_LEADS
+from purkinfer.signals import ECG, STANDARD_LEADS, read_wfdb
 from purkinfer.subjects import data_root
 
 LUDB = data_root() / "ecg-ludb-record1-annotated"
 
 
 # ----------------------------------------------------------------------------- WFDB (LUDB)
-def read_wfdb_format16(folder, record="ludb-ecg"):
-    """(T, L) mV, fs, names from a WFDB header + format-16 signal file (header names '1.dat')."""
-    lines = (folder / f"{record}.hea").read_text().splitlines()
-    n_sig, fs, n = (int(float(v)) for v in lines[0].split()[1:4])
-    gains, base, names = [], [], []
-    for line in lines[1:1 + n_sig]:
-        parts = line.split()
-        assert parts[1] == "16"
-        m = re.match(r"([\d.]+)\((-?\d+)\)", parts[2])
-        gains.append(float(m[1]))
-        base.append(int(m[2]))
-        names.append(parts[-1])
-    raw = np.fromfile(folder / f"{record}.dat", dtype="<i2").reshape(n, n_sig)
-    return (raw - np.array(base)) / np.array(gains), float(fs), names
-
-
-def read_wfdb_annotations(path):
-    """[(sample, code)] from a WFDB (MIT format) annotation file."""
-    words = np.fromfile(path, dtype="<u2").astype(np.int64)
-    out, t, i = [], 0, 0
-    while i < len(words):
-        code, value = words[i] >> 10, words[i] & 1023
-        i += 1
-        if code == 0 and value == 0:
-            break
-        if code == 59:  # SKIP: 32-bit interval follows, high word first
-            t += (words[i] << 16) | words[i + 1]
-            i += 2
-        elif code == 63:  # AUX: string of `value` bytes, padded to even
-            i += (value + 1) // 2
-        elif code in (60, 61, 62):  # NUM, SUB, CHN modifiers
-            continue
-        else:
-            t += value
-            out.append((t, code))
-    return out
-
-
 def ludb_qrs_marks(lead):
-    """(beats, 2) QRS onset/offset samples: the '(' N ')' triplets (codes 39, 1, 40)."""
-    ann = read_wfdb_annotations(LUDB / f"ludb-ecg.{lead}")
-    return np.array([(ann[k][0], ann[k + 2][0]) for k in range(len(ann) - 2)
-                     if (ann[k][1], ann[k + 1][1], ann[k + 2][1]) == (39, 1, 40)])
+    """(beats, 2) QRS onset/offset samples of one lead: the '(' 'N' ')' triplets (wfdb.rdann)."""
+    wfdb = pytest.importorskip("wfdb", reason="reading LUDB's annotations needs the wfdb package")
+    ann = wfdb.rdann(str(LUDB / "ludb-ecg"), lead)
+    sym, smp = ann.symbol, ann.sample
+    return np.array([(smp[k], smp[k + 2]) for k in range(len(sym) - 2)
+                     if (sym[k], sym[k + 1], sym[k + 2]) == ("(", "N", ")")])
 
 
 @pytest.fixture(scope="module")
 def ludb():
     if not (LUDB / "ludb-ecg.hea").is_file():
         pytest.skip(f"LUDB record not found at {LUDB}")
-    x, fs, names = read_wfdb_format16(LUDB)
+    ecg = read_wfdb(LUDB / "ludb-ecg")
+    names = [name.lower() for name in ecg.leads]
     marks = {name: ludb_qrs_marks(name) for name in names}
-    return x, fs, names, marks
+    return ecg.data[0].T, ecg.sampling_hz, names, marks
 
 
 def test_wfdb_readers_reproduce_the_documented_values(ludb):
     x, fs, names, marks = ludb
     assert fs == 500 and x.shape == (5000, 12) and names[1] == "ii"
-    assert len(read_wfdb_annotations(LUDB / "ludb-ecg.ii")) == 48  # SOURCE.md
+    wfdb = pytest.importorskip("wfdb")
+    assert len(wfdb.rdann(str(LUDB / "ludb-ecg"), "ii").sample) == 48  # SOURCE.md
     assert marks["ii"][:2].tolist() == [[644, 682], [1324, 1374]]
     assert 0.5 < np.ptp(x[:, 1]) < 5.0  # mV after the gain (header '1206(2)/mV')
 

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import csv
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ECGError, GeometryError, InputFileError
-from ..signals import ECG, STANDARD_ELECTRODES, canonical_lead
+from ..errors import GeometryError, InputFileError
+from ..signals import STANDARD_ELECTRODES
+from ..signals.readers import read_ecg_rows, read_ecg_table  # noqa: F401 -- re-exported (moved to signals)
 from .heart import UNIT_TOLERANCE
 
 
@@ -109,59 +109,3 @@ def read_electrodes_json(path: Path, scale: float) -> dict[str, np.ndarray]:
             raise GeometryError(f"{path}: field 'electrodes': electrode {name!r} must be 3 finite numbers, got {pos!r}")
         out[str(name)] = arr * scale
     return out
-
-
-def read_ecg_rows(path: Path, leads: Sequence[str], sampling_hz: float) -> ECG:
-    """Headerless CSV with one row per lead (in the order ``leads``) and one column per sample."""
-    path = require_file(path, "ecg")
-    try:
-        data = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2)
-    except (ValueError, OSError) as exc:
-        raise InputFileError(f"{path}: field 'ecg': not a table of numbers ({exc})") from None
-    if data.shape[0] != len(leads):
-        raise ECGError(
-            f"{path}: field 'leads': the file has {data.shape[0]} lead rows but {len(leads)} leads "
-            f"were declared ({list(leads)})"
-        )
-    return ECG(data, tuple(leads), float(sampling_hz), str(path))
-
-
-def read_ecg_table(
-    path: Path,
-    time_column: str,
-    leads: Sequence[str] | None = None,
-    rename: Mapping[str, str] | None = None,
-) -> ECG:
-    """CSV with a header (``time_column`` then one column per lead) -> :class:`ECG`.
-
-    ``rename`` maps header names to standard lead names (e.g. ``{"E1": "I"}``); ``leads``, if
-    given, selects and orders the leads and every one of them must be in the file. The sampling
-    rate is taken from the (uniform) time column, in ms.
-    """
-    path = require_file(path, "ecg")
-    with open(path, newline="") as fh:
-        rows = [row for row in csv.reader(fh) if row]
-    if not rows:
-        raise ECGError(f"{path}: field 'ecg': empty file")
-    header = [name.strip() for name in rows[0]]
-    if time_column not in header:
-        raise ECGError(f"{path}: field '{time_column}': time column not in header {header}")
-    rename = dict(rename or {})
-    names = [rename.get(name, name) for name in header]
-    try:
-        values = np.array([[float(v) for v in row] for row in rows[1:]], dtype=np.float64)
-    except ValueError as exc:
-        raise ECGError(f"{path}: field 'ecg': non-numeric value ({exc})") from None
-    if values.ndim != 2 or values.shape[1] != len(header) or len(values) < 2:
-        raise ECGError(f"{path}: field 'ecg': expected at least 2 rows of {len(header)} numbers")
-    t = values[:, header.index(time_column)]
-    dt = np.diff(t)
-    if dt[0] <= 0 or not np.allclose(dt, dt[0], rtol=1e-4):
-        raise ECGError(f"{path}: field '{time_column}': expected uniform increasing times (ms)")
-    lead_cols = {canonical_lead(name, str(path)): k for k, name in enumerate(names) if header[k] != time_column}
-    wanted = list(lead_cols) if leads is None else [canonical_lead(name, str(path)) for name in leads]
-    missing = [name for name in wanted if name not in lead_cols]
-    if missing:
-        raise ECGError(f"{path}: field 'leads': missing {missing}; the file has {list(lead_cols)}")
-    data = values[:, [lead_cols[name] for name in wanted]].T.copy()
-    return ECG(data, tuple(wanted), 1000.0 / float(dt[0]), str(path))

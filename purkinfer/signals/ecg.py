@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ECGError
+from ..errors import ECGError
 
 #: The 12 standard leads in clinical order.
 STANDARD_LEADS: tuple[str, ...] = (
