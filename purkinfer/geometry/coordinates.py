@@ -200,6 +200,7 @@ def ventricular_coordinates(
     base: np.ndarray | None = None,
     epicardium: np.ndarray | None = None,
     *,
+    apex: np.ndarray | None = None,
     septum: str = "cobiveco",
     source: str | None = None,
     return_details: bool = False,
@@ -207,10 +208,15 @@ def ventricular_coordinates(
     """Cobiveco ventricular coordinates of every node (see the module docstring).
 
     Args:
-        nodes: (N, 3) mm; tetrahedra: (M, 4) int, every node in at least one element.
+        nodes: (N, 3) mm; tetrahedra: (M, 4) int, every node in at least one element, one
+            node-connected mesh (separate LV/RV grids must be joined first:
+            :func:`purkinfer.geometry.join.join_coincident_nodes`).
         lv_endocardium, rv_endocardium: (N,) bool boundary nodes of the two cavities (disjoint).
-        base: (N,) bool basal nodes, default :func:`detect_base` (planar bases).
+        base: (N,) bool basal nodes, default :func:`detect_base` (planar bases). Either way it must
+            reach both ventricles, else :class:`GeometryError` says which one it misses.
         epicardium: (N,) bool, default: the remaining boundary nodes.
+        apex: (N,) bool apical nodes (``ab`` = 0), default: where the anterior and posterior
+            septal junctions meet near the apex of the septal curve.
         septum: transmural convention in the septum: ``"cobiveco"`` (tm 0 on the mid-septal
             surface, 1 on both endocardia) or ``"lv"`` (the septum is LV wall: tm runs from 1 at
             the LV endocardium to 0 at the RV septal endocardium, as in the classic UVCs and in
@@ -222,8 +228,70 @@ def ventricular_coordinates(
     Returns:
         dict with (N,) float64 ``ab``, ``rt``, ``tm``, ``tv`` (``tv`` in {0, 1}, ``rt`` in [0, 1)),
         plus ``"details"`` if asked, and ``"seconds"``.
+
+    Stages (each a function of this module): input checks and boundary sets, :func:`_stage_tv`
+    (ventricles and septal surface), :func:`_stage_septal_regions` (septal region, ridges, axes,
+    apex point), :func:`_stage_tm`, :func:`_stage_ab`, :func:`_stage_rt`.
     """
     t0 = time.perf_counter()
+    m = _prepare_mesh(nodes, tetrahedra, source)
+    if septum not in ("cobiveco", "lv"):
+        raise GeometryError(f"{where(source, 'septum')}: expected 'cobiveco' or 'lv', got {septum!r}")
+    lv = _mask(lv_endocardium, m.n, source, "lv_endocardium")
+    rv = _mask(rv_endocardium, m.n, source, "rv_endocardium")
+    if (lv & rv).any():
+        raise GeometryError(f"{where(source, 'rv_endocardium')}: {int((lv & rv).sum())} nodes are on both endocardia")
+    if not lv.any() or not rv.any():
+        raise GeometryError(f"{where(source, 'lv_endocardium' if not lv.any() else 'rv_endocardium')}: mask is empty")
+    detected = base is None
+    sets = boundary_sets(m.nodes, m.tets, lv, rv, base, epicardium, source)
+    base, epi = sets["base"], sets["epicardium"]
+    if apex is not None:
+        apex = _mask(apex, m.n, source, "apex")
+        if not apex.any():
+            raise GeometryError(f"{where(source, 'apex')}: mask is empty")
+    v = _stage_tv(m, lv, rv, source)
+    _check_base_reaches_both(m, base, v, detected, source)
+    r = _stage_septal_regions(m, lv, rv, base, epi, sets["faces"], v, apex, source)
+    tm = _stage_tm(m, lv, rv, epi, v, r, septum)
+    ab, ab_lap, ab_dir, apex_nodes = _stage_ab(m, base, r, apex)
+    rt = _stage_rt(m, v, r, ab_dir)
+
+    out = {"ab": np.clip(ab, 0, 1), "rt": rt, "tm": np.clip(tm, 0, 1), "tv": v["tv"],
+           "seconds": round(time.perf_counter() - t0, 3)}
+    if return_details:
+        out["details"] = {
+            "tv_laplace": v["tv_lap"], "tm_laplace": r["tm_lap"], "ridge_laplace": r["ridge_lap"],
+            "ab_laplace": ab_lap, "rv_elements": v["rv_elem"], "septal_elements": r["sept_elem"],
+            "septal_surface": v["septal"], "ridge_anterior": r["ridge"] & r["ant"],
+            "ridge_posterior": r["ridge"] & r["post"], "apex": apex_nodes,
+            "apex_point": r["apex_point"], "base": base, "epicardium": epi, "axes": r["axes"],
+        }
+    log.info("%s: ventricular coordinates in %.2f s", source or "<in memory>", out["seconds"])
+    return out
+
+
+class _Mesh:
+    """The mesh and its P1 operators, shared by the stages: nodes (N, 3), tets (M, 4), element
+    gradients ``g`` (M, 4, 3) and volumes ``vol`` (M,), stiffness matrix (N, N)."""
+
+    def __init__(self, nodes, tets):
+        self.nodes, self.tets, self.n = nodes, tets, len(nodes)
+        self.grads = fem.element_gradients(nodes, tets)
+        self.g, self.vol = self.grads
+        self.stiff = fem.stiffness_matrix(nodes, tets, self.grads)
+
+    def solve(self, ids, values, what):
+        return fem.solve_dirichlet(self.stiff, None, ids, values, what=what)
+
+    def gradient(self, values):
+        return fem.field_gradient(self.tets, self.g, values)
+
+
+def _prepare_mesh(nodes, tetrahedra, source) -> _Mesh:
+    """Checked float64 nodes and int64 tetrahedra (every node used, one connected part)."""
+    from .join import require_connected
+
     nodes = np.asarray(nodes, dtype=np.float64)
     if nodes.ndim != 2 or nodes.shape[1] != 3 or not np.isfinite(nodes).all():
         raise GeometryError(f"{where(source, 'nodes')}: expected finite (N, 3) positions, got shape {nodes.shape}")
@@ -241,25 +309,16 @@ def ventricular_coordinates(
             f"{where(source, 'tetrahedra')}: {int((~used).sum())} nodes belong to no element "
             f"(e.g. node {np.flatnonzero(~used)[0]}); coordinates need every node meshed"
         )
-    if septum not in ("cobiveco", "lv"):
-        raise GeometryError(f"{where(source, 'septum')}: expected 'cobiveco' or 'lv', got {septum!r}")
-    lv = _mask(lv_endocardium, n, source, "lv_endocardium")
-    rv = _mask(rv_endocardium, n, source, "rv_endocardium")
-    if (lv & rv).any():
-        raise GeometryError(f"{where(source, 'rv_endocardium')}: {int((lv & rv).sum())} nodes are on both endocardia")
-    if not lv.any() or not rv.any():
-        raise GeometryError(f"{where(source, 'lv_endocardium' if not lv.any() else 'rv_endocardium')}: mask is empty")
-    sets = boundary_sets(nodes, tets, lv, rv, base, epicardium, source)
-    base, epi, faces = sets["base"], sets["epicardium"], sets["faces"]
+    require_connected(nodes, tets, source, "ventricular coordinates")
+    return _Mesh(nodes, tets)
 
-    grads = fem.element_gradients(nodes, tets)
-    g, vol = grads
-    stiff = fem.stiffness_matrix(nodes, tets, grads)
-    endo = lv | rv
 
-    # --- tv: LV endo 0 -> RV endo 1, rounded; element classes and septal surface
-    ids = np.flatnonzero(endo)
-    tv_lap = fem.solve_dirichlet(stiff, None, ids, rv[ids].astype(float), what="tv Laplace")
+def _stage_tv(m: _Mesh, lv, rv, source) -> dict:
+    """tv: LV endo 0 -> RV endo 1, rounded; RV elements (mean >= 0.5), islands merged into the
+    other ventricle; the septal surface (nodes of both LV and RV elements)."""
+    tets, n = m.tets, m.n
+    ids = np.flatnonzero(lv | rv)
+    tv_lap = m.solve(ids, rv[ids].astype(float), "tv Laplace")
     tv = (tv_lap >= 0.5).astype(np.float64)
     rv_elem = tv_lap[tets].mean(axis=1) >= 0.5
     # an island of one ventricle's elements without its own endocardium has no transmural extent:
@@ -273,34 +332,56 @@ def ventricular_coordinates(
     septal = in_lv & in_rv
     if not septal.any():
         raise GeometryError(f"{where(source, 'tv')}: the LV and RV parts do not touch; no septum found")
+    return {"tv_lap": tv_lap, "tv": tv, "rv_elem": rv_elem, "in_lv": in_lv, "in_rv": in_rv,
+            "septal": septal}
 
-    # --- tm Laplace (Cobiveco): epi/septal surface 0 -> endo 1; its gradient is the transmural direction
+
+def _check_base_reaches_both(m: _Mesh, base, v, detected: bool, source) -> None:
+    """:class:`GeometryError` unless the base has nodes of LV and of RV elements (else ``ab``
+    could not reach 1 on one ventricle's base)."""
+    on_lv = int((base & v["in_lv"] & ~v["in_rv"]).sum() + (base & v["septal"]).sum())
+    on_rv = int((base & v["in_rv"] & ~v["in_lv"]).sum() + (base & v["septal"]).sum())
+    if on_lv and on_rv:
+        return
+    missing = " and ".join(name for name, k in (("LV", on_lv), ("RV", on_rv)) if not k)
+    how = ("the planar-base detection found " if detected else "the given base has ")
+    raise GeometryError(
+        f"{where(source, 'base')}: {how}{int(base.sum())} basal nodes, none on the {missing} "
+        f"(LV {on_lv}, RV {on_rv}); ab would not reach 1 on the {missing} base. Give the base "
+        "explicitly: base = \"<file>\" in the subject TOML [files] (a .vtx node list or a surface "
+        "file), or heart_from_arrays(..., base=mask)"
+    )
+
+
+def _stage_septal_regions(m: _Mesh, lv, rv, base, epi, faces, v, apex, source) -> dict:
+    """tm Laplace (epi/septal surface 0 -> endo 1), the septal region vs free walls (ridge Laplace),
+    heart axes, the apex point on the septal curve and the anterior/posterior ridge labels."""
+    tets, n, nodes = m.tets, m.n, m.nodes
+    endo, septal = lv | rv, v["septal"]
     epi_s = epi & ~septal
     endo_s = endo & ~septal
     zero = np.flatnonzero(epi_s | septal)
     one = np.flatnonzero(endo_s)
-    tm_lap = fem.solve_dirichlet(stiff, None, np.r_[zero, one], np.r_[np.zeros(len(zero)), np.ones(len(one))],
-                                 what="tm Laplace")
-
-    # --- ridge between septal region and free walls
-    ridge_lap = fem.solve_dirichlet(stiff, None, np.r_[np.flatnonzero(epi_s), np.flatnonzero(septal)],
-                                    np.r_[np.zeros(int(epi_s.sum())), np.ones(int(septal.sum()))],
-                                    what="ridge Laplace")
+    tm_lap = m.solve(np.r_[zero, one], np.r_[np.zeros(len(zero)), np.ones(len(one))], "tm Laplace")
+    ridge_lap = m.solve(np.r_[np.flatnonzero(epi_s), np.flatnonzero(septal)],
+                        np.r_[np.zeros(int(epi_s.sum())), np.ones(int(septal.sum()))], "ridge Laplace")
     sept_elem = ridge_lap[tets].mean(axis=1) >= 0.5
 
-    # --- heart axes, septal curve and apex
     axes = _heart_axes(nodes, faces, lv, rv, base, septal, source)
     curve = np.flatnonzero(septal & (epi | base) & ~base)
     if curve.size < 3:
         raise GeometryError(f"{where(source, 'epicardium')}: the septal surface does not reach the epicardium")
     pc = nodes[curve]
-    below = (pc - axes["center"]) @ axes["long"] > 0
-    if not below.any():
-        raise GeometryError(f"{where(source, 'epicardium')}: no septal-curve node lies apical of the heart centre")
-    off = (pc - axes["center"]) - np.outer((pc - axes["center"]) @ axes["long"], axes["long"])
-    dist = np.linalg.norm(off, axis=1)
-    dist[~below] = np.inf
-    apex_point = pc[int(np.argmin(dist))]
+    if apex is not None:  # the septal-curve point nearest the given apex
+        apex_point = pc[int(np.argmin(np.linalg.norm(pc - nodes[apex].mean(0), axis=1)))]
+    else:
+        below = (pc - axes["center"]) @ axes["long"] > 0
+        if not below.any():
+            raise GeometryError(f"{where(source, 'epicardium')}: no septal-curve node lies apical of the heart centre")
+        off = (pc - axes["center"]) - np.outer((pc - axes["center"]) @ axes["long"], axes["long"])
+        dist = np.linalg.norm(off, axis=1)
+        dist[~below] = np.inf
+        apex_point = pc[int(np.argmin(dist))]
     posterior_curve = (pc - apex_point) @ axes["antpost"] > 0
 
     # ridge labels: anterior / posterior by the nearer half of the septal curve; the septal region
@@ -322,10 +403,18 @@ def ventricular_coordinates(
         sept_elem = sept_elem ^ bad
     if not (ridge & post).any() or not (ridge & ant).any():
         raise GeometryError(f"{where(source, 'rt')}: could not find both anterior and posterior septal junctions")
+    return {"tm_lap": tm_lap, "ridge_lap": ridge_lap, "sept_elem": sept_elem, "axes": axes,
+            "apex_point": apex_point, "in_sept": in_sept, "in_free": in_free, "ridge": ridge,
+            "ridge_sept": ridge_sept, "ant": ant, "post": post, "epi_s": epi_s, "endo_s": endo_s}
 
-    # --- tm: trajectory-distance ratio
+
+def _stage_tm(m: _Mesh, lv, rv, epi, v, r, septum: str) -> np.ndarray:
+    """tm: trajectory-distance ratio along the transmural Laplace gradient (``septum`` convention)."""
+    nodes, tets, n, g, vol = m.nodes, m.tets, m.n, m.g, m.vol
+    endo = lv | rv
+    septal, rv_elem, epi_s, endo_s = v["septal"], v["rv_elem"], r["epi_s"], r["endo_s"]
     if septum == "cobiveco":  # per ventricle, 0 on the septal surface
-        t_dir = fem.unit_field(fem.field_gradient(tets, g, tm_lap))
+        t_dir = fem.unit_field(m.gradient(r["tm_lap"]))
         tm = np.zeros(n)
         for part in (~rv_elem, rv_elem):
             sub = tets[part]
@@ -342,82 +431,86 @@ def ventricular_coordinates(
         tm[septal] = 0.0
         tm[endo_s] = 1.0
         tm[epi_s] = 0.0
-    else:  # "lv": the septum is LV wall; the RV septal endocardium counts as epicardium
-        rv_sept = rv & in_sept & ~in_free
-        zero_m = epi | rv_sept
-        one_m = endo & ~rv_sept
-        z_ids, o_ids = np.flatnonzero(zero_m), np.flatnonzero(one_m)
-        lap = fem.solve_dirichlet(stiff, None, np.r_[z_ids, o_ids], np.r_[np.zeros(len(z_ids)), np.ones(len(o_ids))],
-                                  what="tm Laplace (LV septum)")
-        t_dir = fem.unit_field(fem.field_gradient(tets, g, lap))
-        d_epi = fem.trajectory_distance(tets, grads, t_dir, z_ids, stiff, what="tm distance (epi)")
-        d_endo = fem.trajectory_distance(tets, grads, -t_dir, o_ids, stiff, what="tm distance (endo)")
-        tm = _ratio(d_epi, d_endo)
-        tm[zero_m] = 0.0
-        tm[one_m] = 1.0
+        return tm
+    # "lv": the septum is LV wall; the RV septal endocardium counts as epicardium
+    rv_sept = rv & r["in_sept"] & ~r["in_free"]
+    zero_m = epi | rv_sept
+    one_m = endo & ~rv_sept
+    z_ids, o_ids = np.flatnonzero(zero_m), np.flatnonzero(one_m)
+    lap = m.solve(np.r_[z_ids, o_ids], np.r_[np.zeros(len(z_ids)), np.ones(len(o_ids))],
+                  "tm Laplace (LV septum)")
+    t_dir = fem.unit_field(m.gradient(lap))
+    d_epi = fem.trajectory_distance(tets, m.grads, t_dir, z_ids, m.stiff, what="tm distance (epi)")
+    d_endo = fem.trajectory_distance(tets, m.grads, -t_dir, o_ids, m.stiff, what="tm distance (endo)")
+    tm = _ratio(d_epi, d_endo)
+    tm[zero_m] = 0.0
+    tm[one_m] = 1.0
+    return tm
 
-    # --- ab Laplace: apex (where the anterior and posterior ridges meet) 0 -> base 1
-    r_ant = ridge & ant
-    r_post = ridge & post
-    meet = r_ant[tets].any(axis=1) & r_post[tets].any(axis=1)
-    apex = np.zeros(n, bool)
-    apex[tets[meet].ravel()] = True
-    apex &= r_ant
-    near_apex = np.linalg.norm(nodes - apex_point, axis=1) < 3.0 * _mean_edge(nodes, tets)
-    apex &= near_apex  # only the junction at the apex, not stray contacts elsewhere
-    if not apex.any():
-        apex = near_apex
+
+def _stage_ab(m: _Mesh, base, r, apex=None):
+    """ab: trajectory-distance ratio along the apex (0) -> base (1) Laplace gradient. The apex is
+    ``apex`` if given, else where the anterior and posterior ridges meet near the apex point.
+    Returns ``(ab, ab Laplace, ab direction (M, 3), apex mask)``."""
+    nodes, tets, n = m.nodes, m.tets, m.n
+    if apex is not None:
+        apex = apex & ~base
+    else:
+        r_ant = r["ridge"] & r["ant"]
+        r_post = r["ridge"] & r["post"]
+        meet = r_ant[tets].any(axis=1) & r_post[tets].any(axis=1)
+        apex = np.zeros(n, bool)
+        apex[tets[meet].ravel()] = True
+        apex &= r_ant
+        near_apex = np.linalg.norm(nodes - r["apex_point"], axis=1) < 3.0 * _mean_edge(nodes, tets)
+        apex &= near_apex  # only the junction at the apex, not stray contacts elsewhere
+        if not apex.any():
+            apex = near_apex
     a_ids = np.flatnonzero(apex)
     b_ids = np.flatnonzero(base)
-    ab_lap = fem.solve_dirichlet(stiff, None, np.r_[a_ids, b_ids], np.r_[np.zeros(len(a_ids)), np.ones(len(b_ids))],
-                                 what="ab Laplace")
-    ab_dir = fem.unit_field(fem.field_gradient(tets, g, ab_lap))
-    d_apex = fem.trajectory_distance(tets, grads, ab_dir, a_ids, stiff, what="ab distance (apex)")
-    d_base = fem.trajectory_distance(tets, grads, -ab_dir, b_ids, stiff, what="ab distance (base)")
+    ab_lap = m.solve(np.r_[a_ids, b_ids], np.r_[np.zeros(len(a_ids)), np.ones(len(b_ids))], "ab Laplace")
+    ab_dir = fem.unit_field(m.gradient(ab_lap))
+    d_apex = fem.trajectory_distance(tets, m.grads, ab_dir, a_ids, m.stiff, what="ab distance (apex)")
+    d_base = fem.trajectory_distance(tets, m.grads, -ab_dir, b_ids, m.stiff, what="ab distance (base)")
     ab = _ratio(d_apex, d_base)
     ab[apex] = 0.0
     ab[base] = 1.0
+    return ab, ab_lap, ab_dir, apex
 
-    # --- rt: circumferential trajectories, posterior -> anterior ridge, per region
+
+def _stage_rt(m: _Mesh, v, r, ab_dir) -> np.ndarray:
+    """rt: circumferential trajectories, posterior -> anterior ridge, per region (free walls
+    0 -> 2/3, septum 2/3 -> 1), periodic."""
+    nodes, tets, n, g, vol = m.nodes, m.tets, m.n, m.g, m.vol
+    rv_elem, sept_elem = v["rv_elem"], r["sept_elem"]
+    ridge, ridge_sept, ant, post = r["ridge"], r["ridge_sept"], r["ant"], r["post"]
     sign = np.where(rv_elem, -1.0, 1.0)[:, None]
-    tm_dir = fem.unit_field(sign * fem.field_gradient(tets, g, tm_lap))
+    tm_dir = fem.unit_field(sign * m.gradient(r["tm_lap"]))
     rt_dir = fem.unit_field(np.cross(tm_dir, ab_dir))
     # orient each (region, ventricle) group so the trajectories run posterior -> anterior
     fixed = np.flatnonzero(ridge_sept)
-    w = fem.solve_dirichlet(stiff, None, fixed, ant[fixed].astype(float), what="rt orientation Laplace")
-    w_dir = fem.field_gradient(tets, g, w)
+    w = m.solve(fixed, ant[fixed].astype(float), "rt orientation Laplace")
+    w_dir = m.gradient(w)
     for group in (sept_elem & rv_elem, sept_elem & ~rv_elem, ~sept_elem & rv_elem, ~sept_elem & ~rv_elem):
         if group.any():
             s = np.sign(np.sum(vol[group] * np.einsum("ij,ij->i", rt_dir[group], w_dir[group])))
             rt_dir[group] *= s if s != 0 else 1.0
     rt = np.zeros(n)
-    for region, members in ((sept_elem, in_sept), (~sept_elem, in_free)):
+    for is_sept, region, members in ((True, sept_elem, r["in_sept"]), (False, ~sept_elem, r["in_free"])):
         sub = tets[region]
         sub_grads = (g[region], vol[region])
         sub_stiff = fem.stiffness_matrix(nodes, sub, sub_grads)
-        bounds = ridge_sept if region is sept_elem else ridge
+        bounds = ridge_sept if is_sept else ridge
         src_post = np.flatnonzero(members & bounds & post)
         src_ant = np.flatnonzero(members & bounds & ant)
         d_post = fem.trajectory_distance(sub, sub_grads, rt_dir[region], src_post, sub_stiff, members, "rt distance (posterior)")
         d_ant = fem.trajectory_distance(sub, sub_grads, -rt_dir[region], src_ant, sub_stiff, members, "rt distance (anterior)")
         q = _ratio(d_post, d_ant)
         own = members & ~ridge
-        rt[own] = (1.0 - q[own] / 3.0) if region is sept_elem else (2.0 * q[own] / 3.0)
+        rt[own] = (1.0 - q[own] / 3.0) if is_sept else (2.0 * q[own] / 3.0)
     rt[ridge & ant] = 2.0 / 3.0
     rt[ridge & post] = 0.0
-    rt = np.mod(rt, 1.0)
-
-    out = {"ab": np.clip(ab, 0, 1), "rt": rt, "tm": np.clip(tm, 0, 1), "tv": tv,
-           "seconds": round(time.perf_counter() - t0, 3)}
-    if return_details:
-        out["details"] = {
-            "tv_laplace": tv_lap, "tm_laplace": tm_lap, "ridge_laplace": ridge_lap, "ab_laplace": ab_lap,
-            "rv_elements": rv_elem, "septal_elements": sept_elem, "septal_surface": septal,
-            "ridge_anterior": ridge & ant, "ridge_posterior": ridge & post, "apex": apex,
-            "apex_point": apex_point, "base": base, "epicardium": epi, "axes": axes,
-        }
-    log.info("%s: ventricular coordinates in %.2f s", source or "<in memory>", out["seconds"])
-    return out
+    return np.mod(rt, 1.0)
 
 
 def _members(tets: np.ndarray, elements: np.ndarray, n: int) -> np.ndarray:

@@ -49,3 +49,36 @@ def rule_based_fibres(
     normal = np.cross(fibre, sheet)
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     return fibre, sheet, normal
+
+
+def element_to_node_directions(n_nodes: int, tetrahedra: np.ndarray, weights: np.ndarray,
+                               vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sign-free, volume-weighted average of per-element directions at the nodes.
+
+    For each node, ``S = Σ_t w_t v_t v_tᵀ`` over the tetrahedra ``t`` containing it (``weights``
+    (M,) their volumes, ``vectors`` (M, 3) the direction of each tetrahedron, e.g. its parent
+    cell's fibre); the node's direction is S's dominant eigenvector (so ``v`` and ``-v`` count the
+    same). Returns ``(directions (N, 3) unit, coherence (N,))`` with coherence
+    ``λ1 / (λ1 + λ2 + λ3)`` in [1/3, 1] (1: all incident elements agree).
+    """
+    t = np.asarray(tetrahedra, dtype=np.int64)
+    v = np.asarray(vectors, dtype=np.float64)
+    v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+    outer = np.einsum("m,mi,mj->mij", np.asarray(weights, dtype=np.float64), v, v)
+    s = np.zeros((n_nodes, 3, 3))
+    for k in range(t.shape[1]):
+        np.add.at(s, t[:, k], outer)
+    vals, vecs = np.linalg.eigh(s)
+    direction = vecs[:, :, 2]
+    total = vals.sum(axis=1)
+    coherence = np.where(total > 0, vals[:, 2] / np.where(total > 0, total, 1.0), 0.0)
+    return direction, coherence
+
+
+def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) sign-free angle in degrees between the rows of (N, 3) direction fields ``a``, ``b``."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    cos = np.abs(np.einsum("ij,ij->i", a, b)) / np.maximum(
+        np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
