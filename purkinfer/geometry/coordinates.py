@@ -337,10 +337,10 @@ def _stage_tv(m: _Mesh, lv, rv, source) -> dict:
 
 
 def _check_base_reaches_both(m: _Mesh, base, v, detected: bool, source) -> None:
-    """:class:`GeometryError` unless the base has nodes of LV and of RV elements (else ``ab``
-    could not reach 1 on one ventricle's base)."""
-    on_lv = int((base & v["in_lv"] & ~v["in_rv"]).sum() + (base & v["septal"]).sum())
-    on_rv = int((base & v["in_rv"] & ~v["in_lv"]).sum() + (base & v["septal"]).sum())
+    """:class:`GeometryError` unless the base has nodes of LV-only and of RV-only elements (the
+    septal surface does not count), else ``ab`` could not reach 1 on one ventricle's base."""
+    on_lv = int((base & v["in_lv"] & ~v["in_rv"]).sum())  # septal-surface nodes do not count
+    on_rv = int((base & v["in_rv"] & ~v["in_lv"]).sum())
     if on_lv and on_rv:
         return
     missing = " and ".join(name for name, k in (("LV", on_lv), ("RV", on_rv)) if not k)
