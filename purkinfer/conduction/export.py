@@ -16,6 +16,26 @@
 
   Floats are written with 17 significant digits, so a round trip is exact.
 
+- :func:`write_full_network_vtp`: a :class:`~purkinfer.conduction.full_network.FullNetwork` as
+  polylines with point data ``lat``, ``ventricle``, ``is_pmj``, ``target_lat`` and ``lat_error``
+  (ms, NaN off the PMJs), ``generation``, ``branch_kind`` (0 minimal, 1 intermediate, 2 active)
+  and ``heart_node``.
+- :func:`write_monoalg3d_network` / :func:`write_monoalg3d_pmjs`: the legacy-VTK files the
+  MonoAlg3D Purkinje module reads (``[purkinje] network_file`` and ``pmj_location_file``), in
+  **micrometres** (MonoAlg3D's length unit; lengths here are mm, so coordinates are x1000):
+
+      # vtk DataFile Version 3.0                # network_file
+      ...
+      DATASET POLYDATA
+      POINTS M float                          (x y z in um, M lines)
+      LINES E 3E                              ("2 parent child", E lines)
+
+  No POINT_DATA in the network file: MonoAlg3D would read any as per-point conductivities. The
+  PMJ file holds the PMJ positions as VERTICES and, as point data, ``Rpmj`` (kOhm) and
+  ``Nmin_pmj`` (tissue cells coupled), in that order, which is how MonoAlg3D reads them. It
+  activates the network terminal nearest to each listed PMJ. :func:`read_legacy_polydata` reads
+  both back.
+
 The VTP files are ASCII; meshio does not write PolyData, hence the small writer here.
 """
 
@@ -183,3 +203,141 @@ def read_network_text(path: str | Path) -> NetworkFile:
             raise InputFileError(f"{path}: field '{name}': node index out of range [0, {m})")
     return NetworkFile(points=nodes[:, :3].copy(), lat=nodes[:, 3].copy(), ventricle=nodes[:, 4].astype(np.int8),
                        heart_node=nodes[:, 5].astype(np.int64), edges=edges, pmjs=pmjs)
+
+
+UM_PER_MM = 1000.0  #: MonoAlg3D lengths are micrometres
+
+
+def write_full_network_vtp(full, path: str | Path) -> Path:
+    """Write a :class:`~purkinfer.conduction.full_network.FullNetwork` as polylines (module docstring)."""
+    path = Path(path)
+    net = full.network
+    xml = _polydata(net.points, {
+        "lat": (net.lat, "Float64"),
+        "ventricle": (net.ventricle, "Int8"),
+        "is_pmj": (net.is_pmj.astype(np.uint8), "UInt8"),
+        "target_lat": (full.target_lat, "Float64"),
+        "lat_error": (full.lat_error, "Float64"),
+        "generation": (full.generation, "Int64"),
+        "branch_kind": (full.branch_kind, "Int8"),
+        "heart_node": (net.heart_node, "Int64"),
+    }, lines=network_chains(net))
+    path.write_text(xml)
+    return path
+
+
+def _legacy_points(points_mm: np.ndarray) -> list[str]:
+    um = np.asarray(points_mm, dtype=np.float64) * UM_PER_MM
+    return [f"POINTS {len(um)} float"] + [f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in um]
+
+
+def write_monoalg3d_network(network: PurkinjeNetwork, path: str | Path) -> Path:
+    """MonoAlg3D ``network_file``: the tree as legacy-VTK POLYDATA LINES, coordinates in um.
+
+    Point ``i`` is network node ``i`` (node 0, the His junction, is the root of the tree); each
+    line is one (parent, child) edge.
+    """
+    path = Path(path)
+    lines = ["# vtk DataFile Version 3.0", "purkinfer Purkinje network (units: um)", "ASCII",
+             "DATASET POLYDATA"]
+    lines += _legacy_points(network.points)
+    lines.append(f"LINES {len(network.edges)} {3 * len(network.edges)}")
+    lines += [f"2 {int(a)} {int(b)}" for a, b in network.edges]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_monoalg3d_pmjs(network: PurkinjeNetwork, path: str | Path, rpmj_kohm=1000.0,
+                         nmin_pmj=10) -> Path:
+    """MonoAlg3D ``pmj_location_file``: the network's PMJs as VERTICES (um) with ``Rpmj`` (kOhm)
+    and ``Nmin_pmj`` point data (scalars or (P,) arrays; MonoAlg3D defaults 1000 and 10)."""
+    path = Path(path)
+    pmj = network.pmj_nodes
+    p = pmj.size
+    rpmj = np.broadcast_to(np.asarray(rpmj_kohm, dtype=np.float64), (p,))
+    nmin = np.broadcast_to(np.asarray(nmin_pmj), (p,))
+    if not (np.isfinite(rpmj).all() and (rpmj > 0).all()):
+        raise InputFileError(f"{path}: field 'Rpmj': expected positive resistances (kOhm)")
+    if not (np.asarray(nmin) >= 1).all() or not np.all(np.mod(nmin, 1) == 0):
+        raise InputFileError(f"{path}: field 'Nmin_pmj': expected positive integers")
+    lines = ["# vtk DataFile Version 3.0", "purkinfer PMJ locations (units: um)", "ASCII",
+             "DATASET POLYDATA"]
+    lines += _legacy_points(network.points[pmj])
+    lines.append(f"VERTICES {p} {2 * p}")
+    lines += [f"1 {i}" for i in range(p)]
+    lines += [f"POINT_DATA {p}", "FIELD FieldData 2", f"Rpmj 1 {p} float"]
+    lines += [f"{float(r):.9g}" for r in rpmj]
+    lines.append(f"Nmin_pmj 1 {p} float")
+    lines += [str(int(n)) for n in nmin]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@dataclass(frozen=True)
+class LegacyPolyData:
+    """A legacy-VTK POLYDATA file read back: points as written (um for the MonoAlg3D files)."""
+
+    points: np.ndarray           # (M, 3)
+    lines: np.ndarray            # (E, 2) int64, empty if none
+    vertices: np.ndarray         # (V,) int64, empty if none
+    fields: dict                 # name -> (n,) float64 point data arrays
+
+
+def read_legacy_polydata(path: str | Path) -> LegacyPolyData:
+    """Minimal reader of ASCII legacy-VTK POLYDATA with POINTS, LINES of 2 points, VERTICES of 1
+    point and FIELD point data (what :func:`write_monoalg3d_network` / ``_pmjs`` write)."""
+    path = Path(path)
+    try:
+        tok = path.read_text().split("\n")
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: field 'POLYDATA': file not found") from None
+    if not tok or not tok[0].startswith("# vtk DataFile"):
+        raise InputFileError(f"{path}: field 'header': expected a legacy VTK file")
+    words = " ".join(tok[3:]).split()
+    pos = 0
+
+    def take(k):
+        nonlocal pos
+        out = words[pos:pos + k]
+        if len(out) != k:
+            raise InputFileError(f"{path}: field 'POLYDATA': file ends early")
+        pos += k
+        return out
+
+    points = np.zeros((0, 3))
+    lines = np.zeros((0, 2), np.int64)
+    verts = np.zeros(0, np.int64)
+    fields = {}
+    try:
+        while pos < len(words):
+            key = take(1)[0]
+            if key == "DATASET":
+                if take(1)[0] != "POLYDATA":
+                    raise InputFileError(f"{path}: field 'DATASET': expected POLYDATA")
+            elif key == "POINTS":
+                n, _ = take(2)
+                points = np.asarray(take(3 * int(n)), dtype=np.float64).reshape(-1, 3)
+            elif key == "LINES":
+                n, size = (int(x) for x in take(2))
+                cells = np.asarray(take(size), dtype=np.int64).reshape(n, -1)
+                if cells.shape[1] != 3 or (cells[:, 0] != 2).any():
+                    raise InputFileError(f"{path}: field 'LINES': expected 2-point lines")
+                lines = cells[:, 1:]
+            elif key == "VERTICES":
+                n, size = (int(x) for x in take(2))
+                cells = np.asarray(take(size), dtype=np.int64).reshape(n, -1)
+                if cells.shape[1] != 2 or (cells[:, 0] != 1).any():
+                    raise InputFileError(f"{path}: field 'VERTICES': expected 1-point vertices")
+                verts = cells[:, 1]
+            elif key == "POINT_DATA":
+                take(1)
+            elif key == "FIELD":
+                _, count = take(2)
+                for _ in range(int(count)):
+                    name, comps, n, _ = take(4)
+                    fields[name] = np.asarray(take(int(comps) * int(n)), dtype=np.float64)
+            else:
+                raise InputFileError(f"{path}: field '{key}': unexpected keyword")
+    except ValueError as exc:
+        raise InputFileError(f"{path}: field 'POLYDATA': not numbers ({exc})") from None
+    return LegacyPolyData(points=points, lines=lines, vertices=verts, fields=fields)
