@@ -41,7 +41,14 @@ import numpy as np
 from ..errors import ConfigError, where
 from .candidates import sample_candidates
 from .full_config import FullNetworkConfig
-from .growth import ACTIVE, INTERMEDIATE, MINIMAL, NetworkBuilder, VentricleGrower
+from .growth import (
+    ACTIVE,
+    INTERMEDIATE,
+    MINIMAL,
+    NetworkBuilder,
+    VentricleGrower,
+    visiting_order,
+)
 from .network import PurkinjeNetwork, times_from_distance
 from .pmj import REGIONS, dense_region, endocardial_areas, graph_dense, sample_pmj_candidates
 
@@ -118,6 +125,64 @@ class FullNetwork:
         return self.network.lat[self.network.is_pmj]
 
 
+@dataclass(frozen=True, eq=False)
+class VentricleInputs:
+    """What the growth of one ventricle starts from (local node indices of ``tree.graph``).
+
+    Attributes:
+        code: 0 LV, 1 RV. tree: its :class:`~purkinfer.conduction.tree.VentricleTree`.
+        target: (n,) ms target LAT on the local nodes (network clock).
+        pmj_local: (P,) PMJ candidates; pmj_dense: (P,) bool.
+        phases: ``[(dense cloud in visiting order, dense PMJ mask), (sparse ..., sparse mask)]``.
+        on_minimal: candidates dropped because the minimal network runs through them.
+        without_target: candidates dropped for a non-finite target.
+    """
+
+    code: int
+    tree: object
+    target: np.ndarray
+    pmj_local: np.ndarray
+    pmj_dense: np.ndarray
+    phases: list
+    on_minimal: int
+    without_target: int
+
+
+def growth_inputs(system, minimal: PurkinjeNetwork, target: np.ndarray, config: FullNetworkConfig):
+    """Per-ventricle :class:`VentricleInputs` (PMJ candidates, ordered intermediate clouds) for a
+    target already on the network clock; deterministic for ``config.seed``."""
+    rng = np.random.default_rng(config.seed)
+    out = []
+    for code in (0, 1):
+        tree = system.trees[code]
+        g = tree.graph
+        dense = graph_dense(g)
+        eligible = g.main & (g.ab <= config.max_ab)
+        mine = np.isin(g.nodes, minimal.heart_node[minimal.ventricle == code])
+        local, is_dense = sample_pmj_candidates(
+            g, eligible, dense, config.dense_spacing_mm, config.sparse_spacing_mm
+        )
+        keep = ~mine[local]
+        on_minimal = int((~keep).sum())
+        local, is_dense = local[keep], is_dense[keep]
+        t_local = target[g.nodes]
+        finite = np.isfinite(t_local[local])
+        local, is_dense = local[finite], is_dense[finite]
+        free = eligible & ~mine
+        free[local] = False  # the cloud never sits on a PMJ candidate
+        phases = []
+        for region, mask in ((dense, is_dense), (~dense, ~is_dense)):
+            cloud = sample_candidates(g, free & region, config.intermediate_spacing_mm)
+            order = visiting_order(g, tree.bundle.apex, cloud, config.intermediate_spacing_mm, rng)
+            phases.append((order, mask))
+        out.append(
+            VentricleInputs(
+                code, tree, t_local, local, is_dense, phases, on_minimal, int((~finite).sum())
+            )
+        )
+    return out
+
+
 def _offset(minimal: PurkinjeNetwork, target: np.ndarray, lat_offset_ms) -> float:
     if isinstance(lat_offset_ms, str):
         if lat_offset_ms != "roots":
@@ -190,40 +255,23 @@ def grow_full_network(
     target = target - offset
     speed = float(minimal.config.purkinje_speed)
     builder = NetworkBuilder(minimal)
-    rng = np.random.default_rng(config.seed)
-
+    inputs = growth_inputs(system, minimal, target, config)
     cand_node, cand_vent, cand_dense, cand_target, cand_net = [], [], [], [], []
-    on_minimal, dropped_nan, searches = 0, 0, 0
-    for code in (0, 1):
-        tree = system.trees[code]
-        g = tree.graph
-        dense = graph_dense(g)
-        eligible = g.main & (g.ab <= config.max_ab)
-        mine = np.isin(g.nodes, minimal.heart_node[minimal.ventricle == code])
-        local, is_dense = sample_pmj_candidates(
-            g, eligible, dense, config.dense_spacing_mm, config.sparse_spacing_mm
+    searches = 0
+    for vin in inputs:
+        g = vin.tree.graph
+        grower = VentricleGrower(
+            builder, vin.code, vin.tree, vin.target, vin.pmj_local, vin.pmj_dense, speed, config
         )
-        keep = ~mine[local]
-        on_minimal += int((~keep).sum())
-        local, is_dense = local[keep], is_dense[keep]
-        t_local = target[g.nodes]
-        finite = np.isfinite(t_local[local])
-        dropped_nan += int((~finite).sum())
-        local, is_dense = local[finite], is_dense[finite]
-        free = eligible & ~mine
-        free[local] = False  # the cloud never sits on a PMJ candidate
-        clouds = [
-            sample_candidates(g, free & region, config.intermediate_spacing_mm)
-            for region in (dense, ~dense)
-        ]
-        grower = VentricleGrower(builder, code, tree, t_local, local, is_dense, speed, config)
-        grower.grow([(clouds[0], is_dense), (clouds[1], ~is_dense)], rng)
+        grower.grow(vin.phases)
         searches += grower.search.calls
-        cand_node.append(g.nodes[local])
-        cand_vent.append(np.full(local.size, code, np.int8))
-        cand_dense.append(is_dense)
-        cand_target.append(t_local[local])
+        cand_node.append(g.nodes[vin.pmj_local])
+        cand_vent.append(np.full(vin.pmj_local.size, vin.code, np.int8))
+        cand_dense.append(vin.pmj_dense)
+        cand_target.append(vin.target[vin.pmj_local])
         cand_net.append(grower.pmj_net)
+    on_minimal = sum(v.on_minimal for v in inputs)
+    dropped_nan = sum(v.without_target for v in inputs)
 
     kind = np.asarray(builder.kind, np.int8)
     parent = np.asarray(builder.parent, np.int64)

@@ -376,27 +376,20 @@ class VentricleGrower:
                 return
 
     # ------------------------------------------------------------------ Algorithm A1
-    def grow(self, clouds, rng) -> None:
-        """Run the dense phase then the sparse phase.
+    def grow(self, phases) -> None:
+        """Run the phases in order (the dense region, then the sparse region).
 
         Args:
-            clouds: ``[(cloud_local (m,), pmj_mask (P,) bool), ...]`` per phase: the intermediate
-                terminal cloud of that region and the PMJ candidates it adds to the pending set.
-            rng: ``numpy.random.Generator`` for the visiting-order jitter.
+            phases: ``[(queue (m,), pmj_mask (P,) bool), ...]``: the intermediate terminals of that
+                region in visiting order (see :func:`visiting_order`) and the PMJ candidates the
+                phase adds to the pending set (earlier phases' leftovers stay pending).
         """
         cfg = self.cfg
-        g = self.graph
-        apex = int(self.tree.bundle.apex)
-        from_apex = csgraph.dijkstra(g.csr, directed=False, indices=apex)
         pending: list = []
         min_gap = 0.5 * cfg.intermediate_spacing_mm
-        for cloud, pmj_mask in clouds:
+        for queue, pmj_mask in phases:
             pending += [int(i) for i in np.flatnonzero(pmj_mask)]
-            if cloud.size:
-                key = from_apex[cloud] + rng.uniform(0.0, cfg.intermediate_spacing_mm, cloud.size)
-                queue = cloud[np.argsort(key, kind="stable")].tolist()
-            else:
-                queue = []
+            queue = [int(p) for p in queue]
             while queue:
                 deferred = []
                 added = 0
@@ -413,3 +406,14 @@ class VentricleGrower:
                     break
                 queue = deferred
             self.sweep(pending)
+
+
+def visiting_order(graph, apex: int, cloud: np.ndarray, jitter_mm: float, rng) -> np.ndarray:
+    """``cloud`` (m,) local nodes sorted by geodesic distance from ``apex`` plus a uniform
+    ``[0, jitter_mm)`` jitter drawn from ``rng`` (Shocker's outward growth from the root)."""
+    cloud = np.asarray(cloud, dtype=np.int64)
+    if cloud.size == 0:
+        return cloud
+    from_apex = csgraph.dijkstra(graph.csr, directed=False, indices=int(apex))
+    key = from_apex[cloud] + rng.uniform(0.0, jitter_mm, cloud.size)
+    return cloud[np.argsort(key, kind="stable")]
