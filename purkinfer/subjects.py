@@ -10,6 +10,9 @@ Formats (the ``format`` key of a subject TOML):
 * ``"camps-csv"`` — :func:`load_camps_csv` (node cloud in CSVs, tetrahedralised here).
 * ``"vtk"`` — :func:`load_vtk_heart` (tetrahedral VTK/VTU mesh, fibres, .obj endocardia, JSON electrodes).
 * ``"surfaces"`` — :func:`load_surface_heart` (closed labelled surface, tetrahedralised here).
+* ``"opencarp"`` — :func:`purkinfer.geometry.loaders_opencarp.load_opencarp_heart` (``.pts`` in µm,
+  ``.elem`` with Tt/Hx/Pr/Py elements and region tags, ``.lon`` fibres per element, ``.vtx``
+  vertex lists; ``units = "um"`` converts positions and electrodes to mm).
 
 Subject TOML schema (shipped ones: ``models/subjects/<name>.toml``)::
 
@@ -24,6 +27,14 @@ Subject TOML schema (shipped ones: ``models/subjects/<name>.toml``)::
     [mesh]                              # optional, how tetrahedra are built (see _MESH):
     radius_factor = 1.5                 #   camps-csv: node-cloud filter factors
     max_size = 2.0                      #   surfaces: largest interior element (mm)
+    join_tolerance_mm = 0.001           #   vtk, opencarp: merge coincident nodes of separate
+                                        #   sub-meshes (e.g. LV and RV grids meeting at the septum)
+    myocardium_tags = [1, 2]            #   opencarp: keep elements with these region tags
+
+    vtk and opencarp [files] also take optional landmarks for the coordinate solver:
+    base = "base.vtx"                   # surface file (nodes matched by position) or .vtx list
+    apex = "apex.vtx"
+    epicardium = "epi.vtx"
 
     [ecg]                               # optional target ECG
     file = "clinical_data/DTI004_clinical_qrs_ecg.csv"
@@ -82,7 +93,7 @@ class Subject:
     info: Mapping[str, Any] = field(default_factory=dict)
 
 
-FORMATS = ("camps-csv", "vtk", "surfaces")
+FORMATS = ("camps-csv", "vtk", "surfaces", "opencarp")
 
 # key -> (type, required) per table; "files" tables differ per format.
 _TOP = {"name": (str, True), "description": (str, False), "format": (str, True), "data": (str, True),
@@ -92,9 +103,13 @@ _FILES = {
                   "electrodes": (str, False), "electrode_order": (list, False)},
     "vtk": {"mesh": (str, True), "fibres": (str, False), "fibre_field": (str, False),
             "lv_endocardium": (str, True), "rv_endocardium": (str, True), "electrodes": (str, True),
-            "coordinates": (str, False)},
+            "coordinates": (str, False), "base": (str, False), "apex": (str, False),
+            "epicardium": (str, False)},
     "surfaces": {"surface": (str, True), "label_field": (str, False), "labels": (dict, False),
                  "electrodes": (str, False)},
+    "opencarp": {"mesh": (str, True), "lv_endocardium": (str, True), "rv_endocardium": (str, True),
+                 "electrodes": (str, False), "fibres": (str, False), "base": (str, False),
+                 "apex": (str, False), "epicardium": (str, False)},
 }
 _ECG = {"file": (str, True), "layout": (str, True), "leads": (list, False), "sampling_hz": ((int, float), False),
         "time_column": (str, False), "rename": (dict, False)}
@@ -102,8 +117,9 @@ _ECG = {"file": (str, True), "layout": (str, True), "leads": (list, False), "sam
 #: surfaces: largest interior element size in mm). Formats that ship tetrahedra take none.
 _MESH = {
     "camps-csv": {"radius_factor": ((int, float), False), "edge_factor": ((int, float), False)},
-    "vtk": {},
+    "vtk": {"join_tolerance_mm": ((int, float), False)},
     "surfaces": {"max_size": ((int, float), False)},
+    "opencarp": {"join_tolerance_mm": ((int, float), False), "myocardium_tags": (list, False)},
 }
 
 
@@ -160,6 +176,10 @@ def read_subject_toml(path: str | Path) -> dict[str, Any]:
             raise ConfigError(f"{path}: key 'ecg.time_column': required for layout 'table'")
         _check_items(ecg.get("leads", []), str, path, "ecg.leads")
     _check_table(cfg.get("mesh", {}), _MESH[fmt], path, "mesh.")
+    _check_items(cfg.get("mesh", {}).get("myocardium_tags", []), int, path, "mesh.myocardium_tags")
+    tol = cfg.get("mesh", {}).get("join_tolerance_mm")
+    if tol is not None and not tol > 0:
+        raise ConfigError(f"{path}: key 'mesh.join_tolerance_mm': expected a positive distance in mm, got {tol!r}")
     _check_items(files.get("electrode_order", []), str, path, "files.electrode_order")
     _check_items(list(files.get("labels", {}).values()), int, path, "files.labels")
     _check_items(list(cfg.get("ecg", {}).get("rename", {}).values()), str, path, "ecg.rename")
@@ -202,7 +222,14 @@ def load_subject_toml(path: str | Path):
     elif fmt == "vtk":
         from .geometry.loaders_vtk import load_vtk_heart
 
-        heart, report = load_vtk_heart(folder, units=cfg["units"], return_report=True, **files)
+        heart, report = load_vtk_heart(folder, units=cfg["units"], return_report=True, **files,
+                                       **cfg.get("mesh", {}))
+        info.update(report)
+    elif fmt == "opencarp":
+        from .geometry.loaders_opencarp import load_opencarp_heart
+
+        heart, report = load_opencarp_heart(folder, units=cfg["units"], return_report=True, **files,
+                                            **cfg.get("mesh", {}))
         info.update(report)
     else:
         from .geometry.loaders_surfaces import load_surface_heart

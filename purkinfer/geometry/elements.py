@@ -105,7 +105,8 @@ def split_cells(
         source: name used in error messages.
 
     Returns:
-        ``(tetrahedra (M, 4) int64, positive orientation; parent (M,) int64 index of the cell each
+        ``(tetrahedra (M, 4) int64 — tetra cells as given, the others' tetrahedra positively
+        oriented; parent (M,) int64 index of the cell each
         tetrahedron came from, counting cells across the blocks in the order given;
         report)`` where ``report`` = ``{"cells": {type: count}, "tetrahedra_from": {type: count},
         "tetrahedra": M, "split": "..."}``.
@@ -133,7 +134,8 @@ def split_cells(
             k = int(np.flatnonzero(dup)[0])
             raise GeometryError(f"{where(source, kind)}: cell {offset + k} repeats a node "
                                 f"({arr[k].tolist()}); degenerate cells are not supported")
-        tets = _cone(nodes, arr, kind, source)  # (C, t, 4)
+        # tetrahedra are kept exactly as given (node order too); the others are coned
+        tets = arr[:, None, :].copy() if kind == "tetra" else _cone(nodes, arr, kind, source)
         vol = _signed_volumes(nodes, tets)  # (C, t)
         tiny = np.abs(vol) <= 1e-12 * scale ** 3
         mixed = (vol > 0).any(axis=1) & (vol < 0).any(axis=1)
@@ -145,7 +147,7 @@ def split_cells(
                 f"inverted, non-convex or not in VTK node order (e.g. cell {offset + k}: nodes "
                 f"{arr[k].tolist()}); expected VTK's {kind} ordering"
             )
-        flip = vol < 0
+        flip = (vol < 0) & (kind != "tetra")
         tets[flip] = tets[flip][:, [0, 2, 1, 3]]
         all_tets.append(tets.reshape(-1, 4))
         parents.append(np.repeat(np.arange(offset, offset + len(arr)), TETS_PER_CELL[kind]))

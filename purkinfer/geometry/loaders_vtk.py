@@ -1,9 +1,14 @@
-"""Loader for tetrahedral VTK/VTU meshes with fields in side files (e.g. the crtdemo subject).
+"""Loader for VTK/VTU volume meshes with fields in side files (e.g. the crtdemo subject).
 
 Inputs (all paths relative to the data folder):
 
-* ``mesh``: a VTK legacy (.vtk) or XML (.vtu) unstructured grid with linear tetrahedra, read with
-  meshio. Point fields ``ab rt tm tv`` and ``fibre/sheet/normal`` are used when present.
+* ``mesh``: a VTK legacy (.vtk) or XML (.vtu) unstructured grid, read with meshio, with linear
+  tetrahedra, hexahedra, wedges and/or pyramids (mixed meshes too; the non-tetrahedra are split
+  into conforming tetrahedra and the counts reported under ``elements``; surface and line cells
+  are ignored and counted under ``ignored_cells``). Point fields ``ab rt tm tv`` and
+  ``fibre/sheet/normal`` are used when present; without point fibres, cell data ``fibre``/``fiber``
+  (and ``sheet``) is mapped to the nodes (sign-free, volume-weighted average). With
+  ``join_tolerance_mm``, coincident nodes of separate sub-meshes are merged first.
 * ``fibres`` (optional): a file with the same points, possibly in another order, and a vector point
   field ``fibre_field``. Its points are matched to the mesh nodes by position (KD-tree); every node
   must find a point within ``match_tolerance`` (mm) and the matching must be one-to-one. Legacy
@@ -11,6 +16,8 @@ Inputs (all paths relative to the data folder):
 * ``lv_endocardium``, ``rv_endocardium``: surface files (.obj, .ply, .stl, .vtu, ...) whose vertices
   are mesh nodes; matched by position into boolean masks.
 * ``electrodes``: JSON ``{name: [x, y, z]}`` in the same frame and unit as the mesh.
+* ``base``, ``apex``, ``epicardium`` (optional landmarks for the coordinate solver): surface files
+  matched by position like the endocardia, or ``.vtx`` node lists (0-based indices).
 
 Ventricular coordinates missing from the mesh are computed with
 ``purkinfer.geometry.coordinates`` (Laplace-Dirichlet solves) and the sheet direction from their
@@ -196,6 +203,69 @@ def read_mesh_file(path: Path, field: str = "mesh") -> tuple[np.ndarray, np.ndar
     return np.asarray(mesh.points, dtype=np.float64), tets, dict(mesh.point_data)
 
 
+#: meshio cell types that are volume elements (split into tetrahedra).
+VOLUME_CELLS = ("tetra", "hexahedron", "wedge", "pyramid")
+
+
+def read_volume_mesh(path: Path, field: str = "mesh"):
+    """Points (N, 3), volume cell blocks ``[(type, (C, k))]`` (tetra, hexahedron, wedge, pyramid,
+    in file order), cell data ``{name: (C_total, ...)}`` over those blocks, point data, and
+    ``{type: count}`` of the other (surface/line) cells, which are ignored.
+
+    Raises :class:`GeometryError` if the file has no volume cells, naming the types it has.
+    """
+    mesh = read_meshio(Path(path), field)
+    blocks, ignored, keep = [], {}, []
+    for k, block in enumerate(mesh.cells):
+        if block.type in VOLUME_CELLS:
+            blocks.append((block.type, np.asarray(block.data, dtype=np.int64)))
+            keep.append(k)
+        else:
+            ignored[block.type] = ignored.get(block.type, 0) + len(block.data)
+    if not blocks:
+        raise GeometryError(f"{path}: field 'cells': no volume cells (tetra, hexahedron, wedge, pyramid); "
+                            f"the file has {sorted(ignored) or 'none'}")
+    cell_data = {}
+    for name, arrays in mesh.cell_data.items():
+        parts = [np.asarray(arrays[k]) for k in keep]
+        if all(p.shape[1:] == parts[0].shape[1:] for p in parts):
+            cell_data[name] = np.concatenate(parts)
+    return np.asarray(mesh.points, dtype=np.float64), blocks, cell_data, dict(mesh.point_data), ignored
+
+
+def _cell_fibres(nodes, tets, parent, cell_data, path):
+    """Per-cell fibre (and sheet) cell data -> unit node vectors (sign-free, volume-weighted)."""
+    from .fibres import element_to_node_directions
+
+    name = "fibre" if "fibre" in cell_data else "fiber"
+    f_cells = _normalised(np.asarray(cell_data[name], dtype=np.float64), path, name)
+    p = nodes[tets]
+    vol = np.abs(np.einsum("mi,mi->m", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))) / 6.0
+    fibre, coherence = element_to_node_directions(len(nodes), tets, vol, f_cells[parent])
+    sheet = None
+    if "sheet" in cell_data:
+        s_cells = _normalised(np.asarray(cell_data["sheet"], dtype=np.float64), path, "sheet")
+        sheet, _ = element_to_node_directions(len(nodes), tets, vol, s_cells[parent])
+        sheet, _ = orthogonal_frame(fibre, sheet)
+    text = (f"cell data '{name}'{' and sheet' if sheet is not None else ''} -> nodes: dominant "
+            f"eigenvector of the volume-weighted sum of f fT (median coherence {float(np.median(coherence)):.3f})")
+    return fibre, sheet, text
+
+
+def _node_set(path: Path, nodes: np.ndarray, scale: float, tolerance: float, field: str) -> np.ndarray:
+    """(N,) bool from a ``.vtx`` node list (0-based indices) or a surface/mesh file whose points are
+    mesh nodes (matched by position within ``tolerance`` mm)."""
+    mask = np.zeros(len(nodes), bool)
+    if Path(path).suffix.lower() == ".vtx":
+        from .loaders_opencarp import read_vtx
+
+        mask[read_vtx(path, len(nodes))] = True
+        return mask
+    s_points, _, _ = read_mesh_file(path, field)
+    mask[match_points(nodes, s_points * scale, tolerance, path, field)] = True
+    return mask
+
+
 def match_points(reference: np.ndarray, query: np.ndarray, tolerance: float, path, field: str) -> np.ndarray:
     """Index ``idx`` with ``reference[idx[k]]`` within ``tolerance`` of ``query[k]`` for every k.
 
@@ -225,15 +295,21 @@ def read_vtk_geometry(
     fibres: str | None = None,
     fibre_field: str = "fiber",
     coordinates: str | None = None,
+    base: str | None = None,
+    apex: str | None = None,
+    epicardium: str | None = None,
     units: str = "mm",
     match_tolerance: float = 1e-3,
+    join_tolerance_mm: float | None = None,
 ) -> dict:
     """Everything the files of a VTK/VTU subject hold, in mm and mesh node order, as a dict.
 
-    Keys: ``nodes`` (N, 3), ``tetrahedra`` (M, 4), ``lv_endocardium``/``rv_endocardium`` (N,) bool,
-    ``electrodes`` {name: (3,)}, ``fibre``/``sheet``/``normal`` (N, 3) unit vectors or None,
-    ``ab``/``rt``/``tm``/``tv`` (N,) where the files have them, ``source`` and ``report``.
-    Arguments as for :func:`load_vtk_heart`.
+    Keys: ``nodes`` (N, 3), ``tetrahedra`` (M, 4) (hexahedra, wedges and pyramids split, see
+    :mod:`purkinfer.geometry.elements`), ``lv_endocardium``/``rv_endocardium`` (N,) bool,
+    ``electrodes`` {name: (3,)}, ``fibre``/``sheet``/``normal`` (N, 3) unit vectors or None (cell
+    data ``fibre``/``fiber``/``sheet`` mapped to the nodes by a sign-free volume-weighted average),
+    ``ab``/``rt``/``tm``/``tv`` (N,) where the files have them, ``landmarks`` {base/apex/epicardium:
+    (N,) bool} for those given, ``source`` and ``report``. Arguments as for :func:`load_vtk_heart`.
     """
     t0 = time.perf_counter()
     folder = Path(folder)
@@ -241,13 +317,24 @@ def read_vtk_geometry(
         raise InputFileError(f"{folder}: field 'data': folder not found")
     scale = length_scale_to_mm(units, str(folder))
     mesh_path = folder / mesh
-    nodes, tets, point_data = read_mesh_file(mesh_path, "mesh")
-    if tets is None or len(tets) == 0:
-        raise GeometryError(f"{mesh_path}: field 'tetrahedra': the mesh has no tetrahedral cells")
+    nodes, blocks, cell_data, point_data, ignored = read_volume_mesh(mesh_path)
     nodes = nodes * scale
     check_finite(nodes, mesh_path, "nodes")
-    n = len(nodes)
     report: dict = {"format": "vtk", "converted": "none (mm)" if scale == 1 else f"positions {units} -> mm (x{scale:g})"}
+    if ignored:
+        report["ignored_cells"] = ignored
+    if join_tolerance_mm is not None:
+        from .join import join_coincident_nodes
+
+        nodes, blocks, old_to_new, report["joined"] = join_coincident_nodes(
+            nodes, blocks, join_tolerance_mm, str(mesh_path))
+        first = np.full(len(nodes), -1, dtype=np.int64)
+        first[old_to_new[::-1]] = np.arange(len(old_to_new))[::-1]
+        point_data = {k: np.asarray(v)[first] for k, v in point_data.items()}
+    from .elements import to_tetrahedra
+
+    tets, parent, report["elements"] = to_tetrahedra(nodes, blocks, str(mesh_path))
+    n = len(nodes)
 
     fibre = _vector_field(point_data, ("fibre", "fiber"), mesh_path)
     if fibres is not None:
@@ -261,16 +348,22 @@ def read_vtk_geometry(
         fibre = _normalised(np.asarray(f_fields[fibre_field], dtype=np.float64)[idx], f_path, fibre_field)
         report["fibres"] = f"'{fibre_field}' from {fibres}, matched to mesh nodes by position, normalised"
 
+    sheet = _vector_field(point_data, ("sheet",), mesh_path)
+    if fibre is None and any(name in cell_data for name in ("fibre", "fiber")):
+        fibre, sheet, report["fibres"] = _cell_fibres(nodes, tets, parent, cell_data, mesh_path)
     out = {"nodes": nodes, "tetrahedra": np.asarray(tets, dtype=np.int64), "fibre": fibre,
-           "sheet": _vector_field(point_data, ("sheet",), mesh_path),
+           "sheet": sheet,
            "normal": _vector_field(point_data, ("normal",), mesh_path), "source": str(mesh_path)}
     for name, rel in (("lv_endocardium", lv_endocardium), ("rv_endocardium", rv_endocardium)):
-        s_path = folder / rel
-        s_points, _, _ = read_mesh_file(s_path, name)
-        idx = match_points(nodes, s_points * scale, match_tolerance, s_path, name)
-        mask = np.zeros(n, bool)
-        mask[idx] = True
-        out[name] = mask
+        out[name] = _node_set(folder / rel, nodes, scale, match_tolerance, name)
+
+    out["landmarks"] = {}
+    for name, rel in (("base", base), ("apex", apex), ("epicardium", epicardium)):
+        if rel is not None:
+            out["landmarks"][name] = _node_set(folder / rel, nodes, scale, match_tolerance, name)
+    if out["landmarks"]:
+        report["landmarks"] = {k: f"{int(v.sum())} nodes from {rel}" for (k, v), rel in
+                               zip(out["landmarks"].items(), [r for r in (base, apex, epicardium) if r])}
 
     e_path = folder / electrodes
     out["electrodes"] = read_electrodes_json(e_path, scale)
@@ -310,9 +403,10 @@ def load_vtk_heart(folder: str | Path, *, return_report: bool = False, **files):
     geo = read_vtk_geometry(folder, **files)
     report = geo.pop("report")
     source = geo.pop("source")
+    landmarks = geo.pop("landmarks")
     missing = [name for name in SCALAR_FIELDS if name not in geo]
     if missing or geo["sheet"] is None or geo["fibre"] is None:
-        report["computed"] = complete_fields(geo, missing, source)
+        report["computed"] = complete_fields(geo, missing, source, landmarks, report)
     elif geo["normal"] is None:
         geo["normal"] = np.cross(geo["fibre"], geo["sheet"])
     heart = Heart(name=Path(files["mesh"]).stem, source=source, **geo)
@@ -339,7 +433,8 @@ def _normalised(vectors: np.ndarray, path, field: str) -> np.ndarray:
     return vectors / norm
 
 
-def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict | None = None) -> str:
+def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict | None = None,
+                    report: dict | None = None) -> str:
     """Fill in ``geo`` (in place) what the files lack; returns a sentence saying what was computed.
 
     Missing ventricular coordinates come from
@@ -347,7 +442,9 @@ def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict |
     mesh; ``surfaces`` may give its ``base``/``epicardium`` masks). Without fibres the whole frame is
     rule-based (:func:`purkinfer.geometry.coordinates.fibres_from_coordinates`); with shipped fibres
     but no sheet, the sheet is the transmural direction made orthogonal to the fibre and
-    normal = fibre x sheet. Shipped fields are never overwritten.
+    normal = fibre x sheet. Shipped fields are never overwritten. ``surfaces`` may also give the
+    ``apex``. With shipped fibres and a ``report`` dict, the sign-free angle between them and the
+    rule-based fibres is stored there as ``fibre_agreement_with_rule_based_deg`` (median, p90).
     """
     try:
         from .coordinates import fibres_from_coordinates, ventricular_coordinates
@@ -360,7 +457,8 @@ def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict |
     surfaces = surfaces or {}
     coords = ventricular_coordinates(
         geo["nodes"], geo["tetrahedra"], geo["lv_endocardium"], geo["rv_endocardium"],
-        surfaces.get("base"), surfaces.get("epicardium"), source=source, return_details=True,
+        surfaces.get("base"), surfaces.get("epicardium"), apex=surfaces.get("apex"), source=source,
+        return_details=True,
     )
     done = []
     for name in missing:
@@ -370,10 +468,19 @@ def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict |
     if geo["fibre"] is None:
         geo["fibre"], geo["sheet"], geo["normal"] = fibres_from_coordinates(geo["nodes"], geo["tetrahedra"], coords)
         done.append("rule-based fibre/sheet/normal (helix +60 endo to -60 epi)")
-    elif geo["sheet"] is None:
-        _, transmural, _ = fibres_from_coordinates(geo["nodes"], geo["tetrahedra"], coords)
-        geo["sheet"], geo["normal"] = orthogonal_frame(geo["fibre"], transmural)
-        done.append("sheet = transmural direction orthogonal to the shipped fibres, normal = fibre x sheet")
+    else:
+        rule, transmural, _ = fibres_from_coordinates(geo["nodes"], geo["tetrahedra"], coords)
+        if report is not None:
+            from .fibres import angle_between_deg
+
+            angle = angle_between_deg(geo["fibre"], rule)
+            report["fibre_agreement_with_rule_based_deg"] = {
+                "median": round(float(np.median(angle)), 2), "p90": round(float(np.percentile(angle, 90)), 2)}
+        if geo["sheet"] is None:
+            geo["sheet"], geo["normal"] = orthogonal_frame(geo["fibre"], transmural)
+            done.append("sheet = transmural direction orthogonal to the shipped fibres, normal = fibre x sheet")
+        else:
+            geo["sheet"], geo["normal"] = orthogonal_frame(geo["fibre"], geo["sheet"])
     log.info("%s: computed %s in %.1f s", source, "; ".join(done), time.perf_counter() - t0)
     return "; ".join(done) + f" ({time.perf_counter() - t0:.1f} s)"
 
