@@ -45,9 +45,10 @@ def sims_to_reach(history, tol):
 
 # ----------------------------------------------------------------------------------- heart
 def heart_mode(args):
-    from purkinfer.infer.job import load_conduction, run_demo
+    from purkinfer.pipeline import load_conduction
+    from purkinfer.pipeline.demo import run_demo
     from purkinfer.infer.posterior import Posterior
-    from purkinfer.infer.recipes import Recipe
+    from purkinfer.pipeline.recipes import Recipe
 
     out = Path(args.out)
     rows, histories = [], {}

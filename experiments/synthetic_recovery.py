@@ -16,8 +16,9 @@ from pathlib import Path
 
 
 def main():
-    from purkinfer.infer.job import load_conduction, run_demo
-    from purkinfer.infer.recipes import Recipe
+    from purkinfer.pipeline import load_conduction
+    from purkinfer.pipeline.demo import run_demo
+    from purkinfer.pipeline.recipes import Recipe
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--recipe", default="inference/quick.toml")

@@ -1,4 +1,8 @@
-"""The ``purkinfer`` command line. Each subcommand is a pair ``_add_<name>`` / ``_run_<name>``."""
+"""The ``purkinfer`` command line: a thin shell over :mod:`purkinfer.pipeline`.
+
+Each subcommand is a pair ``_add_<name>`` / ``_run_<name>``; ``_run_*`` only turns arguments into
+one pipeline call and prints its result.
+"""
 
 from __future__ import annotations
 
@@ -8,80 +12,92 @@ import sys
 
 from .errors import PurkinferError
 
+DESCRIPTION = """\
+purkinfer: cardiac digital twins of the ventricular activation. Infer Purkinje root nodes and
+conduction speeds of a heart from its 12-lead QRS (graph Eikonal + pseudo-ECG + SMC-ABC), build
+Purkinje networks, calibrate monodomain models.
+
+  purkinfer demo                                   quick inference against a hidden truth
+  purkinfer info dti004                            describe a subject
+  purkinfer simulate SUBJECT --params P.json --out DIR
+  purkinfer infer SUBJECT --recipe quick --target-ecg DIR/qrs.csv --out RUN
+"""
+
+
+def _subject_help() -> str:
+    from .resources import shipped
+
+    names = ", ".join(shipped("subjects"))
+    return (f"'synthetic' (built-in, 1.2 mm) or 'synthetic:S' (S mm spacing), a shipped subject "
+            f"({names}), a subject TOML, or a data folder")
+
 
 def _add_info(sub):
     p = sub.add_parser("info", help="describe a subject (heart + ECG)")
-    p.add_argument("subject", help="'synthetic', a subject name/TOML under models/subjects/, or a data folder")
+    p.add_argument("subject", help=_subject_help())
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def _run_info(args):
+    from .pipeline.info import subject_info
     from .subjects import load_subject
 
-    subject = load_subject(args.subject)
-    heart, ecg = subject.heart, subject.ecg
-    info = {
-        "name": subject.name,
-        "source": subject.source,
-        "nodes": heart.n_nodes,
-        "tetrahedra": heart.n_tetrahedra,
-        "lv_endocardium_nodes": int(heart.lv_endocardium.sum()),
-        "rv_endocardium_nodes": int(heart.rv_endocardium.sum()),
-        "volume_ml": round(heart.volume_ml, 3) if heart.tetrahedra is not None else None,
-        "electrodes": list(heart.electrodes),
-        "ecg": None if ecg is None else {
-            "leads": list(ecg.leads), "samples": ecg.samples, "sampling_hz": float(ecg.sampling_hz),
-        },
-        "mesh": subject.info.get("mesh"),  # quality report when the loader built the tetrahedra
-    }
+    info = subject_info(load_subject(args.subject))
     if args.json:
         print(json.dumps(info))
     else:
+        units = {"volume_ml": " ml"}
         for key, value in info.items():
-            print(f"{key:>22}: {value}")
+            print(f"{key:>22}: {value}{units.get(key, '') if value is not None else ''}")
 
 
 def _add_export(sub):
     p = sub.add_parser("export", help="write a subject's heart as VTU (ParaView) with all node fields")
-    p.add_argument("subject", help="'synthetic', a subject name/TOML under models/subjects/, or a data folder")
+    p.add_argument("subject", help=_subject_help())
     p.add_argument("out", help="output .vtu file")
 
 
 def _run_export(args):
-    from .geometry.io import HEART_POINT_FIELDS, write_heart_vtu
+    from .pipeline.info import export_heart
+    from .pipeline.outputs import output_file
     from .subjects import load_subject
 
-    heart = load_subject(args.subject).heart
-    path = write_heart_vtu(heart, args.out)
-    print(f"wrote {path}: {heart.n_nodes} nodes, {heart.n_tetrahedra} tetrahedra, "
-          f"point fields {' '.join(HEART_POINT_FIELDS)}")
+    out = output_file(args.out, field="OUT", suffixes=(".vtu",))
+    print(export_heart(load_subject(args.subject), out))
 
 
 def _add_purkinje(sub):
     p = sub.add_parser("purkinje", help="candidate roots, root times and a minimal Purkinje network")
-    p.add_argument("subject", help="'synthetic', a subject name/TOML under models/subjects/, or a data folder")
-    p.add_argument("--config", default=None, help="conduction TOML (default: built-in 2 m/s, paper rules)")
-    p.add_argument("--roots", default=None, help='ROOTS.json {"roots": [node, ...]} (default: all candidates)')
+    p.add_argument("subject", help=_subject_help())
+    p.add_argument("--config", default=None,
+                   help="conduction TOML or a shipped name (pk200, pk400, simultaneous; default: "
+                        "built-in 2 m/s, paper rules)")
+    p.add_argument("--roots", default=None,
+                   help='activation JSON {"roots": [{"node": i, "time": t}, ...]} or '
+                        '{"roots": [node, ...]} (default: all candidates)')
     p.add_argument("--out", required=True, help="output folder")
 
 
 def _run_purkinje(args):
-    from .conduction.config import ConductionConfig
-    from .conduction.report import run_purkinje
+    from .pipeline.outputs import output_folder
+    from .pipeline.purkinje import load_config, run_purkinje
     from .subjects import load_subject
 
-    config = ConductionConfig.from_toml(args.config) if args.config else ConductionConfig()
-    summary = run_purkinje(load_subject(args.subject).heart, config, args.out, args.roots)
+    config = load_config(args.config)
+    out = output_folder(args.out)
+    summary = run_purkinje(load_subject(args.subject).heart, config, out, args.roots)
     print(json.dumps({k: v for k, v in summary.items() if k not in ("roots", "root_times_ms")}))
 
 
 def _add_simulate(sub):
     p = sub.add_parser("simulate", help="one Eikonal + pseudo-ECG simulation from PARAMS.json")
-    p.add_argument("subject", help="'synthetic', a subject name/TOML under models/subjects/, or a data folder")
+    p.add_argument("subject", help=_subject_help())
     p.add_argument("--params", required=True,
-                   help='PARAMS.json {"speeds": {"fibre": .., "sheet": .., "normal": .., "endo_dense": .., '
-                        '"endo_sparse": ..} (mm/ms), "roots": [{"node": i, "time": t_ms}, ...]}')
-    p.add_argument("--out", required=True, help="output folder (activation.vtu, ecg.csv, ecg.png, summary.json)")
+                   help='activation JSON {"speeds": {"fibre": .., "sheet": .., "normal": .., '
+                        '"endo_dense": .., "endo_sparse": ..} (mm/ms), "roots": [{"node": i, '
+                        '"time": t_ms}, ...]}')
+    p.add_argument("--out", required=True,
+                   help="output folder (activation.vtu, ecg.csv, qrs.csv, ecg.png, summary.json)")
     p.add_argument("--backend", default="auto", help="Eikonal backend: auto, numba or torch")
     p.add_argument("--duration-ms", type=float, default=200.0, help="ECG window (ms, default 200)")
     p.add_argument("--lowpass-hz", type=float, default=None, help="zero-phase low-pass cut-off (paper: 150)")
@@ -89,10 +105,13 @@ def _add_simulate(sub):
 
 
 def _run_simulate(args):
-    from .forward.simulator import simulate_to_folder
+    from .pipeline.outputs import output_folder
+    from .pipeline.simulate import check_parameters, simulate_to_folder
     from .subjects import load_subject
 
-    summary = simulate_to_folder(load_subject(args.subject), args.params, args.out,
+    check_parameters(args.params)  # every input file checked before the subject loads
+    out = output_folder(args.out)
+    summary = simulate_to_folder(load_subject(args.subject), args.params, out,
                                  backend=args.backend, duration_ms=args.duration_ms,
                                  lowpass_hz=args.lowpass_hz, normalise=not args.raw)
     print(json.dumps(summary))
@@ -108,43 +127,55 @@ def _add_calibrate(sub):
     p.add_argument("--purkinje-dx", type=float, default=0.1, help="Purkinje cable cube edge, mm")
     p.add_argument("--purkinje-model", default=None, help="ionic model of the Purkinje cable (default: --cell-model)")
     p.add_argument("--compile", action="store_true", help="torch.compile the ionic step")
-    p.add_argument("--out", default=None, help="TOML to write (e.g. models/calibrations/tt06_dx0.5.toml); default stdout")
+    p.add_argument("--out", default=None,
+                   help="TOML to write (e.g. models/calibrations/tt06_dx0.5.toml); default stdout")
 
 
 def _run_calibrate(args):
-    from .errors import ConfigError
-    from .monodomain.calibration import calibrate
+    from .pipeline.calibrate import parse_speeds, run_calibration
+    from .pipeline.outputs import output_file
 
-    speeds = {}
-    for item in filter(None, (x.strip() for x in args.speeds.split(","))):
-        key, _, value = item.partition("=")
-        try:
-            speeds[key.strip()] = float(value)
-        except ValueError:
-            raise ConfigError(f"--speeds: field {key!r}: expected a number in m/s, got {value!r}") from None
-    result = calibrate(args.cell_model, speeds, args.dx, args.dt, purkinje_dx=args.purkinje_dx,
-                       purkinje_model=args.purkinje_model, compile=args.compile,
-                       log=lambda row: print(json.dumps(row), file=sys.stderr))
+    parse_speeds(args.speeds)
+    if args.out:
+        output_file(args.out, field="--out", suffixes=(".toml",))
+    result = run_calibration(args.cell_model, args.speeds, args.dx, args.dt,
+                             purkinje_dx=args.purkinje_dx, purkinje_model=args.purkinje_model,
+                             compile=args.compile,
+                             log=lambda row: print(json.dumps(row), file=sys.stderr))
     if args.out:
         print(f"wrote {result.write(args.out)}", file=sys.stderr)
     print(result.to_toml(), end="")
 
 
+def _add_run_options(p, what: str):
+    p.add_argument("--recipe", default=None,
+                   help="inference recipe: a TOML or a shipped name (quick, smc-abc, rejection, "
+                        "abc-pmc, smc-mala; default quick)")
+    p.add_argument("--conduction", default=None,
+                   help="conduction TOML or a shipped name (pk200, pk400, simultaneous; default: "
+                        "the recipe's)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the recipe's)")
+    p.add_argument("--resume", action="store_true",
+                   help=f"continue the {what} in OUT from its checkpoint (or extend a finished "
+                        "one with a looser stop rule)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a finished result in OUT instead of refusing")
+    p.add_argument("--progress", choices=("auto", "bar", "log", "off"), default="auto",
+                   help="progress display: a bar on a terminal, log lines otherwise (auto)")
+
+
 def _add_infer(sub):
     p = sub.add_parser("infer", help="infer root nodes and conduction speeds from an ECG (SMC-ABC)")
-    p.add_argument("subject", help="'synthetic', a subject name/TOML under models/subjects/, or a data folder")
-    p.add_argument("--recipe", default=None, help="inference recipe TOML (default inference/quick.toml)")
-    p.add_argument("--conduction", default=None,
-                   help="conduction TOML or a name under models/conduction/ (default: the recipe's)")
-    p.add_argument("--target-ecg", default=None, help="ECG CSV to fit (overrides the subject's ECG)")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: the recipe's)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    p.add_argument("--progress", choices=("auto", "bar", "log", "off"), default="auto")
+    p.add_argument("subject", help=_subject_help())
+    p.add_argument("--target-ecg", default=None,
+                   help="ECG CSV to fit (overrides the subject's ECG), e.g. the qrs.csv "
+                        "`purkinfer simulate` writes")
+    _add_run_options(p, "inference")
     p.add_argument("--out", required=True, help="output folder")
 
 
 def _run_infer(args):
-    from .infer.job import cli_infer
+    from .pipeline.inference import cli_infer
 
     summary = cli_infer(args)
     print(json.dumps({k: summary[k] for k in (
@@ -154,17 +185,14 @@ def _run_infer(args):
 
 def _add_demo(sub):
     p = sub.add_parser("demo", help="quick inference on the synthetic heart against a hidden truth")
-    p.add_argument("--recipe", default=None, help="inference recipe TOML (default inference/quick.toml)")
-    p.add_argument("--conduction", default=None, help="conduction TOML or name (default: the recipe's)")
-    p.add_argument("--spacing", type=float, default=None, help="synthetic mesh spacing, mm (default 3)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--progress", choices=("auto", "bar", "log", "off"), default="auto")
+    p.add_argument("--spacing", type=float, default=None,
+                   help="synthetic mesh spacing, mm (default: the recipe's, 3)")
+    _add_run_options(p, "demo")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
 
 
 def _run_demo(args):
-    from .infer.job import cli_demo
+    from .pipeline.demo import cli_demo
 
     cli_demo(args)
 
@@ -176,7 +204,15 @@ COMMANDS = {"info": (_add_info, _run_info), "export": (_add_export, _run_export)
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="purkinfer", description=__doc__)
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("purkinfer")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        v = "unknown"
+    parser = argparse.ArgumentParser(prog="purkinfer", description=DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"purkinfer {v}")
     sub = parser.add_subparsers(dest="command", required=True)
     for add, _ in COMMANDS.values():
         add(sub)

@@ -38,3 +38,7 @@ class SimulationError(PurkinferError):
 def where(source: str | None, field: str) -> str:
     """Prefix for error messages: ``"<source>: field '<field>'"``."""
     return f"{source or '<in memory>'}: field '{field}'"
+
+
+class OutputError(PurkinferError):
+    """An output path cannot be written (it is a file, not writable, or holds a finished run)."""

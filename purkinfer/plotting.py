@@ -1,4 +1,7 @@
-"""Figures: 12-lead ECGs in the clinical layout.
+"""Figures: 12-lead ECGs in the clinical layout, bull's-eye charts.
+
+Drawn through matplotlib's object API (:class:`matplotlib.figure.Figure`), so importing or
+calling these never changes matplotlib's global backend.
 
 ``plot_ecgs([sim, clinical], ["simulated", "clinical"], "ecg.png")`` draws each lead in its own
 panel, laid out as clinicians read a 12-lead ECG (3 rows × 4 columns: I aVR V1 V4 / II aVL V2 V5 /
@@ -25,7 +28,7 @@ CLINICAL_LAYOUT: tuple[tuple[str, ...], ...] = (
 
 def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
               path: str | Path = "ecg.png", *, item: int = 0, title: str | None = None,
-              sharey: bool = True) -> Path:
+              sharey: bool = True, ylabel: str = "normalised amplitude") -> Path:
     """Draw one or more ECGs (batch item ``item`` of each) overlaid in the clinical layout.
 
     Args:
@@ -33,13 +36,11 @@ def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
         labels: one legend label per ECG (default "ECG 1", ...).
         path: output image (PNG/PDF/SVG by extension); parent folders are created.
         sharey: one amplitude scale for all panels (default), as on clinical paper.
+        ylabel: amplitude axis label (``"mV"`` for raw signals).
     Returns:
         the path written.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     ecgs = [ecgs] if isinstance(ecgs, ECG) else list(ecgs)
     if not ecgs:
@@ -49,7 +50,8 @@ def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
         raise ECGError(f"{where(None, 'labels')}: {len(labels)} labels for {len(ecgs)} ECGs")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(3, 4, figsize=(14, 8), sharex=True, sharey=sharey)
+    fig = Figure(figsize=(14, 8))
+    axes = fig.subplots(3, 4, sharex=True, sharey=sharey)
     colours = ["k", "tab:green", "tab:red", "tab:blue", "tab:orange", "tab:purple"]
     for r, row in enumerate(CLINICAL_LAYOUT):
         for c, lead in enumerate(row):
@@ -71,6 +73,8 @@ def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
                         transform=ax.transAxes, color="0.5")
             if r == 2:
                 ax.set_xlabel("time (ms)")
+            if c == 0:
+                ax.set_ylabel(ylabel)
     handles, names = [], []
     for ax in axes.ravel():
         for h, n in zip(*ax.get_legend_handles_labels()):
@@ -83,5 +87,56 @@ def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
         fig.suptitle(title, x=0.01, ha="left")
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return path
+
+
+def plot_bullseyes(densities: dict, path: str | Path, *, label: str = "posterior probability of "
+                   "a root in segment", title: str = "fraction of particles with a root") -> Path:
+    """Bull's-eye charts of per-segment values in [0, 1], one per ventricle.
+
+    ``densities``: name (e.g. ``"lv"``, ``"rv"``) -> (17,) values indexed by AHA segment - 1.
+    Segments 1-6 basal, 7-12 mid, 13-16 apical, 17 apex; anterior at the top, septum on the
+    left (the AHA convention), labelled on each chart.
+    """
+    import math
+
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Wedge
+
+    fig = Figure(figsize=(5 * len(densities), 5))
+    axes = np.atleast_1d(fig.subplots(1, len(densities)))
+    cmap = colormaps["viridis"]
+    rings = [(3.0, 4.0, range(1, 7)), (2.0, 3.0, range(7, 13))]
+    for ax, (name, d) in zip(axes, densities.items()):
+        d = np.asarray(d, dtype=float)
+
+        def wedge(r1, width, lo, hi, s, rr, a, ax=ax, d=d):
+            ax.add_patch(Wedge((0, 0), r1, lo, hi, width=width, facecolor=cmap(d[s - 1]),
+                               edgecolor="w"))
+            ax.text(rr * math.cos(math.radians(a)), rr * math.sin(math.radians(a)),
+                    f"{s}\n{d[s - 1]:.2f}", ha="center", va="center", fontsize=7, color="w")
+
+        for r0, r1, segs in rings:
+            for i, s in enumerate(segs):
+                centre = 90 + 60 * i
+                wedge(r1, r1 - r0, centre - 30, centre + 30, s, 0.5 * (r0 + r1), centre)
+        for s, centre in ((13, 90), (14, 180), (15, 270), (16, 0)):
+            wedge(2.0, 1.0, centre - 45, centre + 45, s, 1.5, centre)
+        wedge(1.0, 1.0, 0, 360, 17, 0.0, 0)
+        for text, xy, rot in (("anterior", (0, 4.35), 0), ("inferior", (0, -4.35), 0),
+                              ("septal", (-4.35, 0), 90), ("lateral", (4.35, 0), 270)):
+            ax.text(*xy, text, ha="center", va="center", rotation=rot, fontsize=8, color="0.3")
+        ax.set_xlim(-4.7, 4.7)
+        ax.set_ylim(-4.7, 4.7)
+        ax.set_aspect("equal")
+        ax.axis("off")
+        ax.set_title(f"{name.upper()}: {title}")
+    fig.colorbar(ScalarMappable(cmap=cmap, norm=Normalize(0, 1)), ax=list(axes), shrink=0.7,
+                 label=label)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
     return path

@@ -62,10 +62,16 @@ def test_demo_writes_everything(runs, capsys):
     s = json.loads((demo / "summary.json").read_text())
     assert SUMMARY_KEYS <= set(s)
     assert s["sampler"] == "smc-abc" and s["simulations"] >= 30 and s["particles"] == 8
-    assert s["root_error_mm"] >= 0 and s["truth_pcc"] == pytest.approx(1.0, abs=1e-6)
+    assert s["truth_pcc"] == pytest.approx(1.0, abs=1e-6)
     assert set(s["speed_error_best"]) == {"sheet", "endo_dense", "endo_sparse"}
-    assert -1 <= s["population_pcc_mean"] <= 1 and -1 <= s["best_pcc"] <= 1
-    assert s["population_pcc_std"] >= 0
+    # root errors both ways, recomputed from the node coordinates with scipy
+    from scipy.spatial.distance import cdist
+
+    x = synthetic_biventricle(spacing_mm=4.0).nodes
+    d = cdist(x[s["truth"]["roots"]], x[s["best_roots"]])
+    assert s["root_error_mm"] == pytest.approx(d.min(1).mean(), rel=1e-9)
+    assert s["root_error_found_to_true_mm"] == pytest.approx(d.min(0).mean(), rel=1e-9)
+    assert s["root_count_best"] == len(s["best_roots"])
 
 
 def test_infer_cli_with_target_csv_and_resume(runs, monkeypatch, capsys):

@@ -49,10 +49,6 @@ def test_info_on_the_crtdemo_folder_uses_its_toml(capsys):
     folder = data_root() / "purkinje-learning-crtdemo-biv"
     if not folder.is_dir():
         pytest.skip(f"crtdemo data not found at {folder}")
-    try:
-        import purkinfer.geometry.coordinates  # noqa: F401
-    except ImportError:
-        pytest.skip("crtdemo needs purkinfer.geometry.coordinates")
     info = info_json(capsys, str(folder))
     assert info["name"] == "crtdemo" and info["source"].endswith("crtdemo.toml")
     # SOURCE.md: 4,569 nodes, 17,866 tets; .obj endocardia 441 and 817 vertices; 206 ECG samples

@@ -10,7 +10,7 @@ from test_ecg_mesh import box_heart
 
 from purkinfer.cli import main
 from purkinfer.errors import ConfigError, InputFileError
-from purkinfer.forward.simulator import load_parameters, simulate_to_folder
+from purkinfer.pipeline.simulate import load_parameters, simulate_to_folder
 from purkinfer.signals import ECG, STANDARD_LEADS
 from purkinfer.subjects import Subject
 

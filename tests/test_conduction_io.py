@@ -25,7 +25,7 @@ from purkinfer.conduction.export import (
     write_network_vtp,
     write_points_vtp,
 )
-from purkinfer.conduction.report import read_roots, run_purkinje
+from purkinfer.pipeline.purkinje import read_roots, run_purkinje
 from purkinfer.errors import ConfigError, InputFileError
 from purkinfer.resources import shipped_folder
 

@@ -9,8 +9,6 @@ from test_ecg_mesh import box_heart
 from purkinfer.errors import ECGError, GeometryError, PurkinferError
 from purkinfer.forward.ecg import (
     PseudoECG,
-    _bin_backward_torch,
-    _bin_forward_torch,
     ecg_from_lat,
     ecg_from_vm,
     lead_field,
@@ -18,6 +16,7 @@ from purkinfer.forward.ecg import (
     p1_lead_field,
     zero_phase_lowpass,
 )
+from purkinfer.forward.ecg_kernels import _bin_backward_torch, _bin_forward_torch
 from purkinfer.signals import STANDARD_ELECTRODES, STANDARD_LEADS
 
 
@@ -228,7 +227,7 @@ def test_lat_gradient_matches_finite_differences_and_torch_path_matches_numba():
                                torch.einsum("lk,bkt->blt", expand, ecg_from_lat(w, lat, 30)))
     wt = w.t().contiguous()
     lat2 = torch.cat([lat.detach(), torch.tensor([[-2.0] * 40, [31.0] * 40], dtype=torch.float64)])
-    from purkinfer.forward.ecg import _BinLAT
+    from purkinfer.forward.ecg_kernels import _BinLAT
 
     numba_bins = _BinLAT.apply(lat2, wt, 30, 1.0)
     torch.testing.assert_close(_bin_forward_torch(lat2, wt, 30, 1.0), numba_bins)

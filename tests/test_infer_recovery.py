@@ -2,7 +2,8 @@
 
 import pytest
 
-from purkinfer.infer.job import load_conduction, load_recipe, run_demo
+from purkinfer.pipeline import load_conduction, load_recipe
+from purkinfer.pipeline.demo import run_demo
 
 
 @pytest.mark.slow

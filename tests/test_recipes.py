@@ -8,8 +8,8 @@ import pytest
 
 from purkinfer.discrepancy import make_discrepancy
 from purkinfer.errors import ConfigError
-from purkinfer.infer.job import load_conduction
-from purkinfer.infer.recipes import Recipe
+from purkinfer.pipeline import load_conduction
+from purkinfer.pipeline.recipes import Recipe
 from purkinfer.signals import ECG
 
 RECIPES = sorted((Path(__file__).resolve().parents[1] / "inference").glob("*.toml"))

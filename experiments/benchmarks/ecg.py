@@ -92,7 +92,7 @@ def main(argv=None):
 
     # ---- baseline: dense Vm = H(t - LAT), (T, N) per simulation, then one product
     w = op.weights  # (8, N) float32: the same lead weights
-    expand = op._expand
+    expand = op.expand
     tt = torch.arange(t, dtype=torch.float32)
 
     def dense(lat_chunk):

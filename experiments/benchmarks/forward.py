@@ -102,8 +102,8 @@ def main(argv=None):
         lat = scipy_lat(i).round()
         vm = (tt[:, None] >= lat).to(torch.float32)  # dense (T, N) step-function Vm
         x = torch.einsum("kn,tn->kt", op.weights, vm)[None]
-        if op._expand is not None:
-            x = torch.einsum("lk,bkt->blt", op._expand, x)
+        if op.expand is not None:
+            x = torch.einsum("lk,bkt->blt", op.expand, x)
         return sim.normaliser(x)
 
     def scipy_binned(i):

@@ -13,12 +13,12 @@ TOML layout (``models/conduction/pk200.toml``)::
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..config import check_keys, number, read_toml
 from ..errors import ConfigError
-from .rules import DEFAULT_RULES, RuleTable, load_rules, tomllib
+from .rules import DEFAULT_RULES, RuleTable, load_rules
 
 MODES = ("purkinje", "simultaneous")
 
@@ -48,13 +48,10 @@ class ConductionConfig:
         src = self.source
         if self.mode not in MODES:
             raise ConfigError(f"{src}: field 'mode': expected one of {MODES}, got {self.mode!r}")
-        for key in ("purkinje_speed", "lv_spacing_mm", "rv_spacing_mm"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{src}: field '{key}': expected a number, got {value!r}")
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{src}: field '{key}': expected a positive finite number, got {value!r}")
-            object.__setattr__(self, key, float(value))
+        for key, unit in (("purkinje_speed", "mm/ms"), ("lv_spacing_mm", "mm"),
+                          ("rv_spacing_mm", "mm")):
+            object.__setattr__(self, key, number(getattr(self, key), src, key, positive=True,
+                                                 unit=unit))
         if not isinstance(self.rules, RuleTable):
             raise ConfigError(f"{src}: field 'rules': expected a RuleTable, got {type(self.rules).__name__}")
 
@@ -66,19 +63,12 @@ class ConductionConfig:
     def from_toml(cls, path: str | Path) -> ConductionConfig:
         """Read a configuration (layout: module docstring); unknown keys are errors."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: field 'conduction': file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: field 'conduction': not valid TOML ({exc})") from None
+        data = read_toml(path, "conduction")
         section = data.get("conduction")
         if not isinstance(section, dict) or set(data) != {"conduction"}:
             raise ConfigError(f"{path}: field 'conduction': expected exactly one [conduction] table")
-        allowed = {"name", "mode", "purkinje_speed", "lv_spacing_mm", "rv_spacing_mm", "rules"}
-        extra = set(section) - allowed
-        if extra:
-            raise ConfigError(f"{path}: field '{min(extra)}': unknown key (allowed: {sorted(allowed)})")
+        check_keys(section, ("name", "mode", "purkinje_speed", "lv_spacing_mm", "rv_spacing_mm",
+                             "rules"), str(path))
         mode = section.get("mode", "purkinje")
         if mode == "purkinje" and "purkinje_speed" not in section:
             raise ConfigError(f"{path}: field 'purkinje_speed': required when mode = 'purkinje' (mm/ms)")

@@ -28,8 +28,8 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+from ..config import tomllib
 from ..errors import ConfigError
-from .rules import tomllib
 
 COSTS = ("length", "lat")
 

@@ -35,12 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import check_keys, number, read_toml
 from ..errors import ConfigError
-
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - exercised on 3.10 only
-    import tomli as tomllib
 
 VENTRICLES = ("lv", "rv")
 ATTACH_MODES = ("nearest", "same_ab")
@@ -201,10 +197,7 @@ def _box(spec, src: str, name: str) -> Box:
 
 def rules_from_dict(data: dict, source: str = "<in memory>") -> RuleTable:
     """Build a :class:`RuleTable` from the TOML layout (``max_ab``, ``[landmarks]``, ``[[rules]]``)."""
-    allowed = {"max_ab", "landmarks", "rules"}
-    extra = set(data) - allowed
-    if extra:
-        raise ConfigError(f"{source}: field '{min(extra)}': unknown key (allowed: {sorted(allowed)})")
+    check_keys(data, ("max_ab", "landmarks", "rules"), source)
     marks = data.get("landmarks", {})
     if not isinstance(marks, dict) or not set(marks) <= {"his", "apex"}:
         raise ConfigError(f"{source}: field 'landmarks': expected keys 'his' and/or 'apex', got {marks!r}")
@@ -217,9 +210,7 @@ def rules_from_dict(data: dict, source: str = "<in memory>") -> RuleTable:
         name = f"rules[{i}]"
         if not isinstance(spec, dict) or "name" not in spec or "ventricle" not in spec or "region" not in spec:
             raise ConfigError(f"{source}: field '{name}': needs 'name', 'ventricle' and 'region'")
-        extra = set(spec) - rule_keys
-        if extra:
-            raise ConfigError(f"{source}: field '{name}.{min(extra)}': unknown key (allowed: {sorted(rule_keys)})")
+        check_keys(spec, rule_keys, source, prefix=f"{name}.")
         region = spec["region"]
         if isinstance(region, dict):
             region = [region]
@@ -243,23 +234,13 @@ def rules_from_dict(data: dict, source: str = "<in memory>") -> RuleTable:
     if "apex" in marks:
         kwargs["apex"] = _interval(marks["apex"], source, "landmarks.apex", periodic=True)
     if "max_ab" in data:
-        try:
-            kwargs["max_ab"] = float(data["max_ab"])
-        except (TypeError, ValueError):
-            raise ConfigError(f"{source}: field 'max_ab': expected a number, got {data['max_ab']!r}") from None
+        kwargs["max_ab"] = number(data["max_ab"], source, "max_ab")
     return RuleTable(rules=tuple(rules), source=source, **kwargs)
 
 
 def load_rules(path: str | Path) -> RuleTable:
     """Read a rule table from a TOML file (layout: see ``models/conduction/rules/camps2024.toml``)."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: field 'rules': file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: field 'rules': not valid TOML ({exc})") from None
-    return rules_from_dict(data, source=str(path))
+    return rules_from_dict(read_toml(path, "rules"), source=str(path))
 
 
 #: The paper's rules (Camps, Arantes Berg et al. 2024, section 2.3), in the authors' order.

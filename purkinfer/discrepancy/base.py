@@ -85,6 +85,8 @@ class Discrepancy:
     """
 
     name = "discrepancy"
+    #: The value is torch-differentiable in the simulated ECG (gradient samplers need this).
+    differentiable = False
 
     def __init__(self, target, *, target_length: int | None = None,
                  sampling_hz: float | None = None):
@@ -227,6 +229,7 @@ class WeightedSum(Discrepancy):
             if not np.isfinite(weight):
                 raise ConfigError(f"{where('sum', 'weight')}: expected finite, got {weight}")
         self.terms = built
+        self.differentiable = all(term.differentiable for _, term in built)
         first = built[0][1]
         self.target, self.leads, self.sampling_hz = first.target, first.leads, first.sampling_hz
         self.target_length, self.source = first.target_length, first.source

@@ -23,6 +23,8 @@ from .soft_dtw import soft_dtw
 
 
 class _SoftDTWBase(Discrepancy):
+    differentiable = True
+
     def __init__(self, target, *, gamma: float = 1.0, band: int | None = None,
                  backend: str = "auto", **kw):
         super().__init__(target, **kw)
@@ -81,6 +83,8 @@ class PaperDTWDiscrepancy(Discrepancy):
 class PCCDiscrepancy(Discrepancy):
     """1 - lead-averaged Pearson correlation, (B,) in [0, 2]."""
 
+    differentiable = True
+
     def __init__(self, target, *, pad: str = "edge", **kw):
         super().__init__(target, **kw)
         self.pad = pad
@@ -93,6 +97,8 @@ class PCCDiscrepancy(Discrepancy):
 class RMSEDiscrepancy(Discrepancy):
     """Lead-averaged RMSE over the common length, (B,), in signal units."""
 
+    differentiable = True
+
     def evaluate(self, x, lengths):
         return rmse_per_lead(x, self.target_like(x), lengths).mean(1)
 
@@ -100,6 +106,8 @@ class RMSEDiscrepancy(Discrepancy):
 @register("rmse-pcc")
 class RMSEPCCDiscrepancy(Discrepancy):
     """100·mean_l(1 - PCC_l)² + 2·RMSE/abs(max target): the refactored authors' code's metric."""
+
+    differentiable = True
 
     def __init__(self, target, *, pad: str = "edge", **kw):
         super().__init__(target, **kw)

@@ -1,13 +1,17 @@
 """Forward model: batched graph Eikonal (LAT), lead-field pseudo-ECG, QRS processing."""
 
+from .activation import ALL_SPEEDS, EXTRA_SPEEDS, SPEED_NAMES, Activation
 from .ecg import PseudoECG, ecg_from_lat, ecg_from_vm, lead_field, lead_matrix, zero_phase_lowpass
-from .eikonal import SPEED_NAMES, Eikonal, EikonalResult, active_roots
+from .eikonal import Eikonal, EikonalResult, active_roots
 from .qrs import QRSNormaliser, detect_qrs, extract_qrs, normalise_qrs, qrs_duration
 from .simulator import Simulation, Simulator
 from .stencil import EikonalGraph, build_graph, graph_from_arrays
 
 __all__ = [
+    "ALL_SPEEDS",
+    "EXTRA_SPEEDS",
     "SPEED_NAMES",
+    "Activation",
     "Eikonal",
     "EikonalGraph",
     "EikonalResult",

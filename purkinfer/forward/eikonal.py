@@ -10,7 +10,7 @@ myocardium, ``length / v`` on the fast endocardial layer).
 
 Backends give the same times on the same graph (to float32 rounding):
 
-* ``"numba"``: compiled Dijkstra (binary heap with decrease-key), one particle per core;
+* ``"numba"``: compiled Dijkstra with a bucket queue (Dial), one particle per core;
 * ``"torch"``: batched edge relaxation with ``scatter_reduce(amin)``, for GPUs;
 * ``"auto"``: torch for CUDA inputs, numba otherwise;
 * ``"tetra"``: not a graph backend but a more accurate scheme on the same heart: the mesh-edge
@@ -33,10 +33,9 @@ from ..errors import GeometryError, SimulationError, where
 from . import _eikonal_numba as nb
 from . import _eikonal_torch as tk
 from . import tetra as tt
+from .activation import SPEED_NAMES
 from .stencil import EikonalGraph, build_graph
 
-#: Conduction speeds (mm/ms), in the order of the last axis of ``speeds``.
-SPEED_NAMES = ("fibre", "sheet", "normal", "endo_dense", "endo_sparse")
 BACKENDS = ("auto", "numba", "torch", "tetra")
 _SRC = "Eikonal"
 

@@ -22,10 +22,11 @@ import torch
 
 from ..errors import ECGError, SimulationError, where
 from ..signals import ECG, STANDARD_LEADS, canonical_lead
+from .activation import SPEED_NAMES
 from .ecg import PseudoECG, complete_limb_leads, electrodes_for_leads, zero_phase_lowpass
 from .qrs import QRSNormaliser, qrs_duration
 
-__all__ = ["Simulation", "Simulator", "available_leads", "load_parameters", "simulate_to_folder"]
+__all__ = ["Simulation", "Simulator", "available_leads"]
 
 
 def available_leads(heart, leads: Sequence[str] = STANDARD_LEADS) -> tuple[str, ...]:
@@ -137,8 +138,9 @@ class Simulator:
             speeds, root_nodes, root_times = speeds[None], root_nodes.reshape(1, -1), \
                 root_times.reshape(1, -1)
         b = speeds.shape[0]
-        if speeds.dim() != 2 or speeds.shape[1] != 5:
-            raise SimulationError(f"{where(None, 'speeds')}: expected (B, 5) mm/ms, got "
+        if speeds.dim() != 2 or speeds.shape[1] != len(SPEED_NAMES):
+            raise SimulationError(f"{where(None, 'speeds')}: expected (B, {len(SPEED_NAMES)}) "
+                                  f"mm/ms in the order {SPEED_NAMES}, got "
                                   f"{tuple(speeds.shape)}")
         if root_nodes.dim() != 2 or root_nodes.shape[0] != b or root_times.shape != root_nodes.shape:
             raise SimulationError(
@@ -178,135 +180,6 @@ class Simulator:
         """(B, L, T) normalised :class:`ECG` (and the (B, N) LAT in ms if ``return_lat``)."""
         sim = self.simulate(speeds, root_nodes, root_times)
         return (sim.ecg, sim.lat) if return_lat else sim.ecg
-
-
-# --------------------------------------------------------------------------- PARAMS.json + CLI
-def load_parameters(path, heart) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Read and validate a PARAMS.json for ``heart``.
-
-    Layout: ``{"speeds": {"fibre": v, "sheet": v, "normal": v, "endo_dense": v, "endo_sparse": v},
-    "roots": [{"node": i, "time": t_ms}, ...]}`` with speeds in mm/ms (> 0), node indices of the
-    Heart as loaded (0-based) and times in ms.
-
-    Returns:
-        speeds (5,) float32 in SPEED_NAMES order, root_nodes (R,) int64, root_times (R,) float32.
-    """
-    import json
-    import math
-    from pathlib import Path
-
-    from ..errors import ConfigError, InputFileError
-    from .eikonal import SPEED_NAMES
-
-    path = Path(path)
-    src = str(path)
-    if not path.is_file():
-        raise InputFileError(f"{src}: file not found")
-    try:
-        params = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{src}: not valid JSON ({exc})") from None
-    if not isinstance(params, dict):
-        raise ConfigError(f"{where(src, '<top level>')}: expected an object with 'speeds' and 'roots'")
-    unknown = sorted(set(params) - {"speeds", "roots"})
-    if unknown:
-        raise ConfigError(f"{where(src, unknown[0])}: unknown key; expected only 'speeds' and 'roots'")
-    speeds = params.get("speeds")
-    if not isinstance(speeds, dict):
-        raise ConfigError(f"{where(src, 'speeds')}: expected an object with keys {list(SPEED_NAMES)}")
-    missing = [k for k in SPEED_NAMES if k not in speeds]
-    extra = sorted(set(speeds) - set(SPEED_NAMES))
-    if missing or extra:
-        raise ConfigError(f"{where(src, 'speeds')}: expected keys {list(SPEED_NAMES)}; "
-                          f"missing {missing}, unknown {extra}")
-    values = []
-    for name in SPEED_NAMES:
-        v = speeds[name]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            raise ConfigError(f"{where(src, 'speeds.' + name)}: expected a positive number (mm/ms),"
-                              f" got {v!r}")
-        values.append(float(v))
-    roots = params.get("roots")
-    if not isinstance(roots, list) or not roots:
-        raise ConfigError(f"{where(src, 'roots')}: expected a non-empty list of "
-                          '{"node": index, "time": ms}')
-    nodes, times = [], []
-    n = heart.n_nodes
-    for k, root in enumerate(roots):
-        key = f"roots[{k}]"
-        if not isinstance(root, dict) or set(root) != {"node", "time"}:
-            raise ConfigError(f"{where(src, key)}: expected an object with exactly 'node' and 'time',"
-                              f" got {root!r}")
-        node, t = root["node"], root["time"]
-        if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node < n:
-            raise ConfigError(f"{where(src, key + '.node')}: expected an integer node index in "
-                              f"[0, {n}) of {heart.name}, got {node!r}")
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
-            raise ConfigError(f"{where(src, key + '.time')}: expected a finite number (ms), got {t!r}")
-        nodes.append(node)
-        times.append(float(t))
-    return (torch.tensor(values, dtype=torch.float32), torch.tensor(nodes, dtype=torch.int64),
-            torch.tensor(times, dtype=torch.float32))
-
-
-def simulate_to_folder(subject, params_path, out, *, backend: str = "auto",
-                       duration_ms: float = 200.0, lowpass_hz: float | None = None,
-                       normalise: bool = True) -> dict:
-    """Run one simulation from a PARAMS.json and write DIR/activation.vtu (node field ``lat``, ms),
-    DIR/ecg.csv, DIR/ecg.png (12-lead clinical layout, with the subject's ECG if it has one) and
-    DIR/summary.json. Returns the summary dict.
-
-    ``subject`` is a :class:`purkinfer.subjects.Subject`. With a clinical ECG the output is
-    normalised with its polarities; otherwise with each lead's own polarity (``normalise=False``
-    writes the raw pseudo-ECG).
-    """
-    import json
-    from pathlib import Path
-
-    from ..geometry.io import write_vtu
-    from ..plotting import plot_ecgs
-
-    start = time.perf_counter()
-    heart = subject.heart
-    speeds, nodes, times = load_parameters(params_path, heart)
-    leads = available_leads(heart)
-    if not leads:
-        raise ECGError(f"{where(heart.source, 'electrodes')}: the heart has no RA/LA/LL electrodes")
-    target = subject.ecg
-    if target is not None:
-        target = complete_limb_leads(target)
-        if any(name not in target.leads for name in leads):
-            target = None  # it cannot give every lead's polarity: use each lead's own
-    sim = Simulator(heart, leads, target, duration_ms=duration_ms,
-                    sampling_hz=target.sampling_hz if target is not None else 1000.0,
-                    backend=backend, lowpass_hz=lowpass_hz, normalise=normalise)
-    run = sim.simulate(speeds[None], nodes[None], times[None])
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    lat = run.lat[0].detach().cpu().numpy()
-    write_vtu(out / "activation.vtu", heart.nodes, heart.tetrahedra, {"lat": lat})
-    run.ecg.to_csv(out / "ecg.csv")
-    ecgs, labels = [run.ecg], ["simulated"]
-    if sim.target is not None:
-        ecgs.append(sim.target)
-        labels.append(f"{subject.name} (clinical)")
-    plot_ecgs(ecgs, labels, out / "ecg.png", title=f"{subject.name}: pseudo-ECG"
-              + (" (normalised)" if normalise else ""))
-    finite = np.isfinite(lat)
-    summary = {
-        "subject": subject.name,
-        "qrs_duration_ms": float(run.qrs_duration_ms[0]),
-        "max_lat_ms": float(lat[finite].max()),
-        "unreached_nodes": int((~finite).sum()),
-        "backend": run.backend,
-        "wall_time_s": run.wall_time_s,
-        "total_time_s": time.perf_counter() - start,
-        "leads": list(run.ecg.leads),
-        "normalised": bool(normalise),
-        "normalised_with_clinical_polarity": sim.target is not None and normalise,
-    }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
 
 
 def _numpy(x):

@@ -1,14 +1,18 @@
 """Checkpoints: the complete sampler state plus every random-number state, written atomically.
 
-A checkpoint is a ``torch.save`` payload written to ``<path>.tmp`` and moved over ``<path>`` with
+A checkpoint is a ``torch.save`` payload of tensors and plain Python values (no pickled objects)
+written to ``<path>.tmp`` and moved over ``<path>`` with
 ``os.replace`` (atomic on POSIX), so a run killed at any moment leaves either the previous or the
-new checkpoint, never a torn file. Resuming restores the sampler's private ``torch.Generator`` and
-torch's global RNG, so the resumed run draws exactly the numbers the uninterrupted run would have.
+new checkpoint, never a torn file. Resuming restores the sampler's private ``torch.Generator``, so
+the resumed run draws exactly the numbers the uninterrupted run would have. Checkpoints are read
+with ``weights_only=True``: a file carrying a pickled object (which could run code when opened)
+is refused.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
 from pathlib import Path
 
 import torch
@@ -35,7 +39,12 @@ def load_checkpoint(path: str | Path) -> dict:
     if not path.is_file():
         raise InputFileError(f"{where(str(path), 'checkpoint')}: no checkpoint to resume from")
     try:
-        payload = torch.load(path, weights_only=False)
+        payload = torch.load(path, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputFileError(f"{where(str(path), 'checkpoint')}: refused: it holds objects other "
+                             f"than tensors and plain data, which could run code when loaded "
+                             f"({first})") from None
     except Exception as exc:
         raise InputFileError(f"{where(str(path), 'checkpoint')}: unreadable ({exc})") from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:

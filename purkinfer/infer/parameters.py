@@ -20,9 +20,6 @@ import torch
 
 from ..errors import PurkinferError, where
 
-#: Conduction speeds in the order the Eikonal takes them (``speeds`` (B, 5), mm/ms).
-SPEED_NAMES: tuple[str, ...] = ("fibre", "sheet", "normal", "endo_dense", "endo_sparse")
-
 
 class ParameterError(PurkinferError):
     """A parameter tensor does not match its layout."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +48,8 @@ class Posterior:
     candidate_nodes: np.ndarray | None = None
     candidate_times: np.ndarray | None = None
     fixed: dict = field(default_factory=dict)
+    #: Particles of the initial population whose discrepancy was non-finite (never accepted).
+    non_finite_initial: int = 0
 
     @property
     def n_particles(self) -> int:
@@ -101,13 +104,15 @@ class Posterior:
 
     # ------------------------------------------------------------------ files
     def save(self, folder: str | Path) -> Path:
-        """Write ``posterior.csv`` and ``posterior.npz`` into ``folder``; returns the CSV path."""
+        """Write ``posterior.csv`` and ``posterior.npz`` into ``folder`` (each to a temporary name
+        first, then renamed: never half-written); returns the CSV path."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         names = list(self.layout.continuous)
         cont = self.continuous.numpy()
         path = folder / "posterior.csv"
-        with open(path, "w", newline="") as fh:
+        tmp_csv, tmp_npz = folder / ".posterior.csv.tmp", folder / ".posterior.npz.tmp"
+        with open(tmp_csv, "w", newline="") as fh:
             writer = csv.writer(fh)
             writer.writerow(["discrepancy", *names, "roots", "root_times_ms", "weight"])
             for i in range(self.n_particles):
@@ -117,8 +122,15 @@ class Posterior:
                     " ".join(f"{t:.6g}" for t in self.root_times_of(i)),
                     repr(float(self.weights[i])),
                 ])
+        with open(tmp_npz, "wb") as fh:
+            self._save_npz(fh, names)
+        os.replace(tmp_npz, folder / "posterior.npz")
+        os.replace(tmp_csv, path)
+        return path
+
+    def _save_npz(self, fh, names) -> None:
         np.savez_compressed(
-            folder / "posterior.npz",
+            fh,
             theta=self.theta.numpy(), discrepancy=self.discrepancy.numpy(),
             weights=self.weights.numpy(),
             continuous_names=np.array(names, dtype=str), n_roots=self.layout.n_roots,
@@ -131,10 +143,10 @@ class Posterior:
                 "iterations": self.iterations, "wall_time_s": self.wall_time_s,
                 "stop_reason": self.stop_reason, "tolerance": self.tolerance,
                 "fixed": self.fixed, "history": self.history,
+                "non_finite_initial": self.non_finite_initial,
                 "has_candidates": self.candidate_nodes is not None,
             }),
         )
-        return path
 
     @classmethod
     def load(cls, folder: str | Path) -> Posterior:

@@ -201,9 +201,11 @@ class JointPrior(dist.TorchDistribution):
 
     def __init__(self, layout: ParameterLayout, continuous: dist.TorchDistribution,
                  roots: RootSetPrior | None = None, validate_args=None):
-        if tuple(continuous.event_shape) != (layout.n_continuous,):
+        shape = tuple(getattr(continuous, "event_shape", ())) or tuple(
+            continuous.sample((1,)).shape[1:])
+        if shape != (layout.n_continuous,):
             raise ConfigError(f"{where('JointPrior', 'continuous')}: event shape "
-                              f"{tuple(continuous.event_shape)} != ({layout.n_continuous},)")
+                              f"{shape} != ({layout.n_continuous},)")
         if (roots is None) != (layout.n_roots == 0) or (
                 roots is not None and roots.n_candidates != layout.n_roots):
             raise ConfigError(f"{where('JointPrior', 'roots')}: root prior does not match the "
@@ -220,8 +222,12 @@ class JointPrior(dist.TorchDistribution):
         n = int(math.prod(shape)) if len(shape) else 1
         try:
             cont = self.continuous.sample((n,), generator=generator)
-        except TypeError:  # a plain pyro distribution: uses torch's global generator
-            cont = self.continuous.sample((n,))
+        except TypeError:  # a plain pyro distribution: it only draws from the global generator,
+            # so draw in a forked RNG state seeded from ours (process-wide state is untouched)
+            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                cont = self.continuous.sample((n,))
         cont = cont.to(torch.float64)
         if self.roots is None:
             return cont.reshape(*shape, self.layout.width)

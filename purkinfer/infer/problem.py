@@ -53,15 +53,32 @@ class Problem:
     ``differentiable``: the simulator and discrepancy are torch-differentiable with respect to
     the continuous columns of theta (gradient samplers need this).
     ``batch_size``: simulate at most this many particles per call (memory bound), None = all.
+    ``prior``: a :class:`JointPrior`, or any distribution with ``sample(shape[, generator])`` and
+    ``log_prob`` over D continuous parameters (named by ``names``, default ``theta0..``).
+    ``root_labels`` (K,) and ``root_times`` (K,): what each root column stands for (for hearts: a
+    mesh node and its activation time), carried into the posterior. ``fixed``: parameters held
+    fixed (name -> value), recorded in the posterior. ``differentiable`` defaults to the
+    discrepancy's own ``differentiable`` flag.
     """
 
-    def __init__(self, prior: JointPrior, simulate: Callable[..., Any],
+    def __init__(self, prior, simulate: Callable[..., Any],
                  discrepancy: Callable[[Any], torch.Tensor], *, root_neighbours=None,
-                 differentiable: bool = False, batch_size: int | None = None,
-                 name: str = "problem"):
+                 differentiable: bool | None = None, batch_size: int | None = None,
+                 name: str = "problem", names=None, root_labels=None, root_times=None,
+                 fixed: dict | None = None):
         if not isinstance(prior, JointPrior):
-            raise ConfigError(f"{where(name, 'prior')}: expected a JointPrior, got "
-                              f"{type(prior).__name__}")
+            if not (callable(getattr(prior, "sample", None))
+                    and callable(getattr(prior, "log_prob", None))):
+                raise ConfigError(f"{where(name, 'prior')}: expected a JointPrior or a "
+                                  f"distribution with sample and log_prob, got "
+                                  f"{type(prior).__name__}")
+            shape = tuple(getattr(prior, "event_shape", ())) or tuple(prior.sample((1,)).shape[1:])
+            if len(shape) != 1:
+                raise ConfigError(f"{where(name, 'prior')}: expected samples of shape (B, D), "
+                                  f"got event shape {shape}")
+            names = tuple(names) if names is not None else tuple(f"theta{i}"
+                                                                   for i in range(shape[0]))
+            prior = JointPrior(ParameterLayout(names), prior)
         self.prior = prior
         self.layout: ParameterLayout = prior.layout
         self._simulate = simulate
@@ -73,7 +90,16 @@ class Problem:
             self._takes_generator = False
         self.discrepancy = discrepancy
         self.root_neighbours = _neighbour_matrix(root_neighbours, self.layout.n_roots, name)
+        if differentiable is None:
+            differentiable = getattr(discrepancy, "differentiable", False)
         self.differentiable = bool(differentiable)
+        k = self.layout.n_roots
+        self.root_labels = None if root_labels is None else np.asarray(root_labels, np.int64)
+        self.root_times = None if root_times is None else np.asarray(root_times, np.float64)
+        for key, arr in (("root_labels", self.root_labels), ("root_times", self.root_times)):
+            if arr is not None and arr.shape != (k,):
+                raise ConfigError(f"{where(name, key)}: expected ({k},), got {arr.shape}")
+        self.fixed = dict(fixed or {})
         if batch_size is not None and int(batch_size) < 1:
             raise ConfigError(f"{where(name, 'batch_size')}: expected >= 1, got {batch_size}")
         self.batch_size = None if batch_size is None else int(batch_size)

@@ -9,15 +9,15 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from ...errors import ConfigError, where
+from ...config import number
+from ...errors import ConfigError, SimulationError, where
+from ...progress import Progress
 from ..checkpoint import check_identity, load_checkpoint, save_checkpoint
 from ..moves import RootKernel
 from ..posterior import Posterior
 from ..problem import Problem
-from ..progress import Progress
 
 SAMPLERS: dict[str, type[Sampler]] = {}
 
@@ -46,15 +46,7 @@ def make_sampler(name: str, options: dict | None = None, source: str = "recipe")
 
 
 def _positive(value, name, source, integer=False, allow_none=False):
-    if value is None and allow_none:
-        return None
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
-    if integer:
-        ok = ok and float(value) == int(value)
-    if not ok or (isinstance(value, float) and not math.isfinite(value)):
-        kind = "a positive integer" if integer else "a positive number"
-        raise ConfigError(f"{where(source, name)}: expected {kind}, got {value!r}")
-    return int(value) if integer else float(value)
+    return number(value, source, name, integer=integer, positive=True, allow_none=allow_none)
 
 
 def _fraction(value, name, source, open_right=False):
@@ -129,8 +121,9 @@ class Sampler:
 
     name = ""
 
-    def __init__(self, stop: StopRule):
-        self.stop = stop
+    def __init__(self, stop: StopRule | dict):
+        self.stop = stop if isinstance(stop, StopRule) else StopRule.from_dict(dict(stop or {}),
+                                                                               self.name)
 
     def options(self) -> dict:
         """The sampler's settings (recorded in checkpoints and summaries)."""
@@ -168,7 +161,10 @@ class Sampler:
                          simulations=int(state["simulations"]), iterations=int(state["iteration"]),
                          wall_time_s=float(state["elapsed_s"]),
                          stop_reason=state.get("stop_reason", ""),
-                         tolerance=float(state.get("tolerance", math.inf)))
+                         tolerance=float(state.get("tolerance", math.inf)),
+                         candidate_nodes=problem.root_labels, candidate_times=problem.root_times,
+                         fixed=dict(problem.fixed),
+                         non_finite_initial=int(state.get("non_finite_initial", 0)))
 
 
 def population_weights(roots: torch.Tensor, informed: float) -> torch.Tensor:
@@ -194,12 +190,15 @@ def run(problem: Problem, sampler: Sampler, seed: int = 0, *, checkpoint: str | 
     each iteration (after the checkpoint is written). ``identity``: extra fields that must match
     on resume (e.g. the recipe and target). Returns the :class:`Posterior`.
 
-    All of the sampler's randomness comes from one ``torch.Generator`` seeded with ``seed``;
-    torch's and numpy's global generators are also seeded (for distributions that cannot take a
-    generator) and saved in the checkpoint. Runs with ``max_time_s`` are not reproducible (the
-    time rule depends on the machine); every other rule is.
+    All of the sampler's randomness comes from one ``torch.Generator`` seeded with ``seed``
+    (saved in the checkpoint); process-wide generators are neither reseeded nor used. The stop
+    rule is not part of a checkpoint's identity: resuming a finished run with a looser rule
+    extends it (the result equals one run with that rule from the start). Runs with
+    ``max_time_s`` are not reproducible (the time rule depends on the machine); every other rule
+    is.
     """
-    ident = {"sampler": sampler.name, "options": repr(sampler.options()), "seed": int(seed),
+    options = {k: v for k, v in sampler.options().items() if k != "stop"}
+    ident = {"sampler": sampler.name, "options": repr(options), "seed": int(seed),
              "layout": repr(problem.layout), **(identity or {})}
     generator = torch.Generator().manual_seed(int(seed))
     state = None
@@ -211,20 +210,17 @@ def run(problem: Problem, sampler: Sampler, seed: int = 0, *, checkpoint: str | 
             check_identity(payload, ident, checkpoint)
             state = payload["state"]
             generator.set_state(payload["generator"])
-            torch.set_rng_state(payload["torch_rng"])
-            np.random.set_state(payload["numpy_rng"])
     if state is None:
-        torch.manual_seed(int(seed))  # for distributions that only use the global generator
-        np.random.seed(int(seed) % 2**32)
         start = time.perf_counter()
         sims0 = problem.simulations
         state = sampler.initial_state(problem, generator)
+        state["non_finite_initial"] = _check_population(state["discrepancy"], problem.name)
         state.setdefault("iteration", 0)
         state.setdefault("history", [])
         state["simulations"] = problem.simulations - sims0
         state["elapsed_s"] = time.perf_counter() - start
         _save(checkpoint, ident, state, generator)
-    bar = Progress(progress, desc=f"{sampler.name}")
+    bar = Progress(progress, desc=sampler.name, initial=int(state["iteration"]))
     try:
         while True:
             reason = sampler.stop_reason(state)
@@ -242,7 +238,9 @@ def run(problem: Problem, sampler: Sampler, seed: int = 0, *, checkpoint: str | 
                      "wall_time_s": float(state["elapsed_s"])}
             state["history"].append(entry)
             _save(checkpoint, ident, state, generator)
-            bar.update(entry)
+            bar.update(1, eps=f"{entry.get('tolerance', math.nan):.4g}",
+                       acc=f"{entry.get('acceptance', math.nan):.2f}",
+                       uniq=f"{entry['unique_fraction']:.2f}", sims=entry["simulations"])
             if callback is not None:
                 callback(state)
     finally:
@@ -251,10 +249,25 @@ def run(problem: Problem, sampler: Sampler, seed: int = 0, *, checkpoint: str | 
     return sampler.posterior(problem, state)
 
 
+def _check_population(d: torch.Tensor, name: str) -> int:
+    """Stop a run whose initial population cannot be ranked (every discrepancy non-finite, or all
+    equal); returns how many particles have a non-finite discrepancy (they are never accepted)."""
+    finite = torch.isfinite(d)
+    if not finite.any():
+        raise SimulationError(
+            f"{where(name, 'discrepancy')}: every particle of the initial population has a "
+            f"non-finite discrepancy ({d.numel()} of {d.numel()}): the target cannot be compared "
+            "with the simulations; check its sampling rate, its leads and the simulation window")
+    if d.numel() > 1 and bool((d[finite] == d[finite][0]).all()) and bool(finite.all()):
+        raise SimulationError(
+            f"{where(name, 'discrepancy')}: every particle of the initial population has the same "
+            f"discrepancy {float(d[0]):.6g}: the target carries no information the discrepancy "
+            "can use (is it flat, or cut outside its QRS?)")
+    return int((~finite).sum())
+
+
 def _save(checkpoint, ident, state, generator):
     if checkpoint is None:
         return
     save_checkpoint(checkpoint, {"identity": ident, "state": state,
-                                 "generator": generator.get_state(),
-                                 "torch_rng": torch.get_rng_state(),
-                                 "numpy_rng": np.random.get_state()})
+                                 "generator": generator.get_state()})

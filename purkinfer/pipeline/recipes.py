@@ -41,13 +41,12 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import resources
+from ..config import check_keys, number, read_toml
 from ..errors import ConfigError, where
-from .parameters import SPEED_NAMES
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python < 3.11
-    import tomli as tomllib
+from ..forward.activation import SPEED_NAMES
+from ..infer.priors import parse_ordering
+from ..infer.samplers import make_sampler
 
 #: The paper's speed prior, mm/ms: ranges are inferred, numbers are fixed (Taggart et al. 2000).
 DEFAULT_SPEEDS = {"fibre": 0.65, "sheet": (0.25, 0.60), "normal": 0.48,
@@ -90,28 +89,18 @@ class Recipe:
         return {**copy.deepcopy(self.sampler_options), "stop": dict(self.stop)}
 
     def make_sampler(self):
-        from .samplers import make_sampler
-
         return make_sampler(self.sampler, self.sampler_spec(), self.source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Recipe:
         path = Path(path)
         src = str(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{where(src, 'recipe')}: file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{where(src, 'recipe')}: not valid TOML ({exc})") from None
+        data = read_toml(path, "recipe")
         return cls.from_dict(data, src)
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "<in memory>") -> Recipe:
-        unknown = set(data) - TOP_KEYS
-        if unknown:
-            raise ConfigError(f"{where(source, min(unknown))}: unknown table; allowed: "
-                              f"{sorted(TOP_KEYS)}")
+        check_keys(data, TOP_KEYS, source, what="table")
         recipe = cls(source=source)
         sampler = dict(data.get("sampler", {}))
         recipe.sampler = str(sampler.pop("name", "smc-abc"))
@@ -119,12 +108,10 @@ class Recipe:
         if "stop" in data:
             recipe.stop = dict(data["stop"])
         prior = dict(data.get("prior", {}))
+        check_keys(prior, ("speeds", "orderings", "roots"), source, prefix="prior.")
         speeds = dict(prior.pop("speeds", {}))
         recipe.orderings = list(prior.pop("orderings", []))
         roots = dict(prior.pop("roots", {}))
-        if prior:
-            raise ConfigError(f"{where(source, 'prior.' + min(prior))}: unknown key; allowed: "
-                              "speeds, orderings, roots")
         for name, value in speeds.items():
             if name not in SPEED_NAMES:
                 raise ConfigError(f"{where(source, 'prior.speeds.' + name)}: unknown speed; "
@@ -132,50 +119,46 @@ class Recipe:
             recipe.speeds[name] = _speed(value, f"prior.speeds.{name}", source)
         if not recipe.inferred:
             raise ConfigError(f"{where(source, 'prior.speeds')}: no speed is inferred")
-        bad_roots = set(roots) - set(DEFAULT_ROOTS)
-        if bad_roots:
-            raise ConfigError(f"{where(source, 'prior.roots.' + min(bad_roots))}: unknown key; "
-                              f"allowed: {sorted(DEFAULT_ROOTS)}")
+        check_keys(roots, DEFAULT_ROOTS, source, prefix="prior.roots.")
         recipe.roots.update(roots)
         for key in ("count_min", "count_max"):
-            v = recipe.roots[key]
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"{where(source, 'prior.roots.' + key)}: expected an integer "
-                                  f">= 1, got {v!r}")
+            number(recipe.roots[key], source, "prior.roots." + key, integer=True, low=1)
         if recipe.roots["count_min"] > recipe.roots["count_max"]:
             raise ConfigError(f"{where(source, 'prior.roots')}: count_min > count_max")
-        if not (isinstance(recipe.roots["count_std"], (int, float)) and
-                recipe.roots["count_std"] > 0):
-            raise ConfigError(f"{where(source, 'prior.roots.count_std')}: expected > 0")
+        number(recipe.roots["count_std"], source, "prior.roots.count_std", positive=True)
+        number(recipe.roots["count_mean"], source, "prior.roots.count_mean")
         disc = dict(data.get("discrepancy", {"name": "paper-dtw"}))
         if not isinstance(disc.get("name"), str):
             raise ConfigError(f"{where(source, 'discrepancy.name')}: expected a discrepancy name")
+        _check_discrepancy(disc, source, "discrepancy")
         recipe.discrepancy = disc
         simulator = dict(data.get("simulator", {}))
-        bad = set(simulator) - SIMULATOR_KEYS
-        if bad:
-            raise ConfigError(f"{where(source, 'simulator.' + min(bad))}: unknown key; allowed: "
-                              f"{sorted(SIMULATOR_KEYS)}")
+        check_keys(simulator, SIMULATOR_KEYS, source, prefix="simulator.")
         recipe.simulator = simulator
         conduction = dict(data.get("conduction", {}))
-        if set(conduction) - {"default"}:
-            raise ConfigError(f"{where(source, 'conduction')}: only 'default' is allowed")
+        check_keys(conduction, ("default",), source, prefix="conduction.")
         recipe.conduction = str(conduction.get("default", "pk200"))
         demo = dict(data.get("demo", {}))
-        if set(demo) - DEMO_KEYS:
-            raise ConfigError(f"{where(source, 'demo.' + min(set(demo) - DEMO_KEYS))}: unknown "
-                              f"key; allowed: {sorted(DEMO_KEYS)}")
+        check_keys(demo, DEMO_KEYS, source, prefix="demo.")
         recipe.demo = demo
-        seed = data.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ConfigError(f"{where(source, 'seed')}: expected an integer >= 0")
-        recipe.seed = seed
+        recipe.seed = number(data.get("seed", 0), source, "seed", integer=True, low=0)
         recipe.make_sampler()  # validates the sampler name, its options and the stop rule
         for text in recipe.orderings:
-            from .priors import parse_ordering
-
             parse_ordering(text, list(recipe.inferred), source)
         return recipe
+
+
+def _check_discrepancy(spec: dict, source: str, field_name: str) -> None:
+    """Every discrepancy name in ``spec`` (and in a sum's terms) must be registered."""
+    from ..discrepancy import available_discrepancies as available
+
+    if spec.get("name") not in available():
+        raise ConfigError(f"{where(source, field_name + '.name')}: unknown discrepancy "
+                          f"{spec.get('name')!r}; expected one of {list(available())}")
+    for k, term in enumerate(spec.get("terms", []) if spec["name"] == "sum" else []):
+        if not isinstance(term, dict):
+            raise ConfigError(f"{where(source, f'{field_name}.terms[{k}]')}: expected a table")
+        _check_discrepancy(term, source, f"{field_name}.terms[{k}]")
 
 
 def _speed(value, field_name, source):
@@ -194,3 +177,26 @@ def _speed(value, field_name, source):
         raise ConfigError(f"{where(source, field_name)}: expected a positive speed (mm/ms) or "
                           f"[low, high], got {value!r}")
     return float(value)
+
+
+#: The recipe ``purkinfer infer`` and ``purkinfer demo`` use when none is given.
+DEFAULT_RECIPE = "quick"
+
+
+def load_recipe(spec: str | Path | None = None) -> Recipe:
+    """A recipe from a TOML path or a shipped recipe's name (``"quick"``, ``"smc-abc"``, ...);
+    None: the shipped ``quick`` recipe."""
+    return Recipe.from_toml(resources.resolve("recipes", DEFAULT_RECIPE if spec is None else spec,
+                                              "recipe"))
+
+
+def load_conduction(spec, recipe: Recipe | None = None):
+    """A :class:`~purkinfer.conduction.ConductionConfig` from a TOML path or a shipped
+    configuration's name (``"pk200"``, ``"pk400"``, ``"simultaneous"``); None: the recipe's."""
+    from ..conduction import ConductionConfig
+
+    if spec is None:
+        spec = recipe.conduction if recipe is not None else "pk200"
+    if isinstance(spec, ConductionConfig):
+        return spec
+    return ConductionConfig.from_toml(resources.resolve("conduction", spec, "conduction"))

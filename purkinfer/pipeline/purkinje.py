@@ -1,8 +1,9 @@
 """``purkinfer purkinje``: candidates, root times and a minimal network for one subject, on disk.
 
-ROOTS.json format: ``{"roots": [node, ...]}``, 0-based Heart node indices (any endocardial node
-with a Purkinje path, not only candidates); duplicates are an error. Without it the network joins
-all candidates.
+ROOTS.json: an activation JSON (:mod:`purkinfer.forward.activation`; speeds optional, the root
+times are recomputed from the conduction system) or the older ``{"roots": [node, ...]}``; 0-based
+Heart node indices (any endocardial node with a Purkinje path, not only candidates); duplicates
+are an error. Without it the network joins all candidates.
 
 Writes ``DIR/candidates.vtp`` (points with ``lat``, ``ventricle``, ``node``), ``DIR/network.vtp``
 (polylines with ``lat``, ``ventricle``, ``is_pmj``, ``heart_node``), ``DIR/network.txt`` (the
@@ -16,10 +17,19 @@ from pathlib import Path
 
 import numpy as np
 
+from ..conduction.config import ConductionConfig
+from ..conduction.export import write_network_text, write_network_vtp, write_points_vtp
+from ..conduction.system import PurkinjeSystem
 from ..errors import ConfigError, InputFileError
-from .config import ConductionConfig
-from .export import write_network_text, write_network_vtp, write_points_vtp
-from .system import PurkinjeSystem
+from ..forward.activation import Activation
+
+
+def load_config(spec=None) -> ConductionConfig:
+    """The conduction configuration of ``purkinfer purkinje --config``: a TOML path or a shipped
+    name; None: the built-in 2 m/s configuration with the paper's rules."""
+    from .recipes import load_conduction
+
+    return ConductionConfig() if spec is None else load_conduction(spec)
 
 
 def read_roots(path: str | Path, n_nodes: int) -> np.ndarray:
@@ -32,8 +42,15 @@ def read_roots(path: str | Path, n_nodes: int) -> np.ndarray:
     except json.JSONDecodeError as exc:
         raise InputFileError(f"{path}: field 'roots': not valid JSON ({exc})") from None
     roots = data.get("roots") if isinstance(data, dict) else None
+    if isinstance(roots, list) and roots and all(isinstance(r, dict) for r in roots):
+        try:
+            roots = Activation.from_dict(data, str(path), need_speeds=False).root_nodes.tolist()
+        except ConfigError as exc:
+            raise InputFileError(str(exc)) from None
     if not isinstance(roots, list) or not roots:
-        raise InputFileError(f'{path}: field \'roots\': expected {{"roots": [node, ...]}} with at least one node')
+        raise InputFileError(f'{path}: field \'roots\': expected {{"roots": [{{"node": i, '
+                             f'"time": t_ms}}, ...]}} (or {{"roots": [node, ...]}}) with at '
+                             'least one node')
     if not all(isinstance(r, int) and not isinstance(r, bool) for r in roots):
         raise InputFileError(f"{path}: field 'roots': expected integer node indices, got {roots!r}")
     arr = np.asarray(roots, dtype=np.int64)
@@ -45,7 +62,8 @@ def read_roots(path: str | Path, n_nodes: int) -> np.ndarray:
     return arr
 
 
-def run_purkinje(heart, config: ConductionConfig, out: str | Path, roots_path: str | Path | None = None) -> dict:
+def run_purkinje(heart, config: ConductionConfig, out: str | Path,
+                 roots_path: str | Path | None = None) -> dict:
     """Build the system, write the files, return the summary (also written to ``summary.json``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -16,14 +16,12 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError, where
+from ..forward.activation import SPEED_NAMES, Activation
+from ..infer import BoxPrior, JointPrior, ParameterLayout, Problem, RootSetPrior
+from ..infer.parameters import indicator_to_padded, padded_to_indicator
+from ..infer.priors import parse_ordering
 from ..signals import ECG
-from .parameters import SPEED_NAMES, ParameterLayout, indicator_to_padded
-from .priors import BoxPrior, JointPrior, RootSetPrior, parse_ordering
-from .problem import Problem
 from .recipes import Recipe
-
-#: Discrepancies whose value is differentiable in the simulated ECG (gradient samplers).
-DIFFERENTIABLE = {"soft-dtw", "soft-dtw-divergence", "pcc", "rmse", "rmse-pcc"}
 
 
 def conduction_system(heart, config):
@@ -40,7 +38,7 @@ class HeartProblem(Problem):
     Args:
         heart: :class:`purkinfer.Heart` with electrodes.
         target: the ECG to fit (one item; leads a subset of the standard 12).
-        recipe: :class:`~purkinfer.infer.recipes.Recipe` (priors, discrepancy, simulator options).
+        recipe: :class:`~purkinfer.pipeline.recipes.Recipe` (priors, discrepancy, simulator options).
         conduction: :class:`purkinfer.conduction.ConductionConfig` (root times).
         system: a prebuilt PurkinjeSystem for this heart and configuration (optional).
 
@@ -88,10 +86,12 @@ class HeartProblem(Problem):
             spec["mesh_volume_ml"] = float(heart.volume_ml)
         self.metric = make_discrepancy(spec, self.target)
         self._pcc = make_discrepancy("pcc", self.target)
-        super().__init__(prior, self._simulate_batch, self._score,
+        super().__init__(prior, self.simulate_batch, self._score,
                          root_neighbours=self.system.candidate_neighbours,
-                         differentiable=disc_name in DIFFERENTIABLE, batch_size=batch_size,
-                         name=name or f"{heart.name}/{conduction.name}")
+                         differentiable=self.metric.differentiable, batch_size=batch_size,
+                         name=name or f"{heart.name}/{conduction.name}",
+                         root_labels=self.candidates, root_times=self.candidate_times,
+                         fixed=self.fixed)
         self.speed_index = torch.tensor([SPEED_NAMES.index(n) for n in names])
 
     # ------------------------------------------------------------------ parameters
@@ -110,8 +110,6 @@ class HeartProblem(Problem):
 
     def theta_from(self, speeds: dict, root_nodes) -> torch.Tensor:
         """θ (1, D+K) from a dict of inferred speeds and a list of candidate mesh nodes."""
-        from .parameters import padded_to_indicator
-
         cont = torch.tensor([[float(speeds[n]) for n in self.layout.continuous]],
                             dtype=torch.float64)
         return self.layout.join(cont, padded_to_indicator([list(root_nodes)], self.candidates))
@@ -128,7 +126,18 @@ class HeartProblem(Problem):
                                           * fs / 1000.0).long() + 1, 2, t)
         return sim, lengths
 
-    def _simulate_batch(self, theta):
+    def activation(self, theta_row: torch.Tensor) -> Activation:
+        """The :class:`Activation` (every speed by name, mesh root nodes, times) of one θ row."""
+        theta = torch.as_tensor(theta_row, dtype=torch.float64).reshape(1, -1)
+        speeds = self.speeds(theta)[0].tolist()
+        nodes, times = self.roots(theta)
+        keep = nodes[0] >= 0
+        return Activation(dict(zip(SPEED_NAMES, speeds)), nodes[0][keep].numpy(),
+                          times[0][keep].numpy())
+
+    def simulate_batch(self, theta):
+        """(normalised simulated ECG, QRS lengths (B,) samples) of θ (B, D+K): what the
+        discrepancy scores."""
         sim, lengths = self.simulate_full(theta)
         return sim.ecg, lengths
 
@@ -143,7 +152,7 @@ class HeartProblem(Problem):
         step = self.batch_size or theta.shape[0]
         with torch.no_grad():
             for a in range(0, theta.shape[0], step):
-                ecg, lengths = self._simulate_batch(theta[a:a + step])
+                ecg, lengths = self.simulate_batch(theta[a:a + step])
                 # the "pcc" discrepancy is 1 - lead-averaged PCC
                 out.append(1.0 - self._pcc(ecg, lengths=lengths).to(torch.float64))
         return torch.cat(out)

@@ -1,0 +1,247 @@
+"""The heart inference job behind ``purkinfer infer`` and the Python call :func:`infer`: build the
+heart problem, run the recipe's sampler with checkpoints, write the posterior, a summary and two
+figures.
+
+Files in the output folder: ``posterior.csv`` / ``posterior.npz`` (:class:`Posterior`),
+``checkpoint.pt`` (resume with ``resume=True`` / ``--resume``), ``summary.json``,
+``best_ecg.png`` (best particle vs target, every lead) and ``roots.png`` (root-node density on the
+bull's-eye segments).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError, where
+from ..forward.activation import Activation
+from ..infer import Posterior, run
+from ..signals import ECG
+from .heart_problem import HeartProblem
+from .recipes import Recipe, load_conduction, load_recipe
+from .targets import prepare_target
+
+#: Sampling rate (Hz) of the simulated ECGs; targets at other rates are resampled explicitly.
+SIMULATION_HZ = 1000.0
+
+
+@dataclass
+class InferenceResult:
+    """A finished heart inference: the weighted population, the problem it solved and the
+    summary (the ``summary.json`` fields). Particles speak mesh nodes and named speeds."""
+
+    posterior: Posterior
+    problem: HeartProblem
+    summary: dict
+
+    def activation(self, i: int) -> Activation:
+        """Particle ``i`` as an :class:`Activation` (all five speeds, fixed ones included)."""
+        return self.problem.activation(self.posterior.theta[i])
+
+    def best(self) -> Activation:
+        """The lowest-discrepancy particle as an :class:`Activation`."""
+        return self.activation(self.posterior.best_index())
+
+
+def _json_safe(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Path | None = None,
+                  *, seed=None, resume: bool = False, progress: str = "auto",
+                  subject_name: str = "", system=None, extra_summary: dict | None = None
+                  ) -> InferenceResult:
+    """Run one inference; with ``out``, checkpoint into it and write its files."""
+    out = None if out is None else Path(out)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    seed = recipe.seed if seed is None else int(seed)
+    start = time.perf_counter()
+    target, target_report = prepare_target(target, SIMULATION_HZ)
+    problem = HeartProblem(heart, target, recipe, conduction, system=system)
+    setup_s = time.perf_counter() - start
+    sampler = recipe.make_sampler()
+    identity = {"recipe": repr({k: v for k, v in recipe.sampler_spec().items() if k != "stop"}),
+                "conduction": conduction.name,
+                "target": float(torch.as_tensor(problem.target.data).double().abs().sum())}
+    posterior = run(problem, sampler, seed, checkpoint=None if out is None else
+                    out / "checkpoint.pt", resume=resume, progress=progress, identity=identity)
+    t0 = time.perf_counter()
+    pcc = problem.mean_pcc(posterior.theta)
+    report_s = time.perf_counter() - t0
+    best = posterior.best_index()
+    summary = {
+        "subject": subject_name or heart.name,
+        "sampler": sampler.name,
+        "conduction": conduction.name,
+        "seed": seed,
+        "particles": posterior.n_particles,
+        "candidate_roots": int(problem.layout.n_roots),
+        "simulations": int(posterior.simulations),
+        "iterations": int(posterior.iterations),
+        "wall_time_s": float(posterior.wall_time_s),
+        "setup_time_s": setup_s,
+        "report_time_s": report_s,
+        "final_tolerance": _json_safe(float(posterior.tolerance)),
+        "stop_reason": posterior.stop_reason,
+        "best_discrepancy": float(posterior.discrepancy[best]),
+        "best_pcc": float(pcc[best]),
+        "population_pcc_mean": float(pcc.mean()),
+        "population_pcc_std": float(pcc.std(unbiased=False)),
+        "best_speeds": dict(zip(problem.layout.continuous,
+                                posterior.continuous[best].tolist())),
+        "posterior_mean_speeds": posterior.mean(),
+        "best_roots": [int(n) for n in posterior.root_nodes_of(best)],
+        "best_root_times_ms": [float(t) for t in posterior.root_times_of(best)],
+        "fixed_speeds": dict(problem.fixed),
+        "leads_fitted": list(problem.target.leads),
+        "time_capped": posterior.stop_reason.startswith("time limit"),
+        "non_finite_initial": int(posterior.non_finite_initial),
+        "window_ms": float(problem.simulator.duration_ms),
+        **target_report,
+        **(extra_summary or {}),
+    }
+    result = InferenceResult(posterior, problem, summary)
+    if out is not None:
+        write_results(result, out)
+    return result
+
+
+def write_results(result: InferenceResult, out: Path) -> None:
+    """``posterior.*``, the figures and ``summary.json`` into ``out``."""
+    from ..plotting import plot_bullseyes
+    from .outputs import atomic, write_text
+
+    result.posterior.save(out)
+    with atomic(out / "best_ecg.png") as tmp:
+        plot_best_ecg(result.problem, result.posterior, tmp, result.summary)
+    with atomic(out / "roots.png") as tmp:
+        plot_bullseyes(root_segment_density(result.problem, result.posterior), tmp)
+    write_text(out / "summary.json", json.dumps(result.summary, indent=2) + "\n")
+
+
+def plot_best_ecg(problem: HeartProblem, posterior, path, summary=None):
+    """Best particle's simulated QRS against the target, every lead."""
+    from ..plotting import plot_ecgs
+
+    best = posterior.best_index()
+    ecg, lengths = problem.simulate_batch(posterior.theta[best:best + 1])
+    n = int(lengths[0])
+    sim = ECG(ecg.data[:, :, :n].detach(), ecg.leads, ecg.sampling_hz, "best particle")
+    title = "best particle"
+    if summary:
+        title += f" (PCC {summary['best_pcc']:.3f}, D {summary['best_discrepancy']:.4g})"
+    return plot_ecgs([problem.target, sim], ["target", "best particle"], path, title=title)
+
+
+def root_segment_density(problem: HeartProblem, posterior):
+    """Weighted fraction of particles with at least one root in each bull's-eye segment:
+    returns {"lv": (17,), "rv": (17,)} arrays indexed by segment - 1."""
+    from ..conduction import bullseye_segments
+
+    heart = problem.heart
+    cands = problem.candidates
+    seg = bullseye_segments(np.asarray(heart.ab)[cands], np.asarray(heart.rt)[cands])
+    vent = np.asarray(problem.system.candidate_ventricle)
+    roots = posterior.roots.numpy()
+    w = posterior.weights.numpy()
+    out = {}
+    for code, name in ((0, "lv"), (1, "rv")):
+        dens = np.zeros(17)
+        for s in range(1, 18):
+            cols = (seg == s) & (vent == code)
+            if cols.any():
+                dens[s - 1] = float((w * roots[:, cols].any(1)).sum())
+        out[name] = dens
+    return out
+
+
+def infer(subject, recipe=None, conduction=None, *, target=None, seed=None, out=None,
+          stop: dict | None = None, resume: bool = False, progress: str = "auto"
+          ) -> InferenceResult:
+    """Infer root nodes and conduction speeds of a subject from its ECG.
+
+    Args:
+        subject: a :class:`~purkinfer.subjects.Subject`, a subject spec (``"dti004"``,
+            ``"synthetic:3"``, a TOML or data folder) or a :class:`~purkinfer.Heart`.
+        recipe: a :class:`Recipe`, a shipped recipe's name (``"quick"``, ``"smc-abc"``) or a TOML
+            path; None: ``quick``.
+        conduction: a ConductionConfig, a shipped name (``"pk200"``) or a TOML; None: the
+            recipe's.
+        target: the ECG to fit (an :class:`ECG` or a CSV path); None: the subject's own.
+        seed: None: the recipe's. out: folder for the checkpoint and result files (None: none).
+        stop: a stop rule replacing the recipe's (e.g. ``{"max_simulations": 2000}``); with
+            ``resume`` a finished run in ``out`` is extended to it.
+    Returns:
+        :class:`InferenceResult` (``.posterior``, ``.best()``, ``.activation(i)``, ``.summary``).
+    """
+    from ..geometry.heart import Heart
+    from ..subjects import Subject, load_subject
+
+    recipe = recipe if isinstance(recipe, Recipe) else load_recipe(recipe)
+    if stop is not None:
+        recipe = replace(recipe, stop=dict(stop))
+        recipe.make_sampler()  # validates the rule
+    conduction = load_conduction(conduction, recipe)
+    if isinstance(target, (str, Path)):
+        target = ECG.from_csv(target)
+    if isinstance(subject, Heart):
+        subject = Subject(subject.name, subject, None, subject.source)
+    elif not isinstance(subject, Subject):
+        subject = load_subject(subject)
+    target = target if target is not None else subject.ecg
+    if target is None:
+        raise ConfigError(f"{where(subject.name, 'ecg')}: the subject has no target ECG; pass "
+                          "a target (--target-ecg ECG.csv, e.g. the ecg.csv `purkinfer "
+                          "simulate` writes)")
+    return run_inference(subject.heart, target, recipe, conduction, out, seed=seed,
+                         resume=resume, progress=progress, subject_name=subject.name)
+
+
+def announce(out: Path, resume: bool, overwrite: bool) -> None:
+    """One line on stderr: does this run start fresh or resume (and where)?"""
+    import sys
+
+    from ..infer.checkpoint import load_checkpoint
+
+    ckpt = out / "checkpoint.pt"
+    if overwrite and not resume:
+        for name in ("checkpoint.pt", "summary.json"):
+            (out / name).unlink(missing_ok=True)
+    if resume and ckpt.is_file():
+        it = int(load_checkpoint(ckpt)["state"]["iteration"])
+        print(f"purkinfer: resuming {ckpt} at iteration {it}", file=sys.stderr)
+    elif resume:
+        print(f"purkinfer: nothing to resume in {out} (no checkpoint.pt): starting a fresh run",
+              file=sys.stderr)
+    else:
+        print(f"purkinfer: starting a fresh run in {out}", file=sys.stderr)
+
+
+def cli_infer(args) -> dict:
+    """``purkinfer infer``: every input checked before the subject loads; see :mod:`purkinfer.cli`."""
+    import sys
+
+    from ..subjects import load_subject
+    from .outputs import output_folder
+
+    recipe = load_recipe(args.recipe)
+    conduction = load_conduction(args.conduction, recipe)
+    target = ECG.from_csv(args.target_ecg) if args.target_ecg else None
+    out = output_folder(args.out, finished="summary.json", overwrite=args.overwrite,
+                        resume=args.resume)
+    announce(out, args.resume, args.overwrite)
+    result = infer(load_subject(args.subject), recipe, conduction, target=target, seed=args.seed,
+                   out=out, resume=args.resume, progress=args.progress)
+    if result.summary["time_capped"]:
+        print(f"purkinfer: note: the time cap ended this run ({result.summary['stop_reason']}); "
+              "its result depends on machine speed and is not reproducible", file=sys.stderr)
+    return result.summary

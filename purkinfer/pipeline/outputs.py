@@ -1,0 +1,78 @@
+"""Output folders and files of the jobs: checked once before any work, written atomically."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..errors import OutputError
+
+
+def _check_writable(folder: Path, field: str) -> None:
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".purkinfer-write-test-")
+    except OSError as exc:
+        raise OutputError(f"{folder}: field {field!r}: cannot write into this folder "
+                          f"({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def output_folder(path, *, field: str = "--out", finished: str | None = None,
+                  overwrite: bool = False, resume: bool = False) -> Path:
+    """Create (if needed) and check the output folder ``path`` before any work.
+
+    ``finished``: a file whose presence marks a finished result (e.g. ``summary.json``); such a
+    folder is refused unless ``overwrite`` or ``resume`` is asked for.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{path}: field {field!r}: exists and is a file; expected a folder "
+                          "(give a new or existing folder)")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path}: field {field!r}: cannot create this folder "
+                          f"({exc.strerror or exc})") from None
+    _check_writable(path, field)
+    if finished and (path / finished).exists() and not (overwrite or resume):
+        raise OutputError(f"{path}: field {field!r}: holds a finished result ({finished}); pass "
+                          "--overwrite to replace it, --resume to continue it, or choose "
+                          "another folder")
+    return path
+
+
+def output_file(path, *, field: str = "OUT", suffixes: tuple[str, ...] = ()) -> Path:
+    """Check that the file ``path`` can be written (its folder exists or can be made, it is not
+    a folder, and its suffix is one of ``suffixes`` when given)."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{path}: field {field!r}: is a folder; expected a file name")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise OutputError(f"{path}: field {field!r}: expected a file ending in "
+                          f"{' or '.join(suffixes)}")
+    output_folder(path.parent if str(path.parent) else Path("."), field=field)
+    return path
+
+
+@contextmanager
+def atomic(path):
+    """Yield a temporary path beside ``path``; rename it over ``path`` when the block ends
+    without error (so a crash never leaves a half-written or mixed result)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text(path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically."""
+    with atomic(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
