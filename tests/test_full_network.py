@@ -201,9 +201,11 @@ def test_tree_invariants(synth, grown, which):
     )
     ncomp, _ = csgraph.connected_components(adj, directed=False)
     assert ncomp == 1  # connected + M-1 edges: a tree
-    for code, name in ((0, "lv"), (1, "rv")):  # each ventricle hangs from node 0
+    for code in (0, 1):  # each ventricle is one subtree hanging from the His junction (node 0)
         sub = np.flatnonzero(net.ventricle == code)
         assert (net.parent[sub] >= 0).all()
+        assert np.isin(net.ventricle[net.parent[sub]], [code, 2]).all()
+        assert np.isin(net.heart_node[sub], np.flatnonzero(heart.endocardium)).all()
     grown_nodes = np.flatnonzero(full.branch_kind > 0)
     g_edges = e[full.branch_kind[e[:, 1]] > 0]
     for code, name in ((0, "lv"), (1, "rv")):
@@ -295,6 +297,21 @@ def test_same_seed_same_network_other_seed_other_network(synth, grown):
     other = grow_full_network(system, minimal, target, FullNetworkConfig(seed=3))
     assert (
         other.network.n_nodes != ref.n_nodes or (other.network.heart_node != ref.heart_node).any()
+    )
+
+
+def test_candidates_without_a_target_are_left_out(synth):
+    heart, system, minimal, _, target = synth
+    holey = target.copy()
+    holey[heart.rt > 0.5] = np.nan  # e.g. a LAT map that covers half of the heart
+    full = grow_full_network(system, minimal, holey, FullNetworkConfig(intermediate_cost="lat"))
+    assert full.stats["pmj_without_target"] > 0
+    cand = full.candidates
+    assert np.isfinite(cand.target_lat).all() and (heart.rt[cand.heart_node] <= 0.5).all()
+    assert np.isfinite(full.lat_error[cand.network_node[cand.connected]]).all()
+    roots = minimal.pmj_nodes  # a root without a target keeps its time, its error is unknown
+    np.testing.assert_array_equal(
+        np.isnan(full.lat_error[roots]), np.isnan(holey[minimal.heart_node[roots]])
     )
 
 

@@ -1,4 +1,4 @@
-"""Benchmark: full Purkinje network growth (Algorithm A1) - ours vs a direct Shocker-style reference.
+"""Benchmark: full Purkinje network growth (Algorithm A1), ours vs a direct Shocker-style reference.
 
 * ours: :class:`purkinfer.conduction.growth.VentricleGrower`: one *limited* Dijkstra (radius
   l_d, compiled) from each new terminal or PMJ gives every feasible attachment point at once,
@@ -258,7 +258,8 @@ def main(argv=None):
         f"{s['full_length_mm']:.0f} mm, {s['searches']} local searches"
     )
     print(
-        f"{args.ventricle.upper()} only: ours {t_ours:.3f} s ({grower.search.calls} local searches), "
+        f"{args.ventricle.upper()} only: ours {t_ours:.3f} s "
+        f"({grower.search.calls} local searches), "
         f"connected {ours_frac * 100:.1f} % of {vin.pmj_local.size}"
     )
     print(
@@ -274,7 +275,8 @@ def main(argv=None):
             json.dumps(
                 {
                     "metric": "full_network_growths_per_s",
-                    "unit": f"one-ventricle ({args.ventricle}) Algorithm A1 growths per second (higher is better)",
+                    "unit": f"one-ventricle ({args.ventricle}) Algorithm A1 growths per second "
+                    "(higher is better)",
                     "ours": 1.0 / t_ours,
                     "baselines": {"shocker-style": 1.0 / t_ref},
                     "ratios": {"shocker-style": t_ref / t_ours},
