@@ -146,3 +146,114 @@ def test_orthogonal_frame():
     keep = np.arange(50) != 7
     assert np.abs(np.einsum("ij,ij->i", np.cross(f, d)[keep], s[keep])).max() < 1e-9
     assert (np.einsum("ij,ij->i", d[keep], s[keep]) > 0).all()
+
+
+# ----------------------------------------------------------------------------- hex biventricle
+def hex_biventricle(h=3.0):
+    """A voxel (hexahedral, VTK order) biventricle from the synthetic shape's implicit function:
+    cells with centre inside the myocardium (phi < 0), basal plane at z = 0 on a grid plane.
+    Returns nodes (mm), hexes, LV/RV endocardial masks (boundary nodes nearest each cavity), the
+    RV free-wall cells (outside the LV epicardial ellipsoid, inside the RV one) and cell centres."""
+    from purkinfer.geometry._biv_shape import BiventricleShape, _outer, _rv_cavity
+
+    shape = BiventricleShape()
+    gx = np.arange(-36.0, 63.0, h)
+    gy = np.arange(-45.0, 46.0, h)
+    gz = -h * np.arange(int(np.ceil(86.0 / h)), -1, -1)
+    x, y, z = np.meshgrid(gx, gy, gz, indexing="ij")
+    nodes = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    nx, ny, nz = len(gx) - 1, len(gy) - 1, len(gz) - 1
+    idx = np.arange(len(nodes)).reshape(nx + 1, ny + 1, nz + 1)
+
+    def c(i, j, k):
+        return idx[i:nx + i, j:ny + j, k:nz + k].ravel()
+
+    hexes = np.stack([c(0, 0, 0), c(1, 0, 0), c(1, 1, 0), c(0, 1, 0),
+                      c(0, 0, 1), c(1, 0, 1), c(1, 1, 1), c(0, 1, 1)], 1)
+    centre = nodes[hexes].mean(1)
+    inside = shape.phi(centre) < 0
+    hexes, centre = hexes[inside], centre[inside]
+    used = np.unique(hexes)
+    new = np.full(len(nodes), -1)
+    new[used] = np.arange(len(used))
+    nodes, hexes = nodes[used], new[hexes]
+    faces = hexes[:, [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6],
+                      [3, 0, 4, 7]]].reshape(-1, 4)
+    _, inv, cnt = np.unique(np.sort(faces, 1), axis=0, return_inverse=True, return_counts=True)
+    boundary = np.unique(faces[cnt[inv.ravel()] == 1])
+    t = shape.terms(nodes[boundary])
+    active = np.argmax(np.stack([_outer(t), -t["lv_endo"], -_rv_cavity(t), t["base"]]), 0)
+    lv, rv = np.zeros(len(nodes), bool), np.zeros(len(nodes), bool)
+    lv[boundary[active == 1]] = True
+    rv[boundary[active == 2]] = True
+    tc = shape.terms(centre)
+    return nodes, hexes, lv, rv, (tc["rv_epi"] < 0) & (tc["lv_epi"] > 0), centre
+
+
+def helix_field(x):
+    """Analytic fibre field: circumferential about the z axis, tilted 30° towards +z."""
+    circ = np.stack([-x[:, 1], x[:, 0], np.zeros(len(x))], 1)
+    circ /= np.maximum(np.linalg.norm(circ, axis=1, keepdims=True), 1e-12)
+    f = np.cos(np.radians(30)) * circ + np.sin(np.radians(30)) * np.array([0.0, 0.0, 1.0])
+    return f / np.linalg.norm(f, axis=1, keepdims=True)
+
+
+def write_vtx(path, ids):
+    path.write_text(f"{len(ids)}\nintra\n" + "".join(f"{i}\n" for i in ids))
+
+
+@pytest.fixture(scope="module")
+def hex_subject(tmp_path_factory):
+    """A hex biventricle written as a VTU with separate LV and RV grids (the RV free wall's nodes on
+    the septal interface duplicated), per-cell fibres, .vtx endocardia and a subject TOML."""
+    folder = tmp_path_factory.mktemp("hexbiv")
+    nodes, hexes, lv, rv, rv_cell, centre = hex_biventricle()
+    lv_cells, rv_cells = hexes[~rv_cell], hexes[rv_cell]
+    shared = np.intersect1d(lv_cells, rv_cells)
+    remap = np.arange(len(nodes))
+    remap[shared] = len(nodes) + np.arange(len(shared))
+    file_nodes = np.concatenate([nodes, nodes[shared]])
+    fib = helix_field(centre) * np.where(np.arange(len(centre)) % 3, 1.0, -1.0)[:, None]
+    mesh = meshio.Mesh(file_nodes, [("hexahedron", lv_cells), ("hexahedron", remap[rv_cells])],
+                       cell_data={"fiber": [fib[~rv_cell], fib[rv_cell]]})
+    mesh.write(folder / "heart.vtu")
+    write_vtx(folder / "lv.vtx", np.flatnonzero(np.concatenate([lv, lv[shared]])))
+    write_vtx(folder / "rv.vtx", np.flatnonzero(np.concatenate([rv, rv[shared]])))
+    electrodes = {name: [0.0, 0.0, 100.0 + k] for k, name in enumerate(
+        ["RA", "LA", "LL", "V1", "V2", "V3", "V4", "V5", "V6"])}
+    (folder / "electrodes.json").write_text(__import__("json").dumps(electrodes))
+    body = (f'name = "hexbiv"\nformat = "vtk"\ndata = "{folder}"\nunits = "mm"\n[files]\n'
+            'mesh = "heart.vtu"\nlv_endocardium = "lv.vtx"\nrv_endocardium = "rv.vtx"\n'
+            'electrodes = "electrodes.json"\n')
+    (folder / "unjoined.toml").write_text(body)
+    (folder / "joined.toml").write_text(body + "[mesh]\njoin_tolerance_mm = 0.001\n")
+    return folder, nodes, lv, rv, rv_cell, hexes
+
+
+def test_hex_biventricle_with_cell_fibres_and_separate_grids_loads_when_joined(hex_subject):
+    folder, nodes, lv, rv, rv_cell, hexes = hex_subject
+    with pytest.raises(GeometryError, match=r"node-disconnected parts.*join_tolerance_mm"):
+        load_subject(folder / "unjoined.toml")
+    subject = load_subject(folder / "joined.toml")
+    heart, info = subject.heart, subject.info
+    assert info["joined"]["parts_before"] == 2 and info["joined"]["parts_after"] == 1
+    assert info["elements"]["cells"] == {"hexahedron": len(hexes)}
+    assert info["elements"]["tetrahedra"] == 6 * len(hexes) == heart.n_tetrahedra
+    np.testing.assert_allclose(heart.nodes, nodes)  # duplicates merged into the originals
+    assert np.array_equal(heart.lv_endocardium, lv) and np.array_equal(heart.rv_endocardium, rv)
+    # exact volume of the voxels
+    assert heart.volume_ml == pytest.approx(len(hexes) * 27.0 / 1000.0, rel=1e-9)
+    # per-cell fibres (random signs) recovered at the nodes
+    angle = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", heart.fibre, helix_field(nodes))), 0, 1)))
+    assert np.median(angle) < 2.0, np.median(angle)
+    # coordinates computed on the hex mesh: RV free wall is tv = 1, the base is ab = 1 on both
+    rv_only = np.zeros(len(nodes), bool)
+    rv_only[hexes[rv_cell].ravel()] = True
+    lv_side = np.zeros(len(nodes), bool)
+    lv_side[hexes[~rv_cell].ravel()] = True
+    assert (heart.tv[rv_only & ~lv_side] == 1).mean() > 0.95
+    base = (np.abs(nodes[:, 2]) < 1e-9) & ~lv & ~rv
+    assert (heart.ab[base] == 1).all() and (heart.tv[base] == 1).any() and (heart.tv[base] == 0).any()
+    assert np.corrcoef(heart.ab, nodes[:, 2])[0, 1] > 0.95
+    print("hex biventricle:", info["elements"]["split"], info["joined"],
+          info.get("fibre_agreement_with_rule_based_deg"))

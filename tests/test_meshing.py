@@ -116,6 +116,23 @@ def test_mesh_quality_of_a_cube_split_in_five():
     assert q["radius_ratio"]["min"] == pytest.approx(corner)
     assert q["radius_ratio"]["median"] == pytest.approx(corner)
     assert q["node_degree"]["min"] == 3 and q["components"] == 1
+    # 5 tets x 4 faces = 20 = 12 boundary triangles (6 squares cut in 2) + 4 interior shared twice
+    assert q["boundary_faces"] == 12 and q["overshared_faces"] == 0 and q["flat_tetrahedra"] == 0
+
+
+def test_mesh_quality_of_any_heart_flags_overlapping_elements():
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+
+    heart = synthetic_biventricle(4.0)
+    q = mesh_quality(heart)
+    assert q["tetrahedra"] == heart.n_tetrahedra and q["overshared_faces"] == 0
+    assert q["volume"] == pytest.approx(heart.volume_ml * 1000.0)
+    nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [0.2, 0.2, 0.5]], float)
+    tets = np.array([[0, 1, 2, 3], [0, 1, 2, 4], [0, 1, 2, 5]])  # three tets on one triangle
+    assert mesh_quality(nodes, tets)["overshared_faces"] == 1
+    cloud = heart.replace(tetrahedra=None)
+    assert mesh_quality(cloud) == {"nodes": heart.n_nodes, "tetrahedra": 0,
+                                   "note": "node cloud: no elements, no mesh quality"}
 
 
 def test_bad_node_clouds_are_refused():

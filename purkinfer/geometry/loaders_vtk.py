@@ -252,14 +252,17 @@ def _cell_fibres(nodes, tets, parent, cell_data, path):
     return fibre, sheet, text
 
 
-def _node_set(path: Path, nodes: np.ndarray, scale: float, tolerance: float, field: str) -> np.ndarray:
-    """(N,) bool from a ``.vtx`` node list (0-based indices) or a surface/mesh file whose points are
-    mesh nodes (matched by position within ``tolerance`` mm)."""
+def _node_set(path: Path, nodes: np.ndarray, scale: float, tolerance: float, field: str,
+              old_to_new: np.ndarray | None = None) -> np.ndarray:
+    """(N,) bool from a ``.vtx`` node list (0-based indices of the file's nodes, renumbered by
+    ``old_to_new`` after a join) or a surface/mesh file whose points are mesh nodes (matched by
+    position within ``tolerance`` mm)."""
     mask = np.zeros(len(nodes), bool)
     if Path(path).suffix.lower() == ".vtx":
         from .loaders_opencarp import read_vtx
 
-        mask[read_vtx(path, len(nodes))] = True
+        idx = read_vtx(path, len(nodes) if old_to_new is None else len(old_to_new))
+        mask[idx if old_to_new is None else old_to_new[idx]] = True
         return mask
     s_points, _, _ = read_mesh_file(path, field)
     mask[match_points(nodes, s_points * scale, tolerance, path, field)] = True
@@ -323,6 +326,7 @@ def read_vtk_geometry(
     report: dict = {"format": "vtk", "converted": "none (mm)" if scale == 1 else f"positions {units} -> mm (x{scale:g})"}
     if ignored:
         report["ignored_cells"] = ignored
+    old_to_new = None
     if join_tolerance_mm is not None:
         from .join import join_coincident_nodes
 
@@ -355,12 +359,12 @@ def read_vtk_geometry(
            "sheet": sheet,
            "normal": _vector_field(point_data, ("normal",), mesh_path), "source": str(mesh_path)}
     for name, rel in (("lv_endocardium", lv_endocardium), ("rv_endocardium", rv_endocardium)):
-        out[name] = _node_set(folder / rel, nodes, scale, match_tolerance, name)
+        out[name] = _node_set(folder / rel, nodes, scale, match_tolerance, name, old_to_new)
 
     out["landmarks"] = {}
     for name, rel in (("base", base), ("apex", apex), ("epicardium", epicardium)):
         if rel is not None:
-            out["landmarks"][name] = _node_set(folder / rel, nodes, scale, match_tolerance, name)
+            out["landmarks"][name] = _node_set(folder / rel, nodes, scale, match_tolerance, name, old_to_new)
     if out["landmarks"]:
         report["landmarks"] = {k: f"{int(v.sum())} nodes from {rel}" for (k, v), rel in
                                zip(out["landmarks"].items(), [r for r in (base, apex, epicardium) if r])}

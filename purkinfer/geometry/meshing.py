@@ -78,15 +78,31 @@ def unique_edges(tets: np.ndarray) -> np.ndarray:
     return np.stack([key // n, key % n], axis=1)
 
 
-def mesh_quality(nodes: np.ndarray, tets: np.ndarray) -> dict:
-    """Quality figures of a tetrahedral mesh, as plain numbers (JSON-ready).
+def mesh_quality(nodes, tets: np.ndarray | None = None) -> dict:
+    """Quality figures of any tetrahedral mesh, as plain numbers (JSON-ready).
+
+    Args:
+        nodes: (N, 3) positions, or a :class:`~purkinfer.geometry.heart.Heart` (then ``tets`` is
+            its tetrahedra; a node-cloud heart gives only ``nodes`` and ``tetrahedra`` = 0).
+        tets: (M, 4) int.
 
     Keys: ``nodes``, ``tetrahedra``, ``nodes_used_fraction``, ``unused_nodes``, ``components``
     (connected components of the edge graph, counting unused nodes as their own),
     ``largest_component_nodes``, ``edges``, ``edge_length`` (min/mean/median/p99/max, in the unit of
     ``nodes``), ``node_degree`` (min/median/max edges per used node), ``volume`` (sum of element
-    volumes, unit³), ``radius_ratio`` (3 r_in / r_circ, 1 for a regular tetrahedron: min/p1/median).
+    volumes, unit³), ``radius_ratio`` (3 r_in / r_circ, 1 for a regular tetrahedron: min/p1/median),
+    ``flat_tetrahedra`` (|volume| below 1e-9 of the cube of the element's longest edge),
+    ``boundary_faces`` (triangles of one element) and ``overshared_faces`` (triangles of more than
+    two elements: a non-conforming or overlapping mesh; 0 for a valid one).
     """
+    if tets is None and hasattr(nodes, "tetrahedra"):
+        heart = nodes
+        if heart.tetrahedra is None:
+            return {"nodes": int(heart.n_nodes), "tetrahedra": 0,
+                    "note": "node cloud: no elements, no mesh quality"}
+        nodes, tets = heart.nodes, heart.tetrahedra
+    nodes = np.asarray(nodes, dtype=np.float64)
+    tets = np.asarray(tets, dtype=np.int64)
     n = len(nodes)
     edges = unique_edges(tets)
     used = np.zeros(n, bool)
@@ -101,6 +117,13 @@ def mesh_quality(nodes: np.ndarray, tets: np.ndarray) -> dict:
     area = sum(0.5 * np.linalg.norm(np.cross(p[:, j] - p[:, i], p[:, k] - p[:, i]), axis=1) for i, j, k in faces)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.nan_to_num(3.0 * (3.0 * np.abs(vol) / area) / radius, nan=0.0)
+    longest = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2).max(axis=1)
+    tri = np.sort(tets[:, [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]].reshape(-1, 3), axis=1)
+    key = (tri[:, 0] * n + tri[:, 1]) * n + tri[:, 2] if n < 2 ** 20 else None
+    if key is not None:
+        _, face_count = np.unique(key, return_counts=True)
+    else:
+        _, face_count = np.unique(tri, axis=0, return_counts=True)
     return {
         "nodes": int(n),
         "tetrahedra": len(tets),
@@ -115,6 +138,9 @@ def mesh_quality(nodes: np.ndarray, tets: np.ndarray) -> dict:
         "radius_ratio": {
             "min": float(ratio.min()), "p1": float(np.percentile(ratio, 1)), "median": float(np.median(ratio)),
         },
+        "flat_tetrahedra": int((np.abs(vol) <= 1e-9 * longest ** 3).sum()),
+        "boundary_faces": int((face_count == 1).sum()),
+        "overshared_faces": int((face_count > 2).sum()),
     }
 
 
