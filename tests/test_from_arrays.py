@@ -129,7 +129,8 @@ def test_five_lines_from_bare_arrays_compute_coordinates_and_fibres(biv):
     # given per-node fibres: kept, and their agreement with the rule-based ones is reported
     _, rep2 = heart_from_arrays(biv.nodes, biv.tetrahedra, lv_endocardium=biv.lv_endocardium,
                                 rv_endocardium=biv.rv_endocardium, fibres=biv.fibre,
-                                fibres_on="nodes", return_report=True)
+                                fibres_on="nodes", return_report=True,
+                                coordinates={k: getattr(heart, k) for k in ("ab", "rt", "tm", "tv")})
     agree = rep2["fibre_agreement_with_rule_based_deg"]
     print("synthetic fibres vs rule-based from computed coordinates:", agree)
     # measured 20.9° median: the synthetic heart's own fibre rule vs ours from computed coordinates

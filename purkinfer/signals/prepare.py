@@ -138,7 +138,8 @@ def median_beat(ecg: ECG, peaks: np.ndarray, *, item: int = 0, pre_ms: float = 3
                        f"the median beat (best {corr.max():.2f}); the record is too noisy or irregular")
     beat = np.median(stack[good], axis=0)
     info = {"beats_found": len(peaks), "beats_averaged": int(good.sum()),
-            "beats_rejected": int((~good).sum()), "window_ms": [round(pre, 3), round(post, 3)],
+            "beats_rejected": int((~good).sum()),
+            "beats_cut": len(peaks) - len(keep), "window_ms": [round(pre, 3), round(post, 3)],
             "rr_ms": round(rr, 3) if np.isfinite(rr) else None,
             "shifts_ms": (shifts[good] * 1000.0 / fs).round(3).tolist(),
             "correlations": corr.round(4).tolist()}
@@ -182,7 +183,7 @@ def prepare_ecg(
         ``(qrs, report)``; ``qrs`` has shape (1, L, T). Report keys: ``source``,
         ``source_rate_hz``, ``resampled_from_hz`` (None if the rate already matched),
         ``target_hz``, ``leads``, ``duration_s``, ``beats_found``, ``beats_averaged``,
-        ``beats_rejected``, ``rr_ms``, ``qrs_onset_ms``/``qrs_offset_ms`` (from the median beat's
+        ``beats_rejected``, ``beats_cut``, ``rr_ms``, ``qrs_onset_ms``/``qrs_offset_ms`` (from the median beat's
         R peak, negative before it), ``qrs_duration_ms``, ``window_ms``, ``baseline_hz``,
         ``samples``, ``figure``.
     """
@@ -222,7 +223,7 @@ def prepare_ecg(
         "resampled_from_hz": None if fs == source_hz else source_hz, "target_hz": fs,
         "leads": list(clean.leads), "duration_s": round(ecg.duration_ms / 1000.0, 3),
         "baseline_hz": baseline_hz, **{k_: info[k_] for k_ in
-                                        ("beats_found", "beats_averaged", "beats_rejected", "rr_ms")},
+                                        ("beats_found", "beats_averaged", "beats_rejected", "beats_cut", "rr_ms")},
         "qrs_onset_ms": round(float(onset - t_fid), 3),
         "qrs_offset_ms": round(float(offset - t_fid), 3),
         "qrs_duration_ms": round(float(offset - onset), 3), "window_ms": info["window_ms"],
