@@ -96,6 +96,9 @@ def grown(synth):
             FullNetworkConfig(intermediate_cost="lat", min_bifurcation_angle_deg=45.0),
         ),
         "unpruned": grow_full_network(system, minimal, target, FullNetworkConfig(prune=False)),
+        "reach": grow_full_network(
+            system, minimal, target, FullNetworkConfig(active_branch_length_mm=24.0)
+        ),
     }
 
 
@@ -177,6 +180,17 @@ def test_paper_cost_accepts_only_within_tolerance_and_reports_the_rest(grown):
     assert grown["lat"].stats["pmj_connected"] > full.stats["pmj_connected"]
 
 
+def test_longer_active_branches_reach_more_pmjs(grown):
+    strict, reach = grown["length"], grown["reach"]
+    assert reach.stats["pmj_connected"] > strict.stats["pmj_connected"]
+    net = reach.network
+    e = net.edges[reach.branch_kind[net.edges[:, 1]] == 2]
+    seg = np.linalg.norm(net.points[e[:, 1]] - net.points[e[:, 0]], axis=1)
+    lengths = np.bincount(reach.branch[e[:, 1]], weights=seg)
+    assert lengths.max() > reach.config.branch_length_mm  # the option is in force ...
+    assert lengths.max() <= 24.0 + 1e-9  # ... and bounded
+
+
 def test_lat_offset_is_estimated_at_the_roots(synth, grown):
     _, system, minimal, _, target = synth
     shifted = grow_full_network(
@@ -187,7 +201,7 @@ def test_lat_offset_is_estimated_at_the_roots(synth, grown):
 
 
 # --------------------------------------------------------------------------- tree invariants
-@pytest.mark.parametrize("which", ["lat", "length", "angle", "unpruned"])
+@pytest.mark.parametrize("which", ["lat", "length", "angle", "unpruned", "reach"])
 def test_tree_invariants(synth, grown, which):
     heart, _, minimal, _, _ = synth
     full = grown[which]
@@ -218,12 +232,17 @@ def test_tree_invariants(synth, grown, which):
     hn = net.heart_node[grown_nodes]
     assert np.unique(hn).size == hn.size
     assert not np.isin(hn, minimal.heart_node).any()
-    # branches no longer than l_d
-    lengths = np.bincount(
-        full.branch[g_edges[:, 1]],
-        weights=np.linalg.norm(net.points[g_edges[:, 1]] - net.points[g_edges[:, 0]], axis=1),
-    )
-    assert lengths.max() <= full.config.branch_length_mm + 1e-9
+    # every segment (mesh edge) within l_d; intermediate branches within l_d, active ones within
+    # the active reach (l_d unless configured)
+    seg = np.linalg.norm(net.points[g_edges[:, 1]] - net.points[g_edges[:, 0]], axis=1)
+    assert seg.max() <= full.config.branch_length_mm
+    lengths = np.bincount(full.branch[g_edges[:, 1]], weights=seg)
+    kind = np.zeros(lengths.size, np.int8)
+    kind[full.branch[g_edges[:, 1]]] = full.branch_kind[g_edges[:, 1]]
+    used = np.unique(full.branch[g_edges[:, 1]])
+    inter, act = used[kind[used] == 1], used[kind[used] == 2]
+    assert lengths[inter].max(initial=0) <= full.config.branch_length_mm + 1e-9
+    assert lengths[act].max(initial=0) <= full.config.active_reach_mm + 1e-9
     assert full.stats["branches"] == np.unique(full.branch[full.branch >= 0]).size
     # connected PMJs are terminals
     n_child = np.bincount(e[:, 0], minlength=m)
@@ -352,6 +371,7 @@ def test_shipped_toml_is_the_paper_default():
         ('[full_network]\nintermediate_cost = "shortest"\n', "intermediate_cost"),
         ("[full_network]\nmin_bifurcation_angle_deg = 200\n", "min_bifurcation_angle_deg"),
         ("[full_network]\nprune = 1\n", "prune"),
+        ("[full_network]\nactive_branch_length_mm = -8.0\n", "active_branch_length_mm"),
         ('[conduction]\nname = "x"\n', "full_network"),
         ("[full_network\n", "full_network"),
     ],

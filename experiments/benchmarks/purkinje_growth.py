@@ -17,7 +17,7 @@ points). The reference is slow, so it runs on one ventricle (``--ventricle``, de
 is timed on that same ventricle and, separately, on the whole heart.
 
     python experiments/benchmarks/purkinje_growth.py [--subject dti004] [--ventricle rv]
-        [--cost length|lat] [--roots 6] [--json]
+        [--cost length|lat] [--active-reach MM] [--roots 6] [--json]
 
 With ``--json`` the last line is one JSON object (metric, unit, ours, baselines, ratios, config).
 """
@@ -126,7 +126,7 @@ def reference_grow(vin, minimal, speed, cfg):
         best = None
         for t in cand[np.argsort(est, kind="stable")[: cfg.n_active]]:
             d, pred = evaluate(p, t)
-            if not d <= cfg.branch_length_mm:
+            if not d <= cfg.active_reach_mm:
                 continue
             err = abs((tdist[t] + d) / speed - target[p])
             if best is None or err < best[0]:
@@ -176,6 +176,12 @@ def main(argv=None):
     ap.add_argument("--ventricle", choices=("lv", "rv"), default="rv")
     ap.add_argument("--cost", choices=("length", "lat"), default="length")
     ap.add_argument("--roots", type=int, default=6)
+    ap.add_argument(
+        "--active-reach",
+        type=float,
+        default=None,
+        help="active_branch_length_mm (mm; default: l_d)",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -194,7 +200,7 @@ def main(argv=None):
         print(f"cannot load {args.subject!r}: {exc}", file=sys.stderr)
         return 2
     pk = ConductionConfig()
-    cfg = FullNetworkConfig(intermediate_cost=args.cost)
+    cfg = FullNetworkConfig(intermediate_cost=args.cost, active_branch_length_mm=args.active_reach)
     system = PurkinjeSystem(heart)
     lv = np.flatnonzero(system.candidate_ventricle == 0)
     rv = np.flatnonzero(system.candidate_ventricle == 1)

@@ -9,6 +9,7 @@ in a larger file, whose other tables are then ignored)::
     sparse_spacing_mm = 10.0        # ... in the sparse region (paper: 1 cm)
     intermediate_spacing_mm = 4.0   # spacing of the intermediate (space-filling) terminals
     branch_length_mm = 8.0          # l_d: longest new branch, geodesic along the endocardium
+    # active_branch_length_mm = 24.0  # longest PMJ (active) branch; absent: l_d
     n_intermediate = 20             # N_i: attachment points the intermediate cost scans
     n_active = 200                  # N_a: attachment points the active (LAT) cost scans
     connection_rate = 25            # L_rate: a PMJ sweep every L_rate intermediate branches
@@ -58,6 +59,9 @@ class FullNetworkConfig:
         intermediate_spacing_mm: spacing of the intermediate (inactive) terminal cloud (4).
         branch_length_mm: l_d, the longest new branch (8); every branch is a geodesic on the
             endocardial surface graph no longer than this.
+        active_branch_length_mm: longest active (PMJ) branch; None (default): l_d. Shocker caps
+            only the intermediate terminals' distance, not the active branches; a longer reach
+            (e.g. 3 l_d) lets a PMJ reach a later or earlier part of the tree.
         n_intermediate, n_active: N_i (20) and N_a (200), attachment points scanned per branch.
         connection_rate: L_rate (25). lat_error_ms: L_error (2 ms).
         max_ab: Purkinje ceiling (0.8). min_bifurcation_angle_deg: 0 disables the check.
@@ -73,6 +77,7 @@ class FullNetworkConfig:
     sparse_spacing_mm: float = 10.0
     intermediate_spacing_mm: float = 4.0
     branch_length_mm: float = 8.0
+    active_branch_length_mm: float | None = None
     n_intermediate: int = 20
     n_active: int = 200
     connection_rate: int = 25
@@ -100,6 +105,18 @@ class FullNetworkConfig:
                     f"{src}: field '{key}': expected a value in {lb}{lo}, {hi}], got {value!r}"
                 )
             object.__setattr__(self, key, value)
+        reach = self.active_branch_length_mm
+        if reach is not None:
+            if isinstance(reach, bool) or not isinstance(reach, (int, float)):
+                raise ConfigError(
+                    f"{src}: field 'active_branch_length_mm': expected a number, got {reach!r}"
+                )
+            if not (math.isfinite(reach) and reach > 0):
+                raise ConfigError(
+                    f"{src}: field 'active_branch_length_mm': expected a positive finite length (mm), "
+                    f"got {reach!r}"
+                )
+            object.__setattr__(self, "active_branch_length_mm", float(reach))
         if not isinstance(self.prune, bool):
             raise ConfigError(f"{src}: field 'prune': expected true or false, got {self.prune!r}")
         if self.intermediate_cost not in COSTS:
@@ -138,6 +155,13 @@ class FullNetworkConfig:
         if "full_network" not in data:
             raise ConfigError(f"{path}: field 'full_network': expected a [full_network] table")
         return cls.from_dict(data["full_network"], source=str(path))
+
+    @property
+    def active_reach_mm(self) -> float:
+        """The active-branch length limit in force (mm)."""
+        if self.active_branch_length_mm is None:
+            return self.branch_length_mm
+        return self.active_branch_length_mm
 
     def as_dict(self) -> dict:
         """The parameters as a plain dict (for summaries)."""

@@ -21,10 +21,11 @@ terminal with one local search of radius l_d.
   ``intermediate_cost = "lat"`` to the one among them whose time at ``p`` is closest to the
   target there (a LAT-guided scaffold; ties by length). Points farther than l_d from the tree
   wait for a later pass.
-- Active branch (CF_a): among the first N_a feasible sinks choose the one minimising
-  ``|(d_tree(t) + d(t, p)) / v - LAT_target(p)|``; accept only if that is below L_error.
-  A PMJ that failed is retried only once new tree nodes appear within l_d (Euclidean, a lower
-  bound of the geodesic) of it, since otherwise its search gives the same answer.
+- Active branch (CF_a): among the first N_a feasible sinks within ``active_branch_length_mm``
+  (default l_d) choose the one minimising ``|(d_tree(t) + d(t, p)) / v - LAT_target(p)|``; accept
+  only if that is below L_error. A PMJ that failed is retried only once new tree nodes appear
+  within that reach (Euclidean, a lower bound of the geodesic) of it, since otherwise its search
+  gives the same answer.
 """
 
 from __future__ import annotations
@@ -266,6 +267,7 @@ class VentricleGrower:
         self.dirty = np.ones(self.pmj_local.size, bool)
         self.pmj_kd = cKDTree(g.xyz[self.pmj_local]) if self.pmj_local.size else None
         self.cos_max = float(np.cos(np.radians(config.min_bifurcation_angle_deg)))
+        self.reach = config.active_reach_mm
         self.k_term = 0
         self.grown = 0
         self.attempts = 0
@@ -303,7 +305,7 @@ class VentricleGrower:
             self.b.is_pmj[at] = True
             self.state[int(path[-1])] = BLOCK
         if self.pmj_kd is not None:
-            near = self.pmj_kd.query_ball_point(g.xyz[path[1:]], r=self.cfg.branch_length_mm)
+            near = self.pmj_kd.query_ball_point(g.xyz[path[1:]], r=self.reach)
             for lst in near:
                 self.dirty[lst] = True
         self.grown += 1
@@ -335,7 +337,7 @@ class VentricleGrower:
         """Try to connect PMJ candidate ``i``; True if accepted (error below L_error)."""
         p = int(self.pmj_local[i])
         self.attempts += 1
-        sinks, d = self.search.search(self.state, p, self.cfg.branch_length_mm)
+        sinks, d = self.search.search(self.state, p, self.reach)
         if sinks.size == 0:
             return False
         err = np.abs((self.tdist[sinks] + d) / self.speed - self.target[p])
