@@ -25,10 +25,21 @@ def hex_grid(n, h, seed=None, origin=(0.0, 0.0, 0.0)):
     idx = np.arange((n + 1) ** 3).reshape(n + 1, n + 1, n + 1)
 
     def c(i, j, k):
-        return idx[i:n + i, j:n + j, k:n + k].ravel()
+        return idx[i : n + i, j : n + j, k : n + k].ravel()
 
-    hexes = np.stack([c(0, 0, 0), c(1, 0, 0), c(1, 1, 0), c(0, 1, 0),
-                      c(0, 0, 1), c(1, 0, 1), c(1, 1, 1), c(0, 1, 1)], 1)
+    hexes = np.stack(
+        [
+            c(0, 0, 0),
+            c(1, 0, 0),
+            c(1, 1, 0),
+            c(0, 1, 0),
+            c(0, 0, 1),
+            c(1, 0, 1),
+            c(1, 1, 1),
+            c(0, 1, 1),
+        ],
+        1,
+    )
     if seed is not None:
         perm = np.random.default_rng(seed).permutation(len(nodes))
         inverse = np.argsort(perm)
@@ -69,10 +80,10 @@ def test_hex_split_is_exact_and_conforming(seed):
     counts = face_counts(tets)
     assert counts.max() == 2
     assert (counts == 1).sum() == 6 * n * n * 2  # each boundary square -> exactly two triangles
-    assert report["cells"] == {"hexahedron": n ** 3} and report["tetrahedra"] == 6 * n ** 3
-    assert np.array_equal(np.bincount(parent), np.full(n ** 3, 6))
+    assert report["cells"] == {"hexahedron": n**3} and report["tetrahedra"] == 6 * n**3
+    assert np.array_equal(np.bincount(parent), np.full(n**3, 6))
     # each cell's tetrahedra fill that cell: per-parent volume = h³
-    np.testing.assert_allclose(np.bincount(parent, weights=vol), h ** 3, rtol=1e-9)
+    np.testing.assert_allclose(np.bincount(parent, weights=vol), h**3, rtol=1e-9)
 
 
 def test_wedge_pyramid_and_mixed_meshes_are_exact_and_conforming():
@@ -85,8 +96,11 @@ def test_wedge_pyramid_and_mixed_meshes_are_exact_and_conforming():
     # between a hexahedron and a wedge must be cut the same way from both sides)
     half = len(hexes) // 2
     mixed = [("hexahedron", hexes[:half]), ("wedge", hex_to_wedges(hexes[half:]))]
-    for pts, cells, per in ((nodes, [("wedge", wedges)], 3), (pn, [("pyramid", pyramids)], 2),
-                            (nodes, mixed, None)):
+    for pts, cells, per in (
+        (nodes, [("wedge", wedges)], 3),
+        (pn, [("pyramid", pyramids)], 2),
+        (nodes, mixed, None),
+    ):
         tets, _, report = split_cells(pts, cells)
         vol, _, _ = tetrahedron_geometry(pts, tets)
         assert vol.min() > 0
@@ -96,7 +110,10 @@ def test_wedge_pyramid_and_mixed_meshes_are_exact_and_conforming():
         assert (counts == 1).sum() == 6 * n * n * 2
         if per:
             assert len(tets) == per * sum(len(c) for _, c in cells)
-    assert report["tetrahedra_from"] == {"hexahedron": 6 * half, "wedge": 3 * 2 * (len(hexes) - half)}
+    assert report["tetrahedra_from"] == {
+        "hexahedron": 6 * half,
+        "wedge": 3 * 2 * (len(hexes) - half),
+    }
 
 
 def test_mirror_order_is_accepted_and_scrambled_order_is_refused():
@@ -114,18 +131,35 @@ def test_mirror_order_is_accepted_and_scrambled_order_is_refused():
 def _box_heart(nodes, elements, frame):
     n = len(nodes)
     lo, span = nodes.min(0), np.ptp(nodes, axis=0)
-    coords = {"ab": (nodes[:, 2] - lo[2]) / span[2], "rt": (nodes[:, 1] - lo[1]) / span[1] * 0.999,
-              "tm": np.zeros(n), "tv": np.zeros(n)}
-    return heart_from_arrays(nodes, elements, lv_endocardium=[0], rv_endocardium=[n - 1],
-                             fibres=np.tile(frame[0], (n, 1)), sheets=np.tile(frame[1], (n, 1)),
-                             fibres_on="nodes", coordinates=coords, source="hex-box")
+    coords = {
+        "ab": (nodes[:, 2] - lo[2]) / span[2],
+        "rt": (nodes[:, 1] - lo[1]) / span[1] * 0.999,
+        "tm": np.zeros(n),
+        "tv": np.zeros(n),
+    }
+    return heart_from_arrays(
+        nodes,
+        elements,
+        lv_endocardium=[0],
+        rv_endocardium=[n - 1],
+        fibres=np.tile(frame[0], (n, 1)),
+        sheets=np.tile(frame[1], (n, 1)),
+        fibres_on="nodes",
+        coordinates=coords,
+        source="hex-box",
+    )
 
 
 def plane_wave_error(heart, frame, size, h):
     exact, mask = plane_wave_exact(heart.nodes, frame, ANISO, size, h)
     src = np.flatnonzero(heart.nodes[:, 0] < 1e-9)
-    lat = Eikonal(heart, backend="numba")(torch.tensor([*ANISO, 1.0, 1.0]), torch.tensor(src)[None],
-                                          torch.zeros(1, len(src)))[0].double().numpy()
+    lat = (
+        Eikonal(heart, backend="numba")(
+            torch.tensor([*ANISO, 1.0, 1.0]), torch.tensor(src)[None], torch.zeros(1, len(src))
+        )[0]
+        .double()
+        .numpy()
+    )
     rel = (lat - exact)[mask] / exact[mask]
     return rel.min(), rel.mean()
 

@@ -4,8 +4,8 @@ import csv
 
 import numpy as np
 import pytest
-from purkinfer.geometry.loaders_camps import load_camps_csv
 
+from purkinfer.geometry.loaders_camps import load_camps_csv
 from purkinfer.subjects import data_root, load_subject
 
 FOLDER = data_root() / "camps-dti004-biv-clinical-ecg"

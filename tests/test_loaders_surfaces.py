@@ -28,8 +28,10 @@ def require_gmsh():
 
 
 def vtp_text(encode):
-    arrays = [("PointData", "UInt8", "class", 1, LABEL), ("Points", "Float32", "Points", 3, POINTS.astype(np.float32)),
-              ("Polys", "Int64", "connectivity", 1, TRIS.ravel()), ("Polys", "Int64", "offsets", 1, np.arange(1, 5) * 3)]
+    arrays = [("PointData", "UInt8", "class", 1, LABEL),
+              ("Points", "Float32", "Points", 3, POINTS.astype(np.float32)),
+              ("Polys", "Int64", "connectivity", 1, TRIS.ravel()),
+              ("Polys", "Int64", "offsets", 1, np.arange(1, 5) * 3)]
     sections = {}
     for section, kind, name, comps, data in arrays:
         fmt, text = encode(np.ascontiguousarray(data))

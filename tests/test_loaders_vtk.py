@@ -35,10 +35,12 @@ def legacy_file(path, points, scalars, vectors, binary):
         body = struct.pack(f">{points.size}f", *points.ravel())
     else:
         body = "\n".join(" ".join(f"{v:.9g}" for v in row) for row in points).encode()
-    body += b"\nMETADATA\nINFORMATION 0\n\n" + f"POINT_DATA {len(points)}\nSCALARS angle double 1\nLOOKUP_TABLE default\n".encode()
+    body += b"\nMETADATA\nINFORMATION 0\n\n"
+    body += f"POINT_DATA {len(points)}\nSCALARS angle double 1\nLOOKUP_TABLE default\n".encode()
     body += struct.pack(f">{scalars.size}d", *scalars) if binary else " ".join(repr(float(v)) for v in scalars).encode()
     body += b"\nVECTORS fiber float\n"
-    body += struct.pack(f">{vectors.size}f", *vectors.ravel()) if binary else " ".join(repr(float(v)) for v in vectors.ravel()).encode()
+    body += (struct.pack(f">{vectors.size}f", *vectors.ravel()) if binary
+             else " ".join(repr(float(v)) for v in vectors.ravel()).encode())
     path.write_bytes(head + body + b"\n")
 
 

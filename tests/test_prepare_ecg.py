@@ -39,7 +39,13 @@ def ludb():
     for lead in ("i", "ii", "iii", "avr", "avl", "avf", "v1", "v2", "v3", "v4", "v5", "v6"):
         ann = wfdb.rdann(str(LUDB / "ludb-ecg"), lead)
         s, k = ann.symbol, ann.sample
-        marks.append([(k[j], k[j + 2]) for j in range(len(s) - 2) if (s[j], s[j + 1], s[j + 2]) == ("(", "N", ")")])
+        marks.append(
+            [
+                (k[j], k[j + 2])
+                for j in range(len(s) - 2)
+                if (s[j], s[j + 1], s[j + 2]) == ("(", "N", ")")
+            ]
+        )
     # global marks per beat: the median over the 12 leads, in ms (500 Hz)
     return np.median(np.array(marks, dtype=float), axis=0) * 2.0
 
@@ -52,12 +58,18 @@ def test_ludb_qrs_window_within_cse_tolerances(ludb, tmp_path):
     # the marks relative to each beat's R peak (the median beat's time axis)
     clean = resample_ecg(remove_baseline(read_wfdb(LUDB / "ludb-ecg")), 1000.0)
     peaks = detect_r_peaks(clean)
-    rel = np.array([(on - peaks[np.argmin(np.abs(peaks - on))], off - peaks[np.argmin(np.abs(peaks - on))])
-                    for on, off in ludb])
+    rel = np.array(
+        [
+            (on - peaks[np.argmin(np.abs(peaks - on))], off - peaks[np.argmin(np.abs(peaks - on))])
+            for on, off in ludb
+        ]
+    )
     truth_on, truth_off = np.median(rel, axis=0)
     err_on, err_off = rep["qrs_onset_ms"] - truth_on, rep["qrs_offset_ms"] - truth_off
-    print(f"LUDB 1: onset {rep['qrs_onset_ms']} vs {truth_on} ms, offset {rep['qrs_offset_ms']} vs "
-          f"{truth_off} ms (errors {err_on:+.1f}, {err_off:+.1f} ms)")
+    print(
+        f"LUDB 1: onset {rep['qrs_onset_ms']} vs {truth_on} ms, offset {rep['qrs_offset_ms']} vs "
+        f"{truth_off} ms (errors {err_on:+.1f}, {err_off:+.1f} ms)"
+    )
     # measured: +4.0 ms, +5.0 ms (threshold 0.03; the detector's single-beat 0.05 gives +7, +2)
     assert abs(err_on) <= CSE_ONSET_MS and abs(err_off) <= CSE_OFFSET_MS
     assert abs(rep["qrs_duration_ms"] - (truth_off - truth_on)) <= DURATION_MS
@@ -93,17 +105,30 @@ def test_ptb_beats_match_xqrs_and_500_hz_gives_the_same_target_within_one_percen
     summary = prepare_ecg_to_file(PTB / "s0010_re.hea", tmp_path / "ptb" / "qrs.csv")
     back = ECG.from_csv(tmp_path / "ptb" / "qrs.csv")
     assert back.sampling_hz == pytest.approx(1000.0) and back.leads == full.leads
-    assert json.loads((tmp_path / "ptb" / "qrs_report.json").read_text())["beats_averaged"] == summary["beats_averaged"]
+    assert (
+        json.loads((tmp_path / "ptb" / "qrs_report.json").read_text())["beats_averaged"]
+        == summary["beats_averaged"]
+    )
     assert (tmp_path / "ptb" / "qrs_median_beat.png").is_file()
     # beats: wfdb's XQRS on V2 (it finds none on the low-amplitude limb leads of this record)
     xqrs = processing.XQRS(sig=np.ascontiguousarray(full.data[0, 7]), fs=1000.0)
     xqrs.detect(verbose=False)
-    assert abs(summary["beats_found"] - len(xqrs.qrs_inds)) <= 1, (summary["beats_found"], len(xqrs.qrs_inds))
+    assert abs(summary["beats_found"] - len(xqrs.qrs_inds)) <= 1, (
+        summary["beats_found"],
+        len(xqrs.qrs_inds),
+    )
     assert summary["beats_averaged"] >= summary["beats_found"] - 2
-    assert 90.0 <= summary["qrs_duration_ms"] <= 160.0  # wide QRS (late R' in V1) of this MI patient
+    assert (
+        90.0 <= summary["qrs_duration_ms"] <= 160.0
+    )  # wide QRS (late R' in V1) of this MI patient
     # the same 10 s at 1 kHz and at 500 Hz (scipy's FIR decimation, zero phase)
     ten = ECG(full.data[:, :, :10_000], full.leads, 1000.0, "ptb-10s")
-    half = ECG(decimate(ten.data, 2, ftype="fir", axis=-1, zero_phase=True), ten.leads, 500.0, "ptb-10s@500")
+    half = ECG(
+        decimate(ten.data, 2, ftype="fir", axis=-1, zero_phase=True),
+        ten.leads,
+        500.0,
+        "ptb-10s@500",
+    )
     a, ra = prepare_ecg(ten)
     b, rb = prepare_ecg(half)
     assert rb["resampled_from_hz"] == 500.0 and ra["resampled_from_hz"] is None
@@ -137,12 +162,22 @@ def test_csv_at_any_rate_and_unsupported_formats(tmp_path, ludb):
     path = tmp_path / "ludb.csv"
     t_s = np.arange(raw.samples) / raw.sampling_hz
     header = "time_s," + ",".join(raw.leads)
-    np.savetxt(path, np.column_stack([t_s, raw.data[0].T]), delimiter=",", header=header, comments="", fmt="%.9g")
+    np.savetxt(
+        path,
+        np.column_stack([t_s, raw.data[0].T]),
+        delimiter=",",
+        header=header,
+        comments="",
+        fmt="%.9g",
+    )
     csv = read_ecg_record(path)
     assert csv.sampling_hz == pytest.approx(500.0) and csv.leads == raw.leads
     _, rep_csv = prepare_ecg(path)
     _, rep_wfdb = prepare_ecg(LUDB / "ludb-ecg.hea")
-    assert (rep_csv["qrs_onset_ms"], rep_csv["qrs_offset_ms"]) == (rep_wfdb["qrs_onset_ms"], rep_wfdb["qrs_offset_ms"])
+    assert (rep_csv["qrs_onset_ms"], rep_csv["qrs_offset_ms"]) == (
+        rep_wfdb["qrs_onset_ms"],
+        rep_wfdb["qrs_offset_ms"],
+    )
     sub, rep = prepare_ecg(path, leads=["V1", "II"])
     assert sub.leads == ("V1", "II") and rep["leads"] == ["V1", "II"]
     (tmp_path / "ecg.xml").write_text("<AnnotatedECG/>")

@@ -123,7 +123,8 @@ def detect_base(
     cos = np.cos(np.deg2rad(max_angle_deg))
     cand = ~on_endo & (normal @ up > np.cos(np.deg2rad(45.0)))
     if not cand.any():
-        raise GeometryError(f"{where(source, 'base')}: no boundary faces face the base direction; give the base explicitly")
+        raise GeometryError(f"{where(source, 'base')}: no boundary faces face the base direction; "
+                            "give the base explicitly")
     # the basal plane: the most populous height (by area) among upward faces, then refine its
     # normal with a narrowing cone (the endocardial opening direction is only approximate)
     direction = up
@@ -188,7 +189,8 @@ def boundary_sets(
 def _mask(mask, n, source, name) -> np.ndarray:
     mask = np.asarray(mask)
     if mask.shape != (n,) or mask.dtype != bool:
-        raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), got {mask.dtype} {mask.shape}")
+        raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), "
+                            f"got {mask.dtype} {mask.shape}")
     return mask
 
 
@@ -503,8 +505,10 @@ def _stage_rt(m: _Mesh, v, r, ab_dir) -> np.ndarray:
         bounds = ridge_sept if is_sept else ridge
         src_post = np.flatnonzero(members & bounds & post)
         src_ant = np.flatnonzero(members & bounds & ant)
-        d_post = fem.trajectory_distance(sub, sub_grads, rt_dir[region], src_post, sub_stiff, members, "rt distance (posterior)")
-        d_ant = fem.trajectory_distance(sub, sub_grads, -rt_dir[region], src_ant, sub_stiff, members, "rt distance (anterior)")
+        d_post = fem.trajectory_distance(sub, sub_grads, rt_dir[region], src_post, sub_stiff,
+                                         members, "rt distance (posterior)")
+        d_ant = fem.trajectory_distance(sub, sub_grads, -rt_dir[region], src_ant, sub_stiff,
+                                        members, "rt distance (anterior)")
         q = _ratio(d_post, d_ant)
         own = members & ~ridge
         rt[own] = (1.0 - q[own] / 3.0) if is_sept else (2.0 * q[own] / 3.0)

@@ -35,15 +35,30 @@ CELL_FACES: dict[str, tuple[tuple[int, ...], ...]] = {
     "tetra": ((0, 2, 1), (0, 1, 3), (1, 2, 3), (0, 3, 2)),
     "pyramid": ((0, 3, 2, 1), (0, 1, 4), (1, 2, 4), (2, 3, 4), (3, 0, 4)),
     "wedge": ((0, 2, 1), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)),
-    "hexahedron": ((0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6),
-                   (3, 0, 4, 7)),
+    "hexahedron": (
+        (0, 3, 2, 1),
+        (4, 5, 6, 7),
+        (0, 1, 5, 4),
+        (1, 2, 6, 5),
+        (2, 3, 7, 6),
+        (3, 0, 4, 7),
+    ),
 }
 #: Tetrahedra per cell.
 TETS_PER_CELL = {"tetra": 1, "pyramid": 2, "wedge": 3, "hexahedron": 6}
 #: Other spellings accepted for the cell types.
-_ALIASES = {"tet": "tetra", "tetrahedron": "tetra", "tetrahedra": "tetra", "hex": "hexahedron",
-            "hexahedra": "hexahedron", "prism": "wedge", "prisms": "wedge", "wedges": "wedge",
-            "pyramids": "pyramid", "pyr": "pyramid"}
+_ALIASES = {
+    "tet": "tetra",
+    "tetrahedron": "tetra",
+    "tetrahedra": "tetra",
+    "hex": "hexahedron",
+    "hexahedra": "hexahedron",
+    "prism": "wedge",
+    "prisms": "wedge",
+    "wedges": "wedge",
+    "pyramids": "pyramid",
+    "pyr": "pyramid",
+}
 
 
 def cell_type(name: str, source: str | None = None) -> str:
@@ -51,8 +66,10 @@ def cell_type(name: str, source: str | None = None) -> str:
     key = str(name).strip().lower()
     key = _ALIASES.get(key, key)
     if key not in CELL_NODES:
-        raise GeometryError(f"{where(source, 'elements')}: unsupported cell type {name!r}; expected "
-                            f"{sorted(CELL_NODES)} (linear cells; split quadratic cells beforehand)")
+        raise GeometryError(
+            f"{where(source, 'elements')}: unsupported cell type {name!r}; expected "
+            f"{sorted(CELL_NODES)} (linear cells; split quadratic cells beforehand)"
+        )
     return key
 
 
@@ -120,24 +137,34 @@ def split_cells(
     for name, block in blocks:
         kind = cell_type(name, source)
         arr = np.asarray(block)
-        if arr.ndim != 2 or arr.shape[1] != CELL_NODES[kind] or not np.issubdtype(arr.dtype, np.integer):
-            raise GeometryError(f"{where(source, kind)}: expected integer (C, {CELL_NODES[kind]}) "
-                                f"node indices, got {arr.dtype} {arr.shape}")
+        if (
+            arr.ndim != 2
+            or arr.shape[1] != CELL_NODES[kind]
+            or not np.issubdtype(arr.dtype, np.integer)
+        ):
+            raise GeometryError(
+                f"{where(source, kind)}: expected integer (C, {CELL_NODES[kind]}) "
+                f"node indices, got {arr.dtype} {arr.shape}"
+            )
         arr = arr.astype(np.int64)
         if arr.size and (arr.min() < 0 or arr.max() >= n):
-            raise GeometryError(f"{where(source, kind)}: node index out of range [0, {n}): min "
-                                f"{arr.min()}, max {arr.max()}")
+            raise GeometryError(
+                f"{where(source, kind)}: node index out of range [0, {n}): min "
+                f"{arr.min()}, max {arr.max()}"
+            )
         if len(arr) == 0:
             continue
         dup = np.any(np.diff(np.sort(arr, axis=1), axis=1) == 0, axis=1)
         if dup.any():
             k = int(np.flatnonzero(dup)[0])
-            raise GeometryError(f"{where(source, kind)}: cell {offset + k} repeats a node "
-                                f"({arr[k].tolist()}); degenerate cells are not supported")
+            raise GeometryError(
+                f"{where(source, kind)}: cell {offset + k} repeats a node "
+                f"({arr[k].tolist()}); degenerate cells are not supported"
+            )
         # tetrahedra are kept exactly as given (node order too); the others are coned
         tets = arr[:, None, :].copy() if kind == "tetra" else _cone(nodes, arr, kind, source)
         vol = _signed_volumes(nodes, tets)  # (C, t)
-        tiny = np.abs(vol) <= 1e-12 * scale ** 3
+        tiny = np.abs(vol) <= 1e-12 * scale**3
         mixed = (vol > 0).any(axis=1) & (vol < 0).any(axis=1)
         bad = tiny.any(axis=1) | mixed
         if bad.any():
@@ -155,30 +182,45 @@ def split_cells(
         report_tets[kind] = report_tets.get(kind, 0) + tets.shape[0] * tets.shape[1]
         offset += len(arr)
     if not all_tets:
-        raise GeometryError(f"{where(source, 'elements')}: no volume cells (expected some of "
-                            f"{sorted(CELL_NODES)})")
+        raise GeometryError(
+            f"{where(source, 'elements')}: no volume cells (expected some of {sorted(CELL_NODES)})"
+        )
     tets = np.concatenate(all_tets)
     parent = np.concatenate(parents)
-    split = ", ".join(f"{report_cells[k]} {k} -> {report_tets[k]} tetrahedra" for k in report_cells
-                      if k != "tetra")
-    report = {"cells": report_cells, "tetrahedra_from": report_tets, "tetrahedra": len(tets),
-              "split": (split + " (cone from each cell's lowest-index node; conforming)") if split
-              else "none (all cells tetrahedra)"}
+    split = ", ".join(
+        f"{report_cells[k]} {k} -> {report_tets[k]} tetrahedra"
+        for k in report_cells
+        if k != "tetra"
+    )
+    report = {
+        "cells": report_cells,
+        "tetrahedra_from": report_tets,
+        "tetrahedra": len(tets),
+        "split": (split + " (cone from each cell's lowest-index node; conforming)")
+        if split
+        else "none (all cells tetrahedra)",
+    }
     return tets, parent, report
 
 
-def to_tetrahedra(nodes: np.ndarray, elements, source: str | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, dict]:
+def to_tetrahedra(
+    nodes: np.ndarray, elements, source: str | None = None
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """:func:`split_cells` for any element input: an (M, k) integer array (k = 4, 5, 6, 8 gives
     tetra, pyramid, wedge, hexahedron), a mapping ``{type: (C, k)}`` or a sequence of
     ``(type, (C, k))`` blocks. Returns ``(tetrahedra, parent, report)`` as :func:`split_cells`."""
-    if isinstance(elements, Mapping) or (isinstance(elements, (list, tuple)) and elements
-                                         and isinstance(elements[0], tuple)
-                                         and isinstance(elements[0][0], str)):
+    if isinstance(elements, Mapping) or (
+        isinstance(elements, (list, tuple))
+        and elements
+        and isinstance(elements[0], tuple)
+        and isinstance(elements[0][0], str)
+    ):
         return split_cells(nodes, elements, source)
     arr = np.asarray(elements)
     by_count = {v: k for k, v in CELL_NODES.items()}
     if arr.ndim != 2 or arr.shape[1] not in by_count:
-        raise GeometryError(f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or "
-                            f"{{type: cells}} blocks, got shape {arr.shape}")
+        raise GeometryError(
+            f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or "
+            f"{{type: cells}} blocks, got shape {arr.shape}"
+        )
     return split_cells(nodes, [(by_count[arr.shape[1]], arr)], source)

@@ -40,19 +40,24 @@ def as_mask(value, n: int, source: str | None, field: str) -> np.ndarray:
     arr = np.asarray(value)
     if arr.dtype == bool:
         if arr.shape != (n,):
-            raise GeometryError(f"{where(source, field)}: boolean mask of shape {arr.shape}, "
-                                f"expected ({n},)")
+            raise GeometryError(
+                f"{where(source, field)}: boolean mask of shape {arr.shape}, expected ({n},)"
+            )
         return arr.copy()
     if arr.size == 0:
         raise GeometryError(f"{where(source, field)}: no nodes given")
     as_float = np.asarray(arr, dtype=float)
     if not np.issubdtype(arr.dtype, np.integer) and not np.all(as_float == np.round(as_float)):
-        raise GeometryError(f"{where(source, field)}: expected a boolean mask or integer node "
-                                f"indices, got {arr.dtype}")
+        raise GeometryError(
+            f"{where(source, field)}: expected a boolean mask or integer node "
+            f"indices, got {arr.dtype}"
+        )
     idx = np.asarray(arr, dtype=np.int64).ravel()
     if idx.min() < 0 or idx.max() >= n:
-        raise GeometryError(f"{where(source, field)}: node index out of range [0, {n}): min "
-                            f"{idx.min()}, max {idx.max()}")
+        raise GeometryError(
+            f"{where(source, field)}: node index out of range [0, {n}): min "
+            f"{idx.min()}, max {idx.max()}"
+        )
     mask = np.zeros(n, bool)
     mask[idx] = True
     return mask
@@ -66,8 +71,10 @@ def _blocks(elements, source) -> list[tuple[str, np.ndarray]]:
     arr = np.asarray(elements)
     names = {4: "tetra", 5: "pyramid", 6: "wedge", 8: "hexahedron"}
     if arr.ndim != 2 or arr.shape[1] not in names:
-        raise GeometryError(f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or "
-                            f"{{type: cells}} blocks, got shape {arr.shape}")
+        raise GeometryError(
+            f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or "
+            f"{{type: cells}} blocks, got shape {arr.shape}"
+        )
     return [(names[arr.shape[1]], arr)]
 
 
@@ -119,32 +126,44 @@ def heart_from_arrays(
     src = source or "<arrays>"
     nodes = np.asarray(nodes, dtype=np.float64)
     if nodes.ndim != 2 or nodes.shape[1] != 3 or not np.isfinite(nodes).all():
-        raise GeometryError(f"{where(src, 'nodes')}: expected finite (N, 3) positions in mm, got "
-                            f"shape {nodes.shape}")
+        raise GeometryError(
+            f"{where(src, 'nodes')}: expected finite (N, 3) positions in mm, got "
+            f"shape {nodes.shape}"
+        )
     n0 = len(nodes)
     blocks = _blocks(elements, src)
     n_cells = sum(len(b) for _, b in blocks)
     report: dict = {"format": "arrays", "units": "mm"}
     lv = as_mask(lv_endocardium, n0, src, "lv_endocardium")
     rv = as_mask(rv_endocardium, n0, src, "rv_endocardium")
-    marks = {k: (None if v is None else as_mask(v, n0, src, k))
-             for k, v in (("base", base), ("apex", apex), ("epicardium", epicardium))}
+    marks = {
+        k: (None if v is None else as_mask(v, n0, src, k))
+        for k, v in (("base", base), ("apex", apex), ("epicardium", epicardium))
+    }
 
     location = None
     if fibres is not None:
         f_arr = np.asarray(fibres, dtype=np.float64)
         if f_arr.ndim != 2 or f_arr.shape[1] != 3:
-            raise GeometryError(f"{where(src, 'fibres')}: expected (N, 3) or (cells, 3), got {f_arr.shape}")
+            raise GeometryError(
+                f"{where(src, 'fibres')}: expected (N, 3) or (cells, 3), got {f_arr.shape}"
+            )
         location = fibres_on
         if fibres_on == "auto":
             if len(f_arr) == n0 == n_cells:
-                raise GeometryError(f"{where(src, 'fibres_on')}: {n0} nodes and {n_cells} cells: say "
-                                    "fibres_on='nodes' or 'elements'")
-            location = "nodes" if len(f_arr) == n0 else "elements" if len(f_arr) == n_cells else None
+                raise GeometryError(
+                    f"{where(src, 'fibres_on')}: {n0} nodes and {n_cells} cells: say "
+                    "fibres_on='nodes' or 'elements'"
+                )
+            location = (
+                "nodes" if len(f_arr) == n0 else "elements" if len(f_arr) == n_cells else None
+            )
         expected = {"nodes": n0, "elements": n_cells}.get(location)
         if expected is None or len(f_arr) != expected:
-            raise GeometryError(f"{where(src, 'fibres')}: {len(f_arr)} rows; expected {n0} (one per "
-                                f"node) or {n_cells} (one per cell)")
+            raise GeometryError(
+                f"{where(src, 'fibres')}: {len(f_arr)} rows; expected {n0} (one per "
+                f"node) or {n_cells} (one per cell)"
+            )
         norms = np.linalg.norm(f_arr, axis=1)
         if not np.isfinite(f_arr).all() or (norms < 1e-12).any():
             k = int(np.flatnonzero(~np.isfinite(norms) | (norms < 1e-12))[0])
@@ -153,8 +172,10 @@ def heart_from_arrays(
         if sheets is not None:
             sheets = np.asarray(sheets, dtype=np.float64)
             if sheets.shape != fibres.shape:
-                raise GeometryError(f"{where(src, 'sheets')}: shape {sheets.shape}, expected "
-                                    f"{fibres.shape} like the fibres")
+                raise GeometryError(
+                    f"{where(src, 'sheets')}: shape {sheets.shape}, expected "
+                    f"{fibres.shape} like the fibres"
+                )
     elif sheets is not None:
         raise GeometryError(f"{where(src, 'sheets')}: sheets given without fibres")
 
@@ -162,12 +183,16 @@ def heart_from_arrays(
     if coordinates is not None:
         missing = [k for k in SCALAR_FIELDS if k not in coordinates]
         if missing:
-            raise GeometryError(f"{where(src, 'coordinates')}: missing {missing}; give all of "
-                                f"{list(SCALAR_FIELDS)} or none")
+            raise GeometryError(
+                f"{where(src, 'coordinates')}: missing {missing}; give all of "
+                f"{list(SCALAR_FIELDS)} or none"
+            )
         coords = {k: np.asarray(coordinates[k], dtype=np.float64).ravel() for k in SCALAR_FIELDS}
 
     if join_tolerance_mm is not None:
-        nodes, blocks, old_to_new, join = join_coincident_nodes(nodes, blocks, join_tolerance_mm, src)
+        nodes, blocks, old_to_new, join = join_coincident_nodes(
+            nodes, blocks, join_tolerance_mm, src
+        )
         report["joined"] = join
         n = len(nodes)
 
@@ -192,27 +217,56 @@ def heart_from_arrays(
     used = np.zeros(n, bool)
     used[tets.ravel()] = True
     if not used.all():
-        raise GeometryError(f"{where(src, 'elements')}: {int((~used).sum())} nodes belong to no "
-                            f"element (e.g. node {int(np.flatnonzero(~used)[0])}); remove them")
+        raise GeometryError(
+            f"{where(src, 'elements')}: {int((~used).sum())} nodes belong to no "
+            f"element (e.g. node {int(np.flatnonzero(~used)[0])}); remove them"
+        )
     require_connected(nodes, tets, src, "a heart")
 
     if coords is None:
         from .coordinates import ventricular_coordinates
 
-        c = ventricular_coordinates(nodes, tets, lv, rv, marks["base"], marks["epicardium"],
-                                    apex=marks["apex"], septum=septum, source=src,
-                                    return_details=True)
+        c = ventricular_coordinates(
+            nodes,
+            tets,
+            lv,
+            rv,
+            marks["base"],
+            marks["epicardium"],
+            apex=marks["apex"],
+            septum=septum,
+            source=src,
+            return_details=True,
+        )
         coords = {k: c[k] for k in SCALAR_FIELDS}
         report["computed"] = ["ab, rt, tm, tv (Laplace-Dirichlet coordinates)"]
-        report["landmarks"] = {k: ("given" if v is not None else "detected" if k == "base" else
-                                   "rest of the boundary" if k == "epicardium" else "septal ridges")
-                               for k, v in marks.items()}
+        report["landmarks"] = {
+            k: (
+                "given"
+                if v is not None
+                else "detected"
+                if k == "base"
+                else "rest of the boundary"
+                if k == "epicardium"
+                else "septal ridges"
+            )
+            for k, v in marks.items()
+        }
     else:
         report["computed"] = []
 
     frame = _frame(nodes, tets, parent, fibres, sheets, location, coords, report)
-    heart = Heart(nodes=nodes, tetrahedra=tets, lv_endocardium=lv, rv_endocardium=rv,
-                  electrodes=dict(electrodes or {}), name=name, source=src, **coords, **frame)
+    heart = Heart(
+        nodes=nodes,
+        tetrahedra=tets,
+        lv_endocardium=lv,
+        rv_endocardium=rv,
+        electrodes=dict(electrodes or {}),
+        name=name,
+        source=src,
+        **coords,
+        **frame,
+    )
     report["seconds"] = round(time.perf_counter() - t0, 3)
     return (heart, report) if return_report else heart
 
@@ -238,11 +292,19 @@ def _frame(nodes, tets, parent, fibres, sheets, location, coords, report) -> dic
         return {"fibre": f, "sheet": s, "normal": nn}
     if location == "elements":
         p = nodes[tets]
-        vol = np.abs(np.einsum("mi,mi->m", p[:, 1] - p[:, 0],
-                               np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))) / 6.0
+        vol = (
+            np.abs(
+                np.einsum(
+                    "mi,mi->m", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])
+                )
+            )
+            / 6.0
+        )
         f, coherence = element_to_node_directions(n, tets, vol, fibres[parent])
-        report["fibres"] = ("per element -> nodes: dominant eigenvector of the volume-weighted "
-                            f"sum of f fᵀ (median coherence {float(np.median(coherence)):.3f})")
+        report["fibres"] = (
+            "per element -> nodes: dominant eigenvector of the volume-weighted "
+            f"sum of f fᵀ (median coherence {float(np.median(coherence)):.3f})"
+        )
         s = None
         if sheets is not None:
             s, _ = element_to_node_directions(n, tets, vol, sheets[parent])
@@ -260,5 +322,7 @@ def _frame(nodes, tets, parent, fibres, sheets, location, coords, report) -> dic
     if rule is not None:
         angle = angle_between_deg(f, rule[0])
         report["fibre_agreement_with_rule_based_deg"] = {
-            "median": round(float(np.median(angle)), 2), "p90": round(float(np.percentile(angle, 90)), 2)}
+            "median": round(float(np.median(angle)), 2),
+            "p90": round(float(np.percentile(angle, 90)), 2),
+        }
     return {"fibre": f, "sheet": s, "normal": nn}

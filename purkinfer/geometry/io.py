@@ -58,7 +58,8 @@ def write_vtu(
     else:
         tets = _to_numpy(tetrahedra)
         if tets.ndim != 2 or tets.shape[1] != 4 or not np.issubdtype(tets.dtype, np.integer):
-            raise GeometryError(f"{where(str(path), 'tetrahedra')}: expected integer array (M, 4), got {tets.dtype} {tets.shape}")
+            raise GeometryError(f"{where(str(path), 'tetrahedra')}: expected integer array (M, 4), "
+                                f"got {tets.dtype} {tets.shape}")
         if tets.size and (tets.min() < 0 or tets.max() >= n):
             raise GeometryError(f"{where(str(path), 'tetrahedra')}: node index out of range [0, {n})")
         cells = [("tetra", tets.astype(np.int64))]

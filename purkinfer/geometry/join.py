@@ -29,8 +29,9 @@ def mesh_components(n_nodes: int, tetrahedra: np.ndarray) -> tuple[int, np.ndarr
     return connected_components(graph, directed=False)
 
 
-def require_connected(nodes: np.ndarray, tetrahedra: np.ndarray, source: str | None = None,
-                      what: str = "coordinates") -> None:
+def require_connected(
+    nodes: np.ndarray, tetrahedra: np.ndarray, source: str | None = None, what: str = "coordinates"
+) -> None:
     """:class:`GeometryError` if the mesh's elements form more than one node-connected part.
 
     The message gives each part's node count, the gap between the two largest parts' closest nodes
@@ -50,19 +51,24 @@ def require_connected(nodes: np.ndarray, tetrahedra: np.ndarray, source: str | N
     order = parts[np.argsort(-sizes)]
     a, b = (np.flatnonzero(used & (label == p)) for p in order[:2])
     gap, _ = cKDTree(nodes[a]).query(nodes[b])
-    hint = (f"set join_tolerance_mm = {max(gap.min() * 2, 1e-6):.3g} (or larger) in the subject TOML "
-            "[mesh] table, or heart_from_arrays(..., join_tolerance_mm=...)" if gap.min() < 1e-2
-            else "they do not touch (closest nodes are far apart); check the mesh")
+    hint = (
+        f"set join_tolerance_mm = {max(gap.min() * 2, 1e-6):.3g} (or larger) in the subject TOML "
+        "[mesh] table, or heart_from_arrays(..., join_tolerance_mm=...)"
+        if gap.min() < 1e-2
+        else "they do not touch (closest nodes are far apart); check the mesh"
+    )
     raise GeometryError(
         f"{where(source, 'tetrahedra')}: {what} need one connected mesh, but the elements form "
-        f"{len(parts)} node-disconnected parts (nodes per part: {sorted(sizes.tolist(), reverse=True)[:6]}); "
+        f"{len(parts)} node-disconnected parts (nodes per part: "
+        f"{sorted(sizes.tolist(), reverse=True)[:6]}); "
         f"the two largest parts' closest nodes are {gap.min():.3g} mm apart. If these are separate "
         f"grids meeting at a surface (e.g. LV and RV grids at the septum), join them: {hint}"
     )
 
 
-def join_coincident_nodes(nodes: np.ndarray, cells, tolerance_mm: float, source: str | None = None
-                          ) -> tuple[np.ndarray, object, np.ndarray, dict]:
+def join_coincident_nodes(
+    nodes: np.ndarray, cells, tolerance_mm: float, source: str | None = None
+) -> tuple[np.ndarray, object, np.ndarray, dict]:
     """Merge nodes closer than ``tolerance_mm`` (transitively) into one.
 
     Args:
@@ -79,8 +85,10 @@ def join_coincident_nodes(nodes: np.ndarray, cells, tolerance_mm: float, source:
         the tolerance is larger than the elements).
     """
     if not (tolerance_mm > 0 and np.isfinite(tolerance_mm)):
-        raise GeometryError(f"{where(source, 'join_tolerance_mm')}: expected a positive distance (mm), "
-                            f"got {tolerance_mm!r}")
+        raise GeometryError(
+            f"{where(source, 'join_tolerance_mm')}: expected a positive distance (mm), "
+            f"got {tolerance_mm!r}"
+        )
     nodes = np.asarray(nodes, dtype=np.float64)
     n = len(nodes)
     pairs = cKDTree(nodes).query_pairs(float(tolerance_mm), output_type="ndarray")
@@ -104,18 +112,27 @@ def join_coincident_nodes(nodes: np.ndarray, cells, tolerance_mm: float, source:
         if collapsed.any():
             k = int(np.flatnonzero(collapsed)[0])
             raise GeometryError(
-                f"{where(source, 'join_tolerance_mm')}: {tolerance_mm:g} mm merges nodes of the same "
+                f"{where(source, 'join_tolerance_mm')}: {tolerance_mm:g} mm merges nodes of the "
+                "same "
                 f"element ({int(collapsed.sum())} {name} cells, e.g. cell {k}); use a tolerance "
                 "well below the element size"
             )
         out_blocks.append((name, b))
-    dist = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
+    dist = (
+        np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1)
+        if len(pairs)
+        else np.zeros(0)
+    )
     sizes = np.bincount(group)
     report = {
-        "tolerance_mm": float(tolerance_mm), "nodes_before": n, "nodes_after": int(keep.sum()),
-        "merged_nodes": int(n - keep.sum()), "groups": int((sizes > 1).sum()),
+        "tolerance_mm": float(tolerance_mm),
+        "nodes_before": n,
+        "nodes_after": int(keep.sum()),
+        "merged_nodes": int(n - keep.sum()),
+        "groups": int((sizes > 1).sum()),
         "max_distance_mm": float(dist.max()) if dist.size else 0.0,
-        "parts_before": _parts(n, blocks), "parts_after": _parts(int(keep.sum()), out_blocks),
+        "parts_before": _parts(n, blocks),
+        "parts_after": _parts(int(keep.sum()), out_blocks),
     }
     out_cells = out_blocks if isinstance(cells, list) else out_blocks[0][1]
     return nodes[keep], out_cells, old_to_new, report

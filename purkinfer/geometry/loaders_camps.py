@@ -153,7 +153,8 @@ def load_camps_csv(
         idx = read_numeric_csv(path, f"{side}_endocardium", columns=1)
         fields[f"{side}_endocardium"] = mask_from_indices(idx, n, index_base, path, f"{side}_endocardium")
 
-    e_path = folder / electrodes_file if electrodes_file else folder / "geometric_data" / subject / f"{subject}_electrode_xyz.csv"
+    e_path = (folder / electrodes_file if electrodes_file
+              else folder / "geometric_data" / subject / f"{subject}_electrode_xyz.csv")
     e_xyz = read_numeric_csv(e_path, "electrodes", columns=3)
     if len(e_xyz) != len(electrode_order):
         raise GeometryError(

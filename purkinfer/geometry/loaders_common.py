@@ -81,7 +81,8 @@ def mask_from_indices(indices: np.ndarray, n: int, base: int, path, field: str) 
     return mask
 
 
-def require_electrodes(electrodes: Mapping[str, np.ndarray], path, required: Sequence[str] = STANDARD_ELECTRODES) -> None:
+def require_electrodes(electrodes: Mapping[str, np.ndarray], path,
+                       required: Sequence[str] = STANDARD_ELECTRODES) -> None:
     """:class:`GeometryError` naming the missing electrodes (default: RA LA LL V1-V6)."""
     missing = [name for name in required if name not in electrodes]
     if missing:

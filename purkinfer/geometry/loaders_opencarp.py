@@ -36,7 +36,12 @@ from .loaders_common import read_electrodes_json, require_electrodes, require_fi
 __all__ = ["load_opencarp_heart", "read_elem", "read_lon", "read_pts", "read_vtx"]
 
 #: openCARP element type -> (meshio cell type, node count).
-ELEMENT_TYPES = {"Tt": ("tetra", 4), "Hx": ("hexahedron", 8), "Pr": ("wedge", 6), "Py": ("pyramid", 5)}
+ELEMENT_TYPES = {
+    "Tt": ("tetra", 4),
+    "Hx": ("hexahedron", 8),
+    "Pr": ("wedge", 6),
+    "Py": ("pyramid", 5),
+}
 
 
 def _lines(path: Path, field: str) -> list[str]:
@@ -51,7 +56,9 @@ def _count(lines: list[str], path: Path, field: str) -> int:
     try:
         count = int(lines[0].split()[0])
     except (IndexError, ValueError):
-        raise InputFileError(f"{path}: field '{field}': expected a header line with the count") from None
+        raise InputFileError(
+            f"{path}: field '{field}': expected a header line with the count"
+        ) from None
     return count
 
 
@@ -61,9 +68,13 @@ def read_pts(path: str | Path) -> np.ndarray:
     lines = _lines(path, "pts")
     n = _count(lines, path, "pts")
     if len(lines) - 1 != n:
-        raise GeometryError(f"{path}: field 'pts': header says {n} nodes, the file has {len(lines) - 1} rows")
+        raise GeometryError(
+            f"{path}: field 'pts': header says {n} nodes, the file has {len(lines) - 1} rows"
+        )
     try:
-        pts = np.array([[float(v) for v in line.split()[:3]] for line in lines[1:]], dtype=np.float64)
+        pts = np.array(
+            [[float(v) for v in line.split()[:3]] for line in lines[1:]], dtype=np.float64
+        )
     except ValueError as exc:
         raise InputFileError(f"{path}: field 'pts': non-numeric coordinate ({exc})") from None
     if pts.shape != (n, 3) or not np.isfinite(pts).all():
@@ -79,7 +90,9 @@ def read_elem(path: str | Path) -> tuple[list[tuple[str, np.ndarray]], np.ndarra
     lines = _lines(path, "elem")
     n = _count(lines, path, "elem")
     if len(lines) - 1 != n:
-        raise GeometryError(f"{path}: field 'elem': header says {n} elements, the file has {len(lines) - 1} rows")
+        raise GeometryError(
+            f"{path}: field 'elem': header says {n} elements, the file has {len(lines) - 1} rows"
+        )
     rows: dict[str, list] = {}
     rows_index: dict[str, list] = {}
     tags = np.full(n, -1, dtype=np.int64)
@@ -87,12 +100,16 @@ def read_elem(path: str | Path) -> tuple[list[tuple[str, np.ndarray]], np.ndarra
         words = line.split()
         kind = words[0]
         if kind not in ELEMENT_TYPES:
-            raise GeometryError(f"{path}: field 'elem': element {i} has type {kind!r}; expected volume "
-                                f"elements {sorted(ELEMENT_TYPES)}")
+            raise GeometryError(
+                f"{path}: field 'elem': element {i} has type {kind!r}; expected volume "
+                f"elements {sorted(ELEMENT_TYPES)}"
+            )
         name, k = ELEMENT_TYPES[kind]
         if len(words) not in (k + 1, k + 2):
-            raise GeometryError(f"{path}: field 'elem': element {i} ({kind}) has {len(words) - 1} "
-                                f"numbers; expected {k} node indices and an optional region tag")
+            raise GeometryError(
+                f"{path}: field 'elem': element {i} ({kind}) has {len(words) - 1} "
+                f"numbers; expected {k} node indices and an optional region tag"
+            )
         try:
             ids = [int(w) for w in words[1:]]
         except ValueError:
@@ -113,8 +130,10 @@ def read_lon(path: str | Path, n_elements: int) -> tuple[np.ndarray, np.ndarray 
     first = lines[0].split()
     body = lines[1:] if len(first) == 1 else lines
     if len(first) == 1 and first[0] not in ("1", "2"):
-        raise GeometryError(f"{path}: field 'lon': header {first[0]!r}; expected 1 (fibres) or 2 "
-                            "(fibres and sheets)")
+        raise GeometryError(
+            f"{path}: field 'lon': header {first[0]!r}; expected 1 (fibres) or 2 "
+            "(fibres and sheets)"
+        )
     if len(body) != n_elements:
         raise GeometryError(f"{path}: field 'lon': {len(body)} rows for {n_elements} elements")
     try:
@@ -123,7 +142,9 @@ def read_lon(path: str | Path, n_elements: int) -> tuple[np.ndarray, np.ndarray 
         raise InputFileError(f"{path}: field 'lon': non-numeric value ({exc})") from None
     width = 6 if len(first) == 1 and first[0] == "2" else data.shape[1] if data.ndim == 2 else 0
     if data.ndim != 2 or data.shape[1] != width or width not in (3, 6):
-        raise GeometryError(f"{path}: field 'lon': expected rows of 3 (fibre) or 6 (fibre, sheet) numbers")
+        raise GeometryError(
+            f"{path}: field 'lon': expected rows of 3 (fibre) or 6 (fibre, sheet) numbers"
+        )
     if not np.isfinite(data).all():
         raise GeometryError(f"{path}: field 'lon': NaN or inf")
     return data[:, :3], (data[:, 3:] if width == 6 else None)
@@ -142,10 +163,14 @@ def read_vtx(path: str | Path, n_nodes: int | None = None) -> np.ndarray:
     except ValueError:
         raise InputFileError(f"{path}: field 'vtx': non-integer node index") from None
     if len(idx) != n:
-        raise GeometryError(f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}")
+        raise GeometryError(
+            f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}"
+        )
     if n_nodes is not None and idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
-        raise GeometryError(f"{path}: field 'vtx': node index out of range [0, {n_nodes}): "
-                            f"min {idx.min()}, max {idx.max()}")
+        raise GeometryError(
+            f"{path}: field 'vtx': node index out of range [0, {n_nodes}): "
+            f"min {idx.min()}, max {idx.max()}"
+        )
     return idx
 
 
@@ -195,24 +220,38 @@ def load_opencarp_heart(
         f_cells = f_file[order]
         s_cells = None if s_file is None else s_file[order]
     masks = {}
-    for key, rel in (("lv_endocardium", lv_endocardium), ("rv_endocardium", rv_endocardium),
-                     ("base", base), ("apex", apex), ("epicardium", epicardium)):
+    for key, rel in (
+        ("lv_endocardium", lv_endocardium),
+        ("rv_endocardium", rv_endocardium),
+        ("base", base),
+        ("apex", apex),
+        ("epicardium", epicardium),
+    ):
         if rel is not None:
             m = np.zeros(n, bool)
             m[read_vtx(folder / rel, n)] = True
             masks[key] = m
-    report: dict = {"format": "opencarp", "converted": "none (mm)" if scale == 1 else
-                    f"positions and electrodes {units} -> mm (x{scale:g})",
-                    "files": {"pts": str(pts_path), "elem": str(elem_path),
-                              "lon": str(lon_path) if f_cells is not None else None}}
+    report: dict = {
+        "format": "opencarp",
+        "converted": "none (mm)"
+        if scale == 1
+        else f"positions and electrodes {units} -> mm (x{scale:g})",
+        "files": {
+            "pts": str(pts_path),
+            "elem": str(elem_path),
+            "lon": str(lon_path) if f_cells is not None else None,
+        },
+    }
     if myocardium_tags is not None:
         keep_tag = np.isin(tags[order], np.asarray(list(myocardium_tags), dtype=np.int64))
         if not keep_tag.any():
-            raise GeometryError(f"{elem_path}: field 'myocardium_tags': no element has tags "
-                                f"{list(myocardium_tags)} (the file has {sorted(set(tags.tolist()))})")
+            raise GeometryError(
+                f"{elem_path}: field 'myocardium_tags': no element has tags "
+                f"{list(myocardium_tags)} (the file has {sorted(set(tags.tolist()))})"
+            )
         start, kept = 0, []
         for name, b in blocks:
-            sel = keep_tag[start:start + len(b)]
+            sel = keep_tag[start : start + len(b)]
             if sel.any():
                 kept.append((name, b[sel]))
             start += len(b)
@@ -227,18 +266,34 @@ def load_opencarp_heart(
         nodes = nodes[used]
         blocks = [(name, new[b]) for name, b in blocks]
         masks = {k: m[used] for k, m in masks.items()}
-        report["regions"] = {"kept_tags": list(myocardium_tags), "elements_kept": int(keep_tag.sum()),
-                             "elements_dropped": int((~keep_tag).sum()), "nodes_dropped": int((~used).sum())}
+        report["regions"] = {
+            "kept_tags": list(myocardium_tags),
+            "elements_kept": int(keep_tag.sum()),
+            "elements_dropped": int((~keep_tag).sum()),
+            "nodes_dropped": int((~used).sum()),
+        }
     e = {}
     if electrodes is not None:
         e_path = folder / electrodes
         e = read_electrodes_json(e_path, scale)
         require_electrodes(e, e_path)
     heart, built = heart_from_arrays(
-        nodes, blocks, lv_endocardium=masks["lv_endocardium"], rv_endocardium=masks["rv_endocardium"],
-        electrodes=e, fibres=f_cells, sheets=s_cells, fibres_on="elements",
-        base=masks.get("base"), apex=masks.get("apex"), epicardium=masks.get("epicardium"),
-        join_tolerance_mm=join_tolerance_mm, name=mesh, source=str(elem_path), return_report=True)
+        nodes,
+        blocks,
+        lv_endocardium=masks["lv_endocardium"],
+        rv_endocardium=masks["rv_endocardium"],
+        electrodes=e,
+        fibres=f_cells,
+        sheets=s_cells,
+        fibres_on="elements",
+        base=masks.get("base"),
+        apex=masks.get("apex"),
+        epicardium=masks.get("epicardium"),
+        join_tolerance_mm=join_tolerance_mm,
+        name=mesh,
+        source=str(elem_path),
+        return_report=True,
+    )
     built.pop("format", None)
     built.pop("units", None)
     report.update(built)

@@ -100,7 +100,8 @@ def _data_array(node, ctx, name) -> np.ndarray:
     if fmt == "ascii":
         return np.array((node.text or "").split(), dtype=dtype)
     if fmt == "binary":
-        return _decode_block(base64.b64decode("".join((node.text or "").split())), header, compressed, dtype, True, path, name)
+        raw = base64.b64decode("".join((node.text or "").split()))
+        return _decode_block(raw, header, compressed, dtype, True, path, name)
     offset = int(node.get("offset"))
     if encoding == "raw":
         return _decode_block(appended[offset:], header, compressed, dtype, False, path, name)

@@ -178,7 +178,8 @@ def read_meshio(path: Path, field: str = "mesh"):
     path = require_file(Path(path), field)
     fmt = _MESHIO_FORMATS.get(path.suffix.lower())
     if fmt is None:
-        raise InputFileError(f"{path}: field '{field}': unsupported file type; expected one of {sorted(_MESHIO_FORMATS)}")
+        raise InputFileError(f"{path}: field '{field}': unsupported file type; expected one of "
+                             f"{sorted(_MESHIO_FORMATS)}")
     reader = importlib.import_module(f"meshio.{fmt}")
     try:
         return reader.read(str(path))
@@ -323,7 +324,8 @@ def read_vtk_geometry(
     nodes, blocks, cell_data, point_data, ignored = read_volume_mesh(mesh_path)
     nodes = nodes * scale
     check_finite(nodes, mesh_path, "nodes")
-    report: dict = {"format": "vtk", "converted": "none (mm)" if scale == 1 else f"positions {units} -> mm (x{scale:g})"}
+    report: dict = {"format": "vtk", "converted": "none (mm)" if scale == 1
+                    else f"positions {units} -> mm (x{scale:g})"}
     if ignored:
         report["ignored_cells"] = ignored
     old_to_new = None

@@ -266,7 +266,8 @@ def _endocardial_masks(n, tv, tm, lv, rv, source):
             continue
         mask = np.asarray(mask)
         if mask.shape != (n,) or mask.dtype != bool:
-            raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), got {mask.dtype} {mask.shape}")
+            raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), "
+                                f"got {mask.dtype} {mask.shape}")
         masks.append(mask)
     if masks[0] is None and masks[1] is None and tm is not None:
         tm = np.asarray(tm, dtype=float)
@@ -313,7 +314,8 @@ def tetrahedralise_surface(
     if vertices.ndim != 2 or vertices.shape[1] != 3 or not np.isfinite(vertices).all():
         raise GeometryError(f"{where(source, 'points')}: expected finite (V, 3) vertices, got {vertices.shape}")
     if triangles.ndim != 2 or triangles.shape[1] != 3 or not np.issubdtype(triangles.dtype, np.integer):
-        raise GeometryError(f"{where(source, 'triangles')}: expected integer (F, 3), got {triangles.dtype} {triangles.shape}")
+        raise GeometryError(f"{where(source, 'triangles')}: expected integer (F, 3), got "
+                            f"{triangles.dtype} {triangles.shape}")
     if triangles.min() < 0 or triangles.max() >= len(vertices):
         raise GeometryError(f"{where(source, 'triangles')}: vertex index out of range [0, {len(vertices)})")
     _check_closed(triangles, source)

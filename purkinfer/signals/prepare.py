@@ -46,17 +46,22 @@ def remove_baseline(ecg: ECG, cutoff_hz: float = 0.5) -> ECG:
 
     fs = float(ecg.sampling_hz)
     if not 0 < cutoff_hz < 0.5 * fs:
-        raise ECGError(f"{where(ecg.source, 'baseline_hz')}: expected 0 < cutoff < {0.5 * fs} Hz, "
-                       f"got {cutoff_hz}")
+        raise ECGError(
+            f"{where(ecg.source, 'baseline_hz')}: expected 0 < cutoff < {0.5 * fs} Hz, "
+            f"got {cutoff_hz}"
+        )
     data = np.asarray(ecg.data, dtype=np.float64)
     sos = butter(2, cutoff_hz / (0.5 * fs), btype="highpass", output="sos")
     if data.shape[-1] <= 3 * (2 * len(sos) + 1):
-        raise ECGError(f"{where(ecg.source, 'data')}: {data.shape[-1]} samples is too short to filter")
+        raise ECGError(
+            f"{where(ecg.source, 'data')}: {data.shape[-1]} samples is too short to filter"
+        )
     return ECG(sosfiltfilt(sos, data, axis=-1), ecg.leads, fs, ecg.source)
 
 
-def detect_r_peaks(ecg: ECG, *, item: int = 0, min_rr_ms: float = 300.0,
-                   band_hz: tuple[float, float] = (5.0, 25.0)) -> np.ndarray:
+def detect_r_peaks(
+    ecg: ECG, *, item: int = 0, min_rr_ms: float = 300.0, band_hz: tuple[float, float] = (5.0, 25.0)
+) -> np.ndarray:
     """(n,) int sample indices of the R peaks (QRS energy maxima) of batch item ``item``.
 
     The combined lead energy ``E(t) = Σ_l y_l(t)²`` of the zero-phase band-passed leads
@@ -78,18 +83,30 @@ def detect_r_peaks(ecg: ECG, *, item: int = 0, min_rr_ms: float = 300.0,
     smooth = np.convolve(energy, np.ones(k) / k, mode="same")
     if not smooth.max() > 0:
         return np.zeros(0, dtype=np.int64)
-    peaks, _ = find_peaks(smooth, height=np.percentile(smooth, 99) / 3.0,
-                          distance=max(1, int(min_rr_ms * fs / 1000.0)))
+    peaks, _ = find_peaks(
+        smooth,
+        height=np.percentile(smooth, 99) / 3.0,
+        distance=max(1, int(min_rr_ms * fs / 1000.0)),
+    )
     w = max(1, round(0.04 * fs))
-    refined = np.array([max(0, p - w) + int(np.argmax(energy[max(0, p - w):p + w + 1])) for p in peaks],
-                       dtype=np.int64)
+    refined = np.array(
+        [max(0, p - w) + int(np.argmax(energy[max(0, p - w) : p + w + 1])) for p in peaks],
+        dtype=np.int64,
+    )
     edge = round(0.08 * fs)
     return np.unique(refined[(refined >= edge) & (refined < x.shape[1] - edge)])
 
 
-def median_beat(ecg: ECG, peaks: np.ndarray, *, item: int = 0, pre_ms: float = 300.0,
-                post_ms: float = 450.0, min_correlation: float = 0.9, max_shift_ms: float = 20.0
-                ) -> tuple[np.ndarray, int, dict]:
+def median_beat(
+    ecg: ECG,
+    peaks: np.ndarray,
+    *,
+    item: int = 0,
+    pre_ms: float = 300.0,
+    post_ms: float = 450.0,
+    min_correlation: float = 0.9,
+    max_shift_ms: float = 20.0,
+) -> tuple[np.ndarray, int, dict]:
     """The median beat around R peaks ``peaks`` (sample indices) of batch item ``item``.
 
     Returns ``(beat (L, W), fiducial index in beat, info)``. ``info``: ``beats_found``,
@@ -113,36 +130,48 @@ def median_beat(ecg: ECG, peaks: np.ndarray, *, item: int = 0, pre_ms: float = 3
         pre, post = a * 1000.0 / fs, b * 1000.0 / fs
         keep = peaks if a >= round(0.08 * fs) and b >= round(0.15 * fs) else keep
     if len(keep) == 0:
-        raise ECGError(f"{where(ecg.source, 'data')}: no complete beat of {pre:.0f} + {post:.0f} ms "
-                       "around an R peak")
-    stack = np.stack([x[:, p - a:p + b] for p in keep])  # (n, L, W)
+        raise ECGError(
+            f"{where(ecg.source, 'data')}: no complete beat of {pre:.0f} + {post:.0f} ms "
+            "around an R peak"
+        )
+    stack = np.stack([x[:, p - a : p + b] for p in keep])  # (n, L, W)
     template = np.median(stack, axis=0)
     shifts = np.zeros(len(keep), dtype=np.int64)
     for _ in range(2):  # align each beat to the median, then recompute the median
         for i, p in enumerate(keep):
             best, best_c = 0, -np.inf
             for d in range(-s, s + 1):
-                seg = x[:, p + d - a:p + d + b]
+                seg = x[:, p + d - a : p + d + b]
                 c = float(np.sum(seg * template))
                 if c > best_c:
                     best, best_c = d, c
             shifts[i] = best
-        stack = np.stack([x[:, p + d - a:p + d + b] for p, d in zip(keep, shifts)])
+        stack = np.stack([x[:, p + d - a : p + d + b] for p, d in zip(keep, shifts)])
         template = np.median(stack, axis=0)
     flat_t = (template - template.mean(axis=1, keepdims=True)).ravel()
-    corr = np.array([np.corrcoef((beat - beat.mean(axis=1, keepdims=True)).ravel(), flat_t)[0, 1]
-                     for beat in stack])
+    corr = np.array(
+        [
+            np.corrcoef((beat - beat.mean(axis=1, keepdims=True)).ravel(), flat_t)[0, 1]
+            for beat in stack
+        ]
+    )
     good = corr >= min_correlation
     if not good.any():
-        raise ECGError(f"{where(ecg.source, 'data')}: no beat correlates >= {min_correlation} with "
-                       f"the median beat (best {corr.max():.2f}); the record is too noisy or irregular")
+        raise ECGError(
+            f"{where(ecg.source, 'data')}: no beat correlates >= {min_correlation} with "
+            f"the median beat (best {corr.max():.2f}); the record is too noisy or irregular"
+        )
     beat = np.median(stack[good], axis=0)
-    info = {"beats_found": len(peaks), "beats_averaged": int(good.sum()),
-            "beats_rejected": int((~good).sum()),
-            "beats_cut": len(peaks) - len(keep), "window_ms": [round(pre, 3), round(post, 3)],
-            "rr_ms": round(rr, 3) if np.isfinite(rr) else None,
-            "shifts_ms": (shifts[good] * 1000.0 / fs).round(3).tolist(),
-            "correlations": corr.round(4).tolist()}
+    info = {
+        "beats_found": len(peaks),
+        "beats_averaged": int(good.sum()),
+        "beats_rejected": int((~good).sum()),
+        "beats_cut": len(peaks) - len(keep),
+        "window_ms": [round(pre, 3), round(post, 3)],
+        "rr_ms": round(rr, 3) if np.isfinite(rr) else None,
+        "shifts_ms": (shifts[good] * 1000.0 / fs).round(3).tolist(),
+        "correlations": corr.round(4).tolist(),
+    }
     return beat, a, info
 
 
@@ -183,9 +212,9 @@ def prepare_ecg(
         ``(qrs, report)``; ``qrs`` has shape (1, L, T). Report keys: ``source``,
         ``source_rate_hz``, ``resampled_from_hz`` (None if the rate already matched),
         ``target_hz``, ``leads``, ``duration_s``, ``beats_found``, ``beats_averaged``,
-        ``beats_rejected``, ``beats_cut``, ``rr_ms``, ``qrs_onset_ms``/``qrs_offset_ms`` (from the median beat's
-        R peak, negative before it), ``qrs_duration_ms``, ``window_ms``, ``baseline_hz``,
-        ``samples``, ``figure``.
+        ``beats_rejected``, ``beats_cut``, ``rr_ms``, ``qrs_onset_ms``/``qrs_offset_ms`` (from the
+        median beat's R peak, negative before it), ``qrs_duration_ms``, ``window_ms``,
+        ``baseline_hz``, ``samples``, ``figure``.
     """
     ecg = record_path if isinstance(record_path, ECG) else read_ecg_record(record_path, leads)
     if leads is not None:
@@ -198,46 +227,74 @@ def prepare_ecg(
         i0 = round((start_s or 0.0) * source_hz)
         i1 = ecg.samples if duration_s is None else i0 + round(duration_s * source_hz)
         if not 0 <= i0 < i1 <= ecg.samples:
-            raise ECGError(f"{where(ecg.source, 'duration_s')}: [{start_s}, {duration_s}] s is not "
-                           f"inside the record's {ecg.duration_ms / 1000:.3f} s")
+            raise ECGError(
+                f"{where(ecg.source, 'duration_s')}: [{start_s}, {duration_s}] s is not "
+                f"inside the record's {ecg.duration_ms / 1000:.3f} s"
+            )
         ecg = ECG(ecg.data[:, :, i0:i1], ecg.leads, source_hz, ecg.source)
     clean = resample_ecg(remove_baseline(ecg, baseline_hz), target_hz)
     fs = float(clean.sampling_hz)
     peaks = detect_r_peaks(clean, min_rr_ms=min_rr_ms)
-    beat, fiducial, info = median_beat(clean, peaks, pre_ms=pre_ms, post_ms=post_ms,
-                                       min_correlation=min_correlation)
+    beat, fiducial, info = median_beat(
+        clean, peaks, pre_ms=pre_ms, post_ms=post_ms, min_correlation=min_correlation
+    )
     marks = detect_qrs(beat, fs, min_rr_ms=min_rr_ms, threshold=threshold)
     if len(marks) == 0:
-        raise ECGError(f"{where(ecg.source, 'data')}: no QRS onset/offset found on the median beat "
-                       f"of {info['beats_averaged']} beats")
+        raise ECGError(
+            f"{where(ecg.source, 'data')}: no QRS onset/offset found on the median beat "
+            f"of {info['beats_averaged']} beats"
+        )
     t_fid = fiducial * 1000.0 / fs
     k = int(np.argmin(np.abs(marks.mean(axis=1) - t_fid)))
     onset, offset = marks[k]
     dt = 1000.0 / fs
     i0 = max(0, round((onset - pad_ms) / dt))
     i1 = min(beat.shape[1], round((offset + pad_ms) / dt) + 1)
-    qrs = beat[:, i0:i1] - beat[:, i0:i0 + 1]
+    qrs = beat[:, i0:i1] - beat[:, i0 : i0 + 1]
     out = ECG(qrs, clean.leads, fs, ecg.source)
     report = {
-        "source": ecg.source, "source_rate_hz": source_hz,
-        "resampled_from_hz": None if fs == source_hz else source_hz, "target_hz": fs,
-        "leads": list(clean.leads), "duration_s": round(ecg.duration_ms / 1000.0, 3),
-        "baseline_hz": baseline_hz, **{k_: info[k_] for k_ in
-                                        ("beats_found", "beats_averaged", "beats_rejected", "beats_cut", "rr_ms")},
+        "source": ecg.source,
+        "source_rate_hz": source_hz,
+        "resampled_from_hz": None if fs == source_hz else source_hz,
+        "target_hz": fs,
+        "leads": list(clean.leads),
+        "duration_s": round(ecg.duration_ms / 1000.0, 3),
+        "baseline_hz": baseline_hz,
+        **{
+            k_: info[k_]
+            for k_ in ("beats_found", "beats_averaged", "beats_rejected", "beats_cut", "rr_ms")
+        },
         "qrs_onset_ms": round(float(onset - t_fid), 3),
         "qrs_offset_ms": round(float(offset - t_fid), 3),
-        "qrs_duration_ms": round(float(offset - onset), 3), "window_ms": info["window_ms"],
-        "pad_ms": pad_ms, "samples": out.samples, "figure": None,
+        "qrs_duration_ms": round(float(offset - onset), 3),
+        "window_ms": info["window_ms"],
+        "pad_ms": pad_ms,
+        "samples": out.samples,
+        "figure": None,
     }
     if figure is not None:
-        plot_median_beat(beat, clean.leads, fs, fiducial, (onset, offset), figure,
-                         title=f"{Path(str(ecg.source)).name}: median of {info['beats_averaged']} beats")
+        plot_median_beat(
+            beat,
+            clean.leads,
+            fs,
+            fiducial,
+            (onset, offset),
+            figure,
+            title=f"{Path(str(ecg.source)).name}: median of {info['beats_averaged']} beats",
+        )
         report["figure"] = str(figure)
     return out, report
 
 
-def plot_median_beat(beat: np.ndarray, leads: Sequence[str], sampling_hz: float, fiducial: int,
-                     window_ms: tuple[float, float], path: str | Path, title: str = "") -> None:
+def plot_median_beat(
+    beat: np.ndarray,
+    leads: Sequence[str],
+    sampling_hz: float,
+    fiducial: int,
+    window_ms: tuple[float, float],
+    path: str | Path,
+    title: str = "",
+) -> None:
     """PNG of the median beat (L, W) on every lead with the QRS window shaded; times relative to
     the R peak (sample ``fiducial``). Uses matplotlib's object API (no global backend change)."""
     from matplotlib.figure import Figure
