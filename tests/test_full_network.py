@@ -167,6 +167,23 @@ def test_lat_guided_growth_connects_90_percent_and_reproduces_the_target(synth, 
     assert np.abs(lat - target)[endo].mean() <= 2.0
 
 
+def test_dense_known_tree_target_is_regrown_within_tolerance(synth, grown):
+    """Target: the Eikonal fired from a *dense* known PMJ set (a grown tree's PMJs at its times);
+    a growth with another seed (another scaffold) must meet it."""
+    heart, system, minimal, eikonal, _ = synth
+    known = grown["lat"]
+    assert known.pmj_heart_nodes.size >= 100
+    target = _fire(eikonal, known.pmj_heart_nodes, known.pmj_times)
+    again = grow_full_network(
+        system, minimal, target, FullNetworkConfig(intermediate_cost="lat", seed=5)
+    )
+    assert again.stats["pmj_within_threshold_fraction"] >= 0.9
+    assert not np.array_equal(again.network.heart_node, known.network.heart_node)  # another tree
+    lat = _fire(eikonal, again.pmj_heart_nodes, again.pmj_times)
+    endo = heart.endocardium & (heart.ab <= 0.8)
+    assert np.abs(lat - target)[endo].mean() <= 2.0
+
+
 def test_paper_cost_accepts_only_within_tolerance_and_reports_the_rest(grown):
     full = grown["length"]
     cand = full.candidates
