@@ -411,6 +411,14 @@ def test_table_inside_a_larger_file(tmp_path):
 
 
 # --------------------------------------------------------------------------- export
+def test_summary_is_json_ready(grown):
+    import json
+
+    back = json.loads(json.dumps(grown["length"].summary()))
+    assert back["config"]["n_active"] == 200 and back["pmj_candidates"] > 0
+    assert set(back["pmj_density_per_mm2"]) == {"lv_dense", "lv_sparse", "rv_dense", "rv_sparse"}
+
+
 def test_text_export_round_trips(grown, tmp_path):
     net = grown["lat"].network
     back = read_network_text(write_network_text(net, tmp_path / "full.txt"))

@@ -124,6 +124,15 @@ class FullNetwork:
         """(P,) ms Purkinje time at those PMJs (network clock)."""
         return self.network.lat[self.network.is_pmj]
 
+    def summary(self) -> dict:
+        """JSON-ready summary: :attr:`stats` plus the configuration (``config``) and the Purkinje
+        speed's configuration name (``conduction``); for ``summary.json``."""
+        return {
+            **self.stats,
+            "config": self.config.as_dict(),
+            "conduction": self.network.config.name,
+        }
+
 
 @dataclass(frozen=True, eq=False)
 class VentricleInputs:
