@@ -16,12 +16,14 @@ Per ventricle (LV then RV; they stay joined at the His through the minimal netwo
    (dense region) and 10 mm (sparse region) below the ceiling ``ab <= 0.8``; candidates already on
    the minimal network are left out (they could not be terminals) and counted.
 2. Growth (:class:`~purkinfer.conduction.growth.VentricleGrower`): the dense region first, then the
-   sparse region; intermediate branches (least added length over the N_i nearest feasible
-   attachment points) to a space-filling terminal cloud visited outward from the bundle's apex
-   point, and every L_rate branches a sweep that connects each pending PMJ by the branch, among
-   its N_a nearest feasible attachment points, with the least LAT error, only if that error is
-   below L_error. No forced post-processing: PMJs that never meet the tolerance stay unconnected
-   and are reported.
+   sparse region; intermediate branches (CF_i: least added length over the N_i nearest feasible
+   attachment points, or with ``intermediate_cost = "lat"`` the least LAT error there) to a
+   space-filling terminal cloud (``intermediate_spacing_mm``, never on a PMJ candidate) visited
+   outward from the bundle's apex point, and every L_rate branches a sweep that connects each
+   pending PMJ by the branch, among its N_a nearest feasible attachment points, with the least
+   LAT error (CF_a), only if that error is below L_error. Every branch is a surface geodesic of
+   at most l_d (PMJ branches: ``active_branch_length_mm``, default l_d). No forced
+   post-processing: PMJs that never meet the tolerance stay unconnected and are reported.
 3. With ``prune`` the intermediate branches that lead to no PMJ are removed (the "minimum
    network" of Shocker; times are unaffected).
 
