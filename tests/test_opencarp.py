@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 from test_elements import hex_grid, hex_to_wedges
 
-from purkinfer.errors import GeometryError
+from purkinfer.errors import ConfigError, GeometryError
 from purkinfer.geometry.elements import split_cells
 from purkinfer.geometry.fibres import angle_between_deg
 from purkinfer.geometry.loaders_opencarp import (
-    load_opencarp_heart,
     read_elem,
     read_lon,
     read_pts,
@@ -20,6 +19,7 @@ from purkinfer.geometry.loaders_opencarp import (
 )
 from purkinfer.geometry.meshing import tetrahedron_geometry
 from purkinfer.geometry.synthetic import synthetic_biventricle
+from purkinfer.subjects import load_subject
 
 
 def write_pts(path, nodes_um):
@@ -104,16 +104,19 @@ def test_synthetic_biventricle_as_opencarp(tmp_path, biv):
     (tmp_path / "electrodes.json").write_text(
         json.dumps({k: (v * 1000.0).tolist() for k, v in biv.electrodes.items()})
     )
-    heart, report = load_opencarp_heart(
-        tmp_path,
-        mesh="heart",
-        lv_endocardium="lv.vtx",
-        rv_endocardium="rv.vtx",
-        electrodes="electrodes.json",
-        units="um",
-        myocardium_tags=[1],
-        return_report=True,
+    toml = tmp_path / "heart.toml"
+    toml.write_text(
+        f'name = "carp"\nformat = "opencarp"\ndata = "{tmp_path}"\nunits = "um"\n[files]\n'
+        'mesh = "heart"\nlv_endocardium = "lv.vtx"\nrv_endocardium = "rv.vtx"\n'
+        'electrodes = "electrodes.json"\n[mesh]\nmyocardium_tags = [1]\n'
     )
+    subject = load_subject(toml)
+    heart, report = subject.heart, dict(subject.info)
+    assert report["format"] == "opencarp" and heart.name == "carp"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(toml.read_text().replace("myocardium_tags", "myocardium_tag"))
+    with pytest.raises(ConfigError, match="mesh.myocardium_tag"):
+        load_subject(bad)
     np.testing.assert_allclose(heart.nodes, biv.nodes, atol=1e-6)  # µm -> mm, bath nodes dropped
     assert np.array_equal(heart.lv_endocardium, biv.lv_endocardium)
     assert heart.volume_ml == pytest.approx(biv.volume_ml, rel=1e-9)
