@@ -40,6 +40,16 @@ from purkinfer.monodomain.stimuli import Stimulus, StimulusSchedule
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small grids: intra-op threads only add OpenMP synchronisation (the solver no longer sets
+    the thread count itself)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 class Passive(CellModel):
     """No ionic current: V' = i_stim (to test diffusion alone)."""
 

@@ -1,9 +1,12 @@
-"""Monodomain: voxel grids, sparse diffusion operators, ionic models, stimuli, time stepping and
-conductivity calibration (hexahedral finite volumes on a regular lattice, as MonoAlg3D)."""
+"""Monodomain: voxel grids, sparse diffusion operators, ionic models, stimuli, time stepping,
+the Purkinje cable domain and its PMJ coupling to the tissue, and conductivity / PMJ calibration
+(hexahedral finite volumes on a regular lattice and a 1D graph, as MonoAlg3D)."""
 
 from .cells import BuenoOrovio, CellModel, MitchellSchaeffer, TenTusscher2006, get_cell_model
+from .coupled import CoupledResult, CoupledSolver, PMJLinks, link_pmjs
 from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator
+from .purkinje import PurkinjeDomain
 from .solver import MonodomainResult, MonodomainSolver, simulate
 from .stimuli import Stimulus, box, sphere, spheres
 
@@ -13,16 +16,21 @@ __all__ = [
     "BuenoOrovio",
     "CellModel",
     "Conductivity",
+    "CoupledResult",
+    "CoupledSolver",
     "DiffusionOperator",
     "MitchellSchaeffer",
     "MonodomainResult",
     "MonodomainSolver",
+    "PMJLinks",
+    "PurkinjeDomain",
     "Stimulus",
     "TenTusscher2006",
     "VoxelGrid",
     "box",
     "build_operator",
     "get_cell_model",
+    "link_pmjs",
     "simulate",
     "sphere",
     "spheres",

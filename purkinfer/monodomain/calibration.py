@@ -6,6 +6,11 @@
   through the stimulated corner, between ``probe_start`` mm and 1 mm before the far face.
 * Purkinje (or any 1D fibre): a cable, stimulus on its first 2.5 mm, CV from the activation times
   at the ends of the 5 mm segment in the middle.
+* PMJ delay (MonoAlg3D's ``tunePMJ`` set-up): a straight Purkinje cable ending just above the
+  middle of a tissue slab's top face, coupled there through one PMJ (R_PMJ kΩ, N_PMJ cells); the
+  anterograde delay is the mean activation time of the linked tissue cells minus the Purkinje
+  arrival at the junction (:meth:`CoupledResult.pmj_delays`); R_PMJ for a target delay by
+  bisection on log R (delay grows with R until the junction blocks).
 * Fast endocardial layer: the factor k that scales all tissue conductivities so that the fibre
   speed becomes the endocardial target (paper: "binary search"; we bracket and bisect on k, with
   CV ∝ √k for the first guess).
@@ -279,6 +284,128 @@ def calibrate(cell_model: str, speeds: dict[str, float], dx: float, dt: float = 
                              purkinje_model=(purkinje_model or cell_model) if pk else None)
 
 
+#: The shipped tissue calibration (TT06 epi, Control-1 speeds, dx 0.5 mm).
+TISSUE_CALIBRATION = Path(__file__).resolve().parents[2] / "models" / "calibrations" / "tt06_epi_dx0.5_control1.toml"
+
+
+@dataclass
+class PMJDelayResult:
+    """One cable-into-slab run.
+
+    Attributes:
+        delay_ms: anterograde (tissue − Purkinje arrival) or retrograde (terminal − tissue) delay,
+            ms; None when ``blocked`` or when the front never reached the junction.
+        blocked: the Purkinje side fired and the linked tissue did not (anterograde block), or
+            the tissue fired and the terminal did not (retrograde block).
+        direction: 'anterograde' or 'retrograde' (what was stimulated).
+        purkinje_lat, upstream_lat, tissue_lat: ms (nan where not activated).
+        r_pmj kΩ, n_pmj; wall_s.
+    """
+
+    delay_ms: float | None
+    blocked: bool
+    direction: str
+    purkinje_lat: float
+    upstream_lat: float
+    tissue_lat: float
+    r_pmj: float
+    n_pmj: int
+    wall_s: float = 0.0
+
+
+def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterograde",
+              tissue_model: str | CellModel = "tt06:endo", purkinje_model: str | CellModel = "trovato",
+              conductivity: Conductivity | None = None, purkinje_sigma: float | None = None,
+              dx: float = 0.5, purkinje_dx: float = 0.1, slab=(6.0, 6.0, 3.0), cable_length: float = 10.0,
+              pmj_current: str = "monoalg3d", coupling: str = "explicit", dt: float = 0.01,
+              threshold: float = -40.0, t_end: float = 40.0, compile: bool = False, device=None) -> PMJDelayResult:
+    """PMJ delay of one junction (ms) on the cable + slab set-up.
+
+    Anterograde: the cable's first 25 elements get the paper's His pulse (40 µA/µF, 4 ms).
+    Retrograde: the slab's bottom layer gets 50 µA/µF for 2 ms. ``conductivity`` (S/m) defaults
+    to the shipped TT06 Control-1 calibration, ``purkinje_sigma`` to the Trovato cable
+    calibration. Lengths mm; the cable runs along −z and ends 0.1 mm above the top face's centre.
+    """
+    from .coupled import CoupledSolver
+    from .purkinje import PurkinjeDomain
+    from .stimuli import Stimulus
+
+    if direction not in ("anterograde", "retrograde"):
+        raise ConfigError(f"{where('pmj_delay', 'direction')}: expected 'anterograde' or 'retrograde', got {direction!r}")
+    if not (cable_length > 2.5 + purkinje_dx):
+        raise ConfigError(f"{where('pmj_delay', 'cable_length')}: expected > 2.6 mm (2.5 mm are stimulated)")
+    tm = get_cell_model(tissue_model) if isinstance(tissue_model, str) else tissue_model
+    pm = get_cell_model(purkinje_model) if isinstance(purkinje_model, str) else purkinje_model
+    sigma = conductivity or load_calibration(TISSUE_CALIBRATION)["conductivity"].with_(endo_factor=1.0)
+    grid = VoxelGrid.box(slab, dx, name=f"PMJ slab@{dx}")
+    top = grid.shape[2] * dx
+    cx, cy = grid.shape[0] * dx / 2, grid.shape[1] * dx / 2
+    cable = PurkinjeDomain.cable((cx, cy, top + cable_length), (cx, cy, top + 0.1), dx=purkinje_dx,
+                                 sigma=purkinje_sigma)
+    if direction == "anterograde":
+        pk_stim = [Stimulus(np.arange(min(25, cable.n_elements - 2)), 0.0, 4.0, 40.0, "his")]
+        t_stim = []
+    else:
+        pk_stim = []
+        t_stim = [box(grid, (-1, -1, -1), (1e3, 1e3, 0.99 * dx), 0.0, 2.0, 50.0, name="slab bottom")]
+    solver = CoupledSolver(grid, tm, sigma, cable, pm, r_pmj=r_pmj, n_pmj=n_pmj, stimuli=t_stim,
+                           purkinje_stimuli=pk_stim, dt=dt, threshold=threshold, pmj_current=pmj_current,
+                           coupling=coupling, compile=compile, device=device)
+    res = solver.run(t_end, stop_when_activated=True)
+    d = res.pmj_delays()
+    pk, up, tis = float(d["purkinje_lat"][0]), float(d["upstream_lat"][0]), float(d["tissue_lat"][0])
+    if direction == "anterograde":
+        blocked = bool(np.isfinite(up) and not np.isfinite(tis))
+        ok = bool(d["direction"][0] == "anterograde" and np.isfinite(tis))
+    else:
+        blocked = bool(np.isfinite(tis) and not np.isfinite(pk))
+        ok = bool(d["direction"][0] == "retrograde" and np.isfinite(pk) and np.isfinite(tis))
+    delay = float(d["delay"][0]) if ok else None
+    return PMJDelayResult(delay, blocked, direction, pk, up, tis, float(r_pmj), int(n_pmj), res.wall_s)
+
+
+def calibrate_pmj_resistance(target_ms: float, n_pmj: int = 60, r_low: float = 100.0, r_high: float = 10000.0,
+                             tol_ms: float = 0.25, max_iter: int = 12, log=None,
+                             **kwargs) -> tuple[float, PMJDelayResult, list]:
+    """R_PMJ (kΩ) whose anterograde :func:`pmj_delay` is ``target_ms`` ± ``tol_ms``, by bisection
+    on log R in [``r_low``, ``r_high``] (a blocked junction counts as "R too high"). Raises
+    SimulationError when the target is outside what the bracket can give (e.g. beyond the
+    longest delay before block). Returns (R, result at R, [(R, delay or None, blocked)...])."""
+    if not (target_ms > 0):
+        raise ConfigError(f"{where('calibrate_pmj_resistance', 'target_ms')}: expected a positive delay (ms)")
+    rows = []
+
+    def run(r):
+        res = pmj_delay(r, n_pmj, **kwargs)
+        rows.append((r, res.delay_ms, res.blocked))
+        if log:
+            log({"r_pmj": r, "delay_ms": res.delay_ms, "blocked": res.blocked})
+        return res
+
+    lo, hi = float(r_low), float(r_high)
+    res_lo = run(lo)
+    if res_lo.delay_ms is None or res_lo.delay_ms > target_ms + tol_ms:
+        raise SimulationError(f"{where('calibrate_pmj_resistance', 'r_low')}: R={lo:g} kΩ already gives "
+                              f"{'block' if res_lo.delay_ms is None else f'{res_lo.delay_ms:.3g} ms'}, "
+                              f"above the target {target_ms} ms; lower r_low")
+    if abs(res_lo.delay_ms - target_ms) <= tol_ms:
+        return lo, res_lo, rows
+    for _ in range(max_iter):
+        mid = math.sqrt(lo * hi)
+        res = run(mid)
+        if res.delay_ms is not None and abs(res.delay_ms - target_ms) <= tol_ms:
+            return mid, res, rows
+        if res.delay_ms is None or res.delay_ms > target_ms:
+            hi = mid
+        else:
+            lo = mid
+    longest = max((d for _r, d, _b in rows if d is not None), default=None)
+    raise SimulationError(f"{where('calibrate_pmj_resistance', 'target_ms')}: no R in [{r_low:g}, {r_high:g}] kΩ "
+                          f"gives {target_ms} ± {tol_ms} ms (longest delay before block "
+                          f"{longest if longest is None else round(longest, 3)} ms, between {lo:.4g} and "
+                          f"{hi:.4g} kΩ); N_PMJ={n_pmj}")
+
+
 def load_calibration(path) -> dict:
     """Read and validate a calibration TOML; returns the TOML's tables (``calibration``, ``target``,
     ``measured``, raw ``conductivity_table``) plus ``conductivity`` (a :class:`Conductivity`, or
@@ -315,12 +442,16 @@ def load_calibration(path) -> dict:
 
 
 __all__ = [
+    "TISSUE_CALIBRATION",
     "CalibrationResult",
+    "PMJDelayResult",
     "cable_speed",
     "calibrate",
     "calibrate_cable",
     "calibrate_endo_factor",
+    "calibrate_pmj_resistance",
     "calibrate_slab",
     "load_calibration",
+    "pmj_delay",
     "slab_speeds",
 ]

@@ -102,6 +102,18 @@ class VoxelGrid:
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
         return self._tree.query(pts)[1].astype(np.int64)
 
+    def nearest_cells(self, point, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(distances (k,) mm, cell numbers (k,) int64) of the ``k`` cells whose centres are
+        nearest to ``point`` (3,) mm, nearest first (k is capped at the number of cells)."""
+        k = max(1, min(int(k), self.n_cells))
+        d, i = self._tree.query(np.asarray(point, dtype=np.float64), k=k)
+        return np.atleast_1d(d), np.atleast_1d(i).astype(np.int64)
+
+    def cells_within(self, point, radius: float) -> np.ndarray:
+        """Sorted cell numbers whose centres lie within ``radius`` mm of ``point`` (3,) mm."""
+        return np.sort(np.asarray(self._tree.query_ball_point(np.asarray(point, np.float64), radius),
+                                  dtype=np.int64))
+
     @cached_property
     def _tree(self) -> cKDTree:
         return cKDTree(self.centres)

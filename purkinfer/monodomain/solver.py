@@ -8,17 +8,20 @@ first upward crossing of ``threshold`` (mV), linearly interpolated inside the st
 leaves V non-finite or outside ±``v_bound`` mV stops the run with a :class:`SimulationError` that
 names the time and the cell.
 
-Measured choice (Niederer slab at dx 0.5 mm, 3 360 cells, TT06 compiled, dt 0.01 ms, 1 thread,
-load ~15 on 2 cores): implicit needs 2.0 CG iterations per step; its diffusion costs 0.8–1.3 ms
-per step against 0.4–0.5 ms explicit, and the whole step 4.6–5.6 ms against 4.6–4.9 ms, because the
-ionic update dominates. Implicit is the default: it is unconditionally stable (a 0.1 mm Purkinje
-cable at ~1.5 S/m needs dt < 0.005 ms explicitly) and it is the MonoAlg3D scheme the paper used.
+Implicit diffusion is the default: it is unconditionally stable (a 0.1 mm Purkinje cable at
+~1.5 S/m needs dt < 0.005 ms explicitly), it is the MonoAlg3D scheme the paper used, and at the
+paper's dt it needs only a few CG iterations per step, so the ionic update dominates the step
+(``experiments/benchmarks/monodomain.py`` reports the split).
 
-Per-step overhead matters at a few thousand cells (a step is ~0.5 ms): the divergence flags and
-the activation-time update ride in the same (compiled) call as the ionic step, the PCG updates its
-vectors in place with one host sync per iteration, the CSR indices are int32 and the stimulus field
-is reused while the set of active pulses is unchanged. On the benchmark slab (2 threads, quiet
-machine) that took TT06 from 6.2e6 to 7.6e6 cell-steps/s with the same activation times (≤ 2e-13 ms).
+Per-step overhead matters at a few thousand cells: the divergence flags and the activation-time
+update ride in the same (compiled) call as the ionic step, the PCG updates its vectors in place
+with one host sync per iteration, the CSR indices are int32 and the stimulus field is reused while
+the set of active pulses is unchanged.
+
+Threads: the solver leaves torch's intra-op thread count alone unless ``threads`` is given. On a
+CPU below ~20 000 cells one thread is usually fastest (per-op work is too small to split, and on a
+busy machine OpenMP barriers can make each small op orders of magnitude slower); pass
+``threads=1`` or ``threads="auto"`` to opt in for the duration of :meth:`MonodomainSolver.run`.
 """
 
 from __future__ import annotations
@@ -86,17 +89,16 @@ class MonodomainSolver:
         compile: wrap the ionic step in ``torch.compile`` (fuses the ~300 elementwise ops).
         cg_rtol, cg_maxiter: PCG relative-residual tolerance and iteration cap.
         v_bound: |V| above this (mV) counts as divergence.
-        threads: torch intra-op threads during :meth:`run` (restored afterwards). ``"auto"`` uses
-            one thread on CPU below 20 000 cells: per-op work is too small to split, and on a busy
-            machine OpenMP barriers made a 80-cell cable 20× slower with 2 threads than with 1.
-            ``None`` leaves torch's setting alone.
+        threads: opt-in torch intra-op thread count during :meth:`run` (restored afterwards):
+            an int, or ``"auto"`` (one thread on a CPU below 20 000 cells, else unchanged).
+            Default ``None``: leave the process-wide setting alone.
     """
 
     def __init__(self, grid: VoxelGrid, cell_model: CellModel, conductivity, stimuli=(),
                  dt: float = 0.01, diffusion: str = "implicit", threshold: float = -40.0,
                  chi: float = CHI, cm: float = CM, dtype=torch.float64, device=None,
                  compile: bool = False, cg_rtol: float = 1e-8, cg_maxiter: int = 200,
-                 v_bound: float = 400.0, threads: int | str | None = "auto"):
+                 v_bound: float = 400.0, threads: int | str | None = None):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ConfigError(f"{where('MonodomainSolver', 'dt')}: expected a positive time step in ms, got {dt}")
         if diffusion not in ("implicit", "explicit"):

@@ -46,7 +46,7 @@ def sphere(grid: VoxelGrid, centre, radius: float, start: float = 0.0, duration:
         raise ConfigError(f"{where(name, 'centre')}: expected 3 finite numbers (mm), got {centre}")
     if not (radius >= 0):
         raise ConfigError(f"{where(name, 'radius')}: expected >= 0 mm, got {radius}")
-    cells = np.asarray(grid._tree.query_ball_point(c, radius), dtype=np.int64)
+    cells = grid.cells_within(c, radius)
     if cells.size == 0:
         cells = grid.nearest_cell(c[None])
     return Stimulus(np.sort(cells), float(start), float(duration), float(amplitude), name)

@@ -1,0 +1,506 @@
+"""Tissue + Purkinje monodomain coupled at the Purkinje–myocardial junctions (PMJs).
+
+Both domains share one vector of potentials ``V = [V_tissue (n_t), V_purkinje (n_p)]`` (mV) and
+one sparse system, built once. Each step of ``dt`` ms (Godunov splitting, as the tissue solver):
+
+1. every tissue cell and every Purkinje element advances its own ionic model by one Rush–Larsen
+   step (``V*``);
+2. diffusion and PMJ current, backward Euler in one Jacobi-PCG solve::
+
+       (D + dt·K) V⁺ = D·V* + dt·I_pmj(V*)          (explicit coupling, the paper / MonoAlg3D)
+       (D + dt·(K + L_pmj)) V⁺ = D·V*               (implicit coupling, ``coupling="implicit"``)
+
+   with ``K = K_tissue ⊕ K_purkinje`` (mS, zero row sums, see
+   :func:`~purkinfer.monodomain.operators.stiffness_matrix` and :class:`PurkinjeDomain`) and
+   ``D = diag(χ·Cm·vol)`` the membrane capacitance of each cell/element (µF; χ mm⁻¹, Cm µF/mm²,
+   vol mm³: ``dx³`` for a tissue cube, :attr:`PurkinjeDomain.volume` for an element).
+
+PMJ current (paper eq. of §2.7): terminal element ``p`` of PMJ ``k`` is linked to ``N_k`` tissue
+cells ``t_j`` through ``R_k`` (kΩ), i.e. conductance ``g_k = 1/R_k`` mS. The current of one link is
+``I_kj = (V_p − V_tj)/R_k`` (mV/kΩ = µA); it enters tissue cell ``t_j`` and leaves the terminal:
+``I_pmj[t_j] = +I_kj`` and ``I_pmj[p] = −Σ_j I_kj`` — charge is conserved (``pmj_current=
+"conservative"``, default; ``I_pmj = −L_pmj V`` with ``L_pmj`` the weighted Laplacian of the links).
+In dV/dt terms a current ``I`` µA on a cell of capacitance ``χ·Cm·vol`` µF is ``I/(χ·Cm·vol)``
+mV/ms: the same link current moves a 0.1 mm Purkinje element (1.4e-3 µF) 125× faster than a
+0.5 mm tissue cube (0.175 µF).
+
+``pmj_current="monoalg3d"`` reproduces MonoAlg3D_C (``compute_pmj_current_purkinje_to_tissue``):
+the terminal loses ``Σ_j I_kj`` as above, but EVERY linked tissue cell receives the whole sum
+``Σ_j I_kj`` (the tissue side gains ``N_k×`` what the terminal gives; not charge-conserving). The
+paper's R_PMJ = 500 kΩ, N_PMJ = 60 were calibrated in that scheme; with conservative currents the
+same values are a far weaker junction (see :func:`purkinfer.monodomain.calibration.pmj_delay`).
+
+Explicit coupling is stable when every eigenvalue λ of ``−D⁻¹J`` on each PMJ's (N+1)-cell block
+satisfies ``|1 − dt·λ| ≤ 1``; this is checked at construction (the implicit form is always stable).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from ..errors import ConfigError, SimulationError, where
+from .cells import get_cell_model
+from .cells.base import CellModel
+from .grid import VoxelGrid
+from .operators import CHI, CM, Conductivity, stiffness_matrix
+from .purkinje import PurkinjeDomain
+from .stimuli import Stimulus, StimulusSchedule
+
+#: Paper §2.7 defaults.
+R_PMJ = 500.0  # kΩ
+N_PMJ = 60
+
+
+@dataclass(frozen=True, eq=False)
+class PMJLinks:
+    """Which tissue cells each PMJ drives.
+
+    Attributes:
+        terminal: (P,) Purkinje element of each PMJ.
+        r_pmj: (P,) kΩ; n_pmj: (P,) number of linked tissue cells.
+        pmj: (L,) PMJ index of each link; cell: (L,) tissue cell of each link.
+    """
+
+    terminal: np.ndarray
+    r_pmj: np.ndarray
+    n_pmj: np.ndarray
+    pmj: np.ndarray
+    cell: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.terminal)
+
+    @property
+    def conductance(self) -> np.ndarray:
+        """(L,) mS per link."""
+        return 1.0 / self.r_pmj[self.pmj]
+
+    def cells_of(self, k: int) -> np.ndarray:
+        return self.cell[self.pmj == k]
+
+
+def link_pmjs(domain: PurkinjeDomain, grid: VoxelGrid, r_pmj=R_PMJ, n_pmj=N_PMJ,
+              terminals=None) -> PMJLinks:
+    """Link each PMJ terminal to its ``n_pmj`` nearest tissue cells not yet taken by another PMJ
+    (each tissue cell belongs to one PMJ, as MonoAlg3D since 2022).
+
+    Args:
+        r_pmj: kΩ, scalar or (P,) per PMJ (default 500, paper).
+        n_pmj: scalar or (P,) per PMJ (default 60, paper).
+        terminals: (P,) elements to couple (default ``domain.pmj_elements``).
+    """
+    term = domain.pmj_elements if terminals is None else np.asarray(terminals, dtype=np.int64).ravel()
+    p = len(term)
+    if p == 0:
+        raise ConfigError(f"{where(domain.name, 'is_pmj')}: the Purkinje domain has no PMJ to couple")
+    if term.min() < 0 or term.max() >= domain.n_elements:
+        raise ConfigError(f"{where('link_pmjs', 'terminals')}: element indices outside [0, {domain.n_elements})")
+    r = np.broadcast_to(np.asarray(r_pmj, dtype=np.float64), (p,)).copy()
+    n = np.broadcast_to(np.asarray(n_pmj), (p,)).astype(np.int64)
+    if not np.all(np.isfinite(r) & (r > 0)):
+        raise ConfigError(f"{where('link_pmjs', 'r_pmj')}: expected positive resistances in kΩ, got {r_pmj}")
+    if np.any(n < 1) or n.sum() > grid.n_cells:
+        raise ConfigError(f"{where('link_pmjs', 'n_pmj')}: expected >= 1 cells per PMJ and at most "
+                          f"{grid.n_cells} in all, got {n_pmj}")
+    taken = np.zeros(grid.n_cells, bool)
+    pmj_idx, cells = [], []
+    for k in range(p):
+        want = int(n[k])
+        kq = min(grid.n_cells, want + int(taken.sum()) + 1)
+        while True:
+            _d, idx = grid.nearest_cells(domain.points[term[k]], kq)
+            free = idx[~taken[idx]]
+            if len(free) >= want or kq == grid.n_cells:
+                break
+            kq = min(grid.n_cells, 2 * kq)
+        free = free[:want]
+        taken[free] = True
+        pmj_idx.append(np.full(len(free), k, np.int64))
+        cells.append(free.astype(np.int64))
+    return PMJLinks(term.astype(np.int64), r, n, np.concatenate(pmj_idx), np.concatenate(cells))
+
+
+@dataclass
+class CoupledResult:
+    """What :meth:`CoupledSolver.run` returns.
+
+    Attributes:
+        tissue_activation: (n_t,) ms (inf = never); purkinje_activation: (n_p,) ms.
+        vm_times: (T,) ms; vm_tissue: (T, n_t) mV; vm_purkinje: (T, n_p) mV (empty unless asked).
+        tissue_state: (S_t, n_t); purkinje_state: (S_p, n_p) final ionic states.
+        links: the PMJ links; t_end ms; steps; cg_iterations; wall_s.
+    """
+
+    tissue_activation: np.ndarray
+    purkinje_activation: np.ndarray
+    vm_times: np.ndarray
+    vm_tissue: np.ndarray
+    vm_purkinje: np.ndarray
+    tissue_state: torch.Tensor
+    purkinje_state: torch.Tensor
+    links: PMJLinks
+    t_end: float
+    steps: int = 0
+    cg_iterations: int = 0
+    wall_s: float = 0.0
+    timings: dict = field(default_factory=dict)
+    purkinje: PurkinjeDomain | None = None
+
+    @property
+    def cell_steps_per_s(self) -> float:
+        n = self.tissue_state.shape[1] + self.purkinje_state.shape[1]
+        return n * self.steps / max(self.wall_s, 1e-12)
+
+    def pmj_delays(self, purkinje: PurkinjeDomain | None = None) -> dict[str, np.ndarray]:
+        """Per PMJ (as MonoAlg3D's ``pmj_delay.csv``), arrays of length P:
+
+        ``terminal`` element; ``purkinje_lat`` (terminal element, ms); ``upstream_lat`` (its parent
+        element, ms — the Purkinje arrival at the junction: a strongly loaded terminal may only
+        fire after its tissue); ``tissue_lat`` (mean over the linked cells, nan unless all fired);
+        ``first_tissue_lat``; ``direction``: 'anterograde' (the branch fired before its tissue),
+        'retrograde' (the tissue first), 'blocked' (the branch fired, its tissue never did) or
+        'inactive'; ``delay`` ms: anterograde ``tissue_lat − upstream_lat``, retrograde
+        ``purkinje_lat − tissue_lat``, nan otherwise; ``blocked`` bool.
+        ``purkinje`` is the domain (for the parent elements; default: the solver's, kept on the
+        result)."""
+        links = self.links
+        dom = purkinje if purkinje is not None else self.purkinje
+        pk = self.purkinje_activation[links.terminal]
+        par = dom.parent[links.terminal] if dom is not None else links.terminal
+        up = np.where(par >= 0, self.purkinje_activation[np.maximum(par, 0)], pk)
+        tis = np.full(links.n, np.nan)
+        first = np.full(links.n, np.nan)
+        for k in range(links.n):
+            t = self.tissue_activation[links.cells_of(k)]
+            if np.all(np.isfinite(t)):
+                tis[k] = t.mean()
+            if np.any(np.isfinite(t)):
+                first[k] = t[np.isfinite(t)].min()
+        direction = np.full(links.n, "inactive", dtype=object)
+        delay = np.full(links.n, np.nan)
+        branch = np.fmin(up, pk)
+        fired = np.isfinite(branch)
+        ante = fired & np.isfinite(first) & (branch <= first)
+        retro = fired & np.isfinite(first) & (branch > first)
+        blocked = fired & ~np.isfinite(first)
+        delay[ante] = tis[ante] - up[ante]
+        delay[retro] = pk[retro] - tis[retro]
+        direction[ante] = "anterograde"
+        direction[retro] = "retrograde"
+        direction[blocked] = "blocked"
+        return {"terminal": links.terminal.copy(), "purkinje_lat": pk, "upstream_lat": up, "tissue_lat": tis,
+                "first_tissue_lat": first, "delay": delay, "direction": direction.astype(str),
+                "blocked": blocked}
+
+
+class CoupledSolver:
+    """Tissue (:class:`VoxelGrid`) + Purkinje (:class:`PurkinjeDomain`) monodomain, PMJ-coupled.
+
+    Args:
+        grid, tissue_model, conductivity: the tissue (as :class:`MonodomainSolver`); ``grid=None``
+            (with ``tissue_model`` and ``conductivity`` None) simulates the Purkinje domain alone.
+        purkinje: the resampled Purkinje tree (its σ is used).
+        purkinje_model: ionic model of the elements (default Trovato 2020).
+        links: :class:`PMJLinks` (default :func:`link_pmjs` with ``r_pmj``, ``n_pmj``).
+        r_pmj, n_pmj: kΩ and cells per PMJ when ``links`` is None (scalars or per PMJ).
+        stimuli: tissue :class:`Stimulus` list (cells of ``grid``); purkinje_stimuli: Stimulus list
+            whose ``cells`` are Purkinje elements (see :mod:`purkinfer.monodomain.stimuli`).
+        dt: ms; threshold: activation threshold, mV; chi mm⁻¹; cm µF/mm².
+        coupling: ``"explicit"`` (PMJ current on the right-hand side, paper) or ``"implicit"``
+            (in the matrix; ``pmj_current="conservative"`` only).
+        pmj_current: ``"conservative"`` or ``"monoalg3d"`` (see the module docstring).
+        compile: ``torch.compile`` the two ionic steps.
+    """
+
+    def __init__(self, grid: VoxelGrid, tissue_model: CellModel, conductivity: Conductivity,
+                 purkinje: PurkinjeDomain, purkinje_model: CellModel | None = None,
+                 links: PMJLinks | None = None, r_pmj=R_PMJ, n_pmj=N_PMJ, stimuli=(), purkinje_stimuli=(),
+                 dt: float = 0.01, threshold: float = -40.0, chi: float = CHI, cm: float = CM,
+                 coupling: str = "explicit", pmj_current: str = "monoalg3d", dtype=torch.float64,
+                 device=None, compile: bool = False, cg_rtol: float = 1e-8, cg_maxiter: int = 400,
+                 v_bound: float = 400.0):
+        src = "CoupledSolver"
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ConfigError(f"{where(src, 'dt')}: expected a positive time step in ms, got {dt}")
+        if coupling not in ("explicit", "implicit"):
+            raise ConfigError(f"{where(src, 'coupling')}: expected 'explicit' or 'implicit', got {coupling!r}")
+        if pmj_current not in ("conservative", "monoalg3d"):
+            raise ConfigError(f"{where(src, 'pmj_current')}: expected 'conservative' or 'monoalg3d', "
+                              f"got {pmj_current!r}")
+        if coupling == "implicit" and pmj_current != "conservative":
+            raise ConfigError(f"{where(src, 'coupling')}: the implicit coupling needs pmj_current='conservative' "
+                              "(the MonoAlg3D current is not symmetric)")
+        if grid is not None and not isinstance(conductivity, Conductivity):
+            raise ConfigError(f"{where(src, 'conductivity')}: expected a Conductivity, got "
+                              f"{type(conductivity).__name__}")
+        for name, value in (("chi", chi), ("cm", cm)):
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"{where(src, name)}: expected a positive number, got {value}")
+        self.grid, self.purkinje = grid, purkinje
+        if grid is None:  # the Purkinje domain alone
+            tissue_model = tissue_model or _NoTissue()
+        self.tissue_model = tissue_model
+        self.purkinje_model = purkinje_model or get_cell_model("trovato")
+        self.dt, self.threshold, self.v_bound = float(dt), float(threshold), float(v_bound)
+        self.coupling, self.pmj_current = coupling, pmj_current
+        self.dtype = dtype
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.cg_rtol, self.cg_maxiter = float(cg_rtol), int(cg_maxiter)
+        if grid is None:
+            links = PMJLinks(np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                             np.zeros(0, np.int64))
+        self.links = links if links is not None else link_pmjs(purkinje, grid, r_pmj, n_pmj)
+        nt, npk = (0 if grid is None else grid.n_cells), purkinje.n_elements
+        self.n_tissue, self.n_purkinje = nt, npk
+        cap = chi * cm * np.concatenate([np.full(nt, grid.cell_volume if nt else 0.0), purkinje.volume])  # µF
+        self.capacitance = cap
+        blocks = ([stiffness_matrix(grid, conductivity)] if nt else []) + [purkinje.stiffness()]
+        k = sp.block_diag(blocks, format="csr")
+        j = self._injection_matrix()  # µA per mV: I_pmj = J V
+        if coupling == "implicit":
+            system = sp.diags(cap) + self.dt * (k - j)
+            self._J = None
+        else:
+            system = sp.diags(cap) + self.dt * k
+            if self.links.n:
+                self._check_explicit_stability(j, cap)
+            else:
+                self.explicit_amplification = 1.0
+            self._J = _matvec(j.tocsr(), self.device)
+        system = system.tocsr()
+        self._M = _matvec(system, self.device)
+        self._inv_diag = torch.as_tensor(1.0 / system.diagonal(), dtype=torch.float64, device=self.device)
+        self._cap = torch.as_tensor(cap, dtype=torch.float64, device=self.device)
+        self.schedule_t = StimulusSchedule(list(stimuli), nt, dtype=dtype, device=self.device)
+        self.schedule_p = StimulusSchedule(list(purkinje_stimuli), npk, dtype=dtype, device=self.device)
+        step_t, step_p = self.tissue_model.step, self.purkinje_model.step
+        self._step_t = torch.compile(step_t, dynamic=False) if compile else step_t
+        self._step_p = torch.compile(step_p, dynamic=False) if compile else step_p
+
+    # ------------------------------------------------------------------ assembly
+    def _injection_matrix(self) -> sp.csr_matrix:
+        """``J`` (n, n) mS with ``I_pmj = J V`` µA (positive = into the cell)."""
+        links, nt = self.links, self.n_tissue
+        g = links.conductance
+        term = nt + links.terminal[links.pmj]
+        cell = links.cell
+        n = nt + self.n_purkinje
+        if self.pmj_current == "conservative":
+            rows = np.concatenate([cell, cell, term, term])
+            cols = np.concatenate([term, cell, term, cell])
+            vals = np.concatenate([g, -g, -g, g])
+        else:
+            # Terminal as conservative; each linked cell gets the terminal's whole outflow
+            # g·Σ_j (V_p − V_tj): + g·N at the terminal column, −g at every linked cell's column.
+            rows, cols, vals = [term, term], [term, cell], [-g, g]
+            for kk in range(links.n):
+                sel = np.flatnonzero(links.pmj == kk)
+                cs = cell[sel]
+                gk = 1.0 / links.r_pmj[kk]
+                p = nt + links.terminal[kk]
+                rows += [cs, np.repeat(cs, len(cs))]
+                cols += [np.full(len(cs), p), np.tile(cs, len(cs))]
+                vals += [np.full(len(cs), gk * len(cs)), np.full(len(cs) ** 2, -gk)]
+            rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
+        return sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
+
+    def _check_explicit_stability(self, j: sp.csr_matrix, cap: np.ndarray) -> None:
+        links, nt = self.links, self.n_tissue
+        worst, worst_k = 0.0, -1
+        for kk in range(links.n):
+            idx = np.concatenate([[nt + links.terminal[kk]], links.cells_of(kk)])
+            block = (j[idx][:, idx].toarray()) / cap[idx][:, None]
+            lam = np.linalg.eigvals(block)
+            amp = float(np.abs(1.0 + self.dt * lam).max())
+            if amp > worst:
+                worst, worst_k = amp, kk
+        self.explicit_amplification = worst
+        if worst > 1.0 + 1e-9:
+            raise SimulationError(
+                f"{where('CoupledSolver', 'dt')}: the explicit PMJ current is unstable at dt={self.dt} ms "
+                f"(amplification {worst:.3g} > 1 at PMJ {worst_k}, R={links.r_pmj[worst_k]:g} kΩ, "
+                f"N={links.n_pmj[worst_k]}); use coupling='implicit', a smaller dt or a larger R_PMJ")
+
+    # ------------------------------------------------------------------ diffusion
+    def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
+        m, inv_d = self._M, self._inv_diag
+        x = x0.clone()
+        r = b - m(x)
+        bnorm = float(torch.linalg.vector_norm(b))
+        tol = self.cg_rtol * bnorm if bnorm > 0 else self.cg_rtol
+        z = inv_d * r
+        p = z.clone()
+        rz = torch.dot(r, z)
+        for it in range(1, self.cg_maxiter + 1):
+            if float(torch.linalg.vector_norm(r)) <= tol:
+                return x, it - 1
+            q = m(p)
+            alpha = rz / torch.dot(p, q)
+            x.addcmul_(alpha, p)
+            r.addcmul_(alpha, q, value=-1.0)
+            torch.mul(inv_d, r, out=z)
+            rz_new = torch.dot(r, z)
+            p.mul_(rz_new / rz).add_(z)
+            rz = rz_new
+        rnorm = float(torch.linalg.vector_norm(r))
+        if rnorm > 1e3 * tol:
+            raise SimulationError(f"{where('CoupledSolver', 'cg')}: PCG did not converge in {self.cg_maxiter} "
+                                  f"iterations (residual {rnorm:.3g})")
+        return x, self.cg_maxiter
+
+    # ------------------------------------------------------------------ run
+    def _locate(self, i: int) -> str:
+        if i < self.n_tissue:
+            return f"tissue cell {i} (centre {self.grid.centres[i].round(3).tolist()} mm)"
+        e = i - self.n_tissue
+        return f"Purkinje element {e} (at {self.purkinje.points[e].round(3).tolist()} mm)"
+
+    def _check_v(self, v: torch.Tensor, t0: float, t1: float, stage: str) -> None:
+        bad = ~(v.abs() <= self.v_bound)
+        if bool(bad.any()):
+            i = int(torch.nonzero(bad)[0])
+            raise SimulationError(
+                f"{where('CoupledSolver', 'V')}: simulation diverged between t={t0:.3f} and t={t1:.3f} ms at "
+                f"{self._locate(i)}, V={float(v[i]):.4g} mV, after {stage}; reduce dt or check the "
+                "conductivities, PMJ resistances, stimuli and state")
+
+    def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        st = self.tissue_model.initial_state(self.n_tissue, dtype=self.dtype, device=self.device)
+        sp_ = self.purkinje_model.initial_state(self.n_purkinje, dtype=self.dtype, device=self.device)
+        return st, sp_
+
+    def run(self, t_end: float, state=None, vm_every: float | None = None, progress: bool = False,
+            stop_when_activated: bool = False, threads: int | None = None) -> CoupledResult:
+        """Simulate ``t_end`` ms from ``state`` = (tissue (S_t, n_t), Purkinje (S_p, n_p)) (default:
+        resting states). ``vm_every`` ms: store Vm frames; ``stop_when_activated``: stop once every
+        tissue cell and element has activated and stimuli are over; ``threads``: torch intra-op
+        threads for this run only (default: leave the process setting alone)."""
+        if threads is None:
+            return self._run(t_end, state, vm_every, progress, stop_when_activated)
+        if not (isinstance(threads, int) and threads >= 1):
+            raise ConfigError(f"{where('CoupledSolver.run', 'threads')}: expected None or an int >= 1, got {threads!r}")
+        before = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            return self._run(t_end, state, vm_every, progress, stop_when_activated)
+        finally:
+            torch.set_num_threads(before)
+
+    def _run(self, t_end, state, vm_every, progress, stop_when_activated) -> CoupledResult:
+        if not (math.isfinite(t_end) and t_end > 0):
+            raise ConfigError(f"{where('CoupledSolver.run', 't_end')}: expected a positive time in ms, got {t_end}")
+        mt, mp = self.tissue_model, self.purkinje_model
+        nt, npk, dt = self.n_tissue, self.n_purkinje, self.dt
+        if state is None:
+            st, spk = self.initial_state()
+        else:
+            st = torch.as_tensor(state[0], dtype=self.dtype, device=self.device).clone()
+            spk = torch.as_tensor(state[1], dtype=self.dtype, device=self.device).clone()
+            mt.check_state(st, "initial tissue state")
+            mp.check_state(spk, "initial Purkinje state")
+            if st.shape[1] != nt or spk.shape[1] != npk:
+                raise SimulationError(f"{where('initial state', 'state')}: expected {nt} tissue cells and {npk} "
+                                      f"Purkinje elements, got {st.shape[1]} and {spk.shape[1]}")
+        vt, vp = mt.v_index, mp.v_index
+        n_steps = round(t_end / dt)
+        thr = self.threshold
+        act = torch.full((nt + npk,), math.inf, dtype=torch.float64, device=self.device)
+        v = torch.cat([st[vt].to(torch.float64), spk[vp].to(torch.float64)])
+        stride = None if not vm_every else max(1, round(vm_every / dt))
+        frames, frame_t = [], []
+        if stride:
+            frames.append(v.cpu().numpy().copy())
+            frame_t.append(0.0)
+        t_last = max(self.schedule_t.t_last, self.schedule_p.t_last)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=n_steps, desc="coupled monodomain", unit="step")
+        cg_total, steps = 0, 0
+        t_ion = t_diff = 0.0
+        wall0 = time.perf_counter()
+        for k in range(n_steps):
+            t = k * dt
+            t0 = time.perf_counter()
+            st = self._step_t(st, self.schedule_t.current(t), dt)
+            spk = self._step_p(spk, self.schedule_p.current(t), dt)
+            vstar = torch.cat([st[vt].to(torch.float64), spk[vp].to(torch.float64)])
+            t1 = time.perf_counter()
+            self._check_v(vstar, t, t + dt, "the ionic step")
+            b = self._cap * vstar
+            if self._J is not None:
+                b = b + dt * self._J(vstar)
+            v_new, it = self._pcg(b, vstar)
+            self._check_v(v_new, t, t + dt, "diffusion and PMJ coupling")
+            st[vt] = v_new[:nt].to(st.dtype)
+            spk[vp] = v_new[nt:].to(spk.dtype)
+            new = torch.isinf(act) & (v_new >= thr) & (v < thr)
+            frac = ((thr - v) / (v_new - v)).clamp(0.0, 1.0)
+            act = torch.where(new, t + dt * frac, act)
+            v = v_new
+            t_diff += time.perf_counter() - t1
+            t_ion += t1 - t0
+            cg_total += it
+            steps += 1
+            if stride and (k + 1) % stride == 0:
+                frames.append(v.cpu().numpy().copy())
+                frame_t.append((k + 1) * dt)
+            if bar is not None and (k + 1) % 100 == 0:
+                bar.update(100)
+            if stop_when_activated and t > t_last and (k + 1) % 50 == 0 and not bool(torch.isinf(act).any()):
+                break
+        if bar is not None:
+            bar.close()
+        mt.check_state(st, f"{mt.name} tissue state at t={steps * dt:.3f} ms")
+        mp.check_state(spk, f"{mp.name} Purkinje state at t={steps * dt:.3f} ms")
+        a = act.cpu().numpy()
+        fr = np.asarray(frames) if frames else np.zeros((0, nt + npk))
+        return CoupledResult(a[:nt], a[nt:], np.asarray(frame_t), fr[:, :nt], fr[:, nt:], st, spk, self.links,
+                             steps * dt, steps, cg_total, time.perf_counter() - wall0,
+                             {"ionic_s": t_ion, "diffusion_s": t_diff}, self.purkinje)
+
+
+class _NoTissue(CellModel):
+    """Placeholder tissue model of a Purkinje-only run (no cells)."""
+
+    name = "no tissue"
+    state_names = ("V",)
+
+    def initial_state(self, n_cells, dtype=None, device=None):
+        return torch.zeros(1, n_cells, dtype=dtype or torch.float64, device=device)
+
+    def step(self, state, i_stim, dt):
+        return state
+
+
+def _matvec(m: sp.csr_matrix, device):
+    """``v -> m @ v`` for float64 vectors on ``device``. On a CPU it is scipy's single-threaded CSR
+    product on the tensor's memory: torch's CSR product splits even a 60-row matrix across OpenMP
+    threads, which on a loaded 2-core machine made each product ~400x slower than one thread."""
+    m = m.tocsr()
+    m.sum_duplicates()
+    m.sort_indices()
+    if torch.device(device).type == "cpu":
+        return lambda v: torch.from_numpy(m @ v.numpy())
+    t = _torch_csr(m, device)
+    return lambda v: t @ v
+
+
+def _torch_csr(m: sp.csr_matrix, device) -> torch.Tensor:
+    m = m.tocsr()
+    m.sum_duplicates()
+    m.sort_indices()
+    idx = torch.int32 if m.nnz < 2**31 - 1 else torch.int64
+    return torch.sparse_csr_tensor(torch.from_numpy(m.indptr.astype(np.int64)).to(idx),
+                                   torch.from_numpy(m.indices.astype(np.int64)).to(idx),
+                                   torch.from_numpy(m.data.astype(np.float64)), m.shape).to(device)
+
+
+__all__ = ["N_PMJ", "R_PMJ", "CoupledResult", "CoupledSolver", "PMJLinks", "Stimulus", "link_pmjs"]

@@ -1,0 +1,312 @@
+"""Purkinje cable domain and PMJ coupling: the graph operator against the voxel cable (a second
+assembly), charge conservation at bifurcations and across PMJs, the PMJ current's scaling by
+cell capacitance checked by hand, explicit-coupling stability, divergence reports, branch CVs
+against the voxel-cable CV, and (slow) the Trovato cable into a TT06 slab: anterograde delay,
+monotone in R_PMJ up to block, retrograde crossing, R_PMJ calibration."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from purkinfer.errors import ConfigError, GeometryError, SimulationError
+from purkinfer.monodomain import CHI, CM, Conductivity, VoxelGrid, build_operator, get_cell_model
+from purkinfer.monodomain.calibration import cable_speed, calibrate_pmj_resistance, pmj_delay
+from purkinfer.monodomain.cells.base import CellModel
+from purkinfer.monodomain.coupled import CoupledSolver, PMJLinks, link_pmjs
+from purkinfer.monodomain.purkinje import PurkinjeDomain, default_purkinje_conductivity
+from purkinfer.monodomain.stimuli import Stimulus
+
+
+class Passive(CellModel):
+    """No ionic current: V' = i_stim."""
+
+    name = "passive"
+    state_names = ("V",)
+    v_index = 0
+
+    def initial_state(self, n_cells, dtype=None, device=None):
+        return torch.zeros(1, n_cells, dtype=dtype or torch.float64, device=device)
+
+    def step(self, state, i_stim, dt):
+        return state + dt * i_stim
+
+
+class Exploding(Passive):
+    """V' = i_stim, but V becomes NaN once above 5 mV (to trigger the divergence report)."""
+
+    name = "exploding"
+
+    def step(self, state, i_stim, dt):
+        new = state + dt * i_stim
+        return torch.where(new > 5.0, torch.full_like(new, math.nan), new)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small grids: torch's intra-op threads only add OpenMP synchronisation (on a loaded 2-core
+    machine an exp over 300 values took 8 ms with 2 threads against 7 µs with one)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def y_tree(length=10.0, angle_deg=30.0):
+    a = np.deg2rad(angle_deg)
+    pts = np.array([[0, 0, 0], [length, 0, 0],
+                    [length * (1 + np.cos(a)), length * np.sin(a), 0],
+                    [length * (1 + np.cos(a)), -length * np.sin(a), 0]], dtype=float)
+    return pts, np.array([-1, 0, 1, 1])
+
+
+# ----------------------------------------------------------------------------- the graph operator
+def test_straight_cable_is_the_voxel_cable():
+    """A resampled straight cable (A = dx²) has the voxel cable's operator, entry for entry."""
+    sigma, dx = 1.5, 0.1
+    dom = PurkinjeDomain.cable((0, 0, 0), (2.0, 0, 0), dx=dx, sigma=sigma)
+    assert dom.n_elements == 21
+    a_graph = (dom.stiffness().toarray() / (CHI * CM * dom.volume[:, None]))
+    op = build_operator(VoxelGrid.cable(2.1, dx), Conductivity.isotropic(sigma))
+    a_vox = op.matrix.to_dense().numpy()
+    np.testing.assert_allclose(a_graph, a_vox, rtol=1e-12, atol=1e-9)
+
+
+def test_resampling_lengths_volumes_and_kirchhoff():
+    pts = np.array([[0, 0, 0], [1.03, 0, 0], [1.03, 0, 0], [1.03, 0.57, 0], [2.0, 0, 0]])
+    parent = np.array([-1, 0, 1, 2, 1])  # node 2 coincides with node 1 (merged)
+    dom = PurkinjeDomain.from_tree(pts, parent, dx=0.1, sigma=1.0)
+    # 1.03 mm -> 10 segments, 0.57 -> 6, 0.97 -> 10; 27 elements (node 2 merged into node 1)
+    assert dom.n_elements == 1 + 10 + 6 + 10
+    assert dom.element_of_node[1] == dom.element_of_node[2]
+    np.testing.assert_allclose(dom.length_mm, 1.03 + 0.57 + 0.97, rtol=1e-12)
+    seg = dom.lengths[dom.parent >= 0]
+    assert set(np.round(seg, 12)) == {round(0.103, 12), round(0.095, 12), round(0.097, 12)}
+    # the leaves are the PMJs; the bifurcation holds half of its three segments
+    assert sorted(dom.pmj_elements.tolist()) == sorted(dom.element_of_node[[3, 4]].tolist())
+    b = dom.element_of_node[1]
+    np.testing.assert_allclose(dom.volume[b], 0.01 * 0.5 * (0.103 + 0.095 + 0.097), rtol=1e-12)
+    k = dom.stiffness()
+    np.testing.assert_allclose(np.asarray(k.sum(axis=1)).ravel(), 0.0, atol=1e-12)
+    assert abs(k - k.T).max() == 0
+    np.testing.assert_allclose(dom.path_mm[dom.element_of_node[3]], 1.03 + 0.57, rtol=1e-12)
+
+
+def test_bad_trees_raise():
+    with pytest.raises(GeometryError, match="exactly one"):
+        PurkinjeDomain.from_tree(np.zeros((3, 3)), [-1, -1, 0], sigma=1.0)
+    with pytest.raises(GeometryError, match="not reachable"):
+        PurkinjeDomain.from_tree(np.eye(3), [-1, 2, 1], sigma=1.0)
+    with pytest.raises(ConfigError, match="dx"):
+        PurkinjeDomain.from_tree(np.eye(3), [-1, 0, 1], dx=0.0, sigma=1.0)
+
+
+def test_default_sigma_is_the_shipped_calibration():
+    assert default_purkinje_conductivity() == pytest.approx(1.8268376)
+    assert PurkinjeDomain.cable((0, 0, 0), (1, 0, 0)).sigma == pytest.approx(1.8268376)
+
+
+def test_bifurcation_conserves_charge():
+    """Passive Y tree: after a pulse into one daughter, Σ C_i V_i equals the injected charge."""
+    pts, parent = y_tree(2.0)
+    dom = PurkinjeDomain.from_tree(pts, parent, dx=0.1, sigma=1.8)
+    tip = dom.element_of_node[2]
+    cells = np.flatnonzero(dom.distance_from([tip]) <= 0.35)
+    stim = Stimulus(cells, 0.0, 0.5, 10.0)
+    res = CoupledSolver(None, None, None, dom, Passive(), purkinje_stimuli=[stim], cg_rtol=1e-12).run(3.0)
+    v = res.purkinje_state[0].numpy()
+    injected = 0.5 * 10.0 * dom.volume[cells].sum()
+    np.testing.assert_allclose((dom.volume * v).sum(), injected, rtol=1e-9)
+    # the charge has spread through the bifurcation into both the trunk and the other daughter
+    assert v[dom.element_of_node[3]] > 0.01 and v[0] > 0.01
+
+
+# ----------------------------------------------------------------------------- PMJ coupling
+def _one_pmj(mode, n=3, r=500.0):
+    grid = VoxelGrid.box((2.0, 2.0, 1.0), 0.5)
+    dom = PurkinjeDomain.cable((1.0, 1.0, 3.0), (1.0, 1.0, 1.1), dx=0.1, sigma=1e-12)
+    tiny = Conductivity.isotropic(1e-12)
+    links = link_pmjs(dom, grid, r_pmj=r, n_pmj=n)
+    return grid, dom, CoupledSolver(grid, Passive(), tiny, dom, Passive(), links=links, dt=0.01,
+                                    pmj_current=mode, cg_rtol=1e-14)
+
+
+@pytest.mark.parametrize("mode", ["conservative", "monoalg3d"])
+def test_pmj_current_scaling_by_hand(mode):
+    """One explicit step from V_purk = 100 mV, V_tiss = 0: each link carries 100 mV / 500 kΩ =
+    0.2 µA; the terminal (capacitance χ·Cm·dx³ = 1.4e-3 µF) loses N·0.2 µA, each tissue cube
+    (χ·Cm·0.5³ = 0.175 µF) gains 0.2 µA (conservative) or N·0.2 µA (MonoAlg3D)."""
+    n, r, dt = 3, 500.0, 0.01
+    grid, dom, solver = _one_pmj(mode, n, r)
+    links = solver.links
+    assert links.cell.size == n and len(set(links.cell.tolist())) == n
+    st = torch.zeros(1, grid.n_cells, dtype=torch.float64)
+    sp_ = torch.zeros(1, dom.n_elements, dtype=torch.float64)
+    term = int(links.terminal[0])
+    sp_[0, term] = 100.0
+    res = solver.run(dt, state=(st, sp_))
+    i_link = 100.0 / r  # µA
+    c_term = 140.0 * 0.01 * 0.1 ** 3  # µF
+    c_cube = 140.0 * 0.01 * 0.5 ** 3
+    gain = i_link * (n if mode == "monoalg3d" else 1)
+    tv = res.tissue_state[0].numpy()
+    np.testing.assert_allclose(tv[links.cell], dt * gain / c_cube, rtol=1e-9)
+    others = np.setdiff1d(np.arange(grid.n_cells), links.cell)
+    assert np.abs(tv[others]).max() < 1e-9
+    np.testing.assert_allclose(res.purkinje_state[0, term].item(), 100.0 - dt * n * i_link / c_term,
+                               rtol=1e-9)
+    charge = c_cube * tv.sum() + (solver.capacitance[grid.n_cells:] * res.purkinje_state[0].numpy()).sum()
+    if mode == "conservative":
+        np.testing.assert_allclose(charge, c_term * 100.0, rtol=1e-9)
+    else:  # every linked cube receives the terminal's whole outflow: N - 1 extra copies of it
+        np.testing.assert_allclose(charge, c_term * 100.0 + (n - 1) * n * i_link * dt, rtol=1e-9)
+
+
+def test_implicit_coupling_conserves_charge_and_is_stable():
+    """R = 5 kΩ, N = 20 is far beyond the explicit limit; the implicit form stays bounded and
+    conserves Σ C V."""
+    grid = VoxelGrid.box((3.0, 3.0, 1.5), 0.5)
+    dom = PurkinjeDomain.cable((1.5, 1.5, 4.0), (1.5, 1.5, 1.6), dx=0.1, sigma=1.8)
+    sig = Conductivity.isotropic(0.2)
+    with pytest.raises(SimulationError, match="coupling='implicit'"):
+        CoupledSolver(grid, Passive(), sig, dom, Passive(), r_pmj=5.0, n_pmj=20)
+    stim = Stimulus(np.arange(5), 0.0, 1.0, 30.0)
+    s = CoupledSolver(grid, Passive(), sig, dom, Passive(), r_pmj=5.0, n_pmj=20, coupling="implicit",
+                      pmj_current="conservative", purkinje_stimuli=[stim], cg_rtol=1e-12)
+    res = s.run(4.0)
+    v = np.concatenate([res.tissue_state[0].numpy(), res.purkinje_state[0].numpy()])
+    assert np.all(np.abs(v) < 30.0)
+    np.testing.assert_allclose((s.capacitance * v).sum(), 30.0 * s.capacitance[grid.n_cells:][:5].sum(),
+                               rtol=1e-9)
+    assert res.tissue_state[0].numpy()[s.links.cell].min() > 0
+
+
+def test_link_pmjs_nearest_untaken_cells_and_per_pmj_values():
+    grid = VoxelGrid.box((4.0, 2.0, 1.0), 0.5)
+    pts = np.array([[2.0, 1.0, 2.0], [2.0, 1.0, 1.2], [0.2, 1.0, 1.2], [3.8, 1.0, 1.2]])
+    dom = PurkinjeDomain.from_tree(pts, [-1, 0, 0, 0], dx=0.1, sigma=1.0)
+    links = link_pmjs(dom, grid, r_pmj=[300.0, 700.0, 900.0], n_pmj=[4, 6, 10])
+    assert links.n == 3 and np.bincount(links.pmj).tolist() == [4, 6, 10]
+    assert len(np.unique(links.cell)) == 20  # each tissue cell belongs to one PMJ
+    np.testing.assert_allclose(links.conductance, 1.0 / np.repeat([300.0, 700.0, 900.0], [4, 6, 10]))
+    for k in range(3):
+        mine = links.cells_of(k)
+        d = np.linalg.norm(grid.centres[mine] - dom.points[links.terminal[k]], axis=1)
+        # nothing closer was left free: all closer cells belong to an earlier PMJ
+        closer = np.flatnonzero(np.linalg.norm(grid.centres - dom.points[links.terminal[k]], axis=1) < d.max() - 1e-9)
+        assert np.all(np.isin(closer, links.cell[links.pmj <= k]))
+    with pytest.raises(ConfigError, match="r_pmj"):
+        link_pmjs(dom, grid, r_pmj=-1.0)
+    with pytest.raises(ConfigError, match="implicit coupling"):
+        CoupledSolver(grid, Passive(), Conductivity.isotropic(0.1), dom, Passive(), coupling="implicit",
+                      pmj_current="monoalg3d")
+
+
+@pytest.mark.parametrize("where_", ["purkinje", "tissue"])
+def test_divergence_names_window_and_element(where_):
+    grid = VoxelGrid.box((2.0, 2.0, 1.0), 0.5)
+    dom = PurkinjeDomain.cable((1.0, 1.0, 3.0), (1.0, 1.0, 1.1), dx=0.1, sigma=1e-9)
+    kw = {"purkinje_stimuli": [Stimulus(np.array([7]), 0.0, 5.0, 100.0)]} if where_ == "purkinje" else \
+        {"stimuli": [Stimulus(np.array([5]), 0.0, 5.0, 100.0)]}
+    s = CoupledSolver(grid, Exploding(), Conductivity.isotropic(1e-9), dom, Exploding(), n_pmj=2,
+                      **kw)
+    with pytest.raises(SimulationError) as err:
+        s.run(2.0)
+    msg = str(err.value)
+    assert "between t=0.050 and t=0.060 ms" in msg
+    assert ("Purkinje element 7" if where_ == "purkinje" else "tissue cell 5") in msg
+    assert "after the ionic step" in msg
+
+
+# ----------------------------------------------------------------------------- propagation
+def test_y_branches_arrive_together_at_the_cable_cv():
+    """Bueno-Orovio Y tree at dx 0.1: both daughters (symmetric) activate at the same time and
+    conduct at the CV of the voxel cable (the calibration's set-up) with the same σ."""
+    model, sigma = get_cell_model("bo:epi"), 1.8268376
+    pts, parent = y_tree(10.0)
+    dom = PurkinjeDomain.from_tree(pts, parent, dx=0.1, sigma=sigma)
+    s = CoupledSolver(None, None, None, dom, model, purkinje_stimuli=[Stimulus(np.arange(25), 0, 2.0, 50.0)],
+                      threshold=-50.0)
+    at = s.run(25.0, stop_when_activated=True).purkinje_activation
+    e = dom.element_of_node
+    assert np.all(np.isfinite(at))
+    assert abs(at[e[2]] - at[e[3]]) < 1e-9
+    cv_ref = cable_speed(model, sigma, 0.1, threshold=-50.0)
+    d = dom.path_mm
+    for leaf in (2, 3):
+        path, i = [], e[leaf]
+        while i >= 0:
+            path.append(i)
+            i = dom.parent[i]
+        path = np.asarray(path)
+        sel = path[(d[path] >= 12.5) & (d[path] <= 17.5)]
+        cv = np.polyfit(at[sel], d[sel], 1)[0]
+        assert cv == pytest.approx(cv_ref, rel=0.03)
+    trunk = np.flatnonzero((d >= 4.0) & (d <= 8.0))
+    assert np.polyfit(at[trunk], d[trunk], 1)[0] == pytest.approx(cv_ref, rel=0.03)
+
+
+@pytest.mark.slow
+def test_trovato_y_branch_cv_matches_calibration():
+    """Trovato 2020 at the shipped σ: 2.0 m/s on each daughter of a Y within 3 %."""
+    pts, parent = y_tree(8.0)
+    dom = PurkinjeDomain.from_tree(pts, parent, dx=0.1)
+    s = CoupledSolver(None, None, None, dom, get_cell_model("trovato"), compile=True, threshold=-50.0,
+                      purkinje_stimuli=[Stimulus(np.arange(25), 0, 2.0, 50.0)])
+    at = s.run(15.0, stop_when_activated=True).purkinje_activation
+    e, d = dom.element_of_node, dom.path_mm
+    assert abs(at[e[2]] - at[e[3]]) < 1e-9
+    for leaf in (2, 3):
+        path, i = [], e[leaf]
+        while i >= 0:
+            path.append(i)
+            i = dom.parent[i]
+        path = np.asarray(path)
+        sel = path[(d[path] >= 10.0) & (d[path] <= 14.0)]
+        assert np.polyfit(at[sel], d[sel], 1)[0] == pytest.approx(2.0, rel=0.03)
+
+
+# ----------------------------------------------------------------------------- cable into slab
+@pytest.mark.slow
+def test_pmj_delay_paper_parameters_monotone_block_and_retrograde():
+    """Trovato cable into a TT06 slab (dx 0.5 mm), MonoAlg3D PMJ current: anterograde crossing
+    at R = 500 kΩ, N = 60 with a positive delay; the delay grows with R up to block, which is
+    reported as blocked with no delay; the slab stimulated crosses retrogradely."""
+    kw = {"compile": True}
+    d500 = pmj_delay(500.0, 60, **kw)
+    d1000 = pmj_delay(1000.0, 60, **kw)
+    d1500 = pmj_delay(1500.0, 60, **kw)
+    blocked = pmj_delay(4000.0, 60, **kw)
+    assert not d500.blocked and d500.delay_ms is not None and 0.5 < d500.delay_ms < 25.0
+    assert d500.delay_ms < d1000.delay_ms < d1500.delay_ms
+    assert 3.0 <= d1000.delay_ms <= 25.0
+    assert blocked.blocked and blocked.delay_ms is None and np.isfinite(blocked.upstream_lat)
+    retro = pmj_delay(500.0, 60, direction="retrograde", **kw)
+    assert not retro.blocked and retro.delay_ms is not None and 0.0 < retro.delay_ms < 10.0
+
+
+@pytest.mark.slow
+def test_calibrate_pmj_resistance_hits_target_delay():
+    r, res, rows = calibrate_pmj_resistance(4.0, 60, r_low=500.0, r_high=4000.0, tol_ms=0.3, compile=True)
+    assert abs(res.delay_ms - 4.0) <= 0.3 and 500.0 < r < 4000.0 and len(rows) >= 2
+    again = pmj_delay(r, 60, compile=True)
+    assert again.delay_ms == pytest.approx(res.delay_ms, abs=1e-9)
+    with pytest.raises(SimulationError, match="longest delay before block"):
+        calibrate_pmj_resistance(60.0, 60, r_low=500.0, r_high=4000.0, max_iter=4, compile=True)
+
+
+def test_weak_purkinje_source_is_reported_as_block():
+    """A Bueno-Orovio cable (weak upstroke) cannot drive 60 cells through 1000 kΩ: the branch fires,
+    the junction blocks, and the result says so (no delay number)."""
+    res = pmj_delay(1000.0, 20, tissue_model="bo:endo", purkinje_model="bo:epi", slab=(4.0, 4.0, 2.0),
+                    cable_length=6.0, t_end=15.0)
+    assert res.blocked and res.delay_ms is None
+    assert np.isfinite(res.upstream_lat) and math.isnan(res.tissue_lat)
+
+
+def test_pmj_links_type():
+    links = PMJLinks(np.array([0]), np.array([100.0]), np.array([1]), np.array([0]), np.array([3]))
+    assert links.n == 1 and links.conductance.tolist() == [0.01]
