@@ -166,7 +166,7 @@ def plane_wave_error(heart, frame, size, h):
 
 @pytest.mark.parametrize("angle", [0.0, 45.0])
 def test_eikonal_on_a_hex_split_box_matches_the_plane_wave_like_a_tet_box(angle):
-    n, h = 16, 1.4
+    n, h = 12, 1.4
     frame = plane_wave_frame(angle)
     nodes, hexes = hex_grid(n, h, seed=7)
     hex_heart = _box_heart(nodes, {"hexahedron": hexes}, frame)
@@ -176,6 +176,6 @@ def test_eikonal_on_a_hex_split_box_matches_the_plane_wave_like_a_tet_box(angle)
     lo_tet, mean_tet = plane_wave_error(tet_heart, frame, n * h, h)
     print(f"angle {angle}: hex-split mean rel. error {mean_hex:.4f}, Kuhn tet box {mean_tet:.4f}")
     assert lo_hex > -1e-4 and lo_tet > -1e-4  # never faster than the exact wave
-    # measured (n=16, h=1.4): 0 % at 0°, 3.78 % (hex split) vs 3.31 % (Kuhn tets) at 45°; the
+    # measured (n=12, h=1.4): 0 % at 0°, 3.95 % (hex split) vs 3.45 % (Kuhn tets) at 45°; the
     # structured lattice is harder for the stencil than the jittered boxes of test_eikonal
     assert mean_hex <= 0.045 and abs(mean_hex - mean_tet) <= 0.01

@@ -209,7 +209,7 @@ def hex_subject(tmp_path_factory):
     """A hex biventricle written as a VTU with separate LV and RV grids (the RV free wall's nodes on
     the septal interface duplicated), per-cell fibres, .vtx endocardia and a subject TOML."""
     folder = tmp_path_factory.mktemp("hexbiv")
-    nodes, hexes, lv, rv, rv_cell, centre = hex_biventricle()
+    nodes, hexes, lv, rv, rv_cell, centre = hex_biventricle(3.5)
     lv_cells, rv_cells = hexes[~rv_cell], hexes[rv_cell]
     shared = np.intersect1d(lv_cells, rv_cells)
     remap = np.arange(len(nodes))
@@ -244,7 +244,7 @@ def test_hex_biventricle_with_cell_fibres_and_separate_grids_loads_when_joined(h
     np.testing.assert_allclose(heart.nodes, nodes)  # duplicates merged into the originals
     assert np.array_equal(heart.lv_endocardium, lv) and np.array_equal(heart.rv_endocardium, rv)
     # exact volume of the voxels
-    assert heart.volume_ml == pytest.approx(len(hexes) * 27.0 / 1000.0, rel=1e-9)
+    assert heart.volume_ml == pytest.approx(len(hexes) * 3.5 ** 3 / 1000.0, rel=1e-9)
     # per-cell fibres (random signs) recovered at the nodes
     angle = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", heart.fibre, helix_field(nodes))), 0, 1)))
     assert np.median(angle) < 2.0, np.median(angle)
