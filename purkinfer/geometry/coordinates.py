@@ -640,13 +640,16 @@ def with_computed_coordinates(
     base: np.ndarray | None = None,
     epicardium: np.ndarray | None = None,
     fibres: bool = False,
+    apex: np.ndarray | None = None,
 ) -> Heart:
     """A copy of ``heart`` with ``ab, rt, tm, tv`` computed from its mesh and endocardial masks
-    (and, if ``fibres``, rule-based fibre/sheet/normal from them)."""
+    (and, if ``fibres``, rule-based fibre/sheet/normal from them). ``base``, ``epicardium`` and
+    ``apex`` are optional (N,) bool landmark masks (see :func:`ventricular_coordinates`)."""
     if heart.tetrahedra is None:
         raise GeometryError(f"{where(heart.source, 'tetrahedra')}: coordinates need a tetrahedral mesh")
     coords = ventricular_coordinates(heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium,
-                                     base, epicardium, source=heart.source, return_details=fibres)
+                                     base, epicardium, apex=apex, source=heart.source,
+                                     return_details=fibres)
     changes = {name: coords[name] for name in ("ab", "rt", "tm", "tv")}
     if fibres:
         f, s, nrm = fibres_from_coordinates(heart.nodes, heart.tetrahedra, coords)
