@@ -33,6 +33,7 @@ def ludb_qrs_marks(lead):
 def ludb():
     if not (LUDB / "ludb-ecg.hea").is_file():
         pytest.skip(f"LUDB record not found at {LUDB}")
+    pytest.importorskip("wfdb", reason="reading LUDB needs the wfdb package")
     ecg = read_wfdb(LUDB / "ludb-ecg")
     names = [name.lower() for name in ecg.leads]
     marks = {name: ludb_qrs_marks(name) for name in names}
