@@ -1,0 +1,354 @@
+"""Population studies on Dask (purkinfer.pipeline.cohort): the cohort TOML, a 2-worker
+LocalCluster (processes) running quick jobs on a coarse synthetic heart, a worker killed mid-job,
+a job with a broken target, re-runs that do no work, the results table, and the Slurm / PBS
+batch scripts dask_jobqueue builds from the cohort's [cluster] table."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from purkinfer.errors import ConfigError, OutputError
+from purkinfer.pipeline import cohort
+
+TINY = """
+seed = 1
+[sampler]
+name = "smc-abc"
+particles = 8
+keep_fraction = 0.75
+max_mcmc_steps = 2
+[stop]
+max_simulations = {sims}
+[discrepancy]
+name = "paper-dtw"
+[simulator]
+batch_size = 16
+"""
+
+SPEEDS = {"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55, "endo_sparse": 1.05}
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    """A cohort folder: two tiny recipes, a simulated target and a broken one."""
+    from purkinfer.forward import Activation
+    from purkinfer.pipeline import simulated_qrs
+    from purkinfer.subjects import load_subject
+
+    root = tmp_path_factory.mktemp("cohort")
+    (root / "recipes").mkdir()
+    (root / "recipes" / "tiny.toml").write_text(TINY.format(sims=30))
+    (root / "recipes" / "tiny-long.toml").write_text(TINY.format(sims=90))
+    heart = load_subject("synthetic:4").heart
+    truth = Activation(SPEEDS, root_nodes=[np.flatnonzero(heart.lv_endocardium)[0],
+                                           np.flatnonzero(heart.rv_endocardium)[0]],
+                       root_times=[0.0, 5.0])
+    (root / "ecg").mkdir()
+    simulated_qrs(heart, truth).to_csv(root / "ecg" / "target.csv")
+    lines = (root / "ecg" / "target.csv").read_text().splitlines()
+    cells = lines[6].split(",")
+    cells[3] = "oops"
+    lines[6] = ",".join(cells)
+    (root / "ecg" / "broken.csv").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def write(path, text):
+    path.write_text(text)
+    return path
+
+
+# ------------------------------------------------------------------------------ the cohort TOML
+def test_product_overrides_and_relative_paths(folder):
+    path = write(folder / "product.toml", """
+recipe = "recipes/tiny.toml"
+conductions = ["pk200", "simultaneous"]
+seeds = [1, 2]
+[[subjects]]
+subject = "synthetic:4"
+name = "syn"
+target = "ecg/target.csv"
+[[subjects]]
+subject = "synthetic:5"
+recipe = "quick"
+conductions = ["pk400"]
+seeds = [7]
+""")
+    jobs = cohort.load_cohort(path)
+    assert [j.id for j in jobs] == ["syn-pk200-s1", "syn-pk200-s2", "syn-simultaneous-s1",
+                                    "syn-simultaneous-s2", "synthetic-5-pk400-s7"]
+    first, last = jobs[0], jobs[-1]
+    assert first.recipe == str((folder / "recipes" / "tiny.toml").resolve())
+    assert first.target == str((folder / "ecg" / "target.csv").resolve())
+    assert first.subject_spec == "synthetic:4" and first.configuration == "pk200"
+    assert last.recipe == "quick" and last.target is None and last.seed == 7
+    ident = first.identity()
+    assert set(ident) >= {"subject", "recipe", "conduction", "seed", "target"}
+    assert ident["target_sha256"] is not None and ident["recipe_sha256"] is not None
+
+
+def test_explicit_jobs(folder):
+    path = write(folder / "explicit.toml", """
+recipe = "recipes/tiny.toml"
+subjects = [{subject = "synthetic:4", name = "syn", target = "ecg/target.csv"}]
+[[jobs]]
+subject = "syn"
+conduction = "simultaneous"
+seed = 3
+[[jobs]]
+subject = "synthetic:6"
+conduction = "pk200"
+seed = 1
+id = "other"
+target = "ecg/broken.csv"
+""")
+    a, b = cohort.load_cohort(path)
+    assert (a.id, a.subject, a.target) == ("syn-simultaneous-s3", "syn",
+                                           str((folder / "ecg" / "target.csv").resolve()))
+    assert (b.id, b.subject_spec, b.seed) == ("other", "synthetic:6", 1)
+    assert b.target.endswith("broken.csv")
+
+
+@pytest.mark.parametrize("text, field", [
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubject = ["x"]\n', "subject"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "nobody"\n',
+     "subjects[0].subject"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "dti004"\n'
+     'targt = "a.csv"\n', "subjects[0].targt"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "dti004"\n'
+     'target = "missing.csv"\n', "subjects[0].target"),
+    ('recipe = "no-such-recipe"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["dti004"]\n',
+     "recipe"),
+    ('recipe = "quick"\nconductions = ["pk999"]\nseeds = [1]\nsubjects = ["dti004"]\n',
+     "conductions[0]"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1.5]\nsubjects = ["dti004"]\n',
+     "seeds[0]"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nsubjects = ["dti004"]\n', "seeds"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["synthetic:-2"]\n',
+     "subjects[0].subject"),
+    ('recipe = "quick"\nsubjects = ["dti004"]\n[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\n'
+     'seed = 1\n[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\nseed = 1\n', "jobs[1].id"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["dti004"]\n[cluster]\n'
+     'cpus = 4\n', "cluster.cpus"),
+])
+def test_cohort_errors_name_file_and_field(folder, text, field):
+    path = write(folder / "bad.toml", text)
+    with pytest.raises(ConfigError) as err:
+        cohort.load_cohort(path)
+    msg = str(err.value)
+    assert str(path) in msg and f"field '{field}'" in msg, msg
+    assert "\n" not in msg
+
+
+# ------------------------------------------------------------------------------ a Dask run
+@pytest.fixture(scope="module")
+def dask_run(folder):
+    """A 2-worker LocalCluster runs three jobs; the worker running the long job is killed
+    (SIGKILL) as soon as that job has written its first checkpoint."""
+    from distributed import Client, LocalCluster
+
+    path = write(folder / "cohort.toml", """
+subjects = [{subject = "synthetic:4", name = "syn", target = "ecg/target.csv"}]
+[[jobs]]
+subject = "syn"
+conduction = "simultaneous"
+seed = 2
+recipe = "recipes/tiny-long.toml"
+id = "killed"
+[[jobs]]
+subject = "syn"
+conduction = "pk200"
+seed = 1
+recipe = "recipes/tiny.toml"
+[[jobs]]
+subject = "syn"
+conduction = "pk200"
+seed = 1
+recipe = "recipes/tiny.toml"
+target = "ecg/broken.csv"
+id = "broken"
+""")
+    jobs = cohort.load_cohort(path)
+    out = folder / "runs"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=50) as cluster, Client(cluster) as client:
+        pids = client.run(os.getpid)
+        result, error = {}, []
+
+        def target():
+            try:
+                result["table"] = cohort.run(jobs, out, client=client, progress="off")
+            except BaseException as exc:  # surfaced below
+                error.append(exc)
+
+        thread = threading.Thread(target=target)
+        thread.start()
+        ckpt = out / "killed" / "checkpoint.pt"
+        killed = None
+        deadline = time.monotonic() + 300
+        while killed is None and time.monotonic() < deadline and thread.is_alive():
+            if ckpt.is_file():
+                for addr, keys in client.processing().items():
+                    if any(str(k).startswith("killed-") for k in keys):
+                        killed = pids[addr]
+                        os.kill(killed, signal.SIGKILL)
+            time.sleep(0.01)
+        thread.join(600)
+        assert not error, error
+    return jobs, out, result["table"], killed
+
+
+def reference(folder, job, tmp):
+    """The same inference run alone, in this process, through the public ``infer``."""
+    from purkinfer.pipeline import infer
+
+    infer(job.subject_spec, job.recipe, job.conduction, target=job.target, seed=job.seed,
+          out=tmp, progress="off")
+    return (tmp / "posterior.csv").read_bytes()
+
+
+def test_jobs_equal_infer_alone(folder, dask_run, tmp_path):
+    jobs, out, table, _ = dask_run
+    job = next(j for j in jobs if j.id == "syn-pk200-s1")
+    row = table.set_index("job").loc[job.id]
+    assert row["status"] == "done" and row["attempts"] == 1
+    assert (out / job.id / "posterior.csv").read_bytes() == reference(folder, job, tmp_path)
+
+
+def test_killed_worker_job_resumes_to_the_uninterrupted_result(folder, dask_run, tmp_path):
+    jobs, out, table, killed = dask_run
+    assert killed is not None, "the long job finished before its worker could be killed"
+    row = table.set_index("job").loc["killed"]
+    assert row["status"] == "done", row["error"]
+    assert row["attempts"] == 2 and row["worker_pid"] != killed
+    assert row["resumed_from_iteration"] >= 0  # it restarted from the checkpoint
+    meta = json.loads((out / "killed" / "job.json").read_text())
+    assert meta["attempts"] == 2 and meta["status"] == "done"
+    job = next(j for j in jobs if j.id == "killed")
+    assert (out / "killed" / "posterior.csv").read_bytes() == reference(folder, job, tmp_path)
+
+
+def test_broken_target_fails_alone(dask_run):
+    _, out, table, _ = dask_run
+    rows = table.set_index("job")
+    assert rows.loc["broken", "status"] == "failed"
+    err = rows.loc["broken", "error"]
+    assert "broken.csv" in err and "non-numeric" in err and "\n" not in err
+    assert (rows.drop("broken")["status"] == "done").all()
+    assert json.loads((out / "broken" / "job.json").read_text())["status"] == "failed"
+    assert not (out / "broken" / "summary.json").exists()
+
+
+def test_results_table(dask_run):
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+    from purkinfer.infer import Posterior
+
+    jobs, out, table, _ = dask_run
+    disk = pd.read_parquet(out / "cohort.parquet")
+    assert list(disk["job"]) == [j.id for j in jobs]
+    assert list(pd.read_csv(out / "cohort.csv")["job"]) == list(disk["job"])
+    heart = synthetic_biventricle(spacing_mm=4.0)
+    for job in jobs[:2]:
+        row = disk.set_index("job").loc[job.id]
+        s = json.loads((out / job.id / "summary.json").read_text())
+        for key in ("simulations", "iterations", "best_pcc", "population_pcc_mean",
+                    "population_pcc_std"):
+            assert row[key] == pytest.approx(s[key], rel=1e-12), key
+        post = Posterior.load(out / job.id)
+        w = post.weights.numpy()
+        for j, name in enumerate(post.layout.continuous):
+            x = post.continuous[:, j].numpy()
+            assert row[f"{name}_mean"] == pytest.approx(float((w * x).sum()), rel=1e-9)
+            assert x.min() - 1e-12 <= row[f"{name}_q05"] <= row[f"{name}_q95"] <= x.max() + 1e-12
+        roots = np.asarray(s["best_roots"])
+        assert row["roots_best"] == len(roots)
+        lv = sum(row[f"roots_lv_{k:02d}"] for k in range(1, 18))
+        rv = sum(row[f"roots_rv_{k:02d}"] for k in range(1, 18))
+        assert lv + rv == len(roots)
+        # LV/RV split re-derived from the heart: the RV candidates lie on the RV endocardium only
+        assert rv == int((heart.rv_endocardium[roots] & ~heart.lv_endocardium[roots]).sum())
+    md = (out / "cohort.md").read_text()
+    pcc = disk.set_index("job").loc["syn-pk200-s1", "population_pcc_mean"]
+    assert "| pk200 |" in md and f"{pcc:.2f} (n = 1)" in md and "`broken`" in md
+    assert (out / "cohort.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rerun_does_no_work(folder, dask_run, monkeypatch):
+    jobs, out, table, _ = dask_run
+    finished = [j for j in jobs if j.id != "broken"]
+    stamps = {p: p.stat().st_mtime_ns for j in finished for p in (out / j.id).iterdir()}
+
+    def no_dask(*args, **kwargs):
+        raise AssertionError("a finished cohort started Dask work")
+
+    monkeypatch.setattr(cohort, "_Session", no_dask)
+    monkeypatch.setattr(cohort, "run_job", no_dask)
+    again = cohort.run(finished, out, progress="off")
+    assert list(again["status"]) == ["skipped"] * len(finished)
+    for j in finished:
+        s = json.loads((out / j.id / "summary.json").read_text())
+        assert again.set_index("job").loc[j.id, "simulations"] == s["simulations"]
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    # the same folder asked to hold a different job: refused, naming job.json and the field
+    from dataclasses import replace
+
+    with pytest.raises(OutputError, match=r"job\.json: field 'seed'"):
+        cohort.run([replace(finished[1], seed=5)], out, progress="off")
+
+
+# ------------------------------------------------------------------------------ batch clusters
+CLUSTER = """
+recipe = "quick"
+conductions = ["pk200"]
+seeds = [1]
+subjects = ["synthetic:4"]
+[cluster]
+queue = "heart"
+account = "cardio"
+cores = 8
+processes = 4
+memory = "24GB"
+walltime = "05:30:00"
+job_extra_directives = ["{extra}"]
+job_script_prologue = ["module load python"]
+max_workers = 3
+"""
+
+
+@pytest.mark.parametrize("kind, extra, expected", [
+    ("slurm", "--constraint=avx2", ["#SBATCH -p heart", "#SBATCH -A cardio", "#SBATCH -n 1",
+                                    "#SBATCH --cpus-per-task=8", "#SBATCH --mem=23G",
+                                    "#SBATCH -t 05:30:00", "#SBATCH --constraint=avx2"]),
+    ("pbs", "-l mem=24gb", ["#PBS -q heart", "#PBS -A cardio", "ncpus=8",
+                            "#PBS -l walltime=05:30:00", "#PBS -l mem=24gb"]),
+])
+def test_jobqueue_scripts_from_the_cohort(folder, kind, extra, expected):
+    c = cohort.read_cohort(write(folder / f"{kind}.toml", CLUSTER.format(extra=extra)))
+    cluster = cohort.jobqueue_cluster(kind, c.cluster, c.source)
+    try:
+        script = cluster.job_script()
+    finally:
+        cluster.close()
+    for line in expected:
+        assert line in script, (line, script)
+    assert "module load python" in script and "--nworkers 4" in script
+    assert "--nthreads 2" in script  # 8 cores / 4 processes
+
+
+def test_jobqueue_options_checked(folder):
+    c = cohort.read_cohort(write(folder / "nomem.toml", CLUSTER.format(extra="x").replace(
+        'memory = "24GB"\n', "")))
+    with pytest.raises(ConfigError, match=r"field 'cluster\.memory'"):
+        cohort.jobqueue_cluster("slurm", c.cluster, c.source)
+    c = cohort.read_cohort(write(folder / "pbsonly.toml", CLUSTER.format(extra="x") +
+                                 'resource_spec = "select=1:ncpus=8"\n'))
+    with pytest.raises(ConfigError, match=r"field 'cluster\.resource_spec'"):
+        cohort.jobqueue_cluster("slurm", c.cluster, c.source)
