@@ -117,14 +117,16 @@ target = "ecg/broken.csv"
     assert b.target.endswith("broken.csv")
 
 
+BASE = 'recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n'
+JOB = '[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\nseed = 1\n'
+
+
 @pytest.mark.parametrize("text, field", [
     ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubject = ["x"]\n', "subject"),
     ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "nobody"\n',
      "subjects[0].subject"),
-    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "dti004"\n'
-     'targt = "a.csv"\n', "subjects[0].targt"),
-    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "dti004"\n'
-     'target = "missing.csv"\n', "subjects[0].target"),
+    (BASE + '[[subjects]]\nsubject = "dti004"\ntargt = "a.csv"\n', "subjects[0].targt"),
+    (BASE + '[[subjects]]\nsubject = "dti004"\ntarget = "missing.csv"\n', "subjects[0].target"),
     ('recipe = "no-such-recipe"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["dti004"]\n',
      "recipe"),
     ('recipe = "quick"\nconductions = ["pk999"]\nseeds = [1]\nsubjects = ["dti004"]\n',
@@ -134,10 +136,8 @@ target = "ecg/broken.csv"
     ('recipe = "quick"\nconductions = ["pk200"]\nsubjects = ["dti004"]\n', "seeds"),
     ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["synthetic:-2"]\n',
      "subjects[0].subject"),
-    ('recipe = "quick"\nsubjects = ["dti004"]\n[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\n'
-     'seed = 1\n[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\nseed = 1\n', "jobs[1].id"),
-    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["dti004"]\n[cluster]\n'
-     'cpus = 4\n', "cluster.cpus"),
+    ('recipe = "quick"\nsubjects = ["dti004"]\n' + JOB + JOB, "jobs[1].id"),
+    (BASE + 'subjects = ["dti004"]\n[cluster]\ncpus = 4\n', "cluster.cpus"),
 ])
 def test_cohort_errors_name_file_and_field(folder, text, field):
     path = write(folder / "bad.toml", text)
@@ -186,7 +186,7 @@ id = "broken"
         def target():
             try:
                 result["table"] = cohort.run(jobs, out, client=client, progress="off")
-            except BaseException as exc:  # surfaced below
+            except Exception as exc:  # noqa: BLE001 -- surfaced by the assert below
                 error.append(exc)
 
         thread = threading.Thread(target=target)
@@ -251,7 +251,7 @@ def test_results_table(dask_run):
     from purkinfer.geometry.synthetic import synthetic_biventricle
     from purkinfer.infer import Posterior
 
-    jobs, out, table, _ = dask_run
+    jobs, out, _, _ = dask_run
     disk = pd.read_parquet(out / "cohort.parquet")
     assert list(disk["job"]) == [j.id for j in jobs]
     assert list(pd.read_csv(out / "cohort.csv")["job"]) == list(disk["job"])
@@ -282,7 +282,7 @@ def test_results_table(dask_run):
 
 
 def test_rerun_does_no_work(folder, dask_run, monkeypatch):
-    jobs, out, table, _ = dask_run
+    jobs, out, _, _ = dask_run
     finished = [j for j in jobs if j.id != "broken"]
     stamps = {p: p.stat().st_mtime_ns for j in finished for p in (out / j.id).iterdir()}
 

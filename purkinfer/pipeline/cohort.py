@@ -54,7 +54,7 @@ from .. import resources
 from ..config import check_keys, number, read_toml
 from ..errors import ConfigError, OutputError, PurkinferError, where
 
-__all__ = ["Cohort", "Job", "cohort_table", "cli_cohort", "jobqueue_cluster", "load_cohort",
+__all__ = ["Cohort", "Job", "cli_cohort", "cohort_table", "jobqueue_cluster", "load_cohort",
            "read_cohort", "run", "run_job"]
 
 TOP_KEYS = ("description", "recipe", "conductions", "seeds", "subjects", "jobs", "cluster")
@@ -449,7 +449,7 @@ def result_row(job: Job, result) -> dict:
     vent = dict(zip(np.asarray(system.candidates).tolist(),
                     np.asarray(system.candidate_ventricle).tolist()))
     seg = bullseye_segments(np.asarray(heart.ab)[roots], np.asarray(heart.rt)[roots])
-    row["roots_best"] = int(len(roots))
+    row["roots_best"] = len(roots)
     for code, name in ((0, "lv"), (1, "rv")):
         for k in range(1, SEGMENTS + 1):
             row[f"roots_{name}_{k:02d}"] = int(sum(1 for n, g in zip(roots.tolist(), seg.tolist())
@@ -511,14 +511,14 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
         _write_json(folder / "row.json", row)
         _write_json(folder / "job.json", {"job": asdict(job), "identity": identity,
                                           "attempts": attempts, "status": "done", "error": None})
-    except Exception as exc:  # fault isolation: one job's failure never stops the cohort
+    except Exception as exc:  # noqa: BLE001 -- fault isolation: a job's failure is its row
         row.update(status="failed", error=_one_line(exc), job_time_s=time.perf_counter() - start)
         try:
             meta = _read_json(folder / "job.json") or {}
             meta.update(status="failed", error=row["error"])
             _write_json(folder / "job.json", meta)
-        except Exception:  # the folder itself is unwritable: the row still says why
-            pass
+        except OSError as exc:  # the folder itself is unwritable: the row still says why
+            print(f"purkinfer cohort: {folder}: cannot record the failure ({exc})", file=sys.stderr)
     return row
 
 
@@ -647,7 +647,7 @@ def dashboard(client) -> str | None:
         return None
     try:
         services = client.scheduler_info().get("services", {})
-    except Exception:
+    except (OSError, RuntimeError, ValueError):
         return None
     return client.dashboard_link if "dashboard" in services else None
 
@@ -726,14 +726,14 @@ def _run_pending(pending, out, rows, bar, client, scheduler, workers, tpw, clust
             job = futures[fut]
             try:
                 row = fut.result()
-            except Exception as exc:  # e.g. KilledWorker: the job killed its worker repeatedly
+            except Exception as exc:  # noqa: BLE001 -- e.g. KilledWorker: its worker died repeatedly
                 row = dict(_base_row(job), error=_one_line(exc))
             rows[job.id] = row
             done += row["status"] == "done"
             failed += row["status"] == "failed"
             try:
                 running = sum(len(v) for v in c.processing().values())
-            except Exception:
+            except (OSError, RuntimeError):
                 running = -1
             bar.update(1, done=done, failed=failed, running=running)
             fut.release()
@@ -834,7 +834,7 @@ def plot_cohort(table, path) -> None:
     import numpy as np
     from matplotlib.figure import Figure
 
-    configs, subjects, mean, std, n = pcc_summary(table)
+    configs, subjects, mean, std, _ = pcc_summary(table)
     fig = Figure(figsize=(max(4.0, 1.2 + 1.1 * len(subjects) * max(1, len(configs)) / 2), 3.6))
     ax = fig.add_subplot()
     width = 0.8 / max(1, len(configs))
