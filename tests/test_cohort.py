@@ -352,3 +352,81 @@ def test_jobqueue_options_checked(folder):
                                  'resource_spec = "select=1:ncpus=8"\n'))
     with pytest.raises(ConfigError, match=r"field 'cluster\.resource_spec'"):
         cohort.jobqueue_cluster("slurm", c.cluster, c.source)
+
+
+# ------------------------------------------------------------------------------ virtual cohort
+def test_virtual_subjects_are_ordinary_subject_folders(folder, tmp_path):
+    from purkinfer.forward import Activation
+    from purkinfer.geometry._biv_shape import BiventricleShape
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+    from purkinfer.pipeline import load_conduction, load_recipe
+    from purkinfer.pipeline.heart_problem import conduction_system
+    from purkinfer.pipeline.virtual_cohort import make_virtual_cohort
+    from purkinfer.signals import ECG
+    from purkinfer.subjects import load_subject
+
+    recipe_path = folder / "recipes" / "tiny.toml"
+    toml = make_virtual_cohort(2, tmp_path / "virtual", recipe=str(recipe_path), spacing_mm=4.0,
+                               spread=0.1, seed=3)
+    jobs = cohort.load_cohort(toml)
+    assert [j.id for j in jobs] == ["virtual-001-pk200-s1", "virtual-002-pk200-s1"]
+    recipe, conduction = load_recipe(recipe_path), load_conduction("pk200")
+    shapes = []
+    for job in jobs:
+        sub = tmp_path / "virtual" / job.subject
+        shape_kw = json.loads((sub / "shape.json").read_text())
+        shape = BiventricleShape(**{**shape_kw, "rv_endo_axes": tuple(shape_kw["rv_endo_axes"])})
+        shapes.append(shape)
+        default = BiventricleShape()
+        assert shape.lv_endo_radius == pytest.approx(default.lv_endo_radius, rel=0.1 + 1e-9)
+        subject = load_subject(job.subject_spec)  # an ordinary subject TOML (format "vtk")
+        built = synthetic_biventricle(spacing_mm=4.0, shape=shape)
+        np.testing.assert_allclose(subject.heart.nodes, built.nodes, atol=1e-9)
+        np.testing.assert_array_equal(subject.heart.lv_endocardium, built.lv_endocardium)
+        np.testing.assert_allclose(subject.heart.ab, built.ab, atol=1e-9)
+        assert subject.ecg is not None
+        np.testing.assert_allclose(np.asarray(subject.ecg.data),
+                                   np.asarray(ECG.from_csv(sub / "qrs.csv").data))
+        truth = Activation.read(sub / "truth.json")
+        for name, value in recipe.speeds.items():  # drawn from the recipe's prior
+            if isinstance(value, tuple):
+                assert value[0] <= truth.speeds[name] <= value[1]
+            else:
+                assert truth.speeds[name] == value
+        assert truth.speeds["endo_dense"] >= truth.speeds["endo_sparse"] or not recipe.orderings
+        system = conduction_system(subject.heart, conduction)
+        cands = np.asarray(system.candidates)
+        times = dict(zip(cands.tolist(), np.asarray(system.root_times(conduction)).tolist()))
+        assert recipe.roots["count_min"] <= len(truth.root_nodes) <= recipe.roots["count_max"]
+        for node, t in zip(truth.root_nodes.tolist(), truth.root_times.tolist()):
+            assert t == pytest.approx(times[node], abs=1e-9)  # each root at its Purkinje time
+    assert shapes[0] != shapes[1]
+
+
+@pytest.mark.slow
+def test_virtual_cohort_experiment_end_to_end(folder, tmp_path):
+    """experiments/virtual_cohort.py on 2 subjects with the tiny recipe: it runs them as a cohort
+    and its recovery table agrees with each posterior and truth file."""
+    import importlib.util
+    from pathlib import Path
+
+    from purkinfer.forward import Activation
+    from purkinfer.infer import Posterior
+
+    spec = importlib.util.spec_from_file_location(
+        "virtual_cohort_experiment", Path(__file__).resolve().parents[1] / "experiments" / "virtual_cohort.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "v"
+    summary = module.main(["--subjects", "2", "--recipe", str(folder / "recipes" / "tiny.toml"),
+                           "--workers", "2", "--progress", "off", "--out", str(out)])
+    assert summary["failed"] == 0 and summary["jobs"] == 2
+    rec = pd.read_csv(out / "recovery.csv")
+    for r in rec.itertuples():
+        truth = Activation.read(out / r.subject / "truth.json")
+        post = Posterior.load(out / "runs" / r.job)
+        assert r.sheet_true == truth.speeds["sheet"]
+        assert r.sheet_error == pytest.approx(post.mean()["sheet"] - truth.speeds["sheet"], rel=1e-9)
+        lo, hi = post.quantiles([0.05, 0.95])["sheet"]
+        assert bool(r.sheet_covered) == bool(lo <= truth.speeds["sheet"] <= hi)
+    assert 0.0 <= summary["sheet"]["coverage_90"] <= 1.0
