@@ -1,8 +1,9 @@
 """Purkinje cable domain and PMJ coupling: the graph operator against the voxel cable (a second
 assembly), charge conservation at bifurcations and across PMJs, the PMJ current's scaling by
 cell capacitance checked by hand, explicit-coupling stability, divergence reports, branch CVs
-against the voxel-cable CV, and (slow) the Trovato cable into a TT06 slab: anterograde delay,
-monotone in R_PMJ up to block, retrograde crossing, R_PMJ calibration."""
+against the voxel-cable CV, His / PMJ stimulation, VTP and PMJ-table outputs, and (slow) the
+Trovato cable into a TT06 slab: anterograde delay, monotone in R_PMJ up to block, retrograde
+crossing, R_PMJ calibration."""
 
 from __future__ import annotations
 
@@ -17,8 +18,9 @@ from purkinfer.monodomain import CHI, CM, Conductivity, VoxelGrid, build_operato
 from purkinfer.monodomain.calibration import cable_speed, calibrate_pmj_resistance, pmj_delay
 from purkinfer.monodomain.cells.base import CellModel
 from purkinfer.monodomain.coupled import CoupledSolver, PMJLinks, link_pmjs
+from purkinfer.monodomain.outputs import PMJ_COLUMNS, write_pmj_delays, write_purkinje_vtp
 from purkinfer.monodomain.purkinje import PurkinjeDomain, default_purkinje_conductivity
-from purkinfer.monodomain.stimuli import Stimulus
+from purkinfer.monodomain.stimuli import Stimulus, his_stimulus, pmj_stimuli
 
 
 class Passive(CellModel):
@@ -277,11 +279,11 @@ def test_pmj_delay_paper_parameters_monotone_block_and_retrograde():
     reported as blocked with no delay; the slab stimulated crosses retrogradely."""
     kw = {"compile": True}
     d500 = pmj_delay(500.0, 60, **kw)
+    d750 = pmj_delay(750.0, 60, **kw)
     d1000 = pmj_delay(1000.0, 60, **kw)
-    d1500 = pmj_delay(1500.0, 60, **kw)
-    blocked = pmj_delay(4000.0, 60, **kw)
+    blocked = pmj_delay(2000.0, 60, **kw)
     assert not d500.blocked and d500.delay_ms is not None and 0.5 < d500.delay_ms < 25.0
-    assert d500.delay_ms < d1000.delay_ms < d1500.delay_ms
+    assert d500.delay_ms < d750.delay_ms < d1000.delay_ms
     assert 3.0 <= d1000.delay_ms <= 25.0
     assert blocked.blocked and blocked.delay_ms is None and np.isfinite(blocked.upstream_lat)
     retro = pmj_delay(500.0, 60, direction="retrograde", **kw)
@@ -310,3 +312,65 @@ def test_weak_purkinje_source_is_reported_as_block():
 def test_pmj_links_type():
     links = PMJLinks(np.array([0]), np.array([100.0]), np.array([1]), np.array([0]), np.array([3]))
     assert links.n == 1 and links.conductance.tolist() == [0.01]
+
+
+# ----------------------------------------------------------------------------- protocols and outputs
+def _two_bundles():
+    """Junction at the origin, LV His 3 mm to -x and RV His 3 mm to +x, each with one 4 mm branch."""
+    pts = np.array([[0, 0, 0], [-3, 0, 0], [3, 0, 0], [-3, -4, 0], [3, -4, 0]], dtype=float)
+    return PurkinjeDomain.from_tree(pts, [-1, 0, 0, 1, 2], dx=0.1, sigma=1.8, ventricle=[2, 0, 1, 0, 1])
+
+
+def test_his_stimulus_hits_both_bundles_alike():
+    dom = _two_bundles()
+    stim = his_stimulus(dom, n_cells=25)
+    assert stim.cells.size == 25 and stim.amplitude == 40.0 and stim.duration == 4.0
+    x = dom.points[stim.cells, 0]
+    assert np.count_nonzero(x < 0) == np.count_nonzero(x > 0) == 12
+    assert np.abs(x).max() == pytest.approx(1.2)
+    with pytest.raises(ConfigError, match="n_cells"):
+        his_stimulus(dom, n_cells=0)
+
+
+def test_pmj_stimuli_at_given_times_drive_the_tree_from_its_ends():
+    dom = _two_bundles()
+    stims = pmj_stimuli(dom, [5.0, math.inf])
+    assert len(stims) == 1 and stims[0].start == 5.0
+    term = dom.pmj_elements[0]
+    assert term in stims[0].cells and stims[0].cells.size == 11
+    assert np.all(dom.distance_from([term])[stims[0].cells] <= 1.0 + 1e-9)
+    res = CoupledSolver(None, None, None, dom, get_cell_model("bo:epi"), purkinje_stimuli=stims,
+                        threshold=-50.0).run(14.0, stop_when_activated=True)
+    at = res.purkinje_activation
+    assert 5.0 < at[term] < 7.0
+    # retrograde along the tree from the stimulated PMJ: times grow with the distance from it
+    d = dom.distance_from([term])
+    far = np.isfinite(at) & (d > 1.5)
+    assert far.sum() > 50 and np.corrcoef(d[far], at[far])[0, 1] > 0.99
+
+
+def test_purkinje_vtp_and_pmj_delay_table(tmp_path):
+    import csv
+    import xml.etree.ElementTree as ET
+
+    grid, dom, solver = _one_pmj("monoalg3d", 3, 500.0)
+    st = torch.zeros(1, grid.n_cells, dtype=torch.float64)
+    sp_ = torch.zeros(1, dom.n_elements, dtype=torch.float64)
+    sp_[0, -1] = 100.0
+    res = solver.run(0.05, state=(st, sp_))
+    lat = np.linspace(0.0, 1.0, dom.n_elements)
+    lat[3] = np.inf
+    path = write_purkinje_vtp(tmp_path / "pk.vtp", dom, lat)
+    root = ET.parse(path).getroot()
+    piece = root.find("PolyData/Piece")
+    assert int(piece.get("NumberOfPoints")) == dom.n_elements
+    arrays = {a.get("Name"): np.array(a.text.split(), float) for a in root.iter("DataArray")}
+    want = np.where(np.isfinite(lat), lat, -1.0)
+    np.testing.assert_allclose(arrays["lat"], want)
+    np.testing.assert_allclose(arrays["Points"].reshape(-1, 3), dom.points)
+    assert arrays["is_pmj"].sum() == 1
+    with open(write_pmj_delays(tmp_path / "pmj.csv", res)) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1 and tuple(rows[0]) == PMJ_COLUMNS
+    assert rows[0]["n_pmj"] == "3" and float(rows[0]["r_pmj_kohm"]) == 500.0
+    assert rows[0]["direction"] == "inactive"  # nothing crossed threshold in 0.05 ms of passive cells

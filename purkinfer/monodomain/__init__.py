@@ -8,7 +8,8 @@ from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator
 from .purkinje import PurkinjeDomain
 from .solver import MonodomainResult, MonodomainSolver, simulate
-from .stimuli import Stimulus, box, sphere, spheres
+from .stimuli import Stimulus, box, his_stimulus, pmj_stimuli, sphere, spheres
+from .transmural import TransmuralCellModel, transmural_labels, transmural_model
 
 __all__ = [
     "CHI",
@@ -26,12 +27,17 @@ __all__ = [
     "PurkinjeDomain",
     "Stimulus",
     "TenTusscher2006",
+    "TransmuralCellModel",
     "VoxelGrid",
     "box",
     "build_operator",
     "get_cell_model",
+    "his_stimulus",
     "link_pmjs",
+    "pmj_stimuli",
     "simulate",
     "sphere",
     "spheres",
+    "transmural_labels",
+    "transmural_model",
 ]

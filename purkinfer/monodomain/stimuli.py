@@ -61,6 +61,42 @@ def spheres(grid: VoxelGrid, centres, start_times, radius: float = 2.0, duration
             for k, (c, t) in enumerate(zip(centres, starts))]
 
 
+def his_stimulus(purkinje, n_cells: int = 25, start: float = 0.0, duration: float = 4.0,
+                 amplitude: float = 40.0, name: str = "his") -> Stimulus:
+    """The paper's His pulse on a :class:`~purkinfer.monodomain.purkinje.PurkinjeDomain`: the
+    ``n_cells`` elements nearest (along the tree) to its root element — for a network from
+    :class:`~purkinfer.conduction.PurkinjeNetwork` the root is the junction between the LV and RV
+    His points, so both bundles are stimulated alike (paper: 25 cells, 40 µA/µF, 4 ms). The
+    ``cells`` are Purkinje element numbers (``purkinje_stimuli`` of the coupled solver)."""
+    n = int(n_cells)
+    if not (1 <= n <= purkinje.n_elements):
+        raise ConfigError(f"{where(name, 'n_cells')}: expected 1..{purkinje.n_elements}, got {n_cells}")
+    d = purkinje.distance_from([0])
+    cells = np.sort(np.argsort(d, kind="stable")[:n])
+    return Stimulus(cells.astype(np.int64), float(start), float(duration), float(amplitude), name)
+
+
+def pmj_stimuli(purkinje, times, pmjs=None, radius: float = 1.0, duration: float = 4.0,
+                amplitude: float = 40.0) -> list[Stimulus]:
+    """One pulse per PMJ of a Purkinje domain at ``times`` (P,) ms (scalar broadcasts; ``inf``
+    skips that PMJ): the elements within ``radius`` mm (along the tree) of each terminal, i.e. the
+    activation of a network's junctions at given times without simulating the network upstream.
+    Defaults as the His pulse (1 mm = 10 elements at 0.1 mm, 40 µA/µF, 4 ms): a sealed cable end
+    with σ ~ 1.8 S/m is a strong sink, and 3 elements for 2 ms do not excite it.
+    ``pmjs``: (P,) terminal elements (default ``purkinje.pmj_elements``)."""
+    term = purkinje.pmj_elements if pmjs is None else np.asarray(pmjs, dtype=np.int64).ravel()
+    t = np.broadcast_to(np.asarray(times, dtype=np.float64), (len(term),))
+    if not (radius >= 0):
+        raise ConfigError(f"{where('pmj_stimuli', 'radius')}: expected >= 0 mm, got {radius}")
+    out = []
+    for k, (e, tk) in enumerate(zip(term, t)):
+        if not np.isfinite(tk):
+            continue
+        cells = np.flatnonzero(purkinje.distance_from([int(e)]) <= radius)
+        out.append(Stimulus(cells.astype(np.int64), float(tk), float(duration), float(amplitude), f"pmj[{k}]"))
+    return out
+
+
 def box(grid: VoxelGrid, lower, upper, start: float = 0.0, duration: float = 2.0,
         amplitude: float = 50.0, name: str = "box") -> Stimulus:
     """Cells whose centres lie in the axis-aligned box [lower, upper] (mm)."""
