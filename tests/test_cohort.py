@@ -281,7 +281,7 @@ def test_results_table(dask_run):
     assert (out / "cohort.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_rerun_does_no_work(folder, dask_run, monkeypatch):
+def test_rerun_does_no_work(folder, dask_run, monkeypatch, capsys):
     jobs, out, _, _ = dask_run
     finished = [j for j in jobs if j.id != "broken"]
     stamps = {p: p.stat().st_mtime_ns for j in finished for p in (out / j.id).iterdir()}
@@ -297,11 +297,49 @@ def test_rerun_does_no_work(folder, dask_run, monkeypatch):
         s = json.loads((out / j.id / "summary.json").read_text())
         assert again.set_index("job").loc[j.id, "simulations"] == s["simulations"]
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    # the command line: the same through cli_cohort (a cohort TOML without the failed job)
+    import argparse
+
+    text = (folder / "cohort.toml").read_text()
+    write(folder / "finished.toml", text[: text.index("[[jobs]]\nsubject = \"syn\"\nconduction = \"pk200\"\n"
+                                                      "seed = 1\nrecipe = \"recipes/tiny.toml\"\ntarget")])
+    args = argparse.Namespace(cohort=str(folder / "finished.toml"), out=str(out), scheduler=None,
+                              workers=None, threads_per_worker=1, progress="off")
+    cohort.cli_cohort(args)
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert printed["jobs"] == 2 and printed["skipped"] == 2 and printed["failed"] == 0
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     # the same folder asked to hold a different job: refused, naming job.json and the field
     from dataclasses import replace
 
     with pytest.raises(OutputError, match=r"job\.json: field 'seed'"):
         cohort.run([replace(finished[1], seed=5)], out, progress="off")
+
+
+def test_worker_cache_builds_each_heart_and_system_once(monkeypatch):
+    from collections import OrderedDict
+
+    from purkinfer import subjects
+    from purkinfer.pipeline import heart_problem, load_conduction
+
+    monkeypatch.setattr(cohort, "_CACHE", OrderedDict())
+    loads, builds = [], []
+    real_load, real_build = subjects.load_subject, heart_problem.conduction_system
+    monkeypatch.setattr(subjects, "load_subject", lambda spec: loads.append(spec) or real_load(spec))
+    monkeypatch.setattr(heart_problem, "conduction_system",
+                        lambda heart, config: builds.append(config.name) or real_build(heart, config))
+    a = cohort.cached_subject("synthetic:4")
+    assert cohort.cached_subject("synthetic:4") is a and loads == ["synthetic:4"]
+    pk200, pk400 = load_conduction("pk200"), load_conduction("pk400")
+    s200 = cohort.cached_system("synthetic:4", a.heart, pk200)
+    assert cohort.cached_system("synthetic:4", a.heart, pk400) is s200  # same rules and spacings
+    assert builds == ["pk200"]
+    for spec in ("synthetic:3.9", "synthetic:3.8"):  # CACHE_SUBJECTS = 2: the oldest goes
+        cohort.cached_subject(spec)
+    assert ("subject", "synthetic:4") not in cohort._CACHE
+    assert not any(k[1] == "synthetic:4" for k in cohort._CACHE)
+    cohort.cached_subject("synthetic:4")
+    assert loads.count("synthetic:4") == 2
 
 
 # ------------------------------------------------------------------------------ batch clusters
