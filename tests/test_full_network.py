@@ -32,7 +32,6 @@ from purkinfer.conduction import (
     sample_pmj_candidates,
 )
 from purkinfer.conduction.export import (
-    read_legacy_polydata,
     read_network_text,
     write_full_network_vtp,
     write_monoalg3d_network,
@@ -44,6 +43,7 @@ from purkinfer.conduction.surface_graph import ventricle_graph
 from purkinfer.errors import ConfigError
 from purkinfer.forward import Eikonal
 from purkinfer.forward.stencil import fast_layer
+from purkinfer.geometry.vtk_io import read_legacy_polydata
 from purkinfer.resources import data_root
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]

@@ -33,59 +33,24 @@
   No POINT_DATA in the network file: MonoAlg3D would read any as per-point conductivities. The
   PMJ file holds the PMJ positions as VERTICES and, as point data, ``Rpmj`` (kOhm) and
   ``Nmin_pmj`` (tissue cells coupled), in that order, which is how MonoAlg3D reads them. It
-  activates the network terminal nearest to each listed PMJ. :func:`read_legacy_polydata` reads
-  both back.
+  activates the network terminal nearest to each listed PMJ. :func:`purkinfer.geometry.vtk_io.read_legacy_polydata`
+  reads both back.
 
-The VTP files are ASCII; meshio does not write PolyData, hence the small writer here.
+The VTP files are ASCII, written by :func:`purkinfer.geometry.vtk_io.polydata_xml`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import escape
 
 import numpy as np
 
 from ..errors import InputFileError
+from ..geometry.vtk_io import polydata_xml
 from .network import PurkinjeNetwork
 
 TEXT_MAGIC = "# purkinfer purkinje network 1"
-
-
-def _data_array(name: str, values: np.ndarray, vtk_type: str, components: int = 1) -> str:
-    flat = np.asarray(values).ravel()
-    if vtk_type.startswith("Float"):
-        body = " ".join(repr(float(x)) for x in flat)
-    else:
-        body = " ".join(str(int(x)) for x in flat)
-    comp = f' NumberOfComponents="{components}"' if components != 1 else ""
-    return f'<DataArray type="{vtk_type}" Name="{escape(name)}"{comp} format="ascii">{body}</DataArray>'
-
-
-def _polydata(points: np.ndarray, point_data: dict, *, verts=None, lines=None) -> str:
-    n = len(points)
-    parts = ['<?xml version="1.0"?>',
-             '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">',
-             "<PolyData>"]
-    n_verts = 0 if verts is None else len(verts)
-    n_lines = 0 if lines is None else len(lines)
-    parts.append(f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n_verts}" NumberOfLines="{n_lines}" '
-                 'NumberOfStrips="0" NumberOfPolys="0">')
-    parts.append("<PointData>")
-    for name, (values, vtk_type) in point_data.items():
-        parts.append(_data_array(name, values, vtk_type))
-    parts.append("</PointData>")
-    parts.append("<Points>" + _data_array("Points", points, "Float64", 3) + "</Points>")
-    for tag, cells in (("Verts", verts), ("Lines", lines)):
-        if cells is None:
-            continue
-        conn = np.concatenate(cells) if len(cells) else np.zeros(0, np.int64)
-        offsets = np.cumsum([len(c) for c in cells])
-        parts.append(f"<{tag}>" + _data_array("connectivity", conn, "Int64")
-                     + _data_array("offsets", offsets, "Int64") + f"</{tag}>")
-    parts += ["</Piece>", "</PolyData>", "</VTKFile>", ""]
-    return "\n".join(parts)
 
 
 def network_chains(network: PurkinjeNetwork) -> list[np.ndarray]:
@@ -110,7 +75,7 @@ def network_chains(network: PurkinjeNetwork) -> list[np.ndarray]:
 def write_network_vtp(network: PurkinjeNetwork, path: str | Path) -> Path:
     """Write ``network`` as polylines (see module docstring); returns the path."""
     path = Path(path)
-    xml = _polydata(network.points, {
+    xml = polydata_xml(network.points, {
         "lat": (network.lat, "Float64"),
         "ventricle": (network.ventricle, "Int8"),
         "is_pmj": (network.is_pmj.astype(np.uint8), "UInt8"),
@@ -131,7 +96,7 @@ def write_points_vtp(points: np.ndarray, path: str | Path, **fields) -> Path:
             arr = np.asarray(value)
             data[name] = (arr, "Float64" if arr.dtype.kind == "f" else "Int64")
     verts = [np.array([i]) for i in range(len(points))]
-    path.write_text(_polydata(np.asarray(points, dtype=np.float64), data, verts=verts))
+    path.write_text(polydata_xml(np.asarray(points, dtype=np.float64), data, verts=verts))
     return path
 
 
@@ -212,7 +177,7 @@ def write_full_network_vtp(full, path: str | Path) -> Path:
     """Write a :class:`~purkinfer.conduction.full_network.FullNetwork` as polylines (module docstring)."""
     path = Path(path)
     net = full.network
-    xml = _polydata(net.points, {
+    xml = polydata_xml(net.points, {
         "lat": (net.lat, "Float64"),
         "ventricle": (net.ventricle, "Int8"),
         "is_pmj": (net.is_pmj.astype(np.uint8), "UInt8"),
@@ -273,71 +238,3 @@ def write_monoalg3d_pmjs(network: PurkinjeNetwork, path: str | Path, rpmj_kohm=1
     return path
 
 
-@dataclass(frozen=True)
-class LegacyPolyData:
-    """A legacy-VTK POLYDATA file read back: points as written (um for the MonoAlg3D files)."""
-
-    points: np.ndarray           # (M, 3)
-    lines: np.ndarray            # (E, 2) int64, empty if none
-    vertices: np.ndarray         # (V,) int64, empty if none
-    fields: dict                 # name -> (n,) float64 point data arrays
-
-
-def read_legacy_polydata(path: str | Path) -> LegacyPolyData:
-    """Minimal reader of ASCII legacy-VTK POLYDATA with POINTS, LINES of 2 points, VERTICES of 1
-    point and FIELD point data (what :func:`write_monoalg3d_network` / ``_pmjs`` write)."""
-    path = Path(path)
-    try:
-        tok = path.read_text().split("\n")
-    except FileNotFoundError:
-        raise InputFileError(f"{path}: field 'POLYDATA': file not found") from None
-    if not tok or not tok[0].startswith("# vtk DataFile"):
-        raise InputFileError(f"{path}: field 'header': expected a legacy VTK file")
-    words = " ".join(tok[3:]).split()
-    pos = 0
-
-    def take(k):
-        nonlocal pos
-        out = words[pos:pos + k]
-        if len(out) != k:
-            raise InputFileError(f"{path}: field 'POLYDATA': file ends early")
-        pos += k
-        return out
-
-    points = np.zeros((0, 3))
-    lines = np.zeros((0, 2), np.int64)
-    verts = np.zeros(0, np.int64)
-    fields = {}
-    try:
-        while pos < len(words):
-            key = take(1)[0]
-            if key == "DATASET":
-                if take(1)[0] != "POLYDATA":
-                    raise InputFileError(f"{path}: field 'DATASET': expected POLYDATA")
-            elif key == "POINTS":
-                n, _ = take(2)
-                points = np.asarray(take(3 * int(n)), dtype=np.float64).reshape(-1, 3)
-            elif key == "LINES":
-                n, size = (int(x) for x in take(2))
-                cells = np.asarray(take(size), dtype=np.int64).reshape(n, -1)
-                if cells.shape[1] != 3 or (cells[:, 0] != 2).any():
-                    raise InputFileError(f"{path}: field 'LINES': expected 2-point lines")
-                lines = cells[:, 1:]
-            elif key == "VERTICES":
-                n, size = (int(x) for x in take(2))
-                cells = np.asarray(take(size), dtype=np.int64).reshape(n, -1)
-                if cells.shape[1] != 2 or (cells[:, 0] != 1).any():
-                    raise InputFileError(f"{path}: field 'VERTICES': expected 1-point vertices")
-                verts = cells[:, 1]
-            elif key == "POINT_DATA":
-                take(1)
-            elif key == "FIELD":
-                _, count = take(2)
-                for _ in range(int(count)):
-                    name, comps, n, _ = take(4)
-                    fields[name] = np.asarray(take(int(comps) * int(n)), dtype=np.float64)
-            else:
-                raise InputFileError(f"{path}: field '{key}': unexpected keyword")
-    except ValueError as exc:
-        raise InputFileError(f"{path}: field 'POLYDATA': not numbers ({exc})") from None
-    return LegacyPolyData(points=points, lines=lines, vertices=verts, fields=fields)

@@ -10,11 +10,8 @@ every surface format meshio reads (.ply, .obj, .stl, .vtu, ...).
 
 from __future__ import annotations
 
-import base64
 import logging
 import time
-import xml.etree.ElementTree as ET
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -22,120 +19,15 @@ import numpy as np
 from ..errors import GeometryError, InputFileError
 from ..units import length_scale_to_mm
 from .heart import SCALAR_FIELDS, Heart
-from .loaders_common import check_finite, read_electrodes_json, require_electrodes, require_file
+from .loaders_common import check_finite, read_electrodes_json, require_electrodes
 from .loaders_vtk import complete_fields, read_meshio
 from .meshing import tetrahedralise_surface
+from .vtk_io import read_vtp
 
 log = logging.getLogger(__name__)
 
 #: Cobiveco's point classes.
 COBIVECO_LABELS = {"base": 1, "epicardium": 2, "lv_endocardium": 3, "rv_endocardium": 4}
-
-_XML_TYPES = {"Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2", "Int32": "i4", "UInt32": "u4",
-              "Int64": "i8", "UInt64": "u8", "Float32": "f4", "Float64": "f8"}
-
-
-def read_vtp(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """Points (N, 3) float64, triangles (F, 3) int64 and point fields of a VTK XML PolyData file.
-
-    Supports ascii, inline binary (base64) and appended (raw or base64) data, uncompressed or
-    zlib-compressed, UInt32 or UInt64 headers, either byte order. Polygons must be triangles.
-    """
-    path = require_file(Path(path), "surface")
-    raw = path.read_bytes()
-    head_end = raw.find(b"<AppendedData")
-    appended = b""
-    encoding = "raw"
-    if head_end >= 0:
-        start = raw.index(b">", head_end) + 1
-        tag = raw[head_end:start].decode()
-        encoding = "base64" if 'encoding="base64"' in tag else "raw"
-        underscore = raw.index(b"_", start) + 1
-        stop = raw.rfind(b"</AppendedData>")
-        appended = raw[underscore:stop]
-        if encoding == "base64":
-            appended = appended.strip()
-        xml_text = raw[:head_end] + b"</VTKFile>"
-    else:
-        xml_text = raw
-    try:
-        root = ET.fromstring(xml_text)
-    except ET.ParseError as exc:
-        raise InputFileError(f"{path}: field 'xml': not a VTK XML file ({exc})") from None
-    if root.get("type") != "PolyData":
-        raise InputFileError(f"{path}: field 'type': expected a PolyData file, got {root.get('type')!r}")
-    order = "<" if root.get("byte_order", "LittleEndian") == "LittleEndian" else ">"
-    header = order + ("u8" if root.get("header_type") == "UInt64" else "u4")
-    compressed = root.get("compressor") is not None
-    if compressed and "ZLib" not in root.get("compressor", ""):
-        raise InputFileError(f"{path}: field 'compressor': unsupported {root.get('compressor')!r}")
-    ctx = (path, order, np.dtype(header), compressed, appended, encoding)
-    piece = root.find("PolyData/Piece")
-    if piece is None:
-        raise InputFileError(f"{path}: field 'Piece': no PolyData piece")
-    points = _data_array(piece.find("Points/DataArray"), ctx, "Points").reshape(-1, 3).astype(np.float64)
-    conn = _data_array(piece.find("Polys/DataArray[@Name='connectivity']"), ctx, "connectivity")
-    offsets = _data_array(piece.find("Polys/DataArray[@Name='offsets']"), ctx, "offsets")
-    sizes = np.diff(np.concatenate([[0], offsets]))
-    if len(sizes) == 0 or not np.all(sizes == 3):
-        raise GeometryError(f"{path}: field 'Polys': expected triangles only")
-    fields = {}
-    for arr in piece.findall("PointData/DataArray"):
-        name = arr.get("Name")
-        values = _data_array(arr, ctx, name)
-        comps = int(arr.get("NumberOfComponents", "1"))
-        fields[name] = values if comps == 1 else values.reshape(-1, comps)
-    return points, conn.reshape(-1, 3).astype(np.int64), fields
-
-
-def _data_array(node, ctx, name) -> np.ndarray:
-    path, order, header, compressed, appended, encoding = ctx
-    if node is None:
-        raise InputFileError(f"{path}: field '{name}': data array not found")
-    kind = _XML_TYPES.get(node.get("type"))
-    if kind is None:
-        raise InputFileError(f"{path}: field '{name}': unsupported data type {node.get('type')!r}")
-    dtype = np.dtype(order + kind)
-    fmt = node.get("format", "ascii")
-    if fmt == "ascii":
-        return np.array((node.text or "").split(), dtype=dtype)
-    if fmt == "binary":
-        raw = base64.b64decode("".join((node.text or "").split()))
-        return _decode_block(raw, header, compressed, dtype, True, path, name)
-    offset = int(node.get("offset"))
-    if encoding == "raw":
-        return _decode_block(appended[offset:], header, compressed, dtype, False, path, name)
-    # base64 appended: header and data are encoded separately; the header's length follows from
-    # its first word (number of blocks) when compressed, and is one word otherwise.
-    text = appended[offset:]
-    first = base64.b64decode(text[:8] if header.itemsize == 4 else text[:12])
-    words = 1 if not compressed else 3 + int(np.frombuffer(first[: header.itemsize], header)[0])
-    head_len = 4 * ((words * header.itemsize + 2) // 3)
-    head = np.frombuffer(base64.b64decode(text[:head_len]), header, count=words)
-    body_len = int(head[0]) if not compressed else int(head[3:].sum())
-    body = base64.b64decode(text[head_len: head_len + 4 * ((body_len + 2) // 3)])
-    return _unpack(head, body, compressed, dtype, path, name)
-
-
-def _decode_block(buf, header, compressed, dtype, inline, path, name):
-    first = int(np.frombuffer(buf[: header.itemsize], header)[0])
-    words = 1 if not compressed else 3 + first
-    head = np.frombuffer(buf[: words * header.itemsize], header)
-    return _unpack(head, buf[words * header.itemsize:], compressed, dtype, path, name)
-
-
-def _unpack(head, body, compressed, dtype, path, name):
-    try:
-        if not compressed:
-            data = body[: int(head[0])]
-        else:
-            sizes = head[3:].astype(np.int64)
-            ends = np.cumsum(sizes)
-            data = b"".join(zlib.decompress(body[e - s: e]) for s, e in zip(sizes, ends))
-        return np.frombuffer(data, dtype=dtype).astype(dtype.newbyteorder("="))
-    except (zlib.error, ValueError) as exc:
-        raise InputFileError(f"{path}: field '{name}': corrupt data ({exc})") from None
-
 
 def read_surface(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Vertices (V, 3), triangles (F, 3) and point fields of a .vtp or meshio-readable surface."""

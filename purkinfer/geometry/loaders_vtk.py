@@ -27,7 +27,6 @@ transmural gradient; without that module such a mesh raises a :class:`GeometryEr
 from __future__ import annotations
 
 import logging
-import re
 import time
 from pathlib import Path
 
@@ -38,128 +37,11 @@ from ..errors import GeometryError, InputFileError, where
 from ..units import length_scale_to_mm
 from .heart import SCALAR_FIELDS, Heart
 from .loaders_common import check_finite, read_electrodes_json, require_electrodes, require_file
+from .vtk_io import read_legacy_vtk_points
 
 log = logging.getLogger(__name__)
 
-_VTK_TYPES = {
-    "bit": None, "unsigned_char": ">u1", "char": ">i1", "unsigned_short": ">u2", "short": ">i2",
-    "unsigned_int": ">u4", "int": ">i4", "unsigned_long": ">u8", "long": ">i8", "float": ">f4",
-    "double": ">f8", "vtkidtype": ">i8", "vtktypeint64": ">i8", "vtktypeuint64": ">u8",
-}
 
-
-def read_legacy_vtk_points(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Points (N, 3) float64 and point fields of a legacy VTK file (ASCII or BINARY).
-
-    Handles the sections POINTS, METADATA (skipped), POINT_DATA with SCALARS, VECTORS, NORMALS
-    and FIELD arrays. Cell sections are not read (use meshio for meshes with cells): a file with
-    cells raises :class:`InputFileError`. Written for point-only files such as fibre fields.
-    """
-    path = require_file(Path(path), "points")
-    raw = path.read_bytes()
-    lines = raw.split(b"\n", 4)
-    if len(lines) < 5 or not lines[0].startswith(b"# vtk DataFile"):
-        raise InputFileError(f"{path}: field 'header': not a legacy VTK file")
-    binary = lines[2].strip().upper() == b"BINARY"
-    pos = sum(len(line) + 1 for line in lines[:3])
-    reader = _LegacyReader(raw, pos, binary, path)
-    points, fields, n_point_data = None, {}, None
-    while True:
-        line = reader.next_line()
-        if line is None:
-            break
-        words = line.split()
-        key = words[0].upper()
-        if key == "DATASET":
-            continue
-        if key == "POINTS":
-            n = int(words[1])
-            points = reader.array(n * 3, words[2]).reshape(n, 3).astype(np.float64)
-        elif key == "METADATA":
-            reader.skip_metadata()
-        elif key == "POINT_DATA":
-            n_point_data = int(words[1])
-        elif key in ("SCALARS", "VECTORS", "NORMALS"):
-            if n_point_data is None:
-                raise InputFileError(f"{path}: field '{words[1]}': {key} outside POINT_DATA")
-            comps = 3 if key != "SCALARS" else (int(words[3]) if len(words) > 3 else 1)
-            if key == "SCALARS":
-                nxt = reader.peek_line()
-                if nxt is not None and nxt.upper().startswith("LOOKUP_TABLE"):
-                    reader.next_line()
-            arr = reader.array(n_point_data * comps, words[2]).reshape(n_point_data, comps)
-            fields[words[1]] = arr[:, 0] if comps == 1 else arr
-        elif key == "FIELD":
-            for _ in range(int(words[2])):
-                name, comps, count, dtype = reader.next_line().split()
-                arr = reader.array(int(comps) * int(count), dtype).reshape(int(count), int(comps))
-                fields[name] = arr[:, 0] if int(comps) == 1 else arr
-        elif key in ("CELLS", "CELL_TYPES", "POLYGONS", "LINES", "VERTICES", "CELL_DATA"):
-            raise InputFileError(f"{path}: field '{key}': file has cells; read it with meshio instead")
-        else:
-            raise InputFileError(f"{path}: field '{key}': unsupported legacy VTK section")
-    if points is None:
-        raise InputFileError(f"{path}: field 'POINTS': section not found")
-    for name, arr in fields.items():
-        if len(arr) != len(points):
-            raise GeometryError(f"{path}: field '{name}': {len(arr)} values for {len(points)} points")
-    return points, fields
-
-
-class _LegacyReader:
-    """Cursor over a legacy VTK byte string: text lines and (binary big-endian or ASCII) arrays."""
-
-    def __init__(self, raw: bytes, pos: int, binary: bool, path: Path):
-        self.raw, self.pos, self.binary, self.path = raw, pos, binary, path
-
-    def next_line(self) -> str | None:
-        while self.pos < len(self.raw):
-            end = self.raw.find(b"\n", self.pos)
-            end = len(self.raw) if end < 0 else end
-            line = self.raw[self.pos:end].decode("ascii", errors="replace").strip()
-            self.pos = end + 1
-            if line:
-                return line
-        return None
-
-    def peek_line(self) -> str | None:
-        saved = self.pos
-        line = self.next_line()
-        self.pos = saved
-        return line
-
-    def skip_metadata(self) -> None:
-        while self.pos < len(self.raw):  # the METADATA block ends at an empty line
-            end = self.raw.find(b"\n", self.pos)
-            end = len(self.raw) if end < 0 else end
-            line = self.raw[self.pos:end].strip()
-            self.pos = end + 1
-            if not line:
-                return
-
-    def array(self, count: int, vtk_type: str) -> np.ndarray:
-        dtype = _VTK_TYPES.get(vtk_type.lower())
-        if dtype is None:
-            raise InputFileError(f"{self.path}: field 'type': unsupported data type {vtk_type!r}")
-        if self.binary:
-            size = np.dtype(dtype).itemsize * count
-            if self.pos + size > len(self.raw):
-                raise InputFileError(f"{self.path}: field 'data': file ends inside a {count}-value array")
-            out = np.frombuffer(self.raw, dtype=dtype, count=count, offset=self.pos)
-            self.pos += size
-            return out.astype(np.dtype(dtype).newbyteorder("="))
-        values: list[bytes] = []
-        while len(values) < count:
-            end = self.raw.find(b"\n", self.pos)
-            end = len(self.raw) if end < 0 else end
-            if self.pos >= len(self.raw):
-                raise InputFileError(f"{self.path}: field 'data': file ends inside a {count}-value array")
-            values.extend(re.split(rb"\s+", self.raw[self.pos:end].strip()) if self.raw[self.pos:end].strip() else [])
-            self.pos = end + 1
-        try:
-            return np.array([float(v) for v in values[:count]], dtype=np.dtype(dtype).newbyteorder("="))
-        except ValueError as exc:
-            raise InputFileError(f"{self.path}: field 'data': non-numeric value ({exc})") from None
 
 
 #: Readers by file extension (meshio's per-format modules; ``meshio.read`` itself calls
