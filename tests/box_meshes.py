@@ -1,9 +1,14 @@
-"""Box meshes shared by the Eikonal tests (structured Kuhn split, jittered Delaunay) and the exact plane wave on them."""
+"""Box meshes shared by the tests (structured Kuhn split, jittered Delaunay, box-shaped Hearts) and
+the exact plane wave on them."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.spatial import Delaunay
+
+from purkinfer import Heart
 
 
 def grid(n, h):
@@ -14,11 +19,54 @@ def grid(n, h):
 
 
 def kuhn_tets(n):
-    """Structured hex -> tet: each cell split into the 6 tetrahedra around its main diagonal."""
-    idx = np.arange((n + 1) ** 3).reshape(n + 1, n + 1, n + 1)
-    c = [idx[i:n + i, j:n + j, k:n + k].ravel() for k in (0, 1) for j in (0, 1) for i in (0, 1)]
-    paths = [(0, 1, 3, 7), (0, 1, 5, 7), (0, 2, 3, 7), (0, 2, 6, 7), (0, 4, 5, 7), (0, 4, 6, 7)]
-    return np.concatenate([np.stack([c[a], c[b], c[cc], c[d]], 1) for a, b, cc, d in paths])
+    """Structured hex -> tet of an n³ cube grid: each cell split into the 6 tetrahedra around its
+    main diagonal (node numbering of :func:`grid`)."""
+    return box_tets((n, n, n))[1]
+
+
+def box_tets(shape, spacing=1.0, origin=(0.0, 0.0, 0.0)):
+    """Nodes (N, 3) mm and conforming tetrahedra (6 per cube, Kuhn split) of a box grid."""
+    nx, ny, nz = shape
+    g = np.stack(np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), np.arange(nz + 1),
+                             indexing="ij"), -1).reshape(-1, 3)
+    nodes = g * float(spacing) + np.asarray(origin, float)
+
+    def nid(i, j, k):
+        return (i * (ny + 1) + j) * (nz + 1) + k
+
+    cubes = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"),
+                     -1).reshape(-1, 3)
+    tets = []
+    for perm in itertools.permutations(range(3)):
+        corner = np.zeros((len(cubes), 3), int)
+        verts = [nid(*(cubes + corner).T)]
+        for axis in perm:
+            corner[:, axis] += 1
+            verts.append(nid(*(cubes + corner).T))
+        tets.append(np.stack(verts, 1))
+    return nodes, np.concatenate(tets)
+
+
+def box_heart(shape=(20, 10, 10), spacing=1.0, origin=(0.0, 0.0, 0.0), electrodes=None,
+              jitter=0.0, seed=0):
+    """A box-shaped Heart: fibres along x, LV 'endocardium' at x = min, RV at x = max."""
+    nodes, tets = box_tets(shape, spacing, origin)
+    if jitter:
+        inner = np.all((nodes > nodes.min(0) + 1e-9) & (nodes < nodes.max(0) - 1e-9), axis=1)
+        rng = np.random.default_rng(seed)
+        nodes = nodes.copy()
+        nodes[inner] += rng.uniform(-jitter, jitter, (inner.sum(), 3)) * spacing
+    n = len(nodes)
+    lo, hi = nodes.min(0), nodes.max(0)
+    unit = (nodes - lo) / (hi - lo)
+    return Heart(
+        nodes=nodes, tetrahedra=tets,
+        fibre=np.tile([1.0, 0, 0], (n, 1)), sheet=np.tile([0, 1.0, 0], (n, 1)),
+        normal=np.tile([0, 0, 1.0], (n, 1)),
+        ab=unit[:, 2], rt=np.zeros(n), tm=unit[:, 1], tv=np.zeros(n),
+        lv_endocardium=np.isclose(nodes[:, 0], lo[0]), rv_endocardium=np.isclose(nodes[:, 0], hi[0]),
+        electrodes=electrodes or {}, name="box", source="box-test-heart",
+    )
 
 
 def jittered(n, h, seed=0):

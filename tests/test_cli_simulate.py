@@ -5,8 +5,8 @@ import json
 import meshio
 import numpy as np
 import pytest
-from test_ecg import standard_electrodes
-from test_ecg_mesh import box_heart
+from box_meshes import box_heart
+from ecg_reference import standard_electrodes
 
 from purkinfer.cli import main
 from purkinfer.errors import ConfigError, InputFileError

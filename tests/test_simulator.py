@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-from test_ecg import direct_tet_integral, standard_electrodes, textbook_leads
-from test_ecg_mesh import box_heart
+from box_meshes import box_heart
+from ecg_reference import direct_tet_integral, standard_electrodes, textbook_leads
 
 from purkinfer.errors import ECGError, SimulationError
 from purkinfer.forward.simulator import Simulator, available_leads
