@@ -124,6 +124,23 @@ def test_shipped_conduction_tomls_load(name, mode, speed):
     assert cfg.rules.rules == DEFAULT_RULES.rules     # the shipped table is the paper's table
 
 
+@pytest.mark.parametrize("name", ["lbbb", "rbbb", "lafb", "lpfb"])
+def test_shipped_block_configurations_load(name):
+    cfg = ConductionConfig.from_toml(shipped_folder("conduction") / f"{name}.toml")
+    assert (cfg.name, cfg.block, cfg.block_delay_ms, cfg.purkinje_speed) == (name, name, None, 2.0)
+    assert cfg.rules.rules == DEFAULT_RULES.rules
+
+
+def test_block_keys_are_validated(tmp_path):
+    path = tmp_path / "b.toml"
+    path.write_text('[conduction]\npurkinje_speed = 2.0\nblock = "lbbb"\nblock_delay_ms = -3\n')
+    with pytest.raises(ConfigError, match=r"b.toml: field 'block_delay_ms': expected a number >= 0.0 \(ms\)"):
+        ConductionConfig.from_toml(path)
+    path.write_text('[conduction]\npurkinje_speed = 2.0\nblock_delay_ms = 3\n')
+    with pytest.raises(ConfigError, match="field 'block_delay_ms': needs a block"):
+        ConductionConfig.from_toml(path)
+
+
 def test_shipped_rule_table_equals_the_default():
     table = load_rules(shipped_folder("rules") / "camps2024.toml")
     assert table.rules == DEFAULT_RULES.rules

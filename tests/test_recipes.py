@@ -31,6 +31,10 @@ def test_recipe_validates_and_builds(path):
     make_discrepancy(dict(recipe.discrepancy), target)
     conduction = load_conduction(None, recipe)
     assert conduction.name == recipe.conduction
+    if path.stem == "lbbb":  # wide QRS: every myocardial speed inferred, window from the target
+        assert set(recipe.inferred) == {"fibre", "sheet", "normal", "endo_dense", "endo_sparse"}
+        assert "duration_ms" not in recipe.simulator and conduction.block == "lbbb"
+        return
     # the paper's parameter space (seed paper §2.5), mm/ms
     assert recipe.speeds["fibre"] == 0.65 and recipe.speeds["normal"] == 0.48
     assert recipe.speeds["sheet"] == (0.25, 0.60)

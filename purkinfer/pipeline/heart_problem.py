@@ -32,6 +32,28 @@ def conduction_system(heart, config):
                           rv_spacing_mm=config.rv_spacing_mm)
 
 
+#: The ECG window (ms) when the recipe sets none: at least this, and always the target's QRS
+#: plus :data:`WINDOW_MARGIN_MS` (simulations longer than the target must be seen to be scored).
+MIN_WINDOW_MS = 150.0
+WINDOW_MARGIN_MS = 50.0
+
+
+def simulation_window(target: ECG, recipe: Recipe) -> float:
+    """The simulated ECG window (ms): the recipe's ``[simulator] duration_ms`` if set (a target
+    longer than it is an error naming that field: it would be truncated), else
+    ``max(MIN_WINDOW_MS, target duration + WINDOW_MARGIN_MS)``."""
+    length = float(target.duration_ms)
+    if "duration_ms" in recipe.simulator:
+        window = float(recipe.simulator["duration_ms"])
+        if length > window:
+            raise ConfigError(f"{where(recipe.source, 'simulator.duration_ms')}: the target's QRS "
+                              f"lasts {length:.0f} ms, longer than this {window:.0f} ms window, so "
+                              "it would be truncated; raise duration_ms or remove it (the window "
+                              "then follows the target)")
+        return window
+    return max(MIN_WINDOW_MS, length + WINDOW_MARGIN_MS)
+
+
 class HeartProblem(Problem):
     """Inference of root nodes and conduction speeds of ``heart`` from ``target`` (an ECG).
 
@@ -56,13 +78,24 @@ class HeartProblem(Problem):
                               "to fit (the subject has none: pass --target-ecg)")
         self.heart, self.recipe, self.conduction = heart, recipe, conduction
         self.system = system if system is not None else conduction_system(heart, conduction)
-        self.candidates = np.asarray(self.system.candidates, dtype=np.int64)
-        self.candidate_times = np.asarray(self.system.root_times(conduction), dtype=np.float64)
+        keep, self.delayed = self._block(heart, recipe, conduction)
+        self.candidates = np.asarray(self.system.candidates, dtype=np.int64)[keep]
+        self.candidate_ventricle = np.asarray(self.system.candidate_ventricle)[keep]
+        self.candidate_times = np.asarray(self.system.root_times(conduction), dtype=np.float64)[keep]
+        if conduction.block_delay_ms is not None:  # a partial block with a known delay
+            self.candidate_times = self.candidate_times + conduction.block_delay_ms * self.delayed
+        new_index = np.cumsum(keep) - 1
+        neighbours = [new_index[np.asarray(n)[keep[np.asarray(n)]]] if len(n) else np.zeros(0, np.int64)
+                      for n, kept in zip(self.system.candidate_neighbours, keep) if kept]
         k = len(self.candidates)
-        names = recipe.inferred
+        self.infers_delay = recipe.bundle_delay_ms is not None
+        names = recipe.inferred + (("bundle_delay_ms",) if self.infers_delay else ())
         layout = ParameterLayout(names, k)
-        low = [recipe.speeds[n][0] for n in names]
-        high = [recipe.speeds[n][1] for n in names]
+        low = [recipe.speeds[n][0] for n in recipe.inferred]
+        high = [recipe.speeds[n][1] for n in recipe.inferred]
+        if self.infers_delay:
+            low.append(recipe.bundle_delay_ms[0])
+            high.append(recipe.bundle_delay_ms[1])
         orderings = [parse_ordering(t, list(names), recipe.source) for t in recipe.orderings]
         roots = dict(recipe.roots)
         if roots["count_max"] > k:
@@ -74,6 +107,7 @@ class HeartProblem(Problem):
         self.fixed = recipe.fixed
         sim_opts = dict(recipe.simulator)
         batch_size = int(sim_opts.pop("batch_size", 128))
+        sim_opts["duration_ms"] = simulation_window(target, recipe)
         target = target if target.batch == 1 else ECG(target.data[:1], target.leads,
                                                       target.sampling_hz, target.source)
         self.simulator = Simulator(heart, target.leads, target, sampling_hz=target.sampling_hz,
@@ -87,12 +121,30 @@ class HeartProblem(Problem):
         self.metric = make_discrepancy(spec, self.target)
         self._pcc = make_discrepancy("pcc", self.target)
         super().__init__(prior, self.simulate_batch, self._score,
-                         root_neighbours=self.system.candidate_neighbours,
+                         root_neighbours=neighbours,
                          differentiable=self.metric.differentiable, batch_size=batch_size,
                          name=name or f"{heart.name}/{conduction.name}",
                          root_labels=self.candidates, root_times=self.candidate_times,
                          fixed=self.fixed)
-        self.speed_index = torch.tensor([SPEED_NAMES.index(n) for n in names])
+        self.speed_index = torch.tensor([SPEED_NAMES.index(n) for n in recipe.inferred])
+        self._delayed_node = torch.zeros(heart.n_nodes + 1, dtype=torch.float64)
+        self._delayed_node[torch.from_numpy(self.candidates)] = torch.from_numpy(self.delayed.astype(float))
+
+    def _block(self, heart, recipe: Recipe, conduction):
+        """(keep (K0,), delayed (K,)): the system's candidates that can be roots under the
+        configuration's block, and which of those fire late (partial block)."""
+        system = self.system
+        cands = np.asarray(system.candidates)
+        hit = conduction.blocked_candidates(system.candidate_ventricle, np.asarray(heart.ab)[cands],
+                                            np.asarray(heart.rt)[cands])
+        partial = conduction.block_delay_ms is not None or recipe.bundle_delay_ms is not None
+        if recipe.bundle_delay_ms is not None and conduction.block == "none":
+            raise ConfigError(f"{where(recipe.source, 'prior.bundle_delay_ms')}: a bundle delay needs a "
+                              f"conduction block; {conduction.name} has none (use lbbb, rbbb, lafb or lpfb)")
+        keep = np.ones(len(cands), dtype=bool) if partial else ~hit
+        if not keep.any():
+            raise ConfigError(f"{where(conduction.source, 'block')}: {conduction.block} leaves no candidate root")
+        return keep, (hit[keep] if partial else np.zeros(int(keep.sum()), dtype=bool))
 
     # ------------------------------------------------------------------ parameters
     def speeds(self, theta: torch.Tensor) -> torch.Tensor:
@@ -100,18 +152,23 @@ class HeartProblem(Problem):
         b = theta.shape[0]
         base = torch.tensor([self.fixed.get(n, math.nan) for n in SPEED_NAMES],
                             dtype=theta.dtype).expand(b, -1).clone()
-        cont = self.layout.continuous_part(theta)
+        cont = self.layout.continuous_part(theta)[:, :len(self.speed_index)]
         return base.index_copy(1, self.speed_index, cont)
 
     def roots(self, theta: torch.Tensor):
-        """Padded (B, R) root nodes (mesh indices, -1 padding) and their times (B, R) ms."""
-        return indicator_to_padded(self.layout.roots_part(theta), self.candidates,
-                                   self.candidate_times)
+        """Padded (B, R) root nodes (mesh indices, -1 padding) and their times (B, R) ms (with an
+        inferred bundle delay added to the roots behind a partially blocked bundle)."""
+        nodes, times = indicator_to_padded(self.layout.roots_part(theta), self.candidates,
+                                           self.candidate_times)
+        if self.infers_delay:
+            delay = self.layout.continuous_part(theta)[:, -1:].detach().to(torch.float64)
+            times = times + delay * self._delayed_node[nodes.clamp(min=0)] * (nodes >= 0)
+        return nodes, times
 
     def theta_from(self, speeds: dict, root_nodes) -> torch.Tensor:
         """θ (1, D+K) from a dict of inferred speeds and a list of candidate mesh nodes."""
         cont = torch.tensor([[float(speeds[n]) for n in self.layout.continuous]],
-                            dtype=torch.float64)
+                            dtype=torch.float64)  # bundle_delay_ms, if inferred, rides in speeds
         return self.layout.join(cont, padded_to_indicator([list(root_nodes)], self.candidates))
 
     # ------------------------------------------------------------------ simulation

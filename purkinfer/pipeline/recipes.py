@@ -71,6 +71,8 @@ class Recipe:
     discrepancy: dict = field(default_factory=lambda: {"name": "paper-dtw"})
     simulator: dict = field(default_factory=dict)
     conduction: str = "pk200"
+    #: (low, high) ms: infer the extra delay of a partially blocked bundle (None: not inferred).
+    bundle_delay_ms: tuple | None = None
     demo: dict = field(default_factory=dict)
     seed: int = 0
     source: str = "<built-in>"
@@ -108,7 +110,10 @@ class Recipe:
         if "stop" in data:
             recipe.stop = dict(data["stop"])
         prior = dict(data.get("prior", {}))
-        check_keys(prior, ("speeds", "orderings", "roots"), source, prefix="prior.")
+        check_keys(prior, ("speeds", "orderings", "roots", "bundle_delay_ms"), source, prefix="prior.")
+        if "bundle_delay_ms" in prior:
+            lo, hi = _interval(prior.pop("bundle_delay_ms"), "prior.bundle_delay_ms", source, "ms", low=0.0)
+            recipe.bundle_delay_ms = (lo, hi)
         speeds = dict(prior.pop("speeds", {}))
         recipe.orderings = list(prior.pop("orderings", []))
         roots = dict(prior.pop("roots", {}))
@@ -159,6 +164,17 @@ def _check_discrepancy(spec: dict, source: str, field_name: str) -> None:
         if not isinstance(term, dict):
             raise ConfigError(f"{where(source, f'{field_name}.terms[{k}]')}: expected a table")
         _check_discrepancy(term, source, f"{field_name}.terms[{k}]")
+
+
+def _interval(value, field_name, source, unit, low=None):
+    """[low, high] with low < high, both finite (and >= ``low``)."""
+    if not (isinstance(value, (list, tuple)) and len(value) == 2):
+        raise ConfigError(f"{where(source, field_name)}: expected [low, high] in {unit}, got {value!r}")
+    lo = number(value[0], source, field_name, low=low, unit=unit)
+    hi = number(value[1], source, field_name, unit=unit)
+    if not lo < hi:
+        raise ConfigError(f"{where(source, field_name)}: expected low < high, got {value!r}")
+    return lo, hi
 
 
 def _speed(value, field_name, source):
