@@ -8,7 +8,8 @@ on three nested structured boxes (``kuhn_box(n, 256 / n)``, n = 32, 64, 96 cells
 node frames from the analytic fibre field at the nodes, sheet/normal any orthonormal completion,
 irrelevant since both speeds are 1) with our tetrahedral solver in its most converged affordable
 configuration: 1-ring edge graph plus exact anisotropic face updates, label correcting
-(``tetra_mesh_from_arrays(..., stencil="mesh")``, ``Eikonal(mesh, backend="tetra", tetra_reopen=True)``), which is the same discretisation as FIM (they agree to ~0.1-0.3 % on one mesh).
+(``tetra_mesh_from_arrays(..., stencil="mesh")``, ``Eikonal(mesh, backend="tetra", tetra_reopen=True)``),
+which is the same discretisation as FIM (they agree to ~0.1-0.3 % on one mesh).
 Seeds on every grid: the nodes of the same faces (x = 0, z = 256, y = 256) and the node (128, 128, 136).
 
 Comparison: on the 33^3 coarse nodes (they are nodes of every grid, indices mapped exactly from the

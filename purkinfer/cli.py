@@ -75,6 +75,15 @@ def _add_purkinje(sub):
     p.add_argument("--roots", default=None,
                    help='activation JSON {"roots": [{"node": i, "time": t}, ...]} or '
                         '{"roots": [node, ...]} (default: all candidates)')
+    p.add_argument("--full", action="store_true",
+                   help="also grow the full network towards a target LAT (--lat or --posterior)")
+    p.add_argument("--full-config", default=None,
+                   help="full-network TOML with a [full_network] table (default: the paper's parameters, "
+                        "models/conduction/full-network.toml)")
+    p.add_argument("--lat", default=None, help="VTU with point field 'lat' (ms), e.g. simulate's activation.vtu")
+    p.add_argument("--posterior", default=None,
+                   help="inference folder: the target LAT is the Eikonal of --particle (its roots are the minimal network's)")
+    p.add_argument("--particle", default="best", help="'best' or a particle index of --posterior (default best)")
     p.add_argument("--out", required=True, help="output folder")
 
 
@@ -85,7 +94,9 @@ def _run_purkinje(args):
 
     config = load_config(args.config)
     out = output_folder(args.out)
-    summary = run_purkinje(load_subject(args.subject).heart, config, out, args.roots)
+    summary = run_purkinje(load_subject(args.subject).heart, config, out, args.roots, full=args.full,
+                           full_config=args.full_config, lat_path=args.lat, posterior=args.posterior,
+                           particle=args.particle)
     print(json.dumps({k: v for k, v in summary.items() if k not in ("roots", "root_times_ms")}))
 
 
@@ -115,6 +126,25 @@ def _run_simulate(args):
                                  backend=args.backend, duration_ms=args.duration_ms,
                                  lowpass_hz=args.lowpass_hz, normalise=not args.raw)
     print(json.dumps(summary))
+
+
+def _add_prepare_ecg(sub):
+    p = sub.add_parser("prepare-ecg", help="raw clinical ECG record (WFDB, CSV) -> the target QRS (median beat)")
+    p.add_argument("record", help="WFDB record (.hea) or CSV with a time column, any sampling rate")
+    p.add_argument("--out", required=True, help="QRS CSV to write (plus <stem>_median_beat.png, <stem>_report.json)")
+    p.add_argument("--leads", nargs="+", default=None, help="leads to keep (default: every standard lead found)")
+    p.add_argument("--target-hz", type=float, default=1000.0, help="output rate, Hz (default 1000)")
+    p.add_argument("--pad-ms", type=float, default=0.0, help="margin around the detected QRS, ms")
+    p.add_argument("--no-figure", action="store_true", help="skip the median-beat figure")
+
+
+def _run_prepare_ecg(args):
+    from .pipeline.outputs import output_file
+    from .pipeline.prepare_ecg import prepare_ecg_to_file
+
+    out = output_file(args.out, field="--out", suffixes=(".csv",))
+    print(json.dumps(prepare_ecg_to_file(args.record, out, args.leads, target_hz=args.target_hz,
+                                         pad_ms=args.pad_ms, figure=not args.no_figure)))
 
 
 def _add_calibrate(sub):
@@ -168,8 +198,8 @@ def _add_infer(sub):
     p = sub.add_parser("infer", help="infer root nodes and conduction speeds from an ECG (SMC-ABC)")
     p.add_argument("subject", help=_subject_help())
     p.add_argument("--target-ecg", default=None,
-                   help="ECG CSV to fit (overrides the subject's ECG), e.g. the qrs.csv "
-                        "`purkinfer simulate` writes")
+                   help="ECG to fit (overrides the subject's ECG): a QRS CSV (e.g. the qrs.csv `purkinfer "
+                        "simulate` writes) or a raw record (WFDB .hea, a long CSV), prepared as prepare-ecg does")
     _add_run_options(p, "inference")
     p.add_argument("--out", required=True, help="output folder")
 
@@ -197,10 +227,33 @@ def _run_demo(args):
     cli_demo(args)
 
 
+def _add_compare(sub):
+    p = sub.add_parser("compare-conduction",
+                       help="infer one target under several conduction hypotheses (e.g. pk200 lbbb rbbb)")
+    p.add_argument("subject", help=_subject_help())
+    p.add_argument("--conduction", nargs="+", required=True,
+                   help="configurations to compare: shipped names (pk200, lbbb, rbbb, lafb, lpfb, ...) or TOMLs")
+    p.add_argument("--target-ecg", default=None, help="ECG CSV to fit (default: the subject's)")
+    p.add_argument("--recipe", default="lbbb", help="recipe for every configuration (default lbbb: window "
+                                                      "from the target, all myocardial speeds inferred)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the recipe's)")
+    p.add_argument("--progress", choices=("auto", "bar", "log", "off"), default="auto")
+    p.add_argument("--out", required=True, help="output folder: one inference folder per configuration "
+                                                "and comparison.json")
+
+
+def _run_compare(args):
+    from .pipeline.disease import cli_compare
+
+    print(json.dumps(cli_compare(args)))
+
+
 COMMANDS = {"info": (_add_info, _run_info), "export": (_add_export, _run_export),
             "purkinje": (_add_purkinje, _run_purkinje), "simulate": (_add_simulate, _run_simulate),
             "calibrate": (_add_calibrate, _run_calibrate),
-            "infer": (_add_infer, _run_infer), "demo": (_add_demo, _run_demo)}
+            "infer": (_add_infer, _run_infer), "demo": (_add_demo, _run_demo),
+            "compare-conduction": (_add_compare, _run_compare),
+            "prepare-ecg": (_add_prepare_ecg, _run_prepare_ecg)}
 
 
 def main(argv=None) -> int:

@@ -18,17 +18,15 @@ dot product and a square root:
   ``cost = |d| / v_endo`` with ``v_endo = endo_dense`` where both ends lie in the dense region (LV
   ``ab <= 0.4``; RV ``ab <= 0.2`` or free wall ``0.2 < rt < 0.5``) and ``endo_sparse`` otherwise.
 
-Shortest paths along mesh edges overestimate Eikonal times (the path zig-zags; about +8 % on
-tetrahedral meshes whatever the resolution, +17 % on structured ones), and the error of any graph
-depends on the direction of travel. What matters is how evenly the stencil's directions cover the
-sphere *in the metric of the wave*: fibres are the fast axis, so an isotropic neighbourhood (the
-second ring of neighbours, say) is squashed along the fibre in that metric and leaves planar fronts
-oblique to the fibres 5-11 % slow. The default stencil is therefore an ellipsoid stretched along the
-local fibre (2.5 x 1.7 local edge lengths along it, 1.7 across, reached through mesh edges, pairs
-kept when each end lies in the other's ellipsoid), pruned of near-collinear pairs: 50 neighbours
-per node on DTI004 (76 on a structured box), mean errors 1.5-2 % for point sources, about 2 % for
-plane waves at any angle to the fibres, 2.7 % on the KIT FIM face seeds
-(``experiments/eikonal_accuracy.py`` has the table for every stencil).
+Shortest paths along mesh edges overestimate Eikonal times (the path zig-zags), and the error of
+any graph depends on the direction of travel. What matters is how evenly the stencil's directions
+cover the sphere *in the metric of the wave*: fibres are the fast axis, so an isotropic
+neighbourhood (the second ring of neighbours, say) is squashed along the fibre in that metric and
+leaves planar fronts oblique to the fibres slow. The default stencil is therefore an ellipsoid
+stretched along the local fibre (2.5 x 1.7 local edge lengths along it, 1.7 across, reached
+through mesh edges, pairs kept when each end lies in the other's ellipsoid), pruned of
+near-collinear pairs. ``experiments/eikonal_accuracy.py`` measures every stencil against analytic
+solutions and the KIT FIM reference (neighbours per node, errors, cost).
 
 Nodes are renumbered internally (reverse Cuthill-McKee) so that neighbours are close in memory;
 ``perm[k]`` is the original index of internal node ``k``. Adjacency is CSR in internal order with

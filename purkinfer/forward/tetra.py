@@ -20,7 +20,8 @@ dozen flops.
 
 Ordering: a binary heap ordered by time, as in Dijkstra / fast marching. A face (or fast-layer
 segment) update is made once its face (segment) vertices are all settled: a tentative time would
-be recomputed at every pop, and the edge updates already carry the front in between. Anisotropic local updates are not causal in Dijkstra's sense (the face that carries a
+be recomputed at every pop, and the edge updates already carry the front in between. Anisotropic
+local updates are not causal in Dijkstra's sense (the face that carries a
 node's characteristic may settle after the node), so with ``reopen`` a settled node that a later
 face improves is queued again (label correcting, as the Fast Iterative Method re-updates until
 convergence); accepted decreases exceed ``TOL_MS + rtol * t``, which bounds the work (about 5 %

@@ -23,6 +23,7 @@ from ..errors import ConfigError, where
 from ..forward.activation import Activation
 from ..infer import Posterior, run
 from ..signals import ECG
+from .disease import activation_summary
 from .heart_problem import HeartProblem
 from .recipes import Recipe, load_conduction, load_recipe
 from .targets import prepare_target
@@ -47,6 +48,11 @@ class InferenceResult:
     def best(self) -> Activation:
         """The lowest-discrepancy particle as an :class:`Activation`."""
         return self.activation(self.posterior.best_index())
+
+
+def _plain(x):
+    """JSON form of numpy values in a summary (arrays as lists)."""
+    return x.tolist() if hasattr(x, "tolist") else str(x)
 
 
 def _json_safe(x):
@@ -76,6 +82,7 @@ def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Pat
                     out / "checkpoint.pt", resume=resume, progress=progress, identity=identity)
     t0 = time.perf_counter()
     pcc = problem.mean_pcc(posterior.theta)
+    activation = activation_summary(problem, posterior)
     report_s = time.perf_counter() - t0
     best = posterior.best_index()
     summary = {
@@ -102,6 +109,8 @@ def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Pat
         "best_roots": [int(n) for n in posterior.root_nodes_of(best)],
         "best_root_times_ms": [float(t) for t in posterior.root_times_of(best)],
         "fixed_speeds": dict(problem.fixed),
+        "lv_rv_delay_ms": activation["best"]["lv_rv_delay_ms"],
+        "activation": activation,
         "leads_fitted": list(problem.target.leads),
         "time_capped": posterior.stop_reason.startswith("time limit"),
         "non_finite_initial": int(posterior.non_finite_initial),
@@ -125,7 +134,7 @@ def write_results(result: InferenceResult, out: Path) -> None:
         plot_best_ecg(result.problem, result.posterior, tmp, result.summary)
     with atomic(out / "roots.png") as tmp:
         plot_bullseyes(root_segment_density(result.problem, result.posterior), tmp)
-    write_text(out / "summary.json", json.dumps(result.summary, indent=2) + "\n")
+    write_text(out / "summary.json", json.dumps(result.summary, indent=2, default=_plain) + "\n")
 
 
 def plot_best_ecg(problem: HeartProblem, posterior, path, summary=None):
@@ -150,7 +159,7 @@ def root_segment_density(problem: HeartProblem, posterior):
     heart = problem.heart
     cands = problem.candidates
     seg = bullseye_segments(np.asarray(heart.ab)[cands], np.asarray(heart.rt)[cands])
-    vent = np.asarray(problem.system.candidate_ventricle)
+    vent = np.asarray(problem.candidate_ventricle)
     roots = posterior.roots.numpy()
     w = posterior.weights.numpy()
     out = {}
@@ -165,8 +174,8 @@ def root_segment_density(problem: HeartProblem, posterior):
 
 
 def infer(subject, recipe=None, conduction=None, *, target=None, seed=None, out=None,
-          stop: dict | None = None, resume: bool = False, progress: str = "auto"
-          ) -> InferenceResult:
+          stop: dict | None = None, resume: bool = False, progress: str = "auto",
+          extra_summary: dict | None = None) -> InferenceResult:
     """Infer root nodes and conduction speeds of a subject from its ECG.
 
     Args:
@@ -203,7 +212,8 @@ def infer(subject, recipe=None, conduction=None, *, target=None, seed=None, out=
                           "a target (--target-ecg ECG.csv, e.g. the ecg.csv `purkinfer "
                           "simulate` writes)")
     return run_inference(subject.heart, target, recipe, conduction, out, seed=seed,
-                         resume=resume, progress=progress, subject_name=subject.name)
+                         resume=resume, progress=progress, subject_name=subject.name,
+                         extra_summary=extra_summary)
 
 
 def announce(out: Path, resume: bool, overwrite: bool) -> None:
@@ -226,6 +236,24 @@ def announce(out: Path, resume: bool, overwrite: bool) -> None:
         print(f"purkinfer: starting a fresh run in {out}", file=sys.stderr)
 
 
+def load_target(path) -> tuple[ECG, dict]:
+    """The ECG of ``--target-ecg``: a QRS CSV as it is, or a raw record (a WFDB ``.hea``/``.dat``,
+    or a CSV longer than one QRS) prepared as ``purkinfer prepare-ecg`` does (baseline removed,
+    median beat, QRS window, 1 kHz). Returns (ECG, report of what was done)."""
+    from ..signals.prepare import prepare_ecg
+    from .targets import MAX_QRS_MS
+
+    path = Path(path)
+    if path.suffix.lower() in (".hea", ".dat"):
+        ecg, report = prepare_ecg(path)
+        return ecg, {"prepared_from_record": str(path), **report}
+    ecg = ECG.from_csv(path)
+    if ecg.duration_ms > MAX_QRS_MS:
+        ecg, report = prepare_ecg(path)
+        return ecg, {"prepared_from_record": str(path), **report}
+    return ecg, {}
+
+
 def cli_infer(args) -> dict:
     """``purkinfer infer``: every input checked before the subject loads; see :mod:`purkinfer.cli`."""
     import sys
@@ -235,12 +263,12 @@ def cli_infer(args) -> dict:
 
     recipe = load_recipe(args.recipe)
     conduction = load_conduction(args.conduction, recipe)
-    target = ECG.from_csv(args.target_ecg) if args.target_ecg else None
+    target, prepared = load_target(args.target_ecg) if args.target_ecg else (None, {})
     out = output_folder(args.out, finished="summary.json", overwrite=args.overwrite,
                         resume=args.resume)
     announce(out, args.resume, args.overwrite)
     result = infer(load_subject(args.subject), recipe, conduction, target=target, seed=args.seed,
-                   out=out, resume=args.resume, progress=args.progress)
+                   out=out, resume=args.resume, progress=args.progress, extra_summary=prepared)
     if result.summary["time_capped"]:
         print(f"purkinfer: note: the time cap ended this run ({result.summary['stop_reason']}); "
               "its result depends on machine speed and is not reproducible", file=sys.stderr)

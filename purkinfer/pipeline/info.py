@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..geometry import mesh_quality
+
 
 def subject_info(subject) -> dict:
     """JSON-ready description of a :class:`~purkinfer.subjects.Subject`: sizes, endocardial
@@ -22,6 +24,9 @@ def subject_info(subject) -> dict:
             "leads": list(ecg.leads), "samples": ecg.samples, "sampling_hz": float(ecg.sampling_hz),
         },
         "mesh": subject.info.get("mesh"),  # quality report when the loader built the tetrahedra
+        "quality": mesh_quality(heart),
+        **{k: subject.info[k] for k in ("elements", "joined", "fibres", "fibre_agreement_with_rule_based_deg",
+                                        "landmarks", "regions") if k in subject.info},
     }
 
 

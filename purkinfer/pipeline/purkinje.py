@@ -21,7 +21,7 @@ from ..conduction.config import ConductionConfig
 from ..conduction.export import write_network_text, write_network_vtp, write_points_vtp
 from ..conduction.system import PurkinjeSystem
 from ..errors import ConfigError, InputFileError
-from ..forward.activation import Activation
+from ..forward.activation import ALL_SPEEDS, Activation
 
 
 def load_config(spec=None) -> ConductionConfig:
@@ -62,15 +62,71 @@ def read_roots(path: str | Path, n_nodes: int) -> np.ndarray:
     return arr
 
 
+def posterior_activation(folder, particle="best") -> Activation:
+    """Particle ``particle`` (``"best"`` or an index) of an inference folder (``posterior.npz``)
+    as an :class:`Activation`: every speed (fixed ones included), mesh root nodes and times."""
+    from ..infer import Posterior
+
+    post = Posterior.load(folder)
+    if particle == "best":
+        i = post.best_index()
+    else:
+        try:
+            i = int(particle)
+        except ValueError:
+            i = -1
+        if not 0 <= i < post.n_particles:
+            raise ConfigError(f"{folder}: field '--particle': expected 'best' or an index in "
+                              f"[0, {post.n_particles}), got {particle!r}")
+    speeds = dict(post.fixed)
+    speeds.update({n: float(v) for n, v in zip(post.layout.continuous, post.continuous[i].tolist())
+                   if n in ALL_SPEEDS})
+    return Activation(speeds, post.root_nodes_of(i), post.root_times_of(i))
+
+
+def read_lat(path, n_nodes: int) -> np.ndarray:
+    """(N,) ms: the point field ``lat`` of a VTU written for this heart (e.g. ``activation.vtu``)."""
+    import meshio
+
+    try:
+        mesh = meshio.read(path)
+    except (OSError, ValueError, meshio.ReadError) as exc:
+        raise InputFileError(f"{path}: field 'lat': cannot read the mesh ({exc})") from None
+    if "lat" not in mesh.point_data:
+        raise InputFileError(f"{path}: field 'lat': no point field 'lat' (has {sorted(mesh.point_data)})")
+    lat = np.asarray(mesh.point_data["lat"], dtype=np.float64).reshape(-1)
+    if lat.shape != (n_nodes,):
+        raise InputFileError(f"{path}: field 'lat': {lat.size} values for a heart of {n_nodes} nodes")
+    if not np.isfinite(lat).all():
+        raise InputFileError(f"{path}: field 'lat': {int((~np.isfinite(lat)).sum())} values are not finite")
+    return lat
+
+
 def run_purkinje(heart, config: ConductionConfig, out: str | Path,
-                 roots_path: str | Path | None = None) -> dict:
-    """Build the system, write the files, return the summary (also written to ``summary.json``)."""
+                 roots_path: str | Path | None = None, *, full: bool = False,
+                 full_config=None, lat_path=None, posterior=None, particle="best") -> dict:
+    """Build the system, write the files, return the summary (also written to ``summary.json``).
+
+    ``full``: also grow the full network (:func:`purkinfer.conduction.grow_full_network`) towards
+    a target LAT, read from ``lat_path`` (a VTU with point field ``lat``) or simulated from
+    particle ``particle`` of the inference folder ``posterior`` (whose roots are then the
+    minimal network's, unless ``roots_path`` is given); ``full_config``: a FullNetworkConfig or
+    a TOML path (default: the paper's parameters). Adds ``full_network.vtp``,
+    ``full_network.txt``, ``monoalg3d_network.vtk``, ``monoalg3d_pmjs.vtk`` and the growth
+    statistics to the summary.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     system = PurkinjeSystem.from_config(heart, config)
     times = system.root_times(config)
-    if roots_path is not None:
-        roots = read_roots(roots_path, heart.n_nodes)
+    activation = None
+    if full:
+        if (lat_path is None) == (posterior is None):
+            raise ConfigError("purkinje --full: field '--lat/--posterior': give exactly one target LAT source")
+        if posterior is not None:
+            activation = posterior_activation(posterior, particle).check_nodes(heart.n_nodes, str(posterior))
+    if roots_path is not None or activation is not None:
+        roots = read_roots(roots_path, heart.n_nodes) if roots_path is not None else activation.root_nodes
         try:
             network = system.network_for_nodes(roots, config)
         except ConfigError as exc:
@@ -102,5 +158,29 @@ def run_purkinje(heart, config: ConductionConfig, out: str | Path,
         "max_time_error_ms": system.root_time_error_ms(network),
         "unreachable_nodes": system.unreachable,
     }
+    if full:
+        summary.update(_full_network(heart, system, network, out, full_config, lat_path, activation))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _full_network(heart, system, minimal, out: Path, full_config, lat_path, activation) -> dict:
+    from ..conduction import FullNetworkConfig, grow_full_network
+    from ..conduction.export import write_full_network_vtp, write_monoalg3d_network, write_monoalg3d_pmjs
+
+    if full_config is None or isinstance(full_config, (str, Path)):
+        full_config = (FullNetworkConfig() if full_config is None else
+                       FullNetworkConfig.from_toml(full_config))
+    if lat_path is not None:
+        lat = read_lat(lat_path, heart.n_nodes)
+    else:
+        from ..forward import Simulator
+        from ..forward.activation import batch
+
+        lat = Simulator(heart, normalise=False).simulate(*batch([activation])).lat[0].double().numpy()
+    grown = grow_full_network(system, minimal, lat, full_config)
+    write_full_network_vtp(grown, out / "full_network.vtp")
+    write_network_text(grown.network, out / "full_network.txt")
+    write_monoalg3d_network(grown.network, out / "monoalg3d_network.vtk")
+    write_monoalg3d_pmjs(grown.network, out / "monoalg3d_pmjs.vtk")
+    return {**grown.stats, "full_network_config": full_config.as_dict()}

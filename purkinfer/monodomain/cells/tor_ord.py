@@ -10,7 +10,8 @@ Integration (one step of ``dt`` ms, all cells at once): the 26 Hodgkin–Huxley 
 RyR release fluxes and the two n_Ca fractions (all linear relaxations at frozen V and Ca) use
 Rush–Larsen; the five-state IKr Markov chain uses the diagonal generalised Rush–Larsen step
 (each state relaxes exponentially on its own exit rate with the entry flux frozen), which stays
-bounded at the large closing rates near rest, followed by a projection onto total occupancy 1; V, CaMK and the concentrations (with the model's
+bounded at the large closing rates near rest, followed by a projection onto total occupancy 1;
+V, CaMK and the concentrations (with the model's
 rapid-equilibrium buffer factors) use forward Euler.
 
 Units: V mV, t ms, currents µA/µF, concentrations mM. ``i_stim`` is positive depolarising; it
