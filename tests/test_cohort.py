@@ -92,7 +92,7 @@ seeds = [7]
     assert last.recipe == "quick" and last.target is None and last.seed == 7
     ident = first.identity()
     assert set(ident) >= {"subject", "recipe", "conduction", "seed", "target"}
-    assert ident["target_sha256"] is not None and ident["recipe_sha256"] is not None
+    assert ident["target_sha256"] is not None and ident["recipe_settings_sha256"] is not None
 
 
 def test_explicit_jobs(folder):
@@ -314,6 +314,29 @@ def test_rerun_does_no_work(folder, dask_run, monkeypatch, capsys):
 
     with pytest.raises(OutputError, match=r"job\.json: field 'seed'"):
         cohort.run([replace(finished[1], seed=5)], out, progress="off")
+
+
+def test_identity_skip_extend_or_refuse(folder, tmp_path):
+    """A finished job is skipped; the same recipe with a larger budget resumes (extends) it; other
+    recipe settings are a different job and its finished folder is refused."""
+    from purkinfer.pipeline.cohort import Job
+
+    recipe = write(tmp_path / "r.toml", TINY.format(sims=30))
+    job = Job("j", "syn", "synthetic:4", "pk200", "pk200", str(recipe), 1,
+              str(folder / "ecg" / "target.csv"))
+    out = tmp_path / "runs"
+    (out / "j").mkdir(parents=True)
+    (out / "j" / "job.json").write_text(json.dumps({"identity": job.identity(), "stop": job.stop(),
+                                                    "status": "done"}))
+    (out / "j" / "summary.json").write_text("{}")
+    (out / "j" / "row.json").write_text(json.dumps({"job": "j", "status": "done"}))
+    assert cohort._plan(job, out) == ("skip", {"job": "j", "status": "skipped"})
+    before = job.identity()
+    recipe.write_text(TINY.format(sims=40))
+    assert job.identity() == before and cohort._plan(job, out) == ("run", None)
+    recipe.write_text(TINY.format(sims=30).replace("particles = 8", "particles = 9"))
+    with pytest.raises(OutputError, match=r"job\.json: field 'recipe_settings_sha256'"):
+        cohort._plan(job, out)
 
 
 def test_worker_cache_builds_each_heart_and_system_once(monkeypatch):

@@ -98,15 +98,28 @@ class Job:
 
     def identity(self) -> dict:
         """What makes two runs the same job: subject, recipe, conduction, seed and target, each
-        file also by the SHA-256 of its content (written to ``job.json`` and compared)."""
+        file also by the SHA-256 of its content (written to ``job.json`` and compared). The
+        recipe counts by its settings *without* its stop rule (as a checkpoint's identity does):
+        a recipe whose budget grew extends its finished jobs (see :meth:`stop`)."""
+        from dataclasses import replace
+
+        from .recipes import load_recipe
+
+        settings = repr(replace(load_recipe(self.recipe), stop={}, source=""))
         return {"subject": self.subject_spec, "subject_sha256": _digest(self.subject_spec),
                 "recipe": self.recipe,
-                "recipe_sha256": _digest(resources.resolve("recipes", self.recipe, "recipe")),
+                "recipe_settings_sha256": hashlib.sha256(settings.encode()).hexdigest(),
                 "conduction": self.conduction,
                 "conduction_sha256": _digest(resources.resolve("conduction", self.conduction,
                                                                "conduction")),
                 "seed": int(self.seed), "target": self.target,
                 "target_sha256": _digest(self.target)}
+
+    def stop(self) -> dict:
+        """The recipe's stop rule (a finished job with another rule is resumed and extended)."""
+        from .recipes import load_recipe
+
+        return dict(load_recipe(self.recipe).stop)
 
 
 @dataclass
@@ -485,7 +498,8 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
             for name in ("checkpoint.pt", "summary.json", "row.json"):
                 (folder / name).unlink(missing_ok=True)
         attempts = int(meta.get("attempts", 0)) + 1 if same else 1
-        _write_json(folder / "job.json", {"job": asdict(job), "identity": identity,
+        stop = job.stop()
+        _write_json(folder / "job.json", {"job": asdict(job), "identity": identity, "stop": stop,
                                           "attempts": attempts, "status": "running",
                                           "error": None})
         row["attempts"] = attempts
@@ -509,7 +523,7 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
         row.update(result_row(job, result))
         row["job_time_s"] = time.perf_counter() - start
         _write_json(folder / "row.json", row)
-        _write_json(folder / "job.json", {"job": asdict(job), "identity": identity,
+        _write_json(folder / "job.json", {"job": asdict(job), "identity": identity, "stop": stop,
                                           "attempts": attempts, "status": "done", "error": None})
     except Exception as exc:  # noqa: BLE001 -- fault isolation: a job's failure is its row
         row.update(status="failed", error=_one_line(exc), job_time_s=time.perf_counter() - start)
@@ -531,7 +545,7 @@ def _set_threads(n: int) -> None:
     numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
 
 
-def _dask_job(job: Job, out: str, threads: int | None) -> dict:
+def _dask_job(job: Job, out: str, threads: int) -> dict:
     """What a Dask worker runs: :func:`run_job` with this process's worker pid recorded."""
     row = run_job(job, out, threads=threads)
     row["worker_pid"] = os.getpid()
@@ -540,8 +554,9 @@ def _dask_job(job: Job, out: str, threads: int | None) -> dict:
 
 # ---------------------------------------------------------------------------------- planning
 def _plan(job: Job, out: Path):
-    """("skip", row) for a finished job of the same identity, ("run", None) otherwise; a
-    finished result of a *different* job in its folder is an error (nothing is overwritten)."""
+    """("skip", row) for a finished job of the same identity and stop rule, ("run", None)
+    otherwise (a changed stop rule resumes and extends it); a finished result of a *different*
+    job in its folder is an error (nothing is overwritten)."""
     folder = out / job.id
     meta = _read_json(folder / "job.json")
     finished = (folder / "summary.json").is_file()
@@ -562,7 +577,8 @@ def _plan(job: Job, out: Path):
                               "folder")
         return "run", None
     row = _read_json(folder / "row.json")
-    if finished and row is not None and meta.get("status") == "done":
+    if finished and row is not None and meta.get("status") == "done" and \
+            meta.get("stop") == job.stop():
         row = dict(row, status="skipped")
         return "skip", row
     return "run", None
@@ -603,19 +619,20 @@ class _Session:
     """A Dask client for one cohort run: the caller's, or one we start (and close)."""
 
     def __init__(self, client, scheduler, workers, threads_per_worker, cluster_options, source,
-                 n_jobs):
+                 n_jobs, job_threads=1):
         self.client, self.cluster, self.own = client, None, client is None
-        self.args = (scheduler, workers, threads_per_worker, cluster_options, source, n_jobs)
+        self.args = (scheduler, workers, threads_per_worker, cluster_options, source, n_jobs,
+                     job_threads)
 
     def __enter__(self):
         if self.client is not None:
             return self.client
         from distributed import Client, LocalCluster
 
-        scheduler, workers, tpw, options, source, n_jobs = self.args
+        scheduler, workers, tpw, options, source, n_jobs, jt = self.args
         if scheduler in (None, "local"):
             cores = os.cpu_count() or 1
-            n = int(workers) if workers else max(1, cores // tpw)
+            n = int(workers) if workers else max(1, cores // (tpw * jt))
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=tpw, processes=True,
                                         dashboard_address=None, silence_logs=40)
             self.client = Client(self.cluster)
@@ -654,8 +671,8 @@ def dashboard(client) -> str | None:
 
 # ---------------------------------------------------------------------------------- the runner
 def run(jobs, out, client=None, *, scheduler: str | None = None, workers: int | None = None,
-        threads_per_worker: int = 1, cluster: dict | None = None, progress: str = "auto",
-        retries: int = 1, source: str = "<in memory>"):
+        threads_per_worker: int = 1, job_threads: int = 1, cluster: dict | None = None,
+        progress: str = "auto", retries: int = 1, source: str = "<in memory>"):
     """Run a cohort's jobs on Dask and write its table; returns it as a pandas DataFrame.
 
     Args:
@@ -663,9 +680,12 @@ def run(jobs, out, client=None, *, scheduler: str | None = None, workers: int | 
         out: output folder: ``out/<job id>/`` per job, ``out/cohort.{parquet,csv,png,md}``.
         client: a ``distributed.Client`` to use (not closed); None: one is started from
             ``scheduler`` — None/"local": a LocalCluster of ``workers`` processes (default
-            cores // threads_per_worker) with ``threads_per_worker`` threads; a scheduler address
+            cores // (threads_per_worker * job_threads)) with ``threads_per_worker`` threads; a scheduler address
             (``tcp://host:8786``); ``"slurm"`` / ``"pbs"``: a dask_jobqueue cluster from
             ``cluster`` (the cohort's [cluster] table) scaled to the number of pending jobs.
+        threads_per_worker: jobs one worker process runs at once (they share its heart cache;
+            with numba's non-thread-safe ``workqueue`` threading layer keep 1 and use processes).
+        job_threads: torch / numba threads each job uses (default 1: one core per job).
         progress: "auto", "bar", "log" or "off" (jobs done / failed / running).
         retries: Dask retries of a task that raised outside the job's own error handling (a job's
             errors are rows; a dead worker's job is rescheduled by the scheduler and resumes
@@ -686,6 +706,7 @@ def run(jobs, out, client=None, *, scheduler: str | None = None, workers: int | 
         dup = next(i for i in ids if ids.count(i) > 1)
         raise ConfigError(f"{where(source, 'jobs')}: job id {dup!r} is used twice")
     tpw = number(threads_per_worker, source, "--threads-per-worker", integer=True, low=1)
+    jt = number(job_threads, source, "job_threads", integer=True, low=1)
     out = output_folder(out, field="--out")
     rows: dict[str, dict] = {}
     pending = []
@@ -699,7 +720,7 @@ def run(jobs, out, client=None, *, scheduler: str | None = None, workers: int | 
     try:
         if pending:
             _run_pending(pending, out, rows, bar, client, scheduler, workers, tpw, cluster or {},
-                         source, retries)
+                         source, retries, jt)
     finally:
         bar.close()
     table = cohort_table([rows[j.id] for j in jobs])
@@ -708,17 +729,17 @@ def run(jobs, out, client=None, *, scheduler: str | None = None, workers: int | 
 
 
 def _run_pending(pending, out, rows, bar, client, scheduler, workers, tpw, cluster, source,
-                 retries):
+                 retries, job_threads):
     from distributed import as_completed
 
-    with _Session(client, scheduler, workers, tpw, cluster, source, len(pending)) as c:
+    with _Session(client, scheduler, workers, tpw, cluster, source, len(pending), job_threads) as c:
         link = dashboard(c)
         if link:
             print(f"purkinfer cohort: Dask dashboard at {link}", file=sys.stderr)
         token = uuid.uuid4().hex[:8]
         futures = {}
         for job in pending:
-            fut = c.submit(_dask_job, job, str(out), tpw, key=f"{job.id}-{token}", pure=False,
+            fut = c.submit(_dask_job, job, str(out), job_threads, key=f"{job.id}-{token}", pure=False,
                            retries=retries)
             futures[fut] = job
         done = failed = 0
