@@ -339,6 +339,48 @@ def test_heart_voxelisation_keeps_volume_fibres_and_endocardium():
     assert op.matrix.shape == (g.n_cells, g.n_cells)
 
 
+def test_voxelisation_is_exact_rasterisation_with_one_element_endocardium():
+    """Cube centres inside the tetrahedra, checked by brute force on a sample of lattice points;
+    the voxel volume equals the mesh volume to 1 %; the fast layer is one cube thick (every
+    endocardial cube touches the outside) and lies against the endocardium (tm high)."""
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+
+    heart = synthetic_biventricle(4.0)
+    g = VoxelGrid.from_heart(heart, 1.0)
+    assert g.n_cells * g.cell_volume / 1000.0 == pytest.approx(heart.volume_ml, rel=0.01)
+    rng = np.random.default_rng(0)
+    lattice = np.stack([rng.integers(0, n, 1500) for n in g.shape], 1)
+    centres = g.origin + (lattice + 0.5) * g.dx
+    x = heart.nodes[heart.tetrahedra]
+    tinv = np.linalg.inv(np.transpose(x[:, 1:] - x[:, :1], (0, 2, 1)))
+    inside = np.zeros(len(centres), bool)
+    for i in range(0, len(centres), 50):
+        lam = np.einsum("mij,pmj->pmi", tinv, centres[i:i + 50, None, :] - x[None, :, 0])
+        inside[i:i + 50] = ((lam >= -1e-9).all(2) & (lam.sum(2) <= 1 + 1e-9)).any(1)
+    active = g.lattice_index[tuple(lattice.T)] >= 0
+    assert inside.sum() > 100 and np.array_equal(active, inside)
+    endo = np.flatnonzero(g.endocardium)
+    assert endo.size > 0
+    touches = np.zeros(g.n_cells, bool)
+    for off in np.vstack([np.eye(3, dtype=np.int64), -np.eye(3, dtype=np.int64)]):
+        touches |= g.neighbour(off) < 0
+    assert touches[endo].all()
+    assert np.median(g.coords["tm"][endo]) > 0.8 > np.median(g.coords["tm"][touches & ~g.endocardium])
+
+
+@pytest.mark.slow
+def test_dti004_voxelisation_keeps_the_mesh_volume():
+    data = ROOT.parent / "shared" / "data" / "camps-dti004-biv-clinical-ecg"
+    if not data.exists():
+        pytest.skip(f"DTI004 data not found at {data}")
+    from purkinfer.subjects import load_subject
+
+    heart = load_subject("dti004").heart
+    g = VoxelGrid.from_heart(heart, 0.5)
+    assert g.n_cells * g.cell_volume / 1000.0 == pytest.approx(heart.volume_ml, rel=0.005)
+    assert 0.03 < g.endocardium.mean() < 0.15
+
+
 def test_vtu_snapshot_roundtrip(tmp_path):
     meshio = pytest.importorskip("meshio")
     from purkinfer.monodomain.outputs import write_vtu

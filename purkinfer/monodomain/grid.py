@@ -147,41 +147,113 @@ class VoxelGrid:
                    name: str | None = None) -> VoxelGrid:
         """Voxelise a :class:`purkinfer.geometry.Heart` at cube edge ``dx`` (mm).
 
-        A cube is active when its centre lies inside a tetrahedron of the heart (or, for a node
-        cloud without tetrahedra, within ``0.75·max(dx, median node spacing)`` of a node). Fibre
-        frame and ventricular coordinates are taken from the nearest heart node (the fibre frame
-        is re-orthonormalised). Cubes whose centre is within ``endo_thickness`` (default ``dx``,
-        i.e. one element, as in the paper) of an endocardial node form the fast endocardial layer.
+        A cube is active when its centre lies inside a tetrahedron of the heart (the tetrahedra
+        are rasterised one lattice box at a time: each tests only the cube centres of its own
+        bounding box), or, for a node cloud without tetrahedra, within
+        ``0.75·max(dx, median node spacing)`` of a node. Fibre frame and ventricular coordinates
+        are taken from the nearest heart node (the fibre frame is re-orthonormalised).
+
+        Fast endocardial layer: with tetrahedra, the active cubes on the grid's boundary (a face
+        neighbour inactive) whose nearest boundary node of the mesh is endocardial — one element
+        thick, as in the paper — plus, when ``endo_thickness`` (mm) exceeds ``dx``, the cubes
+        within ``endo_thickness − dx`` of those. Without tetrahedra: cubes within
+        ``endo_thickness`` (default ``dx``) of an endocardial node.
         """
         name = name or f"{heart.name}@{dx}mm"
         if not (np.isfinite(dx) and dx > 0):
             raise GeometryError(f"{where(name, 'dx')}: expected a positive cube edge in mm, got {dx}")
-        nodes = heart.nodes
+        nodes = np.asarray(heart.nodes, dtype=np.float64)
         lo = nodes.min(0) - dx
         hi = nodes.max(0) + dx
         shape = tuple(int(v) for v in np.ceil((hi - lo) / dx))
-        ijk = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
-        centres = lo[None, :] + (ijk + 0.5) * dx
         tree = cKDTree(nodes)
-        if heart.tetrahedra is not None:
-            inside = _inside_tetrahedra(nodes, heart.tetrahedra, centres)
+        tets = heart.tetrahedra
+        if tets is not None:
+            keys = _rasterise_tetrahedra(nodes, np.asarray(tets, dtype=np.int64), lo, float(dx), shape)
+            ijk = np.stack(np.unravel_index(keys, shape), 1).astype(np.int64)
         else:
+            ijk = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
+            centres = lo[None, :] + (ijk + 0.5) * dx
             spacing = np.median(tree.query(nodes, k=2)[0][:, 1])
-            inside = tree.query(centres)[0] <= 0.75 * max(dx, spacing)
-        if not inside.any():
+            ijk = ijk[tree.query(centres)[0] <= 0.75 * max(dx, spacing)]
+        if len(ijk) == 0:
             raise GeometryError(f"{where(name, 'dx')}: no cube centre falls inside the heart at dx={dx} mm")
-        ijk, centres = ijk[inside], centres[inside]
+        centres = lo[None, :] + (ijk + 0.5) * dx
         nearest = tree.query(centres)[1]
         fibre = _unit_rows(heart.fibre[nearest])
         sheet = heart.sheet[nearest] - np.sum(heart.sheet[nearest] * fibre, 1, keepdims=True) * fibre
         sheet = _unit_rows(sheet)
         normal = np.cross(fibre, sheet)
-        thick = dx if endo_thickness is None else float(endo_thickness)
-        endo_nodes = nodes[heart.endocardium]
-        endo = cKDTree(endo_nodes).query(centres)[0] <= thick
+        endo_mask = np.asarray(heart.endocardium, bool)
+        if tets is not None:
+            endo = _endocardial_layer(ijk, shape, centres, nodes, np.asarray(tets, np.int64), endo_mask)
+            if endo_thickness is not None and endo_thickness > dx * (1 + 1e-9) and endo.any():
+                endo = cKDTree(centres[endo]).query(centres)[0] <= endo_thickness - dx + 1e-9
+        else:
+            thick = dx if endo_thickness is None else float(endo_thickness)
+            endo = cKDTree(nodes[endo_mask]).query(centres)[0] <= thick
         coords = {k: np.asarray(getattr(heart, k))[nearest] for k in ("ab", "rt", "tm", "tv")}
         return cls(shape=shape, dx=float(dx), origin=lo, ijk=ijk, fibre=fibre, sheet=sheet,
                    normal=normal, endocardium=endo, coords=coords, name=name)
+
+
+def _rasterise_tetrahedra(nodes, tets, lo, dx, shape, batch: int = 4_000_000) -> np.ndarray:
+    """Sorted unique raveled lattice indices of the cube centres inside at least one tetrahedron."""
+    x = nodes[tets]  # (M, 4, 3)
+    edges = np.transpose(x[:, 1:] - x[:, :1], (0, 2, 1))  # (M, 3, 3), columns = edge vectors
+    det = np.linalg.det(edges)
+    ok = np.abs(det) > 1e-12 * np.abs(edges).max() ** 3
+    x, edges = x[ok], edges[ok]
+    tinv = np.linalg.inv(edges)
+    top = np.asarray(shape) - 1
+    first = np.clip(np.ceil((x.min(1) - lo) / dx - 0.5 - 1e-9).astype(np.int64), 0, top)
+    last = np.clip(np.floor((x.max(1) - lo) / dx - 0.5 + 1e-9).astype(np.int64), 0, top)
+    ext = np.maximum(last - first + 1, 0)
+    count = ext.prod(1)
+    keep = np.flatnonzero(count > 0)
+    out = []
+    cum = np.cumsum(count[keep])
+    start = 0
+    while start < len(keep):
+        stop = int(np.searchsorted(cum, (cum[start - 1] if start else 0) + batch, side="right"))
+        stop = max(stop, start + 1)
+        tid = keep[start:stop]
+        reps = count[tid]
+        t = np.repeat(tid, reps)
+        local = np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps)
+        ey, ez = ext[t, 1], ext[t, 2]
+        ijk = first[t] + np.stack([local // (ey * ez), (local // ez) % ey, local % ez], 1)
+        rel = lo + (ijk + 0.5) * dx - x[t, 0]
+        lam = np.einsum("pij,pj->pi", tinv[t], rel)
+        hit = (lam >= -1e-9).all(1) & (lam.sum(1) <= 1 + 1e-9)
+        out.append(np.ravel_multi_index(ijk[hit].T, shape))
+        start = stop
+    return np.unique(np.concatenate(out)) if out else np.zeros(0, np.int64)
+
+
+def _endocardial_layer(ijk, shape, centres, nodes, tets, endo_mask) -> np.ndarray:
+    """(n,) bool: boundary cubes whose nearest boundary node of the tetrahedral mesh is endocardial."""
+    lut = -np.ones(shape, dtype=np.int64)
+    lut[tuple(ijk.T)] = np.arange(len(ijk))
+    boundary = np.zeros(len(ijk), bool)
+    for a in range(3):
+        for step in (-1, 1):
+            q = ijk.copy()
+            q[:, a] += step
+            out = (q[:, a] < 0) | (q[:, a] >= shape[a])
+            nb = np.full(len(ijk), -1, np.int64)
+            nb[~out] = lut[tuple(q[~out].T)]
+            boundary |= nb < 0
+    faces = np.sort(np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]],
+                                    tets[:, [1, 2, 3]]]), axis=1)
+    uniq, counts = np.unique(faces, axis=0, return_counts=True)
+    surface = np.unique(uniq[counts == 1])
+    layer = np.zeros(len(ijk), bool)
+    if surface.size == 0 or not endo_mask[surface].any():
+        return layer
+    near = surface[cKDTree(nodes[surface]).query(centres[boundary])[1]]
+    layer[np.flatnonzero(boundary)[endo_mask[near]]] = True
+    return layer
 
 
 def _frame(fibre, sheet, name):
@@ -201,29 +273,3 @@ def _unit_rows(v):
     norm = np.linalg.norm(v, axis=1, keepdims=True)
     norm[norm < 1e-12] = 1.0
     return v / norm
-
-
-def _inside_tetrahedra(nodes, tets, points, k: int = 12) -> np.ndarray:
-    """(P,) bool: point lies in at least one tetrahedron (barycentric test on the k tetrahedra
-    whose centroids are nearest)."""
-    x = nodes[tets]  # (M, 4, 3)
-    cent = x.mean(1)
-    tree = cKDTree(cent)
-    k = min(k, len(tets))
-    inside = np.zeros(len(points), dtype=bool)
-    # Only points near the mesh are worth testing.
-    reach = np.max(np.linalg.norm(x - cent[:, None, :], axis=2))
-    _dist, cand = tree.query(points, k=k, distance_upper_bound=reach)
-    cand = np.atleast_2d(cand.T).T if cand.ndim == 1 else cand
-    tinv = np.linalg.inv(np.transpose(x[:, 1:] - x[:, :1], (0, 2, 1)))  # (M, 3, 3)
-    for c in range(cand.shape[1]):
-        idx = cand[:, c]
-        ok = (idx < len(tets)) & ~inside
-        if not ok.any():
-            continue
-        p = np.flatnonzero(ok)
-        t = idx[p]
-        lam = np.einsum("pij,pj->pi", tinv[t], points[p] - x[t, 0])
-        hit = (lam >= -1e-9).all(1) & (lam.sum(1) <= 1 + 1e-9)
-        inside[p[hit]] = True
-    return inside
