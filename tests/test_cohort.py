@@ -281,6 +281,30 @@ def test_results_table(dask_run):
     assert (out / "cohort.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_table_1_layout_and_figure(tmp_path):
+    """cohort.md is the paper's Table 1 layout (configurations × subjects, mean (± corrected std)
+    over seeds), checked against the statistics module; failed and time-capped jobs are listed."""
+    import statistics
+
+    pcc = {("A", "pk200"): [0.81, 0.77, 0.86], ("A", "pk400"): [0.9, 0.88], ("B", "pk200"): [0.7]}
+    rows = [{"job": f"{s}-{c}-{k}", "subject": s, "configuration": c, "seed": k, "status": "done",
+             "population_pcc_mean": v, "best_pcc": v + 0.05, "time_capped": k == 2}
+            for (s, c), vs in pcc.items() for k, v in enumerate(vs, 1)]
+    rows.append({"job": "B-pk400-1", "subject": "B", "configuration": "pk400", "seed": 1,
+                 "status": "failed", "error": "qrs.csv: field 'data': non-numeric value"})
+    table = cohort.cohort_table(rows)
+    md = cohort.cohort_markdown(table)
+    first = md.split("\n\n")[0].splitlines()
+    assert first[0].endswith("| A | B |")
+    a = pcc[("A", "pk200")]
+    assert first[2] == (f"| pk200 | {statistics.mean(a):.2f} (±{statistics.stdev(a):.2f}) | "
+                        "0.70 (n = 1) |")
+    assert first[3].startswith("| pk400 | 0.89 (±0.01) | — |")
+    assert "`B-pk400-1`: qrs.csv: field 'data'" in md and "`A-pk200-2`" in md
+    cohort.plot_cohort(table, tmp_path / "c.png")
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_rerun_does_no_work(folder, dask_run, monkeypatch, capsys):
     jobs, out, _, _ = dask_run
     finished = [j for j in jobs if j.id != "broken"]

@@ -449,7 +449,8 @@ def result_row(job: Job, result) -> dict:
     row = _base_row(job)
     row.update({k: s[k] for k in ("simulations", "iterations", "wall_time_s", "best_pcc",
                                   "population_pcc_mean", "population_pcc_std",
-                                  "best_discrepancy", "stop_reason", "particles")})
+                                  "best_discrepancy", "stop_reason", "time_capped",
+                                  "particles")})
     row["status"] = "done"
     mean = post.mean()
     q = post.quantiles(INTERVAL)
@@ -768,7 +769,7 @@ def cohort_table(rows):
     first = ["job", "subject", "configuration", "seed", "recipe", "status", "error", "attempts",
              "resumed_from_iteration", "simulations", "iterations", "wall_time_s", "job_time_s",
              "best_pcc", "population_pcc_mean", "population_pcc_std", "best_discrepancy",
-             "particles", "stop_reason", "roots_best"]
+             "particles", "stop_reason", "time_capped", "roots_best"]
     df = pd.DataFrame(list(rows))
     for col in first:
         if col not in df:
@@ -843,6 +844,10 @@ def cohort_markdown(table) -> str:
         "\n\nPCC between the target and the simulated 12-lead QRS; std is the corrected "
         "standard deviation over seeds. Jobs: " + ", ".join(f"{v} {k}" for k, v in
                                                              sorted(counts.items())) + ".\n")
+    capped = table[table["time_capped"].fillna(False).astype(bool)]
+    if len(capped):
+        text += ("\nStopped by the recipe's time cap (results depend on machine speed, not "
+                 "reproducible): " + ", ".join(f"`{j}`" for j in capped["job"]) + ".\n")
     if len(failed):
         text += "\nFailed jobs:\n\n" + "\n".join(f"- `{r.job}`: {r.error}"
                                                   for r in failed.itertuples()) + "\n"
