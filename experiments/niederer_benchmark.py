@@ -65,7 +65,9 @@ def main(argv=None) -> int:
     ap.add_argument("--diffusion", choices=("implicit", "explicit"), default="implicit")
     ap.add_argument("--compile", action="store_true", help="torch.compile the ionic step")
     ap.add_argument("--device", default=None)
-    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch intra-op threads (default 1: fastest below ~20 000 cells on a CPU; 0 = leave "
+                         "torch's setting)")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", message=".*Sparse.*")
