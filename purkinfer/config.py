@@ -19,7 +19,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["check_keys", "number", "read_toml", "table", "tomllib"]
+__all__ = ["check_keys", "check_schema", "number", "read_toml", "table", "tomllib"]
 
 
 def read_toml(path: str | Path, what: str) -> dict:
@@ -48,6 +48,19 @@ def check_keys(data: dict, allowed: Iterable[str], source: str, prefix: str = ""
     for key in required:
         if key not in data:
             raise ConfigError(f"{where(source, prefix + key)}: required {what} is missing")
+
+
+def check_schema(data: dict, schema: dict, source: str, prefix: str = "") -> None:
+    """Keys of ``data`` against ``schema`` (key -> (type or tuple of types, required)): unknown,
+    missing or mistyped keys are errors naming the key."""
+    check_keys(data, schema, source, prefix, required=[k for k, (_, req) in schema.items() if req])
+    for key, (kind, _) in schema.items():
+        if key not in data:
+            continue
+        value = data[key]
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            raise ConfigError(f"{where(source, prefix + key)}: expected {names}, got {type(value).__name__} {value!r}")
 
 
 def table(data: dict, key: str, source: str, prefix: str = "") -> dict:

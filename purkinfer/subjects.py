@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .config import check_schema, read_toml
 from .errors import ConfigError, InputFileError
 from .geometry.heart import Heart
 from .geometry.loaders_camps import (
@@ -67,11 +68,6 @@ from .resources import DATA_ROOT_ENV, data_root, shipped
 from .signals import ECG
 from .signals.readers import read_ecg_rows, read_ecg_table
 from .units import length_scale_to_mm
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
 
 __all__ = [
     "CAMPS_ECG_LEADS", "FORMATS", "Subject", "load_subject", "load_subject_toml",
@@ -123,63 +119,43 @@ _MESH = {
 }
 
 
-def _check_table(table: dict, schema: dict, path: Path, prefix: str) -> None:
-    for key in table:
-        if key not in schema:
-            raise ConfigError(f"{path}: key '{prefix}{key}': unknown key; expected some of {sorted(schema)}")
-    for key, (kind, required) in schema.items():
-        if key not in table:
-            if required:
-                raise ConfigError(f"{path}: key '{prefix}{key}': required key is missing")
-            continue
-        value = table[key]
-        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-            names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
-            raise ConfigError(f"{path}: key '{prefix}{key}': expected {names}, got {type(value).__name__} {value!r}")
-
-
 def _check_items(values, kind, path: Path, key: str) -> None:
     for value in values:
         if not isinstance(value, kind) or isinstance(value, bool):
-            raise ConfigError(f"{path}: key '{key}': expected {kind.__name__} items, got {value!r}")
+            raise ConfigError(f"{path}: field '{key}': expected {kind.__name__} items, got {value!r}")
 
 
 def read_subject_toml(path: str | Path) -> dict[str, Any]:
     """Parse and validate a subject TOML; returns its tables as plain dicts (paths not resolved)."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
-    try:
-        cfg = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    _check_table(cfg, _TOP, path, "")
+    cfg = read_toml(path, "subject")
+    check_schema(cfg, _TOP, str(path))
     fmt = cfg["format"]
     if fmt not in FORMATS:
-        raise ConfigError(f"{path}: key 'format': unknown format {fmt!r}; expected one of {list(FORMATS)}")
+        raise ConfigError(f"{path}: field 'format': unknown format {fmt!r}; expected one of {list(FORMATS)}")
     length_scale_to_mm(cfg["units"], str(path))  # UnitError naming the TOML and 'units'
     files = cfg.setdefault("files", {})
-    _check_table(files, _FILES[fmt], path, "files.")
+    check_schema(files, _FILES[fmt], str(path), "files.")
     if "ecg" in cfg:
         ecg = cfg["ecg"]
-        _check_table(ecg, _ECG, path, "ecg.")
+        check_schema(ecg, _ECG, str(path), "ecg.")
         layout = ecg["layout"]
         if layout not in ("rows", "table"):
-            raise ConfigError(f"{path}: key 'ecg.layout': expected 'rows' or 'table', got {layout!r}")
+            raise ConfigError(f"{path}: field 'ecg.layout': expected 'rows' or 'table', got {layout!r}")
         if layout == "rows":
             for key in ("leads", "sampling_hz"):
                 if key not in ecg:
-                    raise ConfigError(f"{path}: key 'ecg.{key}': required for layout 'rows'")
+                    raise ConfigError(f"{path}: field 'ecg.{key}': required for layout 'rows'")
             if ecg["sampling_hz"] <= 0:
-                raise ConfigError(f"{path}: key 'ecg.sampling_hz': expected > 0, got {ecg['sampling_hz']}")
+                raise ConfigError(f"{path}: field 'ecg.sampling_hz': expected > 0, got {ecg['sampling_hz']}")
         elif "time_column" not in ecg:
-            raise ConfigError(f"{path}: key 'ecg.time_column': required for layout 'table'")
+            raise ConfigError(f"{path}: field 'ecg.time_column': required for layout 'table'")
         _check_items(ecg.get("leads", []), str, path, "ecg.leads")
-    _check_table(cfg.get("mesh", {}), _MESH[fmt], path, "mesh.")
+    check_schema(cfg.get("mesh", {}), _MESH[fmt], str(path), "mesh.")
     _check_items(cfg.get("mesh", {}).get("myocardium_tags", []), int, path, "mesh.myocardium_tags")
     tol = cfg.get("mesh", {}).get("join_tolerance_mm")
     if tol is not None and not tol > 0:
-        raise ConfigError(f"{path}: key 'mesh.join_tolerance_mm': expected a positive distance in mm, got {tol!r}")
+        raise ConfigError(f"{path}: field 'mesh.join_tolerance_mm': expected a positive distance in mm, got {tol!r}")
     _check_items(files.get("electrode_order", []), str, path, "files.electrode_order")
     _check_items(list(files.get("labels", {}).values()), int, path, "files.labels")
     _check_items(list(cfg.get("ecg", {}).get("rename", {}).values()), str, path, "ecg.rename")
@@ -197,7 +173,7 @@ def _data_folder(cfg: dict, path: Path) -> Path:
         folder = data_root() / folder
     if not folder.is_dir():
         raise InputFileError(
-            f"{path}: key 'data': data folder {folder} not found (data root {data_root()}; "
+            f"{path}: field 'data': data folder {folder} not found (data root {data_root()}; "
             f"set ${DATA_ROOT_ENV} to point elsewhere)"
         )
     return folder

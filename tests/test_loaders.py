@@ -93,7 +93,7 @@ def test_schema_errors_name_the_toml_and_key(tmp_path, text, key, error):
 def test_invalid_toml_syntax(tmp_path):
     path = tmp_path / "broken.toml"
     path.write_text("name = \n")
-    with pytest.raises(ConfigError, match="broken.toml: not valid TOML"):
+    with pytest.raises(ConfigError, match="broken.toml: field 'subject': not valid TOML"):
         read_subject_toml(path)
 
 
@@ -104,7 +104,7 @@ def test_missing_data_folder_names_the_root_and_variable(tmp_path, monkeypatch):
     with pytest.raises(InputFileError) as info:
         load_subject(str(path))
     message = str(info.value)
-    assert "s.toml: key 'data'" in message and "nowhere" in message and DATA_ROOT_ENV in message
+    assert "s.toml: field 'data'" in message and "nowhere" in message and DATA_ROOT_ENV in message
 
 
 def test_unrecognised_folder_and_unknown_name(tmp_path):

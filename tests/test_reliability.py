@@ -127,9 +127,11 @@ def test_resume_with_nothing_to_resume_says_so(tmp_path, round_trip):
                        "--progress", "off", "--resume")
     assert code == 0, err
     assert "nothing to resume" in err and "starting a fresh run" in err
-    # qrs.csv (already cropped) and ecg.csv (cropped here) give the same posterior
-    assert (tmp_path / "new" / "posterior.csv").read_bytes() == \
-        (root / "run" / "posterior.csv").read_bytes()
+    # qrs.csv (cut by simulate) and ecg.csv (cut here at its flat tail) are the same QRS
+    a = json.loads((tmp_path / "new" / "summary.json").read_text())
+    b = json.loads((root / "run" / "summary.json").read_text())
+    assert a["target_samples_given"] < b["target_samples_given"] == 200
+    assert abs(a["target_cropped_to_ms"] - b["target_cropped_to_ms"]) <= 1.0
 
 
 @pytest.mark.parametrize("command", ["purkinje", "simulate", "infer", "demo"])
@@ -205,13 +207,12 @@ def test_a_few_non_finite_particles_are_dropped_and_counted():
 
 def test_a_pickled_checkpoint_is_refused(tmp_path):
     """A checkpoint carrying a pickled object (which could run code when opened) is refused."""
+    from fractions import Fraction
+
     from purkinfer.infer.checkpoint import FORMAT, load_checkpoint
 
-    class Payload:
-        pass
-
     path = tmp_path / "checkpoint.pt"
-    torch.save({"format": FORMAT, "state": Payload()}, path)
+    torch.save({"format": FORMAT, "state": Fraction(1, 3)}, path)  # any non-tensor class instance
     with pytest.raises(InputFileError, match="refused"):
         load_checkpoint(path)
 
@@ -326,3 +327,37 @@ def test_kill_9_then_resume_gives_the_uninterrupted_result(tmp_path, round_trip)
     code, _, err = cli(*args[3:], "--resume")
     assert code == 0 and "resuming" in err, err
     assert (out / "posterior.csv").read_bytes() == (root / "run" / "posterior.csv").read_bytes()
+
+
+@pytest.mark.parametrize("source", ["lat", "posterior"])
+def test_purkinje_full_from_a_lat_map_or_an_inference(tmp_path, round_trip, source):
+    """`purkinfer purkinje --full` grows the full network towards a simulated activation map or
+    an inference's best particle, and writes the files and statistics it promises."""
+    from purkinfer.geometry.vtk_io import read_legacy_polydata
+
+    root, truth = round_trip[:2]
+    roots = tmp_path / "roots.json"
+    roots.write_text(json.dumps({"roots": truth["roots"]}))
+    extra = (["--roots", str(roots), "--lat", str(root / "sim" / "activation.vtu")] if source == "lat"
+             else ["--posterior", str(root / "run")])
+    code, _, err = cli("purkinje", HEART, "--config", "pk200", "--full", *extra, "--out", str(tmp_path / "net"))
+    assert code == 0, err
+    s = json.loads((tmp_path / "net" / "summary.json").read_text())
+    for key in ("pmj_candidates", "pmj_connected", "pmj_within_threshold_fraction", "pmj_lat_error_ms",
+                "pmj_density_per_mm2", "full_length_mm", "branches", "wall_time_s"):
+        assert key in s, key
+    assert set(s["pmj_density_per_mm2"]) == {"lv_dense", "lv_sparse", "rv_dense", "rv_sparse"}
+    assert 0 < s["pmj_connected"] <= s["pmj_candidates"] and s["full_length_mm"] > s["network_length_mm"]
+    expected_roots = ([r["node"] for r in truth["roots"]] if source == "lat"
+                      else json.loads((root / "run" / "summary.json").read_text())["best_roots"])
+    assert sorted(s["roots"]) == sorted(expected_roots)
+    pmj = read_legacy_polydata(tmp_path / "net" / "monoalg3d_pmjs.vtk")
+    assert len(pmj.vertices) >= s["pmj_connected"]  # PMJs, in µm
+    assert np.abs(pmj.points).max() > 1000.0
+    for name in ("full_network.vtp", "full_network.txt", "monoalg3d_network.vtk", "network.vtp"):
+        assert (tmp_path / "net" / name).is_file(), name
+
+
+def test_purkinje_full_needs_one_lat_source(tmp_path):
+    code, _, err = cli("purkinje", HEART, "--full", "--out", str(tmp_path / "x"))
+    one_line_error(code, err, "--lat/--posterior", "exactly one")

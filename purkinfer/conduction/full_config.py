@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from ..config import tomllib
+from ..config import check_keys, read_toml
 from ..errors import ConfigError
 
 COSTS = ("length", "lat")
@@ -134,24 +134,14 @@ class FullNetworkConfig:
             raise ConfigError(
                 f"{source}: field 'full_network': expected a table, got {type(table).__name__}"
             )
-        allowed = {f.name for f in fields(cls)} - {"source"}
-        extra = set(table) - allowed
-        if extra:
-            raise ConfigError(
-                f"{source}: field '{min(extra)}': unknown key (allowed: {sorted(allowed)})"
-            )
+        check_keys(table, {f.name for f in fields(cls)} - {"source"}, source)
         return cls(**table, source=source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> FullNetworkConfig:
         """Read the ``[full_network]`` table of a TOML file (layout: module docstring)."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: field 'full_network': file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: field 'full_network': not valid TOML ({exc})") from None
+        data = read_toml(path, "full_network")
         if "full_network" not in data:
             raise ConfigError(f"{path}: field 'full_network': expected a [full_network] table")
         return cls.from_dict(data["full_network"], source=str(path))

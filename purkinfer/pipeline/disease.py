@@ -51,7 +51,7 @@ def activation_summary(problem, posterior) -> dict:
 
 
 def compare_conduction(subject, configurations, recipe=None, *, target=None, seed=None,
-                       out=None, progress: str = "auto") -> dict:
+                       out=None, stop: dict | None = None, progress: str = "auto") -> dict:
     """Infer ``target`` under each conduction configuration (names or TOMLs, e.g. ``["pk200",
     "lbbb", "rbbb"]``) with the same recipe and seed, and say which explains it best.
 
@@ -68,7 +68,7 @@ def compare_conduction(subject, configurations, recipe=None, *, target=None, see
     rows = {}
     for spec in configurations:
         folder = None if out is None else Path(out) / str(Path(str(spec)).stem)
-        result = infer(subject, recipe, spec, target=target, seed=seed, out=folder,
+        result = infer(subject, recipe, spec, target=target, seed=seed, out=folder, stop=stop,
                        progress=progress)
         s = result.summary
         rows[s["conduction"]] = {
