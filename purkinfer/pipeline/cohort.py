@@ -489,6 +489,7 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
     folder = Path(out) / job.id
     row = _base_row(job)
     start = time.perf_counter()
+    before = _set_threads(int(threads)) if threads else None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         identity = job.identity()
@@ -504,8 +505,6 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
                                           "attempts": attempts, "status": "running",
                                           "error": None})
         row["attempts"] = attempts
-        if threads:
-            _set_threads(int(threads))
         recipe = load_recipe(job.recipe)
         conduction = load_conduction(job.conduction, recipe)
         target = ECG.from_csv(job.target) if job.target else None
@@ -532,18 +531,26 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
             meta = _read_json(folder / "job.json") or {}
             meta.update(status="failed", error=row["error"])
             _write_json(folder / "job.json", meta)
-        except OSError as exc:  # the folder itself is unwritable: the row still says why
-            print(f"purkinfer cohort: {folder}: cannot record the failure ({exc})", file=sys.stderr)
+        except OSError as err:  # the folder itself is unwritable: the row still says why
+            print(f"purkinfer cohort: {folder}: cannot record the failure ({err})", file=sys.stderr)
+    finally:
+        if before is not None:  # an in-process (threaded) client leaves the caller's settings
+            _set_threads(*before)
     return row
 
 
-def _set_threads(n: int) -> None:
+def _set_threads(n: int, n_numba: int | None = None) -> tuple[int, int]:
+    """Set torch's threads to ``n`` and numba's (this thread's) to ``n_numba`` (default ``n``);
+    returns the previous (torch, numba) counts."""
     import numba
     import torch
 
+    before = (torch.get_num_threads(), numba.get_num_threads())
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
-    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    numba.set_num_threads(max(1, min(n if n_numba is None else n_numba,
+                                     numba.config.NUMBA_NUM_THREADS)))
+    return before
 
 
 def _dask_job(job: Job, out: str, threads: int) -> dict:
