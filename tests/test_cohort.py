@@ -12,11 +12,14 @@ import threading
 import time
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from purkinfer.errors import ConfigError, OutputError
 from purkinfer.pipeline import cohort
+
+for _module in ("distributed", "dask_jobqueue", "pyarrow"):  # the `dist` extra
+    pytest.importorskip(_module, reason=f"cohort runs need {_module} (pip install -e '.[dist]')")
+pd = pytest.importorskip("pandas", reason="cohort tables need pandas (pip install -e '.[dist]')")
 
 TINY = """
 seed = 1
