@@ -128,6 +128,46 @@ def _run_simulate(args):
     print(json.dumps(summary))
 
 
+def _add_cohort(sub):
+    p = sub.add_parser("cohort", help="run a population study (subjects x conductions x seeds) on Dask")
+    p.add_argument("cohort", help="cohort TOML: subjects, conductions, recipe, seeds (or [[jobs]]); [cluster] for slurm/pbs")
+    p.add_argument("--out", required=True,
+                   help="output folder: one purkinfer-infer folder per job, cohort.parquet/csv/md/png")
+    p.add_argument("--scheduler", default=None,
+                   help="local (default: a LocalCluster of worker processes on this machine), a scheduler "
+                        "address (tcp://host:8786), slurm or pbs (dask_jobqueue, from the TOML's [cluster])")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: cores // threads-per-worker locally; one per pending "
+                        "job, at most cluster.max_workers, on slurm/pbs)")
+    p.add_argument("--threads-per-worker", type=int, default=1,
+                   help="jobs one worker process runs at once, sharing its heart cache (default 1)")
+    p.add_argument("--progress", choices=("auto", "bar", "log", "off"), default="auto",
+                   help="progress display: a bar on a terminal, log lines otherwise (auto)")
+
+
+def _run_cohort(args):
+    from .pipeline.cohort import cli_cohort
+
+    cli_cohort(args)
+
+
+def _add_predict(sub):
+    p = sub.add_parser("predict", help="posterior predictive: ECG bands, LAT uncertainty, root probabilities")
+    p.add_argument("subject", help=_subject_help())
+    p.add_argument("--posterior", required=True, help="inference output folder (posterior.npz)")
+    p.add_argument("--particles", type=int, default=None,
+                   help="K particles drawn by weight (default: the whole weighted population)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draw of --particles")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def _run_predict(args):
+    from .pipeline.predict import cli_predict
+
+    s = cli_predict(args)
+    print(json.dumps({k: s[k] for k in ("particles", "ess", "lat_std_ms", "wall_time_s")}))
+
+
 def _add_prepare_ecg(sub):
     p = sub.add_parser("prepare-ecg", help="raw clinical ECG record (WFDB, CSV) -> the target QRS (median beat)")
     p.add_argument("record", help="WFDB record (.hea) or CSV with a time column, any sampling rate")
@@ -253,7 +293,8 @@ COMMANDS = {"info": (_add_info, _run_info), "export": (_add_export, _run_export)
             "calibrate": (_add_calibrate, _run_calibrate),
             "infer": (_add_infer, _run_infer), "demo": (_add_demo, _run_demo),
             "compare-conduction": (_add_compare, _run_compare),
-            "prepare-ecg": (_add_prepare_ecg, _run_prepare_ecg)}
+            "prepare-ecg": (_add_prepare_ecg, _run_prepare_ecg), "predict": (_add_predict, _run_predict),
+            "cohort": (_add_cohort, _run_cohort)}
 
 
 def main(argv=None) -> int:
