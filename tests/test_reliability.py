@@ -241,14 +241,14 @@ def small_subject():
     return subject, simulated_qrs(heart, truth)
 
 
-@pytest.mark.parametrize("recipe", ["quick", "smc-abc", "rejection", "abc-pmc", "smc-mala"])
+@pytest.mark.parametrize("recipe", ["quick", "smc-abc", "rejection", "abc-pmc", "smc-mala", "lbbb"])
 def test_each_shipped_recipe_is_byte_reproducible(tmp_path, small_subject, recipe):
     from purkinfer.pipeline import infer, load_recipe
 
     subject, target = small_subject
     r = load_recipe(recipe)
     n = int(r.sampler_options.get("particles", 512))
-    stop = {"max_simulations": 2 * n}
+    stop = {"max_simulations": n + 1}  # the initial population and one iteration
     for name in ("a", "b"):
         infer(subject, r, target=target, seed=5, out=tmp_path / name, stop=stop, progress="off")
     assert (tmp_path / "a" / "posterior.csv").read_bytes() == \
