@@ -158,3 +158,24 @@ def test_lbbb_and_normal_truths_are_told_apart(heart, tmp_path):
     result = compare_conduction(heart, ["pk200", "lbbb"], recipe, target=simulated_qrs(heart, normal_truth), seed=0,
                                 out=tmp_path / "normal", progress="off")
     assert result["preferred"] == "pk200", result
+
+
+@pytest.mark.slow
+def test_a_200_hz_target_gives_the_1_khz_result(heart):
+    """The same QRS at 200 Hz (resampled explicitly to 1 kHz) and at 1 kHz: the posterior means of
+    the speeds agree within their Monte Carlo error (posterior std / sqrt(ESS), both runs)."""
+    from purkinfer.pipeline import infer
+    from purkinfer.signals import ECG
+
+    target = simulated_qrs(heart, Activation(SPEEDS, [int(np.flatnonzero(heart.lv_endocardium)[7]),
+                                                     int(np.flatnonzero(heart.rv_endocardium)[7])], [0.0, 3.0]))
+    x = np.asarray(target.data)
+    low = ECG(x[..., ::5], target.leads, 200.0, "200Hz")
+    recipe = Recipe.from_dict(LBBB_RECIPE | {"stop": {"max_simulations": 1500}}, "test")
+    runs = [infer(heart, recipe, "pk200", target=t, seed=3, progress="off") for t in (target, low)]
+    assert runs[1].summary["resampled_from_hz"] == 200.0 and runs[0].summary["resampled_from_hz"] is None
+    for name in runs[0].posterior.layout.continuous:
+        m = [r.posterior.mean()[name] for r in runs]
+        q = [r.posterior.quantiles([0.16, 0.84])[name] for r in runs]
+        se = [0.5 * (b - a) / np.sqrt(r.posterior.ess()) for (a, b), r in zip(q, runs)]
+        assert abs(m[0] - m[1]) <= 3 * np.hypot(*se) + 0.02, (name, m, se)
