@@ -167,13 +167,39 @@ def test_pmj_current_scaling_by_hand(mode):
         np.testing.assert_allclose(charge, c_term * 100.0 + (n - 1) * n * i_link * dt, rtol=1e-9)
 
 
+@pytest.mark.parametrize("mode", ["conservative", "monoalg3d"])
+def test_semi_implicit_step_by_hand(mode):
+    """R = 5 kΩ, N = 20 (explicitly unstable at dt 0.01): the links' diagonal is implicit, so from
+    V_purk = 100, V_tiss = 0 the terminal goes to C_p·100 / (C_p + dt·N·g) and each linked cube to
+    dt·g·N·100 / (C_t + dt·g) (MonoAlg3D) or dt·g·100 / (C_t + dt·g) (conservative)."""
+    n, r, dt = 20, 5.0, 0.01
+    grid = VoxelGrid.box((3.0, 3.0, 1.5), 0.5)
+    dom = PurkinjeDomain.cable((1.5, 1.5, 4.0), (1.5, 1.5, 1.6), dx=0.1, sigma=1e-12)
+    tiny = Conductivity.isotropic(1e-12)
+    with pytest.raises(SimulationError, match="unstable"):
+        CoupledSolver(grid, Passive(), tiny, dom, Passive(), r_pmj=r, n_pmj=n, pmj_current=mode)
+    s = CoupledSolver(grid, Passive(), tiny, dom, Passive(), r_pmj=r, n_pmj=n, pmj_current=mode,
+                      coupling="semi-implicit", cg_rtol=1e-14)
+    assert s.explicit_amplification <= 1.0 + 1e-9
+    st = torch.zeros(1, grid.n_cells, dtype=torch.float64)
+    sp_ = torch.zeros(1, dom.n_elements, dtype=torch.float64)
+    term = int(s.links.terminal[0])
+    sp_[0, term] = 100.0
+    res = s.run(dt, state=(st, sp_))
+    g, c_p, c_t = 1.0 / r, 140.0 * 0.01 * 0.1 ** 3, 140.0 * 0.01 * 0.5 ** 3
+    np.testing.assert_allclose(res.purkinje_state[0, term].item(), c_p * 100.0 / (c_p + dt * n * g), rtol=1e-9)
+    gain = g * (n if mode == "monoalg3d" else 1)
+    np.testing.assert_allclose(res.tissue_state[0].numpy()[s.links.cell], dt * gain * 100.0 / (c_t + dt * g),
+                               rtol=1e-9)
+
+
 def test_implicit_coupling_conserves_charge_and_is_stable():
     """R = 5 kΩ, N = 20 is far beyond the explicit limit; the implicit form stays bounded and
     conserves Σ C V."""
     grid = VoxelGrid.box((3.0, 3.0, 1.5), 0.5)
     dom = PurkinjeDomain.cable((1.5, 1.5, 4.0), (1.5, 1.5, 1.6), dx=0.1, sigma=1.8)
     sig = Conductivity.isotropic(0.2)
-    with pytest.raises(SimulationError, match="coupling='implicit'"):
+    with pytest.raises(SimulationError, match="coupling='semi-implicit'"):
         CoupledSolver(grid, Passive(), sig, dom, Passive(), r_pmj=5.0, n_pmj=20)
     stim = Stimulus(np.arange(5), 0.0, 1.0, 30.0)
     s = CoupledSolver(grid, Passive(), sig, dom, Passive(), r_pmj=5.0, n_pmj=20, coupling="implicit",
@@ -374,3 +400,52 @@ def test_purkinje_vtp_and_pmj_delay_table(tmp_path):
     assert len(rows) == 1 and tuple(rows[0]) == PMJ_COLUMNS
     assert rows[0]["n_pmj"] == "3" and float(rows[0]["r_pmj_kohm"]) == 500.0
     assert rows[0]["direction"] == "inactive"  # nothing crossed threshold in 0.05 ms of passive cells
+
+
+# ----------------------------------------------------------------------------- network on a heart
+@pytest.mark.slow
+def test_minimal_network_on_the_synthetic_heart_his_stimulated():
+    """4-root minimal network on the synthetic biventricle (tissue 1 mm, Bueno-Orovio endo, the
+    shipped TT06 Control-1 conductivities; Trovato network at 0.1 mm), His-stimulated:
+    (1) the Purkinje front reaches each PMJ at the network's d/v time plus one common His offset
+    (within 2 %: the cable conducts at its calibrated 2 m/s through the bifurcations);
+    (2) the tissue at each PMJ fires after the front arrives, within 25 ms;
+    (3) the endocardial LAT correlates with the Eikonal LAT of the same roots (Pearson >= 0.9).
+    At 1 mm a tissue cube has 8x the capacitance of the paper's 0.5 mm cube, so the junction uses
+    R_PMJ = 200 kΩ, N_PMJ = 20 (the paper's 500 kΩ / 60 blocks there)."""
+    from purkinfer.conduction import PurkinjeSystem
+    from purkinfer.forward import Eikonal
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+    from purkinfer.monodomain.calibration import TISSUE_CALIBRATION, load_calibration
+
+    heart = synthetic_biventricle(2.0)
+    ps = PurkinjeSystem(heart)
+    n = ps.n_candidates
+    net = ps.minimal_network([0, n // 3, 2 * n // 3, n - 1])
+    grid = VoxelGrid.from_heart(heart, 1.0)
+    dom = PurkinjeDomain.from_network(net, dx=0.1)
+    sigma = load_calibration(TISSUE_CALIBRATION)["conductivity"]
+    solver = CoupledSolver(grid, get_cell_model("bo:endo"), sigma, dom, get_cell_model("trovato"),
+                           r_pmj=200.0, n_pmj=20, purkinje_stimuli=[his_stimulus(dom)], dt=0.02, compile=True)
+    res = solver.run(160.0, stop_when_activated=True)
+    d = res.pmj_delays()
+    pmj_nodes = net.pmj_nodes
+    order = np.argsort(dom.element_of_node[pmj_nodes])
+    arrival = d["upstream_lat"]  # links follow domain.pmj_elements (sorted)
+    net_lat = net.lat[pmj_nodes][order]
+    offset = arrival - net_lat
+    assert np.all(np.isfinite(arrival))
+    assert np.ptp(offset) <= 0.02 * net_lat.max()
+    assert np.all(d["direction"] == "anterograde")
+    assert np.all((d["delay"] > 0) & (d["delay"] < 25.0))
+    # Eikonal of the same roots at the PMJs' tissue times
+    roots = net.heart_node[pmj_nodes][order]
+    root_times = d["first_tissue_lat"]
+    eik = Eikonal(heart)
+    speeds = torch.tensor([0.65, 0.53, 0.48, 1.45, 1.45])
+    lat_eik = eik(speeds, torch.as_tensor(roots), torch.as_tensor(root_times, dtype=torch.float32)).numpy()
+    lat_mono = res.tissue_activation[grid.nearest_cell(heart.nodes)]
+    endo = np.asarray(heart.endocardium) & np.isfinite(lat_mono)
+    assert endo.mean() > 0.9 * np.asarray(heart.endocardium).mean()
+    r = np.corrcoef(lat_mono[endo], lat_eik[endo])[0, 1]
+    assert r >= 0.9

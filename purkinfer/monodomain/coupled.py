@@ -7,10 +7,11 @@ one sparse system, built once. Each step of ``dt`` ms (Godunov splitting, as the
    step (``V*``);
 2. diffusion and PMJ current, backward Euler in one Jacobi-PCG solve::
 
-       (D + dt·K) V⁺ = D·V* + dt·I_pmj(V*)          (explicit coupling, the paper / MonoAlg3D)
-       (D + dt·(K + L_pmj)) V⁺ = D·V*               (implicit coupling, ``coupling="implicit"``)
+       (D + dt·K) V⁺ = D·V* + dt·J·V*                  (explicit coupling, the paper / MonoAlg3D)
+       (D + dt·K − dt·diag J) V⁺ = D·V* + dt·(J − diag J)·V*   (``coupling="semi-implicit"``)
+       (D + dt·(K − J)) V⁺ = D·V*                      (``coupling="implicit"``, conservative only)
 
-   with ``K = K_tissue ⊕ K_purkinje`` (mS, zero row sums, see
+   with ``I_pmj = J·V`` (below), ``K = K_tissue ⊕ K_purkinje`` (mS, zero row sums, see
    :func:`~purkinfer.monodomain.operators.stiffness_matrix` and :class:`PurkinjeDomain`) and
    ``D = diag(χ·Cm·vol)`` the membrane capacitance of each cell/element (µF; χ mm⁻¹, Cm µF/mm²,
    vol mm³: ``dx³`` for a tissue cube, :attr:`PurkinjeDomain.volume` for an element).
@@ -30,8 +31,12 @@ the terminal loses ``Σ_j I_kj`` as above, but EVERY linked tissue cell receives
 paper's R_PMJ = 500 kΩ, N_PMJ = 60 were calibrated in that scheme; with conservative currents the
 same values are a far weaker junction (see :func:`purkinfer.monodomain.calibration.pmj_delay`).
 
-Explicit coupling is stable when every eigenvalue λ of ``−D⁻¹J`` on each PMJ's (N+1)-cell block
-satisfies ``|1 − dt·λ| ≤ 1``; this is checked at construction (the implicit form is always stable).
+Explicit coupling is stable when every eigenvalue of ``I + dt·D⁻¹J`` on each PMJ's (N+1)-cell
+block has modulus ≤ 1 (a 0.1 mm terminal with N·g/C large limits dt); the semi-implicit form takes
+each cell's own conductance to its links (the diagonal of J) into the matrix, which keeps it
+symmetric positive definite and bounds the terminal's update (its new V is a weighted mean of its
+old V and its tissue's), and is checked the same way with ``(D − dt·diag J)⁻¹(D + dt·(J − diag J))``;
+both checks run at construction. The implicit form is always stable.
 """
 
 from __future__ import annotations
@@ -213,8 +218,9 @@ class CoupledSolver:
         stimuli: tissue :class:`Stimulus` list (cells of ``grid``); purkinje_stimuli: Stimulus list
             whose ``cells`` are Purkinje elements (see :mod:`purkinfer.monodomain.stimuli`).
         dt: ms; threshold: activation threshold, mV; chi mm⁻¹; cm µF/mm².
-        coupling: ``"explicit"`` (PMJ current on the right-hand side, paper) or ``"implicit"``
-            (in the matrix; ``pmj_current="conservative"`` only).
+        coupling: ``"explicit"`` (PMJ current on the right-hand side, paper), ``"semi-implicit"``
+            (the links' diagonal in the matrix, the rest on the right-hand side; stable for far
+            lower R_PMJ) or ``"implicit"`` (all in the matrix; ``pmj_current="conservative"`` only).
         pmj_current: ``"conservative"`` or ``"monoalg3d"`` (see the module docstring).
         compile: ``torch.compile`` the two ionic steps.
     """
@@ -229,8 +235,9 @@ class CoupledSolver:
         src = "CoupledSolver"
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ConfigError(f"{where(src, 'dt')}: expected a positive time step in ms, got {dt}")
-        if coupling not in ("explicit", "implicit"):
-            raise ConfigError(f"{where(src, 'coupling')}: expected 'explicit' or 'implicit', got {coupling!r}")
+        if coupling not in ("explicit", "semi-implicit", "implicit"):
+            raise ConfigError(f"{where(src, 'coupling')}: expected 'explicit', 'semi-implicit' or 'implicit', "
+                              f"got {coupling!r}")
         if pmj_current not in ("conservative", "monoalg3d"):
             raise ConfigError(f"{where(src, 'pmj_current')}: expected 'conservative' or 'monoalg3d', "
                               f"got {pmj_current!r}")
@@ -264,16 +271,17 @@ class CoupledSolver:
         blocks = ([stiffness_matrix(grid, conductivity)] if nt else []) + [purkinje.stiffness()]
         k = sp.block_diag(blocks, format="csr")
         j = self._injection_matrix()  # µA per mV: I_pmj = J V
+        self.explicit_amplification = 1.0
         if coupling == "implicit":
             system = sp.diags(cap) + self.dt * (k - j)
             self._J = None
         else:
-            system = sp.diags(cap) + self.dt * k
+            jd = sp.diags(j.diagonal()) if coupling == "semi-implicit" else sp.csr_matrix(j.shape)
+            jo = (j - jd).tocsr()
+            system = sp.diags(cap) + self.dt * k - self.dt * jd
             if self.links.n:
-                self._check_explicit_stability(j, cap)
-            else:
-                self.explicit_amplification = 1.0
-            self._J = _matvec(j.tocsr(), self.device)
+                self._check_explicit_stability(j, jd.tocsr(), cap)
+            self._J = _matvec(jo, self.device)
         system = system.tocsr()
         self._M = _matvec(system, self.device)
         self._inv_diag = torch.as_tensor(1.0 / system.diagonal(), dtype=torch.float64, device=self.device)
@@ -311,22 +319,24 @@ class CoupledSolver:
             rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
         return sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
 
-    def _check_explicit_stability(self, j: sp.csr_matrix, cap: np.ndarray) -> None:
+    def _check_explicit_stability(self, j: sp.csr_matrix, jd: sp.csr_matrix, cap: np.ndarray) -> None:
         links, nt = self.links, self.n_tissue
         worst, worst_k = 0.0, -1
         for kk in range(links.n):
             idx = np.concatenate([[nt + links.terminal[kk]], links.cells_of(kk)])
-            block = (j[idx][:, idx].toarray()) / cap[idx][:, None]
-            lam = np.linalg.eigvals(block)
-            amp = float(np.abs(1.0 + self.dt * lam).max())
+            jb, jdb = j[idx][:, idx].toarray(), jd[idx][:, idx].toarray()
+            lhs = np.diag(cap[idx]) - self.dt * jdb
+            rhs = np.diag(cap[idx]) + self.dt * (jb - jdb)
+            amp = float(np.abs(np.linalg.eigvals(np.linalg.solve(lhs, rhs))).max())
             if amp > worst:
                 worst, worst_k = amp, kk
         self.explicit_amplification = worst
         if worst > 1.0 + 1e-9:
             raise SimulationError(
-                f"{where('CoupledSolver', 'dt')}: the explicit PMJ current is unstable at dt={self.dt} ms "
+                f"{where('CoupledSolver', 'dt')}: the {self.coupling} PMJ current is unstable at dt={self.dt} ms "
                 f"(amplification {worst:.3g} > 1 at PMJ {worst_k}, R={links.r_pmj[worst_k]:g} kΩ, "
-                f"N={links.n_pmj[worst_k]}); use coupling='implicit', a smaller dt or a larger R_PMJ")
+                f"N={links.n_pmj[worst_k]}); use coupling='semi-implicit' (or 'implicit'), a smaller dt or a "
+                "larger R_PMJ")
 
     # ------------------------------------------------------------------ diffusion
     def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
