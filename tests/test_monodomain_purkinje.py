@@ -411,8 +411,11 @@ def test_minimal_network_on_the_synthetic_heart_his_stimulated():
     (within 2 %: the cable conducts at its calibrated 2 m/s through the bifurcations);
     (2) the tissue at each PMJ fires after the front arrives, within 25 ms;
     (3) the endocardial LAT correlates with the Eikonal LAT of the same roots (Pearson >= 0.9).
-    At 1 mm a tissue cube has 8x the capacitance of the paper's 0.5 mm cube, so the junction uses
-    R_PMJ = 200 kΩ, N_PMJ = 20 (the paper's 500 kΩ / 60 blocks there)."""
+    At 1 mm a tissue cube has 8x the capacitance of the paper's 0.5 mm cube and a thin 0.1 mm
+    cable cannot excite it through any R_PMJ (low R: the loaded cable end fails; high R: the
+    tissue does), so this coarse test uses a thicker cable (0.08 mm² cross-section: the same CV,
+    8x the source) with R_PMJ = 20 kΩ, N_PMJ = 30 and the semi-implicit coupling; the paper's
+    500 kΩ / 60 at 0.1 mm / 0.5 mm is checked on the cable + slab set-up above."""
     from purkinfer.conduction import PurkinjeSystem
     from purkinfer.forward import Eikonal
     from purkinfer.geometry.synthetic import synthetic_biventricle
@@ -423,10 +426,11 @@ def test_minimal_network_on_the_synthetic_heart_his_stimulated():
     n = ps.n_candidates
     net = ps.minimal_network([0, n // 3, 2 * n // 3, n - 1])
     grid = VoxelGrid.from_heart(heart, 1.0)
-    dom = PurkinjeDomain.from_network(net, dx=0.1)
+    dom = PurkinjeDomain.from_network(net, dx=0.1, area=0.08)
     sigma = load_calibration(TISSUE_CALIBRATION)["conductivity"]
     solver = CoupledSolver(grid, get_cell_model("bo:endo"), sigma, dom, get_cell_model("trovato"),
-                           r_pmj=200.0, n_pmj=20, purkinje_stimuli=[his_stimulus(dom)], dt=0.02, compile=True)
+                           r_pmj=20.0, n_pmj=30, coupling="semi-implicit", purkinje_stimuli=[his_stimulus(dom)],
+                           dt=0.02, compile=True)
     res = solver.run(160.0, stop_when_activated=True)
     d = res.pmj_delays()
     pmj_nodes = net.pmj_nodes

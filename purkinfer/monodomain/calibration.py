@@ -316,7 +316,8 @@ class PMJDelayResult:
 def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterograde",
               tissue_model: str | CellModel = "tt06:endo", purkinje_model: str | CellModel = "trovato",
               conductivity: Conductivity | None = None, purkinje_sigma: float | None = None,
-              dx: float = 0.5, purkinje_dx: float = 0.1, slab=(6.0, 6.0, 3.0), cable_length: float = 10.0,
+              dx: float = 0.5, purkinje_dx: float = 0.1, purkinje_area: float | None = None,
+              slab=(6.0, 6.0, 3.0), cable_length: float = 10.0,
               pmj_current: str = "monoalg3d", coupling: str = "explicit", dt: float = 0.01,
               threshold: float = -40.0, t_end: float = 40.0, compile: bool = False, device=None) -> PMJDelayResult:
     """PMJ delay of one junction (ms) on the cable + slab set-up.
@@ -324,7 +325,11 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
     Anterograde: the cable's first 25 elements get the paper's His pulse (40 µA/µF, 4 ms).
     Retrograde: the slab's bottom layer gets 50 µA/µF for 2 ms. ``conductivity`` (S/m) defaults
     to the shipped TT06 Control-1 calibration, ``purkinje_sigma`` to the Trovato cable
-    calibration. Lengths mm; the cable runs along −z and ends 0.1 mm above the top face's centre.
+    calibration; ``purkinje_area`` (mm², default ``purkinje_dx²``) is the cable's cross-section.
+    Lengths mm; the cable runs along −z and ends 0.1 mm above the top face's centre.
+    ``blocked``: anterograde — the stimulated cable fired and the linked tissue never did (whether
+    the front died in the loaded end of the cable or at the junction); retrograde — the slab fired
+    and the terminal never did.
     """
     from .coupled import CoupledSolver
     from .purkinje import PurkinjeDomain
@@ -341,7 +346,7 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
     top = grid.shape[2] * dx
     cx, cy = grid.shape[0] * dx / 2, grid.shape[1] * dx / 2
     cable = PurkinjeDomain.cable((cx, cy, top + cable_length), (cx, cy, top + 0.1), dx=purkinje_dx,
-                                 sigma=purkinje_sigma)
+                                 sigma=purkinje_sigma, area=purkinje_area)
     if direction == "anterograde":
         pk_stim = [Stimulus(np.arange(min(25, cable.n_elements - 2)), 0.0, 4.0, 40.0, "his")]
         t_stim = []
@@ -355,7 +360,8 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
     d = res.pmj_delays()
     pk, up, tis = float(d["purkinje_lat"][0]), float(d["upstream_lat"][0]), float(d["tissue_lat"][0])
     if direction == "anterograde":
-        blocked = bool(np.isfinite(up) and not np.isfinite(tis))
+        fired = bool(np.isfinite(res.purkinje_activation[pk_stim[0].cells]).all())
+        blocked = bool(fired and not np.isfinite(tis))
         ok = bool(d["direction"][0] == "anterograde" and np.isfinite(tis))
     else:
         blocked = bool(np.isfinite(tis) and not np.isfinite(pk))
