@@ -313,7 +313,8 @@ def test_pmj_delay_paper_parameters_monotone_block_and_retrograde():
     assert 3.0 <= d1000.delay_ms <= 25.0
     assert blocked.blocked and blocked.delay_ms is None and np.isfinite(blocked.upstream_lat)
     retro = pmj_delay(500.0, 60, direction="retrograde", **kw)
-    assert not retro.blocked and retro.delay_ms is not None and 0.0 < retro.delay_ms < 10.0
+    assert not retro.blocked and retro.delay_ms is not None and 0.0 <= retro.delay_ms < 10.0
+    assert retro.purkinje_lat < retro.upstream_lat  # the front runs back up the cable
 
 
 @pytest.mark.slow

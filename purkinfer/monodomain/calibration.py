@@ -293,8 +293,9 @@ class PMJDelayResult:
     """One cable-into-slab run.
 
     Attributes:
-        delay_ms: anterograde (tissue − Purkinje arrival) or retrograde (terminal − tissue) delay,
-            ms; None when ``blocked`` or when the front never reached the junction.
+        delay_ms: anterograde (mean linked tissue − Purkinje arrival) or retrograde (terminal −
+            first linked tissue cell) delay, ms; None when ``blocked`` or when the front never
+            reached the junction.
         blocked: the Purkinje side fired and the linked tissue did not (anterograde block), or
             the tissue fired and the terminal did not (retrograde block).
         direction: 'anterograde' or 'retrograde' (what was stimulated).

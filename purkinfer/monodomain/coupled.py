@@ -172,7 +172,8 @@ class CoupledResult:
         ``first_tissue_lat``; ``direction``: 'anterograde' (the branch fired before its tissue),
         'retrograde' (the tissue first), 'blocked' (the branch fired, its tissue never did) or
         'inactive'; ``delay`` ms: anterograde ``tissue_lat − upstream_lat``, retrograde
-        ``purkinje_lat − tissue_lat``, nan otherwise; ``blocked`` bool.
+        ``purkinje_lat − first_tissue_lat`` (the terminal fires as soon as its nearest cells do,
+        often before their mean), nan otherwise; ``blocked`` bool.
         ``purkinje`` is the domain (for the parent elements; default: the solver's, kept on the
         result)."""
         links = self.links
@@ -196,7 +197,7 @@ class CoupledResult:
         retro = fired & np.isfinite(first) & (branch > first)
         blocked = fired & ~np.isfinite(first)
         delay[ante] = tis[ante] - up[ante]
-        delay[retro] = pk[retro] - tis[retro]
+        delay[retro] = pk[retro] - first[retro]
         direction[ante] = "anterograde"
         direction[retro] = "retrograde"
         direction[blocked] = "blocked"
