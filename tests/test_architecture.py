@@ -28,7 +28,7 @@ ALLOWED = {
     "infer": BASE | {"progress"},
     "conduction": BASE | {"signals", "geometry"},
     "forward": BASE | {"signals", "geometry"},
-    "monodomain": BASE | {"signals", "geometry", "conduction", "forward", "progress"},
+    "monodomain": BASE | {"signals", "geometry", "conduction", "forward", "progress", "resources"},
     "subjects": BASE | {"signals", "geometry", "resources"},
 }
 LIBRARY = set(ALLOWED)

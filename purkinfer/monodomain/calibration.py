@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, SimulationError, where
+from ..resources import shipped_folder
 from .cells import CellModel, get_cell_model
 from .grid import VoxelGrid
 from .operators import Conductivity
@@ -285,7 +286,7 @@ def calibrate(cell_model: str, speeds: dict[str, float], dx: float, dt: float = 
 
 
 #: The shipped tissue calibration (TT06 epi, Control-1 speeds, dx 0.5 mm).
-TISSUE_CALIBRATION = Path(__file__).resolve().parents[2] / "models" / "calibrations" / "tt06_epi_dx0.5_control1.toml"
+TISSUE_CALIBRATION = shipped_folder("calibrations") / "tt06_epi_dx0.5_control1.toml"
 
 
 @dataclass

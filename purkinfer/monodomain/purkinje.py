@@ -21,17 +21,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from ..errors import ConfigError, GeometryError, where
+from ..resources import shipped_folder
 
 #: The shipped Trovato 2020 cable calibration (2.0 m/s at dx 0.1 mm), S/m.
-DEFAULT_CALIBRATION = Path(__file__).resolve().parents[2] / "models" / "calibrations" / \
-    "trovato2020_purkinje_dx0.1.toml"
+DEFAULT_CALIBRATION = shipped_folder("calibrations") / "trovato2020_purkinje_dx0.1.toml"
 
 
 def default_purkinje_conductivity() -> float:
