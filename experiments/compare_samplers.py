@@ -45,9 +45,9 @@ def sims_to_reach(history, tol):
 
 # ----------------------------------------------------------------------------------- heart
 def heart_mode(args):
+    from purkinfer.infer.posterior import Posterior
     from purkinfer.pipeline import load_conduction
     from purkinfer.pipeline.demo import run_demo
-    from purkinfer.infer.posterior import Posterior
     from purkinfer.pipeline.recipes import Recipe
 
     out = Path(args.out)

@@ -25,8 +25,8 @@ from purkinfer.conduction.export import (
     write_network_vtp,
     write_points_vtp,
 )
-from purkinfer.pipeline.purkinje import read_roots, run_purkinje
 from purkinfer.errors import ConfigError, InputFileError
+from purkinfer.pipeline.purkinje import read_roots, run_purkinje
 from purkinfer.resources import shipped_folder
 
 
