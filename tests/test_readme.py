@@ -14,14 +14,21 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 DATA = {"dti004": "camps-dti004-biv-clinical-ecg", "crtdemo": "purkinje-learning-crtdemo-biv"}
 
 
+#: A block preceded by this comment runs only with ``-m slow`` (a whole-heart monodomain run, say).
+SLOW_MARK = "<!-- readme-test: slow -->"
+
+
 def _blocks():
     text = README.read_text()
     heading = ""
     out = []
+    slow = False
     for part in re.split(r"(^```python\n.*?^```$)", text, flags=re.DOTALL | re.MULTILINE):
         if part.startswith("```python"):
-            out.append(pytest.param(part[len("```python\n"):-3], id=f"{heading}-{len(out)}"))
+            marks = [pytest.mark.slow] if slow else []
+            out.append(pytest.param(part[len("```python\n"):-3], id=f"{heading}-{len(out)}", marks=marks))
         else:
+            slow = part.rstrip().endswith(SLOW_MARK)
             heads = re.findall(r"^#+ (.+)$", part, flags=re.MULTILINE)
             if heads:
                 heading = re.sub(r"\W+", "-", heads[-1]).strip("-").lower()[:40]

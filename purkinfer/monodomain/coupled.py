@@ -50,10 +50,11 @@ import scipy.sparse as sp
 import torch
 
 from ..errors import ConfigError, SimulationError, where
+from ..progress import Progress
 from .cells import get_cell_model
 from .cells.base import CellModel
 from .grid import VoxelGrid
-from .operators import CHI, CM, Conductivity, stiffness_matrix
+from .operators import CHI, CM, Conductivity, pcg, stiffness_matrix
 from .purkinje import PurkinjeDomain
 from .stimuli import Stimulus, StimulusSchedule
 
@@ -341,30 +342,7 @@ class CoupledSolver:
 
     # ------------------------------------------------------------------ diffusion
     def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
-        m, inv_d = self._M, self._inv_diag
-        x = x0.clone()
-        r = b - m(x)
-        bnorm = float(torch.linalg.vector_norm(b))
-        tol = self.cg_rtol * bnorm if bnorm > 0 else self.cg_rtol
-        z = inv_d * r
-        p = z.clone()
-        rz = torch.dot(r, z)
-        for it in range(1, self.cg_maxiter + 1):
-            if float(torch.linalg.vector_norm(r)) <= tol:
-                return x, it - 1
-            q = m(p)
-            alpha = rz / torch.dot(p, q)
-            x.addcmul_(alpha, p)
-            r.addcmul_(alpha, q, value=-1.0)
-            torch.mul(inv_d, r, out=z)
-            rz_new = torch.dot(r, z)
-            p.mul_(rz_new / rz).add_(z)
-            rz = rz_new
-        rnorm = float(torch.linalg.vector_norm(r))
-        if rnorm > 1e3 * tol:
-            raise SimulationError(f"{where('CoupledSolver', 'cg')}: PCG did not converge in {self.cg_maxiter} "
-                                  f"iterations (residual {rnorm:.3g})")
-        return x, self.cg_maxiter
+        return pcg(self._M, b, x0, self._inv_diag, self.cg_rtol, self.cg_maxiter, "CoupledSolver")
 
     # ------------------------------------------------------------------ run
     def _locate(self, i: int) -> str:
@@ -430,10 +408,8 @@ class CoupledSolver:
             frames.append(v.cpu().numpy().copy())
             frame_t.append(0.0)
         t_last = max(self.schedule_t.t_last, self.schedule_p.t_last)
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=n_steps, desc="coupled monodomain", unit="step")
+        # progress=True: a bar on a terminal, a log line every 100 steps otherwise
+        bar = Progress("auto", desc="coupled monodomain", total=n_steps, unit="step", log_every=100) if progress else None
         cg_total, steps = 0, 0
         t_ion = t_diff = 0.0
         wall0 = time.perf_counter()

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from ..errors import ConfigError, where
+from ..errors import ConfigError, SimulationError, where
 from .grid import VoxelGrid
 
 #: Surface-to-volume ratio, mm⁻¹ (MonoAlg3D / paper β = 0.14 µm⁻¹).
@@ -181,3 +181,36 @@ def build_operator(grid: VoxelGrid, sigma: Conductivity, chi: float = CHI, cm: f
     diag = torch.from_numpy(a.diagonal().copy()).to(dtype)
     op = DiffusionOperator(mat, diag, limit, sigma, float(chi), float(cm), grid.n_cells)
     return op.to(device=device) if device is not None else op
+
+
+def pcg(apply, b: torch.Tensor, x0: torch.Tensor, inv_diag: torch.Tensor, rtol: float, maxiter: int,
+        name: str) -> tuple[torch.Tensor, int]:
+    """Jacobi-preconditioned conjugate gradients for ``apply(x) = b`` (``apply``: a callable or a
+    sparse matrix), from ``x0``; stops at ``|r| <= rtol |b|``. Returns (x, iterations); a residual
+    still above 1000x the tolerance after ``maxiter`` iterations raises :class:`SimulationError`
+    naming ``name``. Scalars stay 0-dim tensors (no host sync on a GPU) and vectors are updated in
+    place: one sync per iteration, for the stopping test."""
+    op = apply if callable(apply) else apply.__matmul__
+    x = x0.clone()
+    r = b - op(x)
+    bnorm = float(torch.linalg.vector_norm(b))
+    tol = rtol * bnorm if bnorm > 0 else rtol
+    z = inv_diag * r
+    p = z.clone()
+    rz = torch.dot(r, z)
+    for it in range(1, maxiter + 1):
+        if float(torch.linalg.vector_norm(r)) <= tol:
+            return x, it - 1
+        q = op(p)
+        alpha = rz / torch.dot(p, q)
+        x.addcmul_(alpha, p)
+        r.addcmul_(alpha, q, value=-1.0)
+        torch.mul(inv_diag, r, out=z)
+        rz_new = torch.dot(r, z)
+        p.mul_(rz_new / rz).add_(z)
+        rz = rz_new
+    rnorm = float(torch.linalg.vector_norm(r))
+    if rnorm > 1e3 * tol:
+        raise SimulationError(f"{where(name, 'cg')}: PCG did not converge in {maxiter} iterations "
+                              f"(residual {rnorm:.3g})")
+    return x, maxiter

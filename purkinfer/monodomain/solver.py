@@ -34,9 +34,10 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError, SimulationError, where
+from ..progress import Progress
 from .cells.base import CellModel
 from .grid import VoxelGrid
-from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator
+from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator, pcg
 from .stimuli import Stimulus, StimulusSchedule
 
 
@@ -154,32 +155,7 @@ class MonodomainSolver:
 
     # ------------------------------------------------------------------ diffusion
     def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
-        m, inv_d = self._M, self._inv_diag
-        x = x0.clone()
-        r = b - m @ x
-        bnorm = float(torch.linalg.vector_norm(b))
-        tol = self.cg_rtol * bnorm if bnorm > 0 else self.cg_rtol
-        z = inv_d * r
-        p = z.clone()
-        rz = torch.dot(r, z)
-        # Scalars stay 0-dim tensors (no host sync on a GPU) and vectors are updated in place:
-        # one sync per iteration, for the stopping test.
-        for it in range(1, self.cg_maxiter + 1):
-            if float(torch.linalg.vector_norm(r)) <= tol:
-                return x, it - 1
-            q = m @ p
-            alpha = rz / torch.dot(p, q)
-            x.addcmul_(alpha, p)
-            r.addcmul_(alpha, q, value=-1.0)
-            torch.mul(inv_d, r, out=z)
-            rz_new = torch.dot(r, z)
-            p.mul_(rz_new / rz).add_(z)
-            rz = rz_new
-        rnorm = float(torch.linalg.vector_norm(r))
-        if rnorm > 1e3 * tol:
-            raise SimulationError(f"{where('MonodomainSolver', 'cg')}: PCG did not converge in "
-                                  f"{self.cg_maxiter} iterations (residual {rnorm:.3g})")
-        return x, self.cg_maxiter
+        return pcg(self._M, b, x0, self._inv_diag, self.cg_rtol, self.cg_maxiter, "MonodomainSolver")
 
     def _diffuse(self, v: torch.Tensor) -> tuple[torch.Tensor, int]:
         v64 = v.to(torch.float64)
@@ -249,10 +225,8 @@ class MonodomainSolver:
         t_ion = t_diff = 0.0
         wall0 = time.perf_counter()
         last_ok = 0.0
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=n_steps, desc="monodomain", unit="step")
+        # progress=True: a bar on a terminal, a log line every 100 steps otherwise
+        bar = Progress("auto", desc="monodomain", total=n_steps, unit="step", log_every=100) if progress else None
         steps = 0
         # The activation-time update and the divergence flag of step k-1's diffusion are computed
         # inside step k's (compiled) ionic call, one call per step; the update is idempotent, so
