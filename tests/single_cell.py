@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from purkinfer.monodomain.cells.base import CellModel
+
 
 @pytest.fixture(autouse=True)
 def one_thread():
@@ -56,3 +58,17 @@ def ap_metrics(t, v):
     below = np.flatnonzero(v[ip:] < v90)
     apd90 = t[ip + below[0]] - t[up] if below.size else np.nan
     return {"rest": rest, "peak": peak, "dvdt_max": dvdt.max(), "apd90": apd90}
+
+
+class Passive(CellModel):
+    """No ionic current: V' = i_stim (to test diffusion alone)."""
+
+    name = "passive"
+    state_names = ("V",)
+    v_index = 0
+
+    def initial_state(self, n_cells, dtype=None, device=None):
+        return torch.zeros(1, n_cells, dtype=dtype or torch.float64, device=device)
+
+    def step(self, state, i_stim, dt):
+        return state + dt * i_stim

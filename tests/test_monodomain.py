@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import torch
+from single_cell import Passive
 
 from purkinfer.errors import ConfigError, SimulationError
 from purkinfer.monodomain import (
@@ -33,7 +34,6 @@ from purkinfer.monodomain.calibration import (
     load_calibration,
     slab_speeds,
 )
-from purkinfer.monodomain.cells.base import CellModel
 from purkinfer.monodomain.operators import stiffness_matrix
 from purkinfer.monodomain.stimuli import Stimulus, StimulusSchedule
 
@@ -50,18 +50,6 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-class Passive(CellModel):
-    """No ionic current: V' = i_stim (to test diffusion alone)."""
-
-    name = "passive"
-    state_names = ("V",)
-    v_index = 0
-
-    def initial_state(self, n_cells, dtype=None, device=None):
-        return torch.zeros(1, n_cells, dtype=dtype or torch.float64, device=device)
-
-    def step(self, state, i_stim, dt):
-        return state + dt * i_stim
 
 
 def _neumann_1d(n, h):

@@ -12,29 +12,15 @@ import math
 import numpy as np
 import pytest
 import torch
+from single_cell import Passive
 
 from purkinfer.errors import ConfigError, GeometryError, SimulationError
 from purkinfer.monodomain import CHI, CM, Conductivity, VoxelGrid, build_operator, get_cell_model
 from purkinfer.monodomain.calibration import cable_speed, calibrate_pmj_resistance, pmj_delay, slab_speeds
-from purkinfer.monodomain.cells.base import CellModel
 from purkinfer.monodomain.coupled import CoupledSolver, PMJLinks, link_pmjs
 from purkinfer.monodomain.outputs import PMJ_COLUMNS, write_pmj_delays, write_purkinje_vtp
 from purkinfer.monodomain.purkinje import PurkinjeDomain, default_purkinje_conductivity
 from purkinfer.monodomain.stimuli import Stimulus, his_stimulus, pmj_stimuli
-
-
-class Passive(CellModel):
-    """No ionic current: V' = i_stim."""
-
-    name = "passive"
-    state_names = ("V",)
-    v_index = 0
-
-    def initial_state(self, n_cells, dtype=None, device=None):
-        return torch.zeros(1, n_cells, dtype=dtype or torch.float64, device=device)
-
-    def step(self, state, i_stim, dt):
-        return state + dt * i_stim
 
 
 class Exploding(Passive):
