@@ -21,7 +21,7 @@ from ..conduction.config import ConductionConfig
 from ..conduction.export import write_network_text, write_network_vtp, write_points_vtp
 from ..conduction.system import PurkinjeSystem
 from ..errors import ConfigError, InputFileError
-from ..forward.activation import ALL_SPEEDS, Activation
+from ..forward.activation import Activation
 
 
 def load_config(spec=None) -> ConductionConfig:
@@ -66,6 +66,7 @@ def posterior_activation(folder, particle="best") -> Activation:
     """Particle ``particle`` (``"best"`` or an index) of an inference folder (``posterior.npz``)
     as an :class:`Activation`: every speed (fixed ones included), mesh root nodes and times."""
     from ..infer import Posterior
+    from .predict import activations
 
     post = Posterior.load(folder)
     if particle == "best":
@@ -78,10 +79,7 @@ def posterior_activation(folder, particle="best") -> Activation:
         if not 0 <= i < post.n_particles:
             raise ConfigError(f"{folder}: field '--particle': expected 'best' or an index in "
                               f"[0, {post.n_particles}), got {particle!r}")
-    speeds = dict(post.fixed)
-    speeds.update({n: float(v) for n, v in zip(post.layout.continuous, post.continuous[i].tolist())
-                   if n in ALL_SPEEDS})
-    return Activation(speeds, post.root_nodes_of(i), post.root_times_of(i))
+    return activations(post, [i])[0]
 
 
 def read_lat(path, n_nodes: int) -> np.ndarray:
