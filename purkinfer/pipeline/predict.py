@@ -59,8 +59,15 @@ def weighted_quantiles(x: np.ndarray, q, weights=None, axis: int = 0) -> np.ndar
     cdf = np.cumsum(w, 0) - 0.5 * w
     cdf /= w.sum(0, keepdims=True)
     flat_x, flat_c = xs.reshape(len(xs), -1), cdf.reshape(len(cdf), -1)
-    out = np.stack([np.array([np.interp(qq, flat_c[:, j], flat_x[:, j]) for j in range(flat_x.shape[1])])
-                    for qq in np.atleast_1d(q)])
+    cols = np.arange(flat_x.shape[1])
+    out = []
+    for qq in np.atleast_1d(q):  # np.interp(qq, cdf[:, j], x[:, j]) for every column j at once
+        hi = np.clip((flat_c < qq).sum(0), 1, len(flat_c) - 1)
+        lo = hi - 1
+        c0, c1 = flat_c[lo, cols], flat_c[hi, cols]
+        t = np.clip(np.divide(qq - c0, c1 - c0, out=np.zeros_like(c0), where=c1 > c0), 0.0, 1.0)
+        out.append(flat_x[lo, cols] + t * (flat_x[hi, cols] - flat_x[lo, cols]))
+    out = np.stack(out)
     return out.reshape((len(np.atleast_1d(q)),) + xs.shape[1:])
 
 
