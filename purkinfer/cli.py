@@ -220,7 +220,7 @@ def _run_calibrate(args):
 def _add_run_options(p, what: str):
     p.add_argument("--recipe", default=None,
                    help="inference recipe: a TOML or a shipped name (quick, smc-abc, rejection, "
-                        "abc-pmc, smc-mala; default quick)")
+                        "abc-pmc, smc-mala, lbbb, electrodes; default quick)")
     p.add_argument("--conduction", default=None,
                    help="conduction TOML or a shipped name (pk200, pk400, simultaneous; default: "
                         "the recipe's)")
@@ -320,6 +320,9 @@ def _add_twin(sub):
     p.add_argument("--max-runs", type=int, default=8, help="monodomain runs per configuration at most (default 8)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per monodomain run (default 1)")
     p.add_argument("--endo-layer", type=int, default=2, help="fast endocardial layer thickness in cubes (default 2)")
+    p.add_argument("--no-transmural-calibration", dest="transmural_calibration", action="store_false",
+                   help="keep the slab's transmural conductivity beneath the fast layer (default: scale it so the "
+                        "wall activates at the Eikonal's head-wave slope)")
     p.add_argument("--calibration-cache", default=None,
                    help="folder of cached calibrations (default $PURKINFER_CACHE or ~/.cache/purkinfer)")
     p.add_argument("--export", nargs="*", default=[], choices=["monoalg3d", "opencarp"],

@@ -170,6 +170,37 @@ def test_outputs_resume_and_cache(synthetic_twin, monkeypatch):
     assert s2["calibration"]["conductivity"] == written["calibration"]["conductivity"]
 
 
+@pytest.mark.slow
+def test_an_interrupted_search_resumes_without_repeating_runs(synthetic_twin, tmp_path):
+    from purkinfer.pipeline.twin import Twin
+
+    _, summary, (heart, act, target, cond, options, _, cache, ps) = synthetic_twin
+    folder = tmp_path / "interrupted"
+    first = Twin(heart, act, target, cond, options, out=folder, cache=cache, system=ps)
+    done, real = [], first._simulate_now
+
+    def one_run_then_stop(configuration, factor, network):
+        if done:
+            raise KeyboardInterrupt
+        done.append(factor)
+        return real(configuration, factor, network)
+
+    first._simulate_now = one_run_then_stop
+    with pytest.raises(KeyboardInterrupt):
+        first.run("roots")
+    assert len(list((folder / "roots" / "search").glob("k*.npz"))) == 1
+    again = Twin(heart, act, target, cond, options, out=folder, cache=cache, system=ps, resume=True)
+    seen, real2 = [], again._simulate_now
+    again._simulate_now = lambda c, k, n: (seen.append(k), real2(c, k, n))[1]
+    result = again.run("roots")
+    reference = summary["configurations"]["roots"]
+    assert done[0] not in seen and len(seen) == reference["monodomain_runs"] - 1
+    assert result.metrics["monodomain_runs"] == reference["monodomain_runs"]
+    assert result.metrics["endo_scaling_factor"] == pytest.approx(reference["endo_scaling_factor"], rel=1e-9)
+    assert result.metrics["pcc_clinical"] == pytest.approx(reference["pcc_clinical"], abs=1e-4)  # float32 frames
+    assert not (folder / "roots" / "search").exists()
+
+
 def test_cli_inputs_are_checked(tmp_path, capsys):
     from purkinfer.cli import main
     from purkinfer.forward.activation import Activation
@@ -190,3 +221,16 @@ def test_cli_inputs_are_checked(tmp_path, capsys):
     code = main(["twin", "synthetic:4", "--params", str(params), "--dx", "-1", "--out", str(tmp_path / "c")])
     assert code == 2
     assert "dx" in capsys.readouterr().err
+
+
+def test_the_transmural_axis_is_the_one_along_the_gradient_of_tm():
+    import dataclasses
+
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+    from purkinfer.pipeline.twin import transmural_axis
+
+    heart = synthetic_biventricle(4.0)
+    axis = transmural_axis(heart)
+    other = {"sheet": "normal", "normal": "sheet"}[axis]
+    swapped = dataclasses.replace(heart, sheet=heart.normal, normal=heart.sheet)
+    assert transmural_axis(swapped) == other

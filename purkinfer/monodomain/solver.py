@@ -27,8 +27,10 @@ busy machine OpenMP barriers can make each small op orders of magnitude slower);
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -190,7 +192,8 @@ class MonodomainSolver:
 
     def _run(self, t_end: float, state: torch.Tensor | None = None, vm_every: float | None = None,
             trace_cells=None, check_every: int | None = None, progress: bool = False,
-            stop_when_activated: bool = False, stop_when_quiet: float | None = None) -> MonodomainResult:
+            stop_when_activated: bool = False, stop_when_quiet: float | None = None,
+            checkpoint=None, checkpoint_every_s: float = 60.0) -> MonodomainResult:
         """Simulate ``t_end`` ms from ``state`` (default: the model's resting state).
 
         Args:
@@ -200,6 +203,11 @@ class MonodomainSolver:
             stop_when_activated: stop as soon as every cell has activated and stimuli are over.
             stop_when_quiet: stop once stimuli are over, some cell has activated, and none has for
                 this many ms (a whole heart with cells no front reaches).
+            checkpoint: a file path: the run's whole state (ionic state, activation times, frames,
+                traces, counters) is written there every ``checkpoint_every_s`` seconds of wall time
+                (atomically), a run that finds the file continues from it (bit-identical to an
+                uninterrupted run), and a finished run deletes it. The file must come from the same
+                solver set-up and arguments; a mismatch is an error naming the field.
         """
         if not (math.isfinite(t_end) and t_end > 0):
             raise ConfigError(f"{where('MonodomainSolver.run', 't_end')}: expected a positive time in ms, got {t_end}")
@@ -238,7 +246,24 @@ class MonodomainSolver:
         v_old = state[vi].to(torch.float64)  # V at the start of the previous step (none yet: no crossing)
         v64 = v_old
         check_prev = False
-        for k in range(n_steps):
+        k_start = 0
+        signature = {"n_cells": n, "dt": dt, "n_steps": n_steps, "vm_stride": vm_stride, "model": model.name,
+                     "state_shape": tuple(state.shape), "stimulus_cells": int(self.schedule.cells.numel()),
+                     "stimulus_end_ms": float(self.schedule.t_last), "threshold": self.threshold,
+                     "trace_cells": None if tcells is None else tcells.cpu().numpy().tolist()}
+        if checkpoint is not None and Path(checkpoint).is_file():
+            saved = _load_checkpoint(Path(checkpoint), signature)
+            k_start, state, act, v_old = saved["k"] + 1, saved["state"], saved["act"], saved["v_old"]
+            t_prev.fill_(saved["t_prev"])
+            check_prev, last_ok, cg_total, steps = saved["check_prev"], saved["last_ok"], saved["cg_total"], saved["steps"]
+            frames, frame_t, traces = saved["frames"], saved["frame_t"], saved["traces"]
+            quiet.count, quiet.since = saved["quiet"]
+            t_ion, t_diff = saved["timings"]
+            v64 = state[vi].to(torch.float64)
+            if bar is not None:
+                bar.update(k_start)
+        saved_at = time.perf_counter()
+        for k in range(k_start, n_steps):
             t = k * dt
             v_prev = state[vi].to(torch.float64)  # a view for float64: the ionic step returns a new state
             i_stim = self.schedule.current(t)
@@ -278,6 +303,13 @@ class MonodomainSolver:
                     break
                 if stop_when_quiet and quiet.update(int(waiting.sum()), t) >= stop_when_quiet:
                     break
+            if checkpoint is not None and time.perf_counter() - saved_at >= checkpoint_every_s:
+                _save_checkpoint(Path(checkpoint), {
+                    "signature": signature, "k": k, "state": state, "act": act, "v_old": v_old,
+                    "t_prev": float(t_prev), "check_prev": check_prev, "last_ok": last_ok, "cg_total": cg_total,
+                    "steps": steps, "frames": frames, "frame_t": frame_t, "traces": traces,
+                    "quiet": (quiet.count, quiet.since), "timings": (t_ion, t_diff)})
+                saved_at = time.perf_counter()
         if steps:
             act, bad_diff = self._post(act, v_old, v64, t_prev)
             if check_prev and bool(bad_diff):
@@ -286,6 +318,8 @@ class MonodomainSolver:
             bar.close()
         model.check_state(state, f"{model.name} state at t={steps * dt:.3f} ms")
         wall = time.perf_counter() - wall0
+        if checkpoint is not None:
+            Path(checkpoint).unlink(missing_ok=True)
         return MonodomainResult(
             activation_times=act.cpu().numpy(), t_end=steps * dt,
             vm_times=np.asarray(frame_t), vm=np.asarray(frames) if frames else np.zeros((0, n)),
@@ -293,6 +327,27 @@ class MonodomainSolver:
             traces=np.asarray(traces) if traces else np.zeros((0, 0)),
             state=state, cg_iterations=cg_total, wall_s=wall, steps=steps,
             timings={"ionic_s": t_ion, "diffusion_s": t_diff})
+
+
+def _save_checkpoint(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path, signature: dict) -> dict:
+    try:
+        data = torch.load(path, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
+        raise ConfigError(f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({exc}); "
+                          "delete it to start the run afresh") from None
+    saved = data.get("signature", {}) if isinstance(data, dict) else {}
+    for key, value in signature.items():
+        if saved.get(key) != value:
+            raise ConfigError(f"{where(str(path), key)}: the checkpoint was written by another run ({key} = "
+                              f"{saved.get(key)!r}, this run {value!r}); delete it or use another path")
+    return data
 
 
 class Quiet:
@@ -349,6 +404,7 @@ def simulate(grid: VoxelGrid, cell_model: CellModel, conductivity, stimuli: list
     """One-call convenience: build a :class:`MonodomainSolver` and run it for ``t_end`` ms.
     Keyword arguments go to the solver, or to :meth:`MonodomainSolver.run` for ``vm_every``,
     ``trace_cells``, ``check_every``, ``progress``, ``stop_when_activated``."""
-    run_keys = {"vm_every", "trace_cells", "check_every", "progress", "stop_when_activated", "stop_when_quiet", "state"}
+    run_keys = {"vm_every", "trace_cells", "check_every", "progress", "stop_when_activated", "stop_when_quiet", "state",
+                "checkpoint", "checkpoint_every_s"}
     run_kw = {k: kwargs.pop(k) for k in list(kwargs) if k in run_keys}
     return MonodomainSolver(grid, cell_model, conductivity, stimuli, **kwargs).run(t_end, **run_kw)

@@ -33,6 +33,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
@@ -75,6 +76,11 @@ class TwinOptions:
     volume at ``dx``, and the anterograde PMJ delay R_PMJ is calibrated to (3 ms, the short end of
     the physiological 3–25 ms: the Eikonal fires its roots without a junction delay).
     ``qrs_tolerance_ms`` / ``max_runs``: the endocardial-factor search.
+    ``transmural_calibration``: scale the transmural conductivity so that the myocardium beneath
+    the fast layer activates at the Eikonal's head-wave slope
+    (:func:`~purkinfer.monodomain.layer_calibration.calibrate_transmural`; without it the
+    monodomain's endocardium is late and its epicardium early against the Eikonal it translates —
+    on DTI004 at 1 mm the roots twin's PCC went 0.62 → 0.78, its endocardial |ΔLAT| 4.4 → 2.2 ms).
     ``threads``: torch intra-op threads for the calibration and monodomain runs (default 1: these
     runs are memory-bound, and on a shared machine more threads thrash — 12x slower measured on 2
     busy cores; None leaves the process setting).
@@ -93,6 +99,7 @@ class TwinOptions:
     endo_factor_bounds: tuple[float, float] = (1.0, 60.0)
     stimulus_radius_mm: float = 2.0
     endo_layer_cubes: int = 2
+    transmural_calibration: bool = True
     frame_ms: float = 1.0
     threads: int | None = 1
 
@@ -250,7 +257,41 @@ class Twin:
                              "target": dict(data.get("target", {})), "cached": cached, "path": str(path),
                              "iterations": int(data["calibration"].get("iterations", 0)),
                              "wall_time_s": 0.0 if cached else calibration_s}
+        self._calibration["transmural"] = self._transmural(path)
         return self._calibration
+
+    def _transmural(self, path: Path) -> dict:
+        """The transmural conductivity factor beneath the fast layer (``TwinOptions.transmural_calibration``),
+        cached beside the conductivities: ``{"axis", "scale", "slope", "target_slope", "layer_speed",
+        "runs", "cached"}`` (slopes ms/mm, speed m/s); scale 1 when switched off."""
+        from ..monodomain import Conductivity, get_cell_model
+        from ..monodomain.layer_calibration import calibrate_transmural
+
+        o, sp = self.options, self.activation.speeds
+        axis = transmural_axis(self.heart)
+        if not o.transmural_calibration:
+            return {"axis": axis, "scale": 1.0, "calibrated": False}
+        layer = o.endo_layer_cubes
+        side = path.with_suffix(f".transmural_{axis}_{layer}cubes.json")
+        if side.is_file():
+            return {**json.loads(side.read_text()), "cached": True}
+        c = self._calibration["conductivity"]
+        sigma = Conductivity(c["fibre"], c["sheet"], c["normal"], c.get("endo_factor", 1.0), endo_isotropic=True)
+        t0 = time.perf_counter()
+        with torch_threads(o.threads):
+            scale, measured, rows = calibrate_transmural(get_cell_model(calibration_cell_model(o)), sigma, sp["fibre"],
+                                                         sp[axis], o.dx, o.dt, layer * o.dx, axis=axis)
+        out = {"axis": axis, "scale": scale, **measured, "runs": len(rows), "calibrated": True,
+               "wall_time_s": time.perf_counter() - t0}
+        _write_atomic(side, json.dumps(out) + "\n")
+        return {**out, "cached": False}
+
+    def tissue_conductivity(self) -> dict:
+        """S/m: the calibrated fibre / sheet / normal conductivities with the transmural factor applied."""
+        cal = self.calibration()
+        c, tm = dict(cal["conductivity"]), cal["transmural"]
+        c[tm["axis"]] = c[tm["axis"]] * tm["scale"]
+        return c
 
     def pmj(self) -> dict:
         """The PMJ coupling at this dx: N_PMJ keeps the tissue volume the paper couples (``n_pmj``
@@ -270,7 +311,7 @@ class Twin:
         if path.is_file():
             self._pmj = {**json.loads(path.read_text()), "cached": True}
             return self._pmj
-        c = cal["conductivity"]
+        c = self.tissue_conductivity()
         sigma = Conductivity(c["fibre"], c["sheet"], c["normal"])
         slab = (max(6.0, 4 * o.dx),) * 2 + (max(3.0, 3 * o.dx),)
         with torch_threads(o.threads):
@@ -312,7 +353,7 @@ class Twin:
     def _solver(self, configuration: str, factor: float, network):
         from ..monodomain import Conductivity, CoupledSolver, MonodomainSolver, PurkinjeDomain, his_stimulus, spheres
 
-        o, cal = self.options, self.calibration()["conductivity"]
+        o, cal = self.options, self.tissue_conductivity()
         sigma = Conductivity(cal["fibre"], cal["sheet"], cal["normal"], factor, endo_isotropic=True)
         if configuration == "roots":
             times = np.asarray(self.activation.root_times, float)
@@ -359,13 +400,48 @@ class Twin:
             cache[configuration] = res.purkinje_activation
         return cache[configuration]
 
+    def _run_path(self, configuration: str, factor: float, suffix: str) -> Path | None:
+        """Where the search keeps one run of ``configuration`` (None without ``out``)."""
+        if self.out is None:
+            return None
+        return self.out / configuration / "search" / f"k{factor:.9g}{suffix}"
+
     def _simulate(self, configuration: str, factor: float, network) -> dict:
-        """One monodomain run at endocardial factor ``factor``: tissue LAT, QRS duration, ECG frames."""
+        """One monodomain run at endocardial factor ``factor``: tissue LAT, QRS duration, ECG frames.
+        With ``out``, the tissue run checkpoints to ``<configuration>/search/k<factor>.ckpt`` and a
+        finished run is kept as ``k<factor>.npz`` (Vm frames in float32) until its configuration is
+        written, so ``resume`` repeats no finished run and continues an interrupted one."""
+        done = self._run_path(configuration, factor, ".npz")
+        if self.resume and done is not None and done.is_file():
+            return self._load_run(done, configuration, network)
+        out = self._simulate_now(configuration, factor, network)
+        if done is not None:
+            from .twin_outputs import write_run
+
+            write_run(done, out)
+        return out
+
+    def _load_run(self, path: Path, configuration: str, network) -> dict:
+        from .twin_outputs import read_run
+
+        out = read_run(path)
+        out["domain"] = None
+        if network is not None:
+            from ..monodomain import PurkinjeDomain
+
+            cal = self.calibration()["conductivity"]
+            out["domain"] = PurkinjeDomain.from_network(network, dx=self.options.purkinje_dx, sigma=cal["purkinje"])
+            if out["purkinje_lat"] is None:
+                out["purkinje_lat"] = self.purkinje_times(configuration, out["domain"])
+        return out
+
+    def _simulate_now(self, configuration: str, factor: float, network) -> dict:
         o = self.options
         solver, domain = self._solver(configuration, factor, network)
         t_end = 60.0 + 2.0 * self.clinical_qrs_ms
         if domain is None or self.pmj_coupling == "one-way":
-            res = solver.run(t_end, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=self.progress)
+            res = solver.run(t_end, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=self.progress,
+                             checkpoint=self._run_path(configuration, factor, ".ckpt"))
             tissue, frames, wall = res.activation_times, res.vm, res.wall_s
             purk = None if domain is None else self.purkinje_times(configuration, domain)
         else:
@@ -404,6 +480,7 @@ class Twin:
             from .twin_outputs import write_configuration
 
             write_configuration(self, result, best)
+            shutil.rmtree(self.out / configuration / "search", ignore_errors=True)
         return result
 
     def run_all(self, configurations=CONFIGURATIONS) -> dict:
@@ -470,7 +547,7 @@ class Twin:
                      "dx_mm": self.grid.dx, "myocardial_volume_ml": self.grid.n_cells * self.grid.cell_volume / 1000.0,
                      "mesh_volume_ml": _mesh_volume(self.heart)},
             "calibration": {k: cal[k] for k in ("conductivity", "measured", "target", "cached", "path", "iterations",
-                                                "wall_time_s")},
+                                                "wall_time_s", "transmural")},
             "pmj": self._pmj,
             "eikonal_qrs_duration_ms": self.eikonal["qrs_duration_ms"],
             "qrs_duration_clinical_ms": self.clinical_qrs_ms,
@@ -512,7 +589,7 @@ class Twin:
         endo = np.asarray(self.heart.endocardium, bool) & np.isfinite(lat)
         d = lat[endo] - eik["lat"][endo]
         pearson = float(np.corrcoef(lat[endo], eik["lat"][endo])[0, 1]) if endo.sum() > 2 else math.nan
-        cal = self.calibration()["conductivity"]
+        cal = self.tissue_conductivity()
         metrics = {
             "pcc_clinical": float(per_lead.mean()),
             "pcc_clinical_per_lead": dict(zip(target.leads, per_lead.round(4).tolist())),
@@ -652,6 +729,19 @@ def eikonal_fast_layer(grid, heart, dense_speed: float, sparse_speed: float, end
         layer[endo[d <= 1.5 * grid.dx]] = True
         scale[endo] = np.where(dense[node[j]], 1.0, (float(sparse_speed) / float(dense_speed)) ** 2)
     return replace(grid, endocardium=layer, endo_scale=scale)
+
+
+def transmural_axis(heart) -> str:
+    """``"sheet"`` or ``"normal"``: the fibre-frame axis that runs across the wall (the one better
+    aligned, on average, with the gradient of ``tm``; rule-based fibres put the sheet there)."""
+    from ..geometry.meshing import nodal_gradient
+
+    if heart.tetrahedra is None:
+        raise ConfigError(f"{where(heart.source, 'tetrahedra')}: the twin needs a tetrahedral heart")
+    g = nodal_gradient(np.asarray(heart.nodes, float), np.asarray(heart.tetrahedra, np.int64), np.asarray(heart.tm, float))
+    g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    align = {a: float(np.abs(np.sum(np.asarray(getattr(heart, a), float) * g, 1)).mean()) for a in ("sheet", "normal")}
+    return max(align, key=align.get)
 
 
 def largest_component(grid):

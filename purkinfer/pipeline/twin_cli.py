@@ -14,7 +14,7 @@ def cli_twin(args) -> dict:
 
     options = TwinOptions(cell_model=args.cell_model, purkinje_model=args.purkinje_model, dx=args.dx, dt=args.dt,
                           qrs_tolerance_ms=args.qrs_tolerance, max_runs=args.max_runs, threads=args.threads,
-                          endo_layer_cubes=args.endo_layer)
+                          endo_layer_cubes=args.endo_layer, transmural_calibration=args.transmural_calibration)
     configs = CONFIGURATIONS if args.conduction_system == "all" else (args.conduction_system,)
     out = output_folder(args.out, finished="summary.json", resume=args.resume)
     if args.particles is not None:

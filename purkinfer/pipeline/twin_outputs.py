@@ -7,7 +7,9 @@ heart's nodes and Purkinje LAT, ms), ``C/pmj_delays.csv`` (networks), ``activati
 mesh with ``lat_monodomain``, ``lat_eikonal`` and their difference) and ``network_C.vtp`` (the
 resampled network with its monodomain ``lat``). Twin-wide: ``summary.json``, ``ecg_clinical.csv``
 and ``ecg_eikonal.csv`` (normalised), and the figures ``ecg_overlay.png`` (paper Fig. 5 bottom),
-``lat_maps.png`` (Fig. 4A) and ``pcc_qrs.png`` (Fig. 6).
+``lat_maps.png`` (Fig. 4A) and ``pcc_qrs.png`` (Fig. 6). While a configuration's endocardial-factor
+search runs, ``C/search/`` holds its finished runs (``k<factor>.npz``) and the running one's
+checkpoint (``k<factor>.ckpt``); it is removed once the configuration is written.
 """
 
 from __future__ import annotations
@@ -73,6 +75,36 @@ def write_configuration(twin, result, best: dict) -> None:
             w.writerow([k if k in ("terminal", "direction") else f"{k}_ms" for k in keys])
             w.writerows(zip(*(pmj[k] for k in keys)))
     write_text(folder / "result.json", json.dumps(_clean(result.metrics), indent=2, default=_json) + "\n")
+
+
+_RUN_SCALARS = ("factor", "qrs_duration_ms", "activated_fraction", "onset_ms", "wall_time_s", "steps")
+_PMJ_KEYS = ("terminal", "purkinje_lat", "upstream_lat", "tissue_lat", "first_tissue_lat", "delay", "direction",
+             "blocked")
+
+
+def write_run(path: Path, run: dict) -> None:
+    """One finished search run (:meth:`Twin._simulate`'s dict, less its domain) as ``path`` (.npz);
+    Vm frames in float32."""
+    arrays = {k: np.asarray(run[k]) for k in _RUN_SCALARS}
+    arrays.update(tissue_lat=run["tissue_lat"], frames=np.asarray(run["frames"], np.float32),
+                  frame_times=run["frame_times"])
+    if run["purkinje_lat"] is not None:
+        arrays["purkinje_lat"] = run["purkinje_lat"]
+    if run["pmj"] is not None:
+        arrays.update({f"pmj_{k}": np.asarray(run["pmj"][k]) for k in _PMJ_KEYS})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def read_run(path: Path) -> dict:
+    """The dict :func:`write_run` wrote (``domain`` left for the caller)."""
+    with np.load(path) as z:
+        run = {k: z[k].item() for k in _RUN_SCALARS}
+        run.update(tissue_lat=z["tissue_lat"], frames=z["frames"].astype(np.float64), frame_times=z["frame_times"],
+                   purkinje_lat=z["purkinje_lat"] if "purkinje_lat" in z else None,
+                   pmj={k: z[f"pmj_{k}"] for k in _PMJ_KEYS} if "pmj_delay" in z else None)
+    return run
 
 
 def read_configuration(twin, name: str):

@@ -1,0 +1,65 @@
+"""A monodomain run interrupted and continued from its checkpoint is bit-identical to an
+uninterrupted one; a checkpoint from another set-up is refused with the field named."""
+
+import pytest
+import torch
+
+from purkinfer.errors import ConfigError
+from purkinfer.monodomain import Conductivity, MonodomainSolver, VoxelGrid, box, get_cell_model
+from purkinfer.monodomain import solver as solver_module
+
+
+def _solver(dt=0.05):
+    grid = VoxelGrid.box((8.0, 3.0, 2.0), 0.5)
+    stim = box(grid, (0, 0, 0), (1.0, 1.0, 1.0), start=1.0, duration=2.0, amplitude=50.0)
+    return MonodomainSolver(grid, get_cell_model("bueno_orovio:endo"), Conductivity(0.3, 0.15, 0.15), [stim], dt=dt)
+
+
+class Interrupted(Exception):
+    pass
+
+
+def test_an_interrupted_run_continues_bit_identically(tmp_path, monkeypatch):
+    kw = {"vm_every": 1.0, "trace_cells": [0, 5], "stop_when_quiet": 5.0}
+    whole = _solver().run(40.0, **kw)
+    ckpt = tmp_path / "run.ckpt"
+    save = solver_module._save_checkpoint
+    calls = []
+
+    def save_then_stop(path, data):
+        save(path, data)
+        calls.append(data["k"])
+        if len(calls) == 300:  # 15 ms in: after the stimulus, the front halfway
+            raise Interrupted
+
+    monkeypatch.setattr(solver_module, "_save_checkpoint", save_then_stop)
+    with pytest.raises(Interrupted):
+        _solver().run(40.0, checkpoint=ckpt, checkpoint_every_s=0.0, **kw)
+    assert ckpt.is_file()
+    monkeypatch.setattr(solver_module, "_save_checkpoint", save)
+    resumed = _solver().run(40.0, checkpoint=ckpt, checkpoint_every_s=3600.0, **kw)
+    assert not ckpt.exists()  # a finished run removes its checkpoint
+    assert resumed.steps == whole.steps and resumed.t_end == whole.t_end
+    assert torch.equal(torch.as_tensor(resumed.activation_times), torch.as_tensor(whole.activation_times))
+    assert torch.equal(resumed.state, whole.state)
+    assert (resumed.vm == whole.vm).all() and (resumed.traces == whole.traces).all()
+    assert (resumed.vm_times == whole.vm_times).all()
+
+
+def test_a_checkpoint_of_another_set_up_is_refused(tmp_path, monkeypatch):
+    ckpt = tmp_path / "run.ckpt"
+    save = solver_module._save_checkpoint
+
+    def save_then_stop(path, data):
+        save(path, data)
+        raise Interrupted
+
+    monkeypatch.setattr(solver_module, "_save_checkpoint", save_then_stop)
+    with pytest.raises(Interrupted):
+        _solver().run(10.0, checkpoint=ckpt, checkpoint_every_s=0.0)
+    monkeypatch.setattr(solver_module, "_save_checkpoint", save)
+    with pytest.raises(ConfigError, match="dt"):
+        _solver(dt=0.025).run(10.0, checkpoint=ckpt)
+    ckpt.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="checkpoint"):
+        _solver().run(10.0, checkpoint=ckpt)
