@@ -32,13 +32,15 @@ LEVELS = (0.5, 0.9)
 
 
 def interval_hits(samples: np.ndarray, weights: np.ndarray, truth: float) -> dict:
-    """Whether ``truth`` lies in the weighted central 50 % and 90 % intervals of ``samples``."""
+    """Whether ``truth`` lies in the weighted central 50 % and 90 % intervals of ``samples``, and
+    their widths (same units as ``samples``)."""
     from purkinfer.pipeline.predict import weighted_quantiles
 
     out = {}
     for level in LEVELS:
         lo, hi = weighted_quantiles(samples[:, None], [(1 - level) / 2, (1 + level) / 2], weights)[:, 0]
         out[f"in_{int(level * 100)}"] = bool(lo <= truth <= hi)
+        out[f"width_{int(level * 100)}"] = float(hi - lo)
     return out
 
 
@@ -98,8 +100,10 @@ def main(argv=None) -> int:
                 x = post.continuous[:, j].numpy().astype(np.float64)
                 rows.append({"recipe": name, "truth": t, "speed": speed, "true": truth.speeds[speed],
                              "mean": float(np.sum(w * x) / w.sum()), **interval_hits(x, w, truth.speeds[speed])})
-            roots.append({"recipe": name, "truth": t, **{f"mass_{r:g}mm": root_mass(post, heart, truth.root_nodes, r)
-                                                         for r in args.radius}})
+            run = json.loads((folder / "summary.json").read_text())
+            mass = {f"mass_{r:g}mm": root_mass(post, heart, truth.root_nodes, r) for r in args.radius}
+            roots.append({"recipe": name, "truth": t, "final_tolerance": float(run["final_tolerance"]),
+                          "simulations": int(run["simulations"]), **mass})
             print(f"{name} truth {t}: done", file=sys.stderr, flush=True)
     summary = write_tables(rows, roots, args.radius, out)
     print(json.dumps(summary))
@@ -115,21 +119,25 @@ def write_tables(rows, roots, radii, out: Path) -> dict:
     rt = pd.DataFrame(roots)
     rt.to_csv(out / "root_mass.csv", index=False)
     summary = {}
-    lines = ["| recipe | speed | N | 50 % coverage | 90 % coverage |", "|---|---|---|---|---|"]
+    lines = ["| recipe | speed | N | 50 % coverage | 90 % coverage | mean 90 % width |", "|---|---|---|---|---|---|"]
     for (recipe, speed), g in table.groupby(["recipe", "speed"]):
         n = len(g)
         cov = {lv: float(g[f"in_{int(lv * 100)}"].mean()) for lv in LEVELS}
         se = {lv: float(np.sqrt(lv * (1 - lv) / n)) for lv in LEVELS}
+        width = float(g["width_90"].mean())
         summary.setdefault(recipe, {})[speed] = {"n": n, **{f"coverage_{int(lv * 100)}": cov[lv] for lv in LEVELS},
-                                                 **{f"nominal_se_{int(lv * 100)}": se[lv] for lv in LEVELS}}
+                                                 **{f"nominal_se_{int(lv * 100)}": se[lv] for lv in LEVELS},
+                                                 "width_90": width}
         lines.append(f"| {recipe} | {speed} | {n} | {cov[0.5]:.2f} (nominal 0.50 ± {se[0.5]:.2f}) | "
-                     f"{cov[0.9]:.2f} (nominal 0.90 ± {se[0.9]:.2f}) |")
-    lines += ["", "| recipe | " + " | ".join(f"root mass within {r:g} mm" for r in radii) + " |",
-              "|---|" + "---|" * len(radii)]
+                     f"{cov[0.9]:.2f} (nominal 0.90 ± {se[0.9]:.2f}) | {width:.3f} mm/ms |")
+    lines += ["", "| recipe | final ABC tolerance (median) | simulations (median) | "
+              + " | ".join(f"root mass within {r:g} mm" for r in radii) + " |", "|---|---|---|" + "---|" * len(radii)]
     for recipe, g in rt.groupby("recipe"):
         vals = [float(g[f"mass_{r:g}mm"].mean()) for r in radii]
+        tol, sims = float(g["final_tolerance"].median()), int(g["simulations"].median())
         summary.setdefault(recipe, {})["roots"] = {f"mass_{r:g}mm": v for r, v in zip(radii, vals)}
-        lines.append(f"| {recipe} | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
+        summary[recipe]["final_tolerance_median"] = tol
+        lines.append(f"| {recipe} | {tol:.3f} | {sims} | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
     (out / "coverage.md").write_text("\n".join(lines) + "\n")
     fig = Figure(figsize=(6, 4))
     ax = fig.subplots()

@@ -17,7 +17,7 @@ RECIPES = sorted((Path(__file__).resolve().parents[1] / "inference").glob("*.tom
 
 def test_recipes_exist():
     names = {p.stem for p in RECIPES}
-    assert {"smc-abc", "quick", "rejection", "abc-pmc", "smc-mala"} <= names
+    assert {"smc-abc", "quick", "rejection", "abc-pmc", "smc-mala", "lbbb", "electrodes"} <= names
 
 
 @pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.stem)
@@ -41,6 +41,9 @@ def test_recipe_validates_and_builds(path):
     assert recipe.speeds["endo_sparse"] == (0.70, 1.50)
     assert recipe.speeds["endo_dense"] == (1.00, 1.90)
     assert (recipe.roots["count_min"], recipe.roots["count_max"]) == (3, 9)
+    if path.stem == "electrodes":  # a rigid shift and rotation of V1-V6 inferred beside the speeds
+        assert recipe.electrodes["electrode_dx_mm"] == (-20.0, 20.0)
+        assert recipe.electrodes["electrode_rz_deg"] == (-5.0, 5.0)
 
 
 def test_paper_recipe_settings():

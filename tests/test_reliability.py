@@ -241,7 +241,7 @@ def small_subject():
     return subject, simulated_qrs(heart, truth)
 
 
-@pytest.mark.parametrize("recipe", ["quick", "smc-abc", "rejection", "abc-pmc", "smc-mala", "lbbb"])
+@pytest.mark.parametrize("recipe", ["quick", "smc-abc", "rejection", "abc-pmc", "smc-mala", "lbbb", "electrodes"])
 def test_each_shipped_recipe_is_byte_reproducible(tmp_path, small_subject, recipe):
     from purkinfer.pipeline import infer, load_recipe
 

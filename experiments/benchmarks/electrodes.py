@@ -12,7 +12,10 @@ the paper's ranges), the heart's 12 leads over 150 ms, R-wave-progression normal
   binned by LAT (:mod:`purkinfer.forward.electrodes`).
 
 Both are timed alternately in the same process (best of ``--repeats``); the ratio is the slowdown
-per simulation. Accuracy (max relative difference of the raw ECG of a few particles against a
+per simulation. Beside it, the slowdown per *inference* simulation: the same call followed by the
+scoring an inference step also pays (the ``quick`` recipe's discrepancy, paper DTW, against a
+target QRS simulated with the heart's electrodes), which is what a run with electrode uncertainty
+costs more per particle. Accuracy (max relative difference of the raw ECG of a few particles against a
 Simulator rebuilt from scratch on a heart whose electrodes were moved) is printed too. Run::
 
     python experiments/benchmarks/electrodes.py [--subject synthetic:4] [--batch 64] [--threads 2] [--json]
@@ -64,7 +67,20 @@ def main(argv=None):
     sim.simulate(speeds[:2], roots[:2], times[:2], el[:2])  # compile, build the moving lead field
     t_setup = time.perf_counter() - t0
 
-    fixed_t, moving_t = np.inf, np.inf
+    from purkinfer.discrepancy import make_discrepancy
+    from purkinfer.pipeline import load_recipe
+
+    first = sim.simulate(speeds[:1], roots[:1], times[:1])
+    n_target = round(float(first.qrs_duration_ms[0])) + 1
+    metric = make_discrepancy(load_recipe("quick").discrepancy, first.ecg.data[0, :, :n_target])
+
+    def scored(*extra):
+        out = sim.simulate(speeds, roots, times, *extra)
+        lengths = torch.clamp(torch.round(out.qrs_duration_ms.double()).long() + 1, 2, out.ecg.samples)
+        metric(out.ecg.data, lengths=lengths)
+        return out
+
+    fixed_t = moving_t = fixed_inf = moving_inf = np.inf
     for _ in range(args.repeats):  # alternate, so load changes hit both
         t0 = time.perf_counter()
         fixed = sim.simulate(speeds, roots, times)
@@ -72,6 +88,12 @@ def main(argv=None):
         t0 = time.perf_counter()
         moving = sim.simulate(speeds, roots, times, el)
         moving_t = min(moving_t, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        scored()
+        fixed_inf = min(fixed_inf, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        scored(el)
+        moving_inf = min(moving_inf, time.perf_counter() - t0)
     eik_share = fixed.eikonal_time_s / fixed.wall_time_s
 
     # accuracy: the raw ECG against a simulator rebuilt on the moved heart (the fixed builder)
@@ -95,6 +117,8 @@ def main(argv=None):
               "moved_electrodes": list(sim.ecg_operator.movable), "leads": list(sim.leads),
               "batch": b, "threads": args.threads, "shift_mm": args.shift_mm, "rotation_deg": args.rotation_deg,
               "setup_s": round(t_setup, 3), "eikonal_share_fixed": round(eik_share, 3),
+              "inference_step_ms_per_sim": {"fixed": fixed_inf / b * 1e3, "moving": moving_inf / b * 1e3},
+              "inference_step_slowdown": moving_inf / fixed_inf,
               "max_rel_diff_vs_rebuilt": worst, "loadavg_1_5_15": [round(x, 2) for x in load]}
     print(f"heart {args.subject}: {heart.n_nodes} nodes, {config['tetrahedra']} tetrahedra; moved "
           f"{'/'.join(sim.ecg_operator.movable)} of {len(MOVABLE_ELECTRODES)}; setup {t_setup:.2f} s")
@@ -103,6 +127,8 @@ def main(argv=None):
     print(f"slowdown per simulation {moving_t / fixed_t:.2f}x (target <= 1.5x); max relative difference vs "
           f"a simulator rebuilt at the moved positions {worst:.1e} (normalised ECG change "
           f"{change:.2f}); load average {load}")
+    print(f"with the discrepancy (one inference step): {fixed_inf / b * 1e3:.2f} against {moving_inf / b * 1e3:.2f} "
+          f"ms/sim, slowdown {moving_inf / fixed_inf:.2f}x")
     if args.json:
         print(json.dumps({
             "metric": f"simulations per second with per-particle electrode placement ({args.subject})",
