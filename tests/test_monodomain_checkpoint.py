@@ -60,6 +60,10 @@ def test_a_checkpoint_of_another_set_up_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(solver_module, "_save_checkpoint", save)
     with pytest.raises(ConfigError, match="dt"):
         _solver(dt=0.025).run(10.0, checkpoint=ckpt)
+    other = _solver()
+    other_sigma = MonodomainSolver(other.grid, other.model, Conductivity(0.3, 0.2, 0.15), [], dt=0.05)
+    with pytest.raises(ConfigError, match="conductivity"):
+        other_sigma.run(10.0, checkpoint=ckpt)
     ckpt.write_bytes(b"not a checkpoint")
     with pytest.raises(ConfigError, match="checkpoint"):
         _solver().run(10.0, checkpoint=ckpt)

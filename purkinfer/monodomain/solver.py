@@ -26,6 +26,7 @@ busy machine OpenMP barriers can make each small op orders of magnitude slower);
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import time
@@ -247,10 +248,14 @@ class MonodomainSolver:
         v64 = v_old
         check_prev = False
         k_start = 0
-        signature = {"n_cells": n, "dt": dt, "n_steps": n_steps, "vm_stride": vm_stride, "model": model.name,
-                     "state_shape": tuple(state.shape), "stimulus_cells": int(self.schedule.cells.numel()),
-                     "stimulus_end_ms": float(self.schedule.t_last), "threshold": self.threshold,
-                     "trace_cells": None if tcells is None else tcells.cpu().numpy().tolist()}
+        signature = None
+        if checkpoint is not None:
+            signature = {"n_cells": n, "dt": dt, "n_steps": n_steps, "vm_stride": vm_stride, "model": model.name,
+                         "state_shape": tuple(state.shape), "threshold": self.threshold,
+                         "trace_cells": None if tcells is None else tcells.cpu().numpy().tolist(),
+                         "conductivity": _digest(self._A.values()),
+                         "stimuli": _digest(self.schedule.cells, self.schedule.start, self.schedule.end,
+                                            self.schedule.amplitude)}
         if checkpoint is not None and Path(checkpoint).is_file():
             saved = _load_checkpoint(Path(checkpoint), signature)
             k_start, state, act, v_old = saved["k"] + 1, saved["state"], saved["act"], saved["v_old"]
@@ -327,6 +332,14 @@ class MonodomainSolver:
             traces=np.asarray(traces) if traces else np.zeros((0, 0)),
             state=state, cg_iterations=cg_total, wall_s=wall, steps=steps,
             timings={"ionic_s": t_ion, "diffusion_s": t_diff})
+
+
+def _digest(*tensors) -> str:
+    """A fingerprint of tensors' values (the operator, the stimuli) for checkpoint signatures."""
+    h = hashlib.sha1()
+    for t in tensors:
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
 
 
 def _save_checkpoint(path: Path, data: dict) -> None:

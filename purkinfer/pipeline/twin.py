@@ -440,8 +440,11 @@ class Twin:
         solver, domain = self._solver(configuration, factor, network)
         t_end = 60.0 + 2.0 * self.clinical_qrs_ms
         if domain is None or self.pmj_coupling == "one-way":
+            ckpt = self._run_path(configuration, factor, ".ckpt")
+            if ckpt is not None and not self.resume:
+                ckpt.unlink(missing_ok=True)  # a fresh twin does not continue another's run
             res = solver.run(t_end, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=self.progress,
-                             checkpoint=self._run_path(configuration, factor, ".ckpt"))
+                             checkpoint=ckpt)
             tissue, frames, wall = res.activation_times, res.vm, res.wall_s
             purk = None if domain is None else self.purkinje_times(configuration, domain)
         else:

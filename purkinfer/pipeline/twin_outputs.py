@@ -102,7 +102,7 @@ def read_run(path: Path) -> dict:
     with np.load(path) as z:
         run = {k: z[k].item() for k in _RUN_SCALARS}
         run.update(tissue_lat=z["tissue_lat"], frames=z["frames"].astype(np.float64), frame_times=z["frame_times"],
-                   purkinje_lat=z["purkinje_lat"] if "purkinje_lat" in z else None,
+                   purkinje_lat=z.get("purkinje_lat"),
                    pmj={k: z[f"pmj_{k}"] for k in _PMJ_KEYS} if "pmj_delay" in z else None)
     return run
 
