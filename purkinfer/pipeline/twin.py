@@ -306,7 +306,7 @@ class Twin:
         from ..monodomain.calibration import calibrate_pmj_resistance
 
         o, cal = self.options, self.calibration()
-        n = max(1, round(o.n_pmj * (PMJ_REFERENCE_DX_MM / o.dx) ** 3))
+        n = self.n_pmj
         path = Path(cal["path"]).with_suffix(f".pmj{n}_{o.pmj_delay_ms:g}ms_{o.cell_model.replace(':', '-')}.json")
         if path.is_file():
             self._pmj = {**json.loads(path.read_text()), "cached": True}
@@ -350,17 +350,35 @@ class Twin:
         return grow_full_network(self.system, minimal, self.eikonal["lat"], FullNetworkConfig()).network
 
     # ------------------------------------------------------------------ simulation
+    def purkinje_domain(self, network):
+        """The network resampled at ``purkinje_dx`` with the calibrated Purkinje conductivity."""
+        from ..monodomain import PurkinjeDomain
+
+        return PurkinjeDomain.from_network(network, dx=self.options.purkinje_dx,
+                                           sigma=self.calibration()["conductivity"]["purkinje"])
+
+    def root_stimuli(self):
+        """Spheres of ``stimulus_radius_mm`` at the roots, at their times from the first root's."""
+        from ..monodomain import spheres
+
+        times = np.asarray(self.activation.root_times, float)
+        return spheres(self.grid, self.heart.nodes[self.activation.root_nodes], times - times.min(),
+                       radius=self.options.stimulus_radius_mm)
+
+    @property
+    def n_pmj(self) -> int:
+        """Tissue cubes per PMJ: the paper's ``n_pmj`` cubes of :data:`PMJ_REFERENCE_DX_MM`, by volume."""
+        return max(1, round(self.options.n_pmj * (PMJ_REFERENCE_DX_MM / self.options.dx) ** 3))
+
     def _solver(self, configuration: str, factor: float, network):
-        from ..monodomain import Conductivity, CoupledSolver, MonodomainSolver, PurkinjeDomain, his_stimulus, spheres
+        from ..monodomain import Conductivity, CoupledSolver, MonodomainSolver, get_cell_model, his_stimulus, spheres
 
         o, cal = self.options, self.tissue_conductivity()
         sigma = Conductivity(cal["fibre"], cal["sheet"], cal["normal"], factor, endo_isotropic=True)
         if configuration == "roots":
-            times = np.asarray(self.activation.root_times, float)
-            stims = spheres(self.grid, self.heart.nodes[self.activation.root_nodes], times - times.min(),
-                            radius=o.stimulus_radius_mm)
-            return MonodomainSolver(self.grid, self.tissue_model(), sigma, stims, dt=o.dt, threads=o.threads), None
-        domain = PurkinjeDomain.from_network(network, dx=o.purkinje_dx, sigma=cal["purkinje"])
+            return MonodomainSolver(self.grid, self.tissue_model(), sigma, self.root_stimuli(), dt=o.dt,
+                                    threads=o.threads), None
+        domain = self.purkinje_domain(network)
         if self.pmj_coupling == "one-way":
             times = self.purkinje_times(configuration, domain)
             term = domain.pmj_elements
@@ -372,7 +390,7 @@ class Twin:
                             radius=o.stimulus_radius_mm)
             return MonodomainSolver(self.grid, self.tissue_model(), sigma, stims, dt=o.dt, threads=o.threads), domain
         pmj = self.pmj()
-        solver = CoupledSolver(self.grid, self.tissue_model(), sigma, domain, _cell(o.purkinje_model),
+        solver = CoupledSolver(self.grid, self.tissue_model(), sigma, domain, get_cell_model(o.purkinje_model),
                                r_pmj=pmj["r_pmj"], n_pmj=pmj["n_pmj"], purkinje_stimuli=[his_stimulus(domain)],
                                dt=o.dt, coupling="semi-implicit")
         return solver, domain
@@ -391,10 +409,10 @@ class Twin:
         """(n_elements,) ms: the network alone in the monodomain, from the His pulse (cached)."""
         cache = self._purkinje_times
         if configuration not in cache:
-            from ..monodomain import CoupledSolver, his_stimulus
+            from ..monodomain import CoupledSolver, get_cell_model, his_stimulus
 
             o = self.options
-            solver = CoupledSolver(None, None, None, domain, _cell(o.purkinje_model),
+            solver = CoupledSolver(None, None, None, domain, get_cell_model(o.purkinje_model),
                                    purkinje_stimuli=[his_stimulus(domain)], dt=o.dt)
             res = solver.run(60.0 + 2.0 * self.clinical_qrs_ms, stop_when_activated=True, threads=o.threads)
             cache[configuration] = res.purkinje_activation
@@ -413,7 +431,7 @@ class Twin:
         written, so ``resume`` repeats no finished run and continues an interrupted one."""
         done = self._run_path(configuration, factor, ".npz")
         if self.resume and done is not None and done.is_file():
-            return self._load_run(done, configuration, network)
+            return self._load_run(done, network)
         out = self._simulate_now(configuration, factor, network)
         if done is not None:
             from .twin_outputs import write_run
@@ -421,18 +439,11 @@ class Twin:
             write_run(done, out)
         return out
 
-    def _load_run(self, path: Path, configuration: str, network) -> dict:
+    def _load_run(self, path: Path, network) -> dict:
         from .twin_outputs import read_run
 
         out = read_run(path)
-        out["domain"] = None
-        if network is not None:
-            from ..monodomain import PurkinjeDomain
-
-            cal = self.calibration()["conductivity"]
-            out["domain"] = PurkinjeDomain.from_network(network, dx=self.options.purkinje_dx, sigma=cal["purkinje"])
-            if out["purkinje_lat"] is None:
-                out["purkinje_lat"] = self.purkinje_times(configuration, out["domain"])
+        out["domain"] = None if network is None else self.purkinje_domain(network)
         return out
 
     def _simulate_now(self, configuration: str, factor: float, network) -> dict:
@@ -506,8 +517,11 @@ class Twin:
     def export(self, configuration: str, kind: str, folder) -> dict:
         """Write a finished configuration (its conductivities and endocardial factor, network, PMJs
         and stimuli) as ``kind`` = ``"monoalg3d"`` or ``"opencarp"`` input into ``folder``
-        (:mod:`purkinfer.monodomain.export`; openCARP takes the tissue and root stimuli only)."""
-        from ..monodomain import Conductivity, PurkinjeDomain, his_stimulus, spheres
+        (:mod:`purkinfer.monodomain.export`; openCARP takes the tissue and root stimuli only). The
+        conductivities are the twin's (transmural factor included); the fast layer is exported as
+        MonoAlg3D's, all three tissue conductivities × the endocardial factor, since its input has
+        no isotropic layer — the exported layer is anisotropic where the twin's is isotropic."""
+        from ..monodomain import Conductivity, his_stimulus
         from ..monodomain.export import write_monoalg3d, write_opencarp
 
         if configuration not in self.results:
@@ -518,9 +532,7 @@ class Twin:
         t_end = 60.0 + 2.0 * self.clinical_qrs_ms
         common = {"tissue_model": o.cell_model, "dt": o.dt, "t_end": t_end}
         if configuration == "roots":
-            times = np.asarray(self.activation.root_times, float)
-            stims = spheres(self.grid, self.heart.nodes[self.activation.root_nodes], times - times.min(),
-                            radius=o.stimulus_radius_mm)
+            stims = self.root_stimuli()
             if kind == "opencarp":
                 return write_opencarp(folder, self.grid, sigma, stimuli=stims, **common)
             return write_monoalg3d(folder, self.grid, sigma, stimuli=stims, purkinje_model=o.purkinje_model, **common)
@@ -528,11 +540,11 @@ class Twin:
             raise ConfigError(f"{where('twin export', '--export')}: openCARP input carries no Purkinje network; "
                               f"export the roots configuration, or {configuration} to monoalg3d")
         network = self.network(configuration)
-        domain = PurkinjeDomain.from_network(network, dx=o.purkinje_dx, sigma=c["purkinje"])
+        domain = self.purkinje_domain(network)
         # two-way coupling: the calibrated junction; a coarse (one-way) twin exports the paper's
         # 500 kΩ with N_PMJ scaled to dx — run such an export at dx <= 0.5 mm
         pmj = self.pmj() if self.pmj_coupling == "two-way" else {
-            "r_pmj": 500.0, "n_pmj": max(1, round(o.n_pmj * (PMJ_REFERENCE_DX_MM / o.dx) ** 3))}
+            "r_pmj": 500.0, "n_pmj": self.n_pmj}
         n_pmj = min(pmj["n_pmj"], self.grid.n_cells // max(1, int(network.is_pmj.sum())))
         return write_monoalg3d(folder, self.grid, sigma, network=network, purkinje_sigma=c["purkinje"],
                                r_pmj=pmj["r_pmj"], n_pmj=n_pmj,
@@ -779,12 +791,6 @@ def torch_threads(n: int | None):
         yield
     finally:
         torch.set_num_threads(before)
-
-
-def _cell(name: str):
-    from ..monodomain import get_cell_model
-
-    return get_cell_model(name)
 
 
 def _mesh_volume(heart) -> float | None:
