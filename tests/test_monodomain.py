@@ -418,3 +418,15 @@ def test_fast_endocardial_factor_reaches_target():
     assert k > 1.0 and abs(cv - 1.2) <= 0.01
     assert cable_speed(model, 0.15 * k, 0.5, length=30.0) \
         == pytest.approx(1.2, abs=0.02)
+
+
+def test_ionic_chunks_give_the_unchunked_run_exactly():
+    grid = VoxelGrid.box((4.0, 2.0, 1.0), 0.5)  # 64 cells: chunks of 24 (the last one overlaps)
+    stim = box(grid, (0, 0, 0), (1.0, 2.0, 1.0), 0.0, 2.0, 50.0)
+    runs = [MonodomainSolver(grid, get_cell_model("tt06:epi"), Conductivity(0.13, 0.017, 0.017), [stim], dt=0.02,
+                             ionic_chunk=chunk).run(4.0) for chunk in (None, 24)]
+    assert torch.equal(runs[0].state, runs[1].state)
+    assert np.array_equal(runs[0].activation_times, runs[1].activation_times)
+    assert np.isfinite(runs[0].activation_times).any()
+    with pytest.raises(ConfigError, match="ionic_chunk"):
+        MonodomainSolver(grid, get_cell_model("ms"), Conductivity(0.13, 0.017, 0.017), [stim], ionic_chunk=0)

@@ -1,6 +1,7 @@
 """A monodomain run interrupted and continued from its checkpoint is bit-identical to an
 uninterrupted one; a checkpoint from another set-up is refused with the field named."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -67,3 +68,50 @@ def test_a_checkpoint_of_another_set_up_is_refused(tmp_path, monkeypatch):
     ckpt.write_bytes(b"not a checkpoint")
     with pytest.raises(ConfigError, match="checkpoint"):
         _solver().run(10.0, checkpoint=ckpt)
+
+
+def _coupled(dt=0.02):
+    from purkinfer.monodomain import CoupledSolver, PurkinjeDomain
+    from purkinfer.monodomain.stimuli import Stimulus
+
+    grid = VoxelGrid.box((3.0, 3.0, 1.5), 0.5)
+    dom = PurkinjeDomain.cable((1.5, 1.5, 5.0), (1.5, 1.5, 1.6), dx=0.1, sigma=1.0)
+    return CoupledSolver(grid, get_cell_model("bueno_orovio:endo"), Conductivity.isotropic(0.2), dom,
+                         get_cell_model("bueno_orovio:endo"), r_pmj=50.0, n_pmj=4, dt=dt,
+                         stimuli=[box(grid, (0, 0, 0), (1.0, 1.0, 1.5), 0.0, 2.0, 50.0)],
+                         purkinje_stimuli=[Stimulus(np.arange(10), 0.0, 2.0, 100.0)])
+
+
+def test_an_interrupted_coupled_run_continues_bit_identically(tmp_path, monkeypatch):
+    from purkinfer.monodomain import coupled as coupled_module
+
+    whole = _coupled().run(12.0, vm_every=1.0)
+    assert np.isfinite(whole.tissue_activation).all() and np.isfinite(whole.purkinje_activation).any()
+    ckpt = tmp_path / "coupled.ckpt"
+    save = coupled_module._save_checkpoint
+    calls = []
+
+    def save_then_stop(path, data):
+        save(path, data)
+        calls.append(data["k"])
+        if len(calls) == 250:
+            raise Interrupted
+
+    monkeypatch.setattr(coupled_module, "_save_checkpoint", save_then_stop)
+    with pytest.raises(Interrupted):
+        _coupled().run(12.0, vm_every=1.0, checkpoint=ckpt, checkpoint_every_s=0.0)
+    monkeypatch.setattr(coupled_module, "_save_checkpoint", save)
+    resumed = _coupled().run(12.0, vm_every=1.0, checkpoint=ckpt)
+    assert not ckpt.exists()
+    assert resumed.steps == whole.steps
+    for name in ("tissue_activation", "purkinje_activation", "vm_tissue", "vm_purkinje"):
+        assert (getattr(resumed, name) == getattr(whole, name)).all(), name
+    assert torch.equal(resumed.tissue_state, whole.tissue_state)
+    # a checkpoint of another time step is refused, naming the field
+    calls.clear()
+    monkeypatch.setattr(coupled_module, "_save_checkpoint", save_then_stop)
+    with pytest.raises(Interrupted):
+        _coupled().run(12.0, checkpoint=ckpt, checkpoint_every_s=0.0)
+    monkeypatch.setattr(coupled_module, "_save_checkpoint", save)
+    with pytest.raises(ConfigError, match="dt"):
+        _coupled(dt=0.01).run(12.0, checkpoint=ckpt)

@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -56,7 +57,7 @@ from .cells.base import CellModel
 from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, pcg, stiffness_matrix
 from .purkinje import PurkinjeDomain
-from .solver import Quiet
+from .solver import Quiet, _digest, _load_checkpoint, _save_checkpoint
 from .stimuli import Stimulus, StimulusSchedule
 
 #: Paper §2.7 defaults.
@@ -286,11 +287,14 @@ class CoupledSolver:
                 self._check_explicit_stability(j, jd.tocsr(), cap)
             self._J = _matvec(jo, self.device)
         system = system.tocsr()
+        self._operator_digest = _digest(torch.from_numpy(system.data), torch.from_numpy(cap))
         self._M = _matvec(system, self.device)
         self._inv_diag = torch.as_tensor(1.0 / system.diagonal(), dtype=torch.float64, device=self.device)
         self._cap = torch.as_tensor(cap, dtype=torch.float64, device=self.device)
         self.schedule_t = StimulusSchedule(list(stimuli), nt, dtype=dtype, device=self.device)
         self.schedule_p = StimulusSchedule(list(purkinje_stimuli), npk, dtype=dtype, device=self.device)
+        self.tissue_model.prepare(self.dt, dtype, self.device)
+        self.purkinje_model.prepare(self.dt, dtype, self.device)
         step_t, step_p = self.tissue_model.step, self.purkinje_model.step
         self._step_t = torch.compile(step_t, dynamic=False) if compile else step_t
         self._step_p = torch.compile(step_p, dynamic=False) if compile else step_p
@@ -368,25 +372,29 @@ class CoupledSolver:
 
     def run(self, t_end: float, state=None, vm_every: float | None = None, progress: bool = False,
             stop_when_activated: bool = False, threads: int | None = None,
-            stop_when_quiet: float | None = None) -> CoupledResult:
+            stop_when_quiet: float | None = None, checkpoint=None, checkpoint_every_s: float = 60.0) -> CoupledResult:
         """Simulate ``t_end`` ms from ``state`` = (tissue (S_t, n_t), Purkinje (S_p, n_p)) (default:
         resting states). ``vm_every`` ms: store Vm frames; ``stop_when_activated``: stop once every
         tissue cell and element has activated and stimuli are over; ``stop_when_quiet``: stop once
         stimuli are over, some tissue cell has activated and none has for this many ms (whatever the
         Purkinje branches do); ``threads``: torch intra-op threads for this run only (default: leave the
-        process setting alone)."""
+        process setting alone); ``checkpoint``: a file the run's whole state is written to every
+        ``checkpoint_every_s`` s of wall time and continued from, bit-identically, by a run that
+        finds it (as :meth:`MonodomainSolver.run`; deleted when the run finishes)."""
+        args = (t_end, state, vm_every, progress, stop_when_activated, stop_when_quiet, checkpoint, checkpoint_every_s)
         if threads is None:
-            return self._run(t_end, state, vm_every, progress, stop_when_activated, stop_when_quiet)
+            return self._run(*args)
         if not (isinstance(threads, int) and threads >= 1):
             raise ConfigError(f"{where('CoupledSolver.run', 'threads')}: expected None or an int >= 1, got {threads!r}")
         before = torch.get_num_threads()
         torch.set_num_threads(threads)
         try:
-            return self._run(t_end, state, vm_every, progress, stop_when_activated, stop_when_quiet)
+            return self._run(*args)
         finally:
             torch.set_num_threads(before)
 
-    def _run(self, t_end, state, vm_every, progress, stop_when_activated, stop_when_quiet=None) -> CoupledResult:
+    def _run(self, t_end, state, vm_every, progress, stop_when_activated, stop_when_quiet, checkpoint,
+             checkpoint_every_s) -> CoupledResult:
         if not (math.isfinite(t_end) and t_end > 0):
             raise ConfigError(f"{where('CoupledSolver.run', 't_end')}: expected a positive time in ms, got {t_end}")
         mt, mp = self.tissue_model, self.purkinje_model
@@ -418,7 +426,23 @@ class CoupledSolver:
         quiet = Quiet(nt)
         t_ion = t_diff = 0.0
         wall0 = time.perf_counter()
-        for k in range(n_steps):
+        k_start, signature = 0, None
+        if checkpoint is not None:
+            signature = {"n_tissue": nt, "n_purkinje": npk, "dt": dt, "n_steps": n_steps, "vm_stride": stride,
+                         "models": (mt.name, mp.name), "threshold": thr, "operator": self._operator_digest,
+                         "stimuli": _digest(*(getattr(sch, f) for sch in (self.schedule_t, self.schedule_p)
+                                              for f in ("cells", "start", "end", "amplitude")))}
+            if Path(checkpoint).is_file():
+                saved = _load_checkpoint(Path(checkpoint), signature)
+                k_start = saved["k"] + 1
+                st, spk, act, v = saved["st"], saved["spk"], saved["act"], saved["v"]
+                frames, frame_t, cg_total, steps = saved["frames"], saved["frame_t"], saved["cg_total"], saved["steps"]
+                quiet.count, quiet.since = saved["quiet"]
+                t_ion, t_diff = saved["timings"]
+                if bar is not None:
+                    bar.update(k_start)
+        saved_at = time.perf_counter()
+        for k in range(k_start, n_steps):
             t = k * dt
             t0 = time.perf_counter()
             st = self._step_t(st, self.schedule_t.current(t), dt)
@@ -451,10 +475,18 @@ class CoupledSolver:
                     break
                 if stop_when_quiet and quiet.update(int(torch.isinf(act[:nt]).sum()), t) >= stop_when_quiet:
                     break
+            if checkpoint is not None and time.perf_counter() - saved_at >= checkpoint_every_s:
+                _save_checkpoint(Path(checkpoint), {
+                    "signature": signature, "k": k, "st": st, "spk": spk, "act": act, "v": v, "frames": frames,
+                    "frame_t": frame_t, "cg_total": cg_total, "steps": steps, "quiet": (quiet.count, quiet.since),
+                    "timings": (t_ion, t_diff)})
+                saved_at = time.perf_counter()
         if bar is not None:
             bar.close()
         mt.check_state(st, f"{mt.name} tissue state at t={steps * dt:.3f} ms")
         mp.check_state(spk, f"{mp.name} Purkinje state at t={steps * dt:.3f} ms")
+        if checkpoint is not None:
+            Path(checkpoint).unlink(missing_ok=True)
         a = act.cpu().numpy()
         fr = np.asarray(frames) if frames else np.zeros((0, nt + npk))
         return CoupledResult(a[:nt], a[nt:], np.asarray(frame_t), fr[:, :nt], fr[:, nt:], st, spk, self.links,

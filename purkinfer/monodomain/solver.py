@@ -96,13 +96,18 @@ class MonodomainSolver:
         threads: opt-in torch intra-op thread count during :meth:`run` (restored afterwards):
             an int, or ``"auto"`` (one thread on a CPU below 20 000 cells, else unchanged).
             Default ``None``: leave the process-wide setting alone.
+        ionic_chunk: cells per ionic call. A detailed model's compiled step makes several passes
+            over its ~20-40 state rows, which fall out of the CPU cache on a whole heart (TT06 and
+            ToR-ORd are ~2x slower per cell above ~10^5 cells); stepping blocks of this many cells
+            keeps them in cache. ``"auto"``: 32768 on a CPU for models whose cells are independent
+            (not the transmural ones, whose step needs all labels), else one call. ``None``: one call.
     """
 
     def __init__(self, grid: VoxelGrid, cell_model: CellModel, conductivity, stimuli=(),
                  dt: float = 0.01, diffusion: str = "implicit", threshold: float = -40.0,
                  chi: float = CHI, cm: float = CM, dtype=torch.float64, device=None,
                  compile: bool = False, cg_rtol: float = 1e-8, cg_maxiter: int = 200,
-                 v_bound: float = 400.0, threads: int | str | None = None):
+                 v_bound: float = 400.0, threads: int | str | None = None, ionic_chunk: int | str | None = "auto"):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ConfigError(f"{where('MonodomainSolver', 'dt')}: expected a positive time step in ms, got {dt}")
         if diffusion not in ("implicit", "explicit"):
@@ -145,6 +150,7 @@ class MonodomainSolver:
         # update) is fused into two functions, compiled with the ionic step when ``compile``: at a
         # few thousand cells a step is ~0.5 ms and each eager op costs 1-2 µs of dispatch.
         self._step_fn = cell_model.step
+        cell_model.prepare(self.dt, dtype, self.device)
         fused, post = _step_functions(cell_model.step, cell_model.v_index, self.dt, self.threshold,
                                       self.v_bound)
         self._fused = torch.compile(fused, dynamic=False) if compile else fused
@@ -155,6 +161,16 @@ class MonodomainSolver:
             raise ConfigError(f"{where('MonodomainSolver', 'threads')}: expected 'auto', None or an int >= 1, "
                               f"got {threads!r}")
         self.threads = threads
+        if ionic_chunk == "auto":
+            ionic_chunk = 32768 if (self.device.type == "cpu" and cell_model.independent_cells) else None
+        if ionic_chunk is not None and not (isinstance(ionic_chunk, int) and ionic_chunk >= 1):
+            raise ConfigError(f"{where('MonodomainSolver', 'ionic_chunk')}: expected 'auto', None or an int >= 1, "
+                              f"got {ionic_chunk!r}")
+        n = grid.n_cells
+        # Equal blocks, the last one overlapping its neighbour (the step is a pure function of each
+        # cell's state, so a cell stepped twice gets the same value): one compiled shape.
+        self._chunks = None if ionic_chunk is None or n <= 2 * ionic_chunk else \
+            [(a, a + ionic_chunk) for a in range(0, n - ionic_chunk, ionic_chunk)] + [(n - ionic_chunk, n)]
 
     # ------------------------------------------------------------------ diffusion
     def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
@@ -164,10 +180,25 @@ class MonodomainSolver:
         v64 = v.to(torch.float64)
         if self.diffusion == "explicit":
             return (v64 - self.dt * (self._A @ v64)).to(v.dtype), 0
-        x, it = self._pcg(v64, v64)
+        # Start from the forward-Euler predictor: one fused matvec that saves ~1 PCG iteration per step.
+        x, it = self._pcg(v64, torch.addmv(v64, self._A, v64, alpha=-self.dt))
         return x.to(v.dtype), it
 
     # ------------------------------------------------------------------ run
+    def _ionic(self, state, i_stim, act, v_old, t_prev, new):
+        """The fused ionic call (see :func:`_step_functions`); when chunked, per block of cells
+        into ``new``, a buffer that is neither ``state`` nor holds ``v_old``."""
+        if self._chunks is None:
+            return self._fused(state, i_stim, self.dt, act, v_old, t_prev)
+        act_new = torch.empty_like(act)
+        per_cell = torch.is_tensor(i_stim) and i_stim.ndim == 1
+        bad_diff = bad_ion = False
+        for a, b in self._chunks:
+            new[:, a:b], act_new[a:b], bd, bi = self._fused(state[:, a:b], i_stim[a:b] if per_cell else i_stim,
+                                                            self.dt, act[a:b], v_old[a:b], t_prev)
+            bad_diff, bad_ion = bad_diff | bd, bad_ion | bi
+        return new, act_new, bad_diff, bad_ion
+
     def _check_v(self, v: torch.Tensor, t0: float, t1: float, stage: str) -> None:
         bad = ~(v.abs() <= self.v_bound)
         if bool(bad.any()):
@@ -268,12 +299,17 @@ class MonodomainSolver:
             if bar is not None:
                 bar.update(k_start)
         saved_at = time.perf_counter()
+        ring = None if self._chunks is None else [torch.empty_like(state) for _ in range(3)]
         for k in range(k_start, n_steps):
             t = k * dt
             v_prev = state[vi].to(torch.float64)  # a view for float64: the ionic step returns a new state
             i_stim = self.schedule.current(t)
             t0 = time.perf_counter()
-            state, act, bad_diff, bad_ion = self._fused(state, i_stim, dt, act, v_old, t_prev)
+            # Chunked: three state buffers in turn (step k writes the one that neither its input nor
+            # the V of step k-1 lives in); a fresh whole-heart state every step costs as much again
+            # in page faults as the ionic arithmetic.
+            new = None if ring is None else ring[k % 3]
+            state, act, bad_diff, bad_ion = self._ionic(state, i_stim, act, v_old, t_prev, new)
             t1 = time.perf_counter()
             if check_prev:
                 if bool(bad_diff):

@@ -58,6 +58,8 @@ class TransmuralCellModel(CellModel):
         **overrides: parameter overrides applied to all three cell types.
     """
 
+    independent_cells = False  # the step needs every cell's label
+
     def __init__(self, family: str, labels, **overrides):
         key = _FAMILY.get(str(family).lower())
         if key is None:
@@ -119,6 +121,10 @@ class TransmuralCellModel(CellModel):
             model.p = replace(first, **values)
             self._per_cell[key] = model
         return self._per_cell[key]
+
+    def prepare(self, dt, dtype, device):
+        for model in self.models:
+            model.prepare(dt, dtype, device)
 
     def step(self, state, i_stim, dt):
         if self._per_cell is not None:

@@ -426,7 +426,8 @@ class Twin:
 
     def _simulate(self, configuration: str, factor: float, network) -> dict:
         """One monodomain run at endocardial factor ``factor``: tissue LAT, QRS duration, ECG frames.
-        With ``out``, the tissue run checkpoints to ``<configuration>/search/k<factor>.ckpt`` and a
+        With ``out``, the run (tissue, or two-way coupled) checkpoints to
+        ``<configuration>/search/k<factor>.ckpt`` and a
         finished run is kept as ``k<factor>.npz`` (Vm frames in float32) until its configuration is
         written, so ``resume`` repeats no finished run and continues an interrupted one."""
         done = self._run_path(configuration, factor, ".npz")
@@ -450,17 +451,17 @@ class Twin:
         o = self.options
         solver, domain = self._solver(configuration, factor, network)
         t_end = 60.0 + 2.0 * self.clinical_qrs_ms
+        ckpt = self._run_path(configuration, factor, ".ckpt")
+        if ckpt is not None and not self.resume:
+            ckpt.unlink(missing_ok=True)  # a fresh twin does not continue another's run
         if domain is None or self.pmj_coupling == "one-way":
-            ckpt = self._run_path(configuration, factor, ".ckpt")
-            if ckpt is not None and not self.resume:
-                ckpt.unlink(missing_ok=True)  # a fresh twin does not continue another's run
             res = solver.run(t_end, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=self.progress,
                              checkpoint=ckpt)
             tissue, frames, wall = res.activation_times, res.vm, res.wall_s
             purk = None if domain is None else self.purkinje_times(configuration, domain)
         else:
             res = solver.run(t_end, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=self.progress,
-                             threads=o.threads)
+                             threads=o.threads, checkpoint=ckpt)
             tissue, purk, frames, wall = res.tissue_activation, res.purkinje_activation, res.vm_tissue, res.wall_s
         finite = np.isfinite(tissue)
         fraction = float(finite.mean())

@@ -39,6 +39,13 @@ class CellModel(ABC):
     default_dtype = torch.float64
 
     @property
+    def independent_cells(self) -> bool:
+        """True when :meth:`step` on any block of cells equals that block of the whole step, so a
+        solver may step blocks: false when the model holds per-cell data (parameter tensors)."""
+        p = getattr(self, "p", None)
+        return p is None or not any(torch.is_tensor(v) and v.ndim > 0 for v in vars(p).values())
+
+    @property
     def n_states(self) -> int:
         return len(self.state_names)
 
@@ -54,7 +61,14 @@ class CellModel(ABC):
 
     @abstractmethod
     def step(self, state: torch.Tensor, i_stim, dt: float) -> torch.Tensor:
-        """State after one Rush–Larsen step of ``dt`` ms; ``i_stim`` (n_cells,) or scalar, µA/µF."""
+        """State after one Rush–Larsen step of ``dt`` ms; ``i_stim`` (n_cells,) or scalar, µA/µF.
+
+        Implementations return ``torch.stack`` of the new rows: row assignments into an empty
+        tensor compile (inductor) to a select chain over every row, 2-3x slower."""
+
+    def prepare(self, dt: float, dtype, device) -> None:
+        """Build what :meth:`step` needs for this ``dt`` ahead of a (compiled) run, e.g. lookup
+        tables; a no-op for models without any."""
 
     def check_state(self, state: torch.Tensor, source: str | None = None) -> None:
         """Raise SimulationError when ``state`` has the wrong shape or a non-finite entry."""

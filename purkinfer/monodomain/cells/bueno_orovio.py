@@ -100,12 +100,11 @@ class BuenoOrovio(CellModel):
         j_fi = torch.where(h_v, -v * (u - p.theta_v) * (p.u_u - u) / p.tau_fi, 0.0)
         j_so = torch.where(h_w, 1.0 / tau_so, (u - p.u_o) / tau_o)
         j_si = torch.where(h_w, -w * s / p.tau_si, 0.0)
-        out = torch.empty_like(state)
-        out[0] = state[0] + dt * (-V_SCALE * (j_fi + j_so + j_si) + i_stim)
         v_inf = torch.where(h_v, 0.0, _sel(u < p.theta_vm, 1.0, 0.0, u))
-        out[1] = v_inf + (v - v_inf) * torch.exp(-dt / torch.where(h_v, p.tau_vp, tau_vm))
         w_tgt = torch.where(h_w, 0.0, w_inf)
-        out[2] = w_tgt + (w - w_tgt) * torch.exp(-dt / torch.where(h_w, p.tau_wp, tau_wm))
         s_inf = 0.5 * (1 + torch.tanh(p.k_s * (u - p.u_s)))
-        out[3] = s_inf + (s - s_inf) * torch.exp(-dt / tau_s)
-        return out
+        return torch.stack([
+            state[0] + dt * (-V_SCALE * (j_fi + j_so + j_si) + i_stim),
+            v_inf + (v - v_inf) * torch.exp(-dt / torch.where(h_v, p.tau_vp, tau_vm)),
+            w_tgt + (w - w_tgt) * torch.exp(-dt / torch.where(h_w, p.tau_wp, tau_wm)),
+            s_inf + (s - s_inf) * torch.exp(-dt / tau_s)])

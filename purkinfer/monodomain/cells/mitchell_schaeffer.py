@@ -49,7 +49,4 @@ class MitchellSchaeffer(CellModel):
         below = v < p.v_gate
         h_inf = _sel(below, 1.0, 0.0, h)
         tau = _sel(below, p.tau_open, p.tau_close, h)
-        out = torch.empty_like(state)
-        out[0] = state[0] + dt * (amp * dv + i_stim)
-        out[1] = h_inf + (h - h_inf) * torch.exp(-dt / tau)
-        return out
+        return torch.stack([state[0] + dt * (amp * dv + i_stim), h_inf + (h - h_inf) * torch.exp(-dt / tau)])

@@ -14,6 +14,7 @@ import torch
 
 from ...errors import ConfigError, where
 from .base import CellModel, rush_larsen
+from .lookup import TabulatedVoltageFunctions
 
 STATE_NAMES = ("V", "Xr1", "Xr2", "Xs", "m", "h", "j", "d", "f", "f2", "fCass", "s", "r",
                "Cai", "R_prime", "Ca_SR", "Ca_ss", "Nai", "Ki")
@@ -87,12 +88,13 @@ M = replace(EPI, g_Ks=0.098)
 PARAMETER_SETS = {"epi": EPI, "endo": ENDO, "m": M}
 
 
-class TenTusscher2006(CellModel):
+class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
     name = "tentusscher2006"
     state_names = STATE_NAMES
     v_index = 0
+    _table_parameters = ("R", "T", "F", "gamma_naca")
 
-    def __init__(self, celltype: str = "epi", initial: dict | None = None, **overrides):
+    def __init__(self, celltype: str = "epi", initial: dict | None = None, lookup: bool = True, **overrides):
         key = str(celltype).lower()
         if key not in PARAMETER_SETS:
             raise ConfigError(f"{where('tentusscher2006', 'celltype')}: expected one of "
@@ -107,18 +109,79 @@ class TenTusscher2006(CellModel):
                 raise ConfigError(f"{where(self.name, 'initial')}: unknown states {sorted(unknown)}")
             init.update(initial)
         self.initial = init
+        self.lookup = bool(lookup)
+        self._tables: dict = {}
 
     def initial_state(self, n_cells, dtype=None, device=None):
         vals = torch.tensor([self.initial[k] for k in STATE_NAMES], dtype=dtype or self.default_dtype,
                             device=device)
         return vals[:, None].repeat(1, n_cells)
 
-    def currents(self, state):
-        """Dict of the ionic currents (µA/µF) and the intermediate Ca fluxes at ``state``."""
+    def v_functions(self, V, dt):
+        """The 27 functions of V alone: steady state and Rush–Larsen factor exp(−dt/τ) of Xr1, Xr2,
+        Xs, m, h (then j's factor: j shares h's steady state), d, f, f2, s, r; then the V factors of
+        I_pK, I_NaK, I_NaCa (2) and I_CaL (2)."""
+        p = self.p
+        frt = p.F / (p.R * p.T)
+
+        def sig(x):
+            return 1.0 / (1.0 + torch.exp(x))
+
+        def rl(tau):
+            return torch.exp(-dt / tau)
+
+        low = V < -40.0
+        zero = torch.zeros_like(V)
+        tau_xr1 = 450.0 * sig((-45.0 - V) / 10.0) * 6.0 * sig((V + 30.0) / 11.5)
+        tau_xr2 = 3.0 * sig((-60.0 - V) / 20.0) * 1.12 * sig((V - 60.0) / 20.0)
+        tau_xs = 1400.0 / torch.sqrt(1.0 + torch.exp((5.0 - V) / 6.0)) * sig((V - 35.0) / 15.0) + 80.0
+        tau_m = sig((-60.0 - V) / 5.0) * (0.1 * sig((V + 35.0) / 5.0) + 0.1 * sig((V - 50.0) / 200.0))
+        a_h = torch.where(low, 0.057 * torch.exp(-(V + 80.0) / 6.8), zero)
+        b_h = torch.where(low, 2.7 * torch.exp(0.079 * V) + 3.1e5 * torch.exp(0.3485 * V),
+                          0.77 / (0.13 * (1.0 + torch.exp((V + 10.66) / -11.1))))
+        a_j = torch.where(low, (-2.5428e4 * torch.exp(0.2444 * V) - 6.948e-6 * torch.exp(-0.04391 * V))
+                          * (V + 37.78) * sig(0.311 * (V + 79.23)), zero)
+        b_j = torch.where(low, 0.02424 * torch.exp(-0.01052 * V) * sig(-0.1378 * (V + 40.14)),
+                          0.6 * torch.exp(0.057 * V) * sig(-0.1 * (V + 32.0)))
+        tau_d = (1.4 * sig((-35.0 - V) / 13.0) + 0.25) * 1.4 * sig((V + 5.0) / 5.0) + sig((50.0 - V) / 20.0)
+        tau_f = 1102.5 * torch.exp(-((V + 27.0) ** 2) / 225.0) + 200.0 * sig((13.0 - V) / 10.0) \
+            + 180.0 * sig((V + 30.0) / 10.0) + 20.0
+        tau_f2 = 562.0 * torch.exp(-((V + 27.0) ** 2) / 240.0) + 31.0 * sig((25.0 - V) / 10.0) \
+            + 80.0 * sig((V + 30.0) / 10.0)
+        if p.endo_s_gate:
+            s_inf = sig((V + 28.0) / 5.0)
+            tau_s = 1000.0 * torch.exp(-((V + 67.0) ** 2) / 1000.0) + 8.0
+        else:
+            s_inf = sig((V + 20.0) / 5.0)
+            tau_s = 85.0 * torch.exp(-((V + 45.0) ** 2) / 320.0) + 5.0 * sig((V - 20.0) / 5.0) + 3.0
+        tau_r = 9.5 * torch.exp(-((V + 40.0) ** 2) / 1800.0) + 0.8
+        # The GHK factor vv/(e2-1) is 0/0 at V = 15 mV; use its limit there.
+        vv = V - 15.0
+        vv = torch.where(torch.abs(vv) < 1e-4, torch.full_like(vv, 1e-4), vv)
+        e2 = torch.exp(2.0 * vv * frt)
+        return (sig((-26.0 - V) / 7.0), rl(tau_xr1),
+                sig((V + 88.0) / 24.0), rl(tau_xr2),
+                sig((-5.0 - V) / 14.0), rl(tau_xs),
+                sig((-56.86 - V) / 9.03) ** 2, rl(tau_m),
+                sig((V + 71.55) / 7.43) ** 2, torch.exp(-dt * (a_h + b_h)), torch.exp(-dt * (a_j + b_j)),
+                sig((-8.0 - V) / 7.5), rl(tau_d),
+                sig((V + 20.0) / 7.0), rl(tau_f),
+                0.67 * sig((V + 35.0) / 7.0) + 0.33, rl(tau_f2),
+                s_inf, rl(tau_s),
+                sig((20.0 - V) / 6.0), rl(tau_r),
+                sig((25.0 - V) / 5.98),
+                1.0 / (1.0 + 0.1245 * torch.exp(-0.1 * V * frt) + 0.0353 * torch.exp(-V * frt)),
+                torch.exp(p.gamma_naca * V * frt), torch.exp((p.gamma_naca - 1.0) * V * frt),
+                frt * vv * e2 / (e2 - 1.0), frt * vv / (e2 - 1.0))
+
+    def currents(self, state, fv=None):
+        """Dict of the ionic currents (µA/µF) at ``state``; ``fv``: :meth:`v_functions` at its V
+        (computed exactly when not given)."""
         p = self.p
         (V, Xr1, Xr2, Xs, m, h, j, d, f, f2, fCass, s, r, Cai, _Rp, _CaSR, Cass, Nai, Ki) = state
+        fv = self.v_functions(V, 1.0) if fv is None else fv
+        pk, nak, eg, eg1, ghk_a, ghk_b = fv[-6:]
         rtf = p.R * p.T / p.F
-        frt = 1.0 / rtf
         E_K = rtf * torch.log(p.K_o / Ki)
         E_Na = rtf * torch.log(p.Na_o / Nai)
         E_Ks = rtf * torch.log((p.K_o + p.p_KNa * p.Na_o) / (Ki + p.p_KNa * Nai))
@@ -133,20 +196,11 @@ class TenTusscher2006(CellModel):
         i_ks = p.g_Ks * Xs * Xs * (V - E_Ks)
         i_na = p.g_Na * m * m * m * h * j * (V - E_Na)
         i_bna = p.g_bna * (V - E_Na)
-        vv = V - 15.0
-        # The GHK factor vv/(e2-1) is 0/0 at V = 15 mV; use its limit there.
-        near = torch.abs(vv) < 1e-4
-        vv_safe = torch.where(near, torch.full_like(vv, 1e-4), vv)
-        e2_safe = torch.exp(2.0 * vv_safe * frt)
-        ghk = 4.0 * p.F * frt * vv_safe * (0.25 * Cass * e2_safe - p.Ca_o) / (e2_safe - 1.0)
-        i_cal = p.g_CaL * d * f * f2 * fCass * ghk
+        i_cal = p.g_CaL * d * f * f2 * fCass * p.F * (Cass * ghk_a - 4.0 * p.Ca_o * ghk_b)
         i_bca = p.g_bca * (V - E_Ca)
-        i_pk = p.g_pK * (V - E_K) / (1.0 + torch.exp((25.0 - V) / 5.98))
+        i_pk = p.g_pK * (V - E_K) * pk
         i_pca = p.g_pCa * Cai / (Cai + p.K_pCa)
-        i_nak = p.P_NaK * p.K_o / (p.K_o + p.K_mk) * Nai / (Nai + p.K_mNa) / (
-            1.0 + 0.1245 * torch.exp(-0.1 * V * frt) + 0.0353 * torch.exp(-V * frt))
-        eg = torch.exp(p.gamma_naca * V * frt)
-        eg1 = torch.exp((p.gamma_naca - 1.0) * V * frt)
+        i_nak = p.P_NaK * p.K_o / (p.K_o + p.K_mk) * Nai / (Nai + p.K_mNa) * nak
         i_naca = p.K_NaCa * (eg * Nai ** 3 * p.Ca_o - eg1 * p.Na_o ** 3 * Cai * p.alpha_naca) / (
             (p.Km_Nai ** 3 + p.Na_o ** 3) * (p.Km_Ca + p.Ca_o) * (1.0 + p.k_sat * eg1))
         return {"i_k1": i_k1, "i_to": i_to, "i_kr": i_kr, "i_ks": i_ks, "i_na": i_na, "i_bna": i_bna, "i_cal": i_cal,
@@ -155,61 +209,19 @@ class TenTusscher2006(CellModel):
     def step(self, state, i_stim, dt):
         p = self.p
         (V, Xr1, Xr2, Xs, m, h, j, d, f, f2, fCass, s, r, Cai, Rp, CaSR, Cass, Nai, Ki) = state
-        c = self.currents(state)
+        fv = self._v_values(V, dt)
+        c = self.currents(state, fv)
         i_ion = (c["i_k1"] + c["i_to"] + c["i_kr"] + c["i_ks"] + c["i_cal"] + c["i_nak"] + c["i_na"]
                  + c["i_bna"] + c["i_naca"] + c["i_bca"] + c["i_pk"] + c["i_pca"])
-        out = torch.empty_like(state)
-        # ----- gates (Rush–Larsen)
-        xr1_inf = 1.0 / (1.0 + torch.exp((-26.0 - V) / 7.0))
-        tau_xr1 = (450.0 / (1.0 + torch.exp((-45.0 - V) / 10.0))) * (6.0 / (1.0 + torch.exp((V + 30.0) / 11.5)))
-        out[1] = rush_larsen(Xr1, xr1_inf, tau_xr1, dt)
-        xr2_inf = 1.0 / (1.0 + torch.exp((V + 88.0) / 24.0))
-        tau_xr2 = (3.0 / (1.0 + torch.exp((-60.0 - V) / 20.0))) * (1.12 / (1.0 + torch.exp((V - 60.0) / 20.0)))
-        out[2] = rush_larsen(Xr2, xr2_inf, tau_xr2, dt)
-        xs_inf = 1.0 / (1.0 + torch.exp((-5.0 - V) / 14.0))
-        tau_xs = (1400.0 / torch.sqrt(1.0 + torch.exp((5.0 - V) / 6.0))) * (
-            1.0 / (1.0 + torch.exp((V - 35.0) / 15.0))) + 80.0
-        out[3] = rush_larsen(Xs, xs_inf, tau_xs, dt)
-        m_inf = 1.0 / (1.0 + torch.exp((-56.86 - V) / 9.03)) ** 2
-        tau_m = (1.0 / (1.0 + torch.exp((-60.0 - V) / 5.0))) * (
-            0.1 / (1.0 + torch.exp((V + 35.0) / 5.0)) + 0.1 / (1.0 + torch.exp((V - 50.0) / 200.0)))
-        out[4] = rush_larsen(m, m_inf, tau_m, dt)
-        h_inf = 1.0 / (1.0 + torch.exp((V + 71.55) / 7.43)) ** 2
-        low = V < -40.0
-        zero = torch.zeros_like(V)
-        a_h = torch.where(low, 0.057 * torch.exp(-(V + 80.0) / 6.8), zero)
-        b_h = torch.where(low, 2.7 * torch.exp(0.079 * V) + 3.1e5 * torch.exp(0.3485 * V),
-                          0.77 / (0.13 * (1.0 + torch.exp((V + 10.66) / -11.1))))
-        out[5] = rush_larsen(h, h_inf, 1.0 / (a_h + b_h), dt)
-        a_j = torch.where(low, (-2.5428e4 * torch.exp(0.2444 * V) - 6.948e-6 * torch.exp(-0.04391 * V))
-                          * (V + 37.78) / (1.0 + torch.exp(0.311 * (V + 79.23))), zero)
-        b_j = torch.where(low, 0.02424 * torch.exp(-0.01052 * V) / (1.0 + torch.exp(-0.1378 * (V + 40.14))),
-                          0.6 * torch.exp(0.057 * V) / (1.0 + torch.exp(-0.1 * (V + 32.0))))
-        out[6] = rush_larsen(j, h_inf, 1.0 / (a_j + b_j), dt)
-        d_inf = 1.0 / (1.0 + torch.exp((-8.0 - V) / 7.5))
-        tau_d = (1.4 / (1.0 + torch.exp((-35.0 - V) / 13.0)) + 0.25) * (1.4 / (1.0 + torch.exp((V + 5.0) / 5.0))) \
-            + 1.0 / (1.0 + torch.exp((50.0 - V) / 20.0))
-        out[7] = rush_larsen(d, d_inf, tau_d, dt)
-        f_inf = 1.0 / (1.0 + torch.exp((V + 20.0) / 7.0))
-        tau_f = 1102.5 * torch.exp(-((V + 27.0) ** 2) / 225.0) + 200.0 / (1.0 + torch.exp((13.0 - V) / 10.0)) \
-            + 180.0 / (1.0 + torch.exp((V + 30.0) / 10.0)) + 20.0
-        out[8] = rush_larsen(f, f_inf, tau_f, dt)
-        f2_inf = 0.67 / (1.0 + torch.exp((V + 35.0) / 7.0)) + 0.33
-        tau_f2 = 562.0 * torch.exp(-((V + 27.0) ** 2) / 240.0) + 31.0 / (1.0 + torch.exp((25.0 - V) / 10.0)) \
-            + 80.0 / (1.0 + torch.exp((V + 30.0) / 10.0))
-        out[9] = rush_larsen(f2, f2_inf, tau_f2, dt)
+        # ----- gates (Rush–Larsen: x_inf + (x − x_inf)·exp(−dt/τ))
+        (xr1_i, xr1_e, xr2_i, xr2_e, xs_i, xs_e, m_i, m_e, h_i, h_e, j_e, d_i, d_e, f_i, f_e, f2_i, f2_e,
+         s_i, s_e, r_i, r_e) = fv[:21]
+        gates = [x_inf + (x - x_inf) * e for x, x_inf, e in (
+            (Xr1, xr1_i, xr1_e), (Xr2, xr2_i, xr2_e), (Xs, xs_i, xs_e), (m, m_i, m_e), (h, h_i, h_e),
+            (j, h_i, j_e), (d, d_i, d_e), (f, f_i, f_e), (f2, f2_i, f2_e))]
         cr = (Cass / 0.05) ** 2
-        out[10] = rush_larsen(fCass, 0.6 / (1.0 + cr) + 0.4, 80.0 / (1.0 + cr) + 2.0, dt)
-        if p.endo_s_gate:
-            s_inf = 1.0 / (1.0 + torch.exp((V + 28.0) / 5.0))
-            tau_s = 1000.0 * torch.exp(-((V + 67.0) ** 2) / 1000.0) + 8.0
-        else:
-            s_inf = 1.0 / (1.0 + torch.exp((V + 20.0) / 5.0))
-            tau_s = 85.0 * torch.exp(-((V + 45.0) ** 2) / 320.0) + 5.0 / (1.0 + torch.exp((V - 20.0) / 5.0)) + 3.0
-        out[11] = rush_larsen(s, s_inf, tau_s, dt)
-        r_inf = 1.0 / (1.0 + torch.exp((20.0 - V) / 6.0))
-        tau_r = 9.5 * torch.exp(-((V + 40.0) ** 2) / 1800.0) + 0.8
-        out[12] = rush_larsen(r, r_inf, tau_r, dt)
+        gates.append(rush_larsen(fCass, 0.6 / (1.0 + cr) + 0.4, 80.0 / (1.0 + cr) + 2.0, dt))
+        gates += [s_i + (s - s_i) * s_e, r_i + (r - r_i) * r_e]
         # ----- calcium handling (forward Euler)
         k_casr = p.max_sr - (p.max_sr - p.min_sr) / (1.0 + (p.EC / CaSR) ** 2)
         k1 = p.k1_prime / k_casr
@@ -234,11 +246,5 @@ class TenTusscher2006(CellModel):
         # enters as an inward (negative) current.
         d_ki = -(c["i_k1"] + c["i_to"] + c["i_kr"] + c["i_ks"] - 2.0 * c["i_nak"] + c["i_pk"] - i_stim) \
             * cm_f / p.V_c
-        out[0] = V + dt * (-i_ion + i_stim)
-        out[13] = Cai + dt * d_cai
-        out[14] = Rp + dt * d_rp
-        out[15] = CaSR + dt * d_casr
-        out[16] = Cass + dt * d_cass
-        out[17] = Nai + dt * d_nai
-        out[18] = Ki + dt * d_ki
-        return out
+        return torch.stack([V + dt * (-i_ion + i_stim), *gates, Cai + dt * d_cai, Rp + dt * d_rp,
+                            CaSR + dt * d_casr, Cass + dt * d_cass, Nai + dt * d_nai, Ki + dt * d_ki])

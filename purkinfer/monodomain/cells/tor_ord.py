@@ -28,6 +28,7 @@ import torch
 
 from ...errors import ConfigError, where
 from .base import CellModel, rush_larsen
+from .lookup import TabulatedVoltageFunctions
 
 STATE_NAMES = (
     "V", "nai", "nass", "ki", "kss", "cai", "cass", "cansr", "cajsr",
@@ -210,13 +211,19 @@ def inaca_ord(hna, hca, na, ca, nao, cao):
     return allo * (j_na + 2.0 * j_ca)
 
 
-def inak_ord(vfrt, nai, ki, nao, ko):
-    """O'Hara–Rudy Na⁺/K⁺ pump cycle: J_Na + J_K per unit P_NaK (µA/µF after × P_NaK)."""
+def inak_voltage_factors(vfrt):
+    """The V-dependent dissociation constants (knai, knao) of :func:`inak_ord`."""
+    delta = -0.155
+    return 9.073 * torch.exp(delta * vfrt / 3.0), 27.78 * torch.exp((1.0 - delta) * vfrt / 3.0)
+
+
+def inak_ord(vfrt, nai, ki, nao, ko, knai=None, knao=None):
+    """O'Hara–Rudy Na⁺/K⁺ pump cycle: J_Na + J_K per unit P_NaK (µA/µF after × P_NaK);
+    ``knai``, ``knao``: :func:`inak_voltage_factors` of ``vfrt`` when already at hand."""
     k1p, k1m, k2p, k2m = 949.5, 182.4, 687.2, 39.4
     k3p, k3m, k4p, k4m = 1899.0, 79300.0, 639.0, 40.0
-    delta = -0.155
-    knai = 9.073 * torch.exp(delta * vfrt / 3.0)
-    knao = 27.78 * torch.exp((1.0 - delta) * vfrt / 3.0)
+    if knai is None:
+        knai, knao = inak_voltage_factors(vfrt)
     kki, kko = 0.5, 0.3582
     mgadp, mgatp, kmgatp, h_conc = 0.05, 9.8, 1.698e-7, 1.0e-7
     ep, khp, knap, kxkur = 4.2, 1.698e-7, 224.0, 292.0
@@ -241,6 +248,18 @@ def inak_ord(vfrt, nai, ki, nao, ko):
     return j_na + j_k
 
 
+#: The functions of V alone that ToR-ORd tabulates (:meth:`ToRORd.v_functions`): gate steady
+#: states (``*_inf``) and Rush–Larsen factors exp(−dt/τ) (``*_rl``), then current factors.
+V_FUNCTIONS = (
+    "m_inf", "m_rl", "h_inf", "h_rl", "hp_inf", "j_inf", "j_rl", "jp_inf", "jp_rl", "mL_inf", "mL_rl",
+    "hL_inf", "hLp_inf", "a_inf", "a_rl", "ap_inf", "iF_inf", "iF_rl", "iS_inf", "iS_rl", "iFp_inf", "iFp_rl",
+    "iSp_inf", "iSp_rl", "aif", "d_inf", "d_rl", "ff_inf", "ff_rl", "fs_inf", "fs_rl", "fcaf_inf", "fcaf_rl",
+    "fcas_inf", "fcas_rl", "ffp_inf", "ffp_rl", "fcafp_inf", "fcafp_rl", "afcaf", "jca_inf",
+    "xs1_inf", "xs1_rl", "xs2_inf", "xs2_rl", "e1", "ikr_alpha", "ikr_beta", "ikr_alpha2", "ikr_beta2",
+    "ikr_alphai", "ikr_betai", "ikr_alphac2i", "hca", "hna", "knai", "knao", "kb",
+)
+
+
 def _celltype(key, model):
     k = _CELLTYPE_ALIASES.get(str(key).lower())
     if k is None:
@@ -248,7 +267,7 @@ def _celltype(key, model):
     return k
 
 
-class ToRORd(CellModel):
+class ToRORd(TabulatedVoltageFunctions, CellModel):
     """ToR-ORd (Tomek 2019), 43 states; ``celltype`` ``"endo"`` (default), ``"epi"`` or ``"mid"``.
 
     ``initial`` overrides entries of the steady state by name; keyword ``overrides`` replace
@@ -257,9 +276,12 @@ class ToRORd(CellModel):
     name = "tor_ord"
     state_names = STATE_NAMES
     v_index = 0
+    _table_parameters = ("R", "T", "F")
 
-    def __init__(self, celltype: str = "endo", initial: dict | None = None, **overrides):
+    def __init__(self, celltype: str = "endo", initial: dict | None = None, lookup: bool = True, **overrides):
         self.celltype = _celltype(celltype, "tor_ord")
+        self.lookup = bool(lookup)
+        self._tables: dict = {}
         self.name = f"tor_ord_{self.celltype}"
         bad = set(overrides) - set(ToRORdParameters.__dataclass_fields__)
         if bad:
@@ -310,8 +332,66 @@ class ToRORd(CellModel):
         return vals[:, None].repeat(1, n_cells)
 
     # ------------------------------------------------------------------ model
-    def _rates(self, state, i_stim):
-        """Currents, gate targets/time constants and concentration derivatives at ``state``."""
+    def v_functions(self, v, dt):
+        """The functions of V alone named by :data:`V_FUNCTIONS`, in that order."""
+        p = self.p
+        vfrt = ghk_safe(v) * (p.F / (p.R * p.T))
+
+        def sig(x):
+            return 1.0 / (1.0 + torch.exp(x))
+
+        def rl(tau):
+            return torch.exp(-dt / tau)
+
+        tm = 0.1292 * torch.exp(-((v + 45.79) / 15.54) ** 2) + 0.06487 * torch.exp(-((v - 4.823) / 51.12) ** 2)
+        low = v < -40.0
+        zero = torch.zeros_like(v)
+        ah = torch.where(low, 0.057 * torch.exp(-(v + 80.0) / 6.8), zero)
+        bh = torch.where(low, 2.7 * torch.exp(0.079 * v) + 3.1e5 * torch.exp(0.3485 * v),
+                         0.77 / (0.13 * (1.0 + torch.exp(-(v + 10.66) / 11.1))))
+        aj = torch.where(low, (-2.5428e4 * torch.exp(0.2444 * v) - 6.948e-6 * torch.exp(-0.04391 * v))
+                         * (v + 37.78) * sig(0.311 * (v + 79.23)), zero)
+        bj = torch.where(low, 0.02424 * torch.exp(-0.01052 * v) * sig(-0.1378 * (v + 40.14)),
+                         0.6 * torch.exp(0.057 * v) * sig(-0.1 * (v + 32.0)))
+        hss = sig((v + 71.55) / 7.43) ** 2
+        tj = 1.0 / (aj + bj)
+        ta = 1.0515 / (1.0 / (1.2089 * (1.0 + torch.exp(-(v - 18.4099) / 29.3814)))
+                       + 3.5 / (1.0 + torch.exp((v + 100.0) / 29.3814)))
+        iss = sig((v + 43.94) / 5.711)
+        tif = 4.562 + 1.0 / (0.3933 * torch.exp(-(v + 100.0) / 100.0) + 0.08004 * torch.exp((v + 50.0) / 16.59))
+        tis = 23.62 + 1.0 / (0.001416 * torch.exp(-(v + 96.52) / 59.05) + 1.780e-8 * torch.exp((v + 114.1) / 8.079))
+        if self.celltype == "epi":
+            delta_epi = 1.0 - 0.95 * sig((v + 70.0) / 5.0)
+            tif, tis = tif * delta_epi, tis * delta_epi
+        dti = (1.354 + 1.0e-4 / (torch.exp((v - 167.4) / 15.89) + torch.exp(-(v - 12.23) / 0.2154))) * (
+            1.0 - 0.5 * sig((v + 70.0) / 20.0))
+        dss = torch.where(v > 31.4978, torch.ones_like(v), 1.0763 * torch.exp(-1.007 * torch.exp(-0.0829 * v)))
+        td = 0.6 + 1.0 / (torch.exp(-0.05 * (v + 6.0)) + torch.exp(0.09 * (v + 14.0)))
+        fss = sig((v + 19.58) / 3.696)
+        tff = 7.0 + 1.0 / (0.0045 * torch.exp(-(v + 20.0) / 10.0) + 0.0045 * torch.exp((v + 20.0) / 10.0))
+        tfs = 1000.0 + 1.0 / (0.000035 * torch.exp(-(v + 5.0) / 4.0) + 0.000035 * torch.exp((v + 5.0) / 6.0))
+        tfcaf = 7.0 + 1.0 / (0.04 * torch.exp(-(v - 4.0) / 7.0) + 0.04 * torch.exp((v - 4.0) / 7.0))
+        tfcas = 100.0 + 1.0 / (0.00012 * torch.exp(-v / 3.0) + 0.00012 * torch.exp(v / 7.0))
+        xs1ss = sig(-(v + 11.60) / 8.932)
+        txs1 = 817.3 + 1.0 / (2.326e-4 * torch.exp((v + 48.28) / 17.80) + 0.001292 * torch.exp(-(v + 210.0) / 230.0))
+        txs2 = 1.0 / (0.01 * torch.exp((v - 50.0) / 20.0) + 0.0193 * torch.exp(-(v + 66.54) / 31.0))
+        return (sig(-(v + 56.86) / 9.03) ** 2, rl(tm), hss, torch.exp(-dt * (ah + bh)),
+                sig((v + 77.55) / 7.43) ** 2, hss, rl(tj), hss, rl(1.46 * tj),
+                sig(-(v + 42.85) / 5.264), rl(tm), sig((v + 87.61) / 7.488), sig((v + 93.81) / 7.488),
+                sig(-(v - 14.34) / 14.82), rl(ta), sig(-(v - 24.34) / 14.82),
+                iss, rl(tif), iss, rl(tis), iss, rl(dti * tif), iss, rl(dti * tis), sig((v - 213.6) / 151.2),
+                dss, rl(td), fss, rl(tff), fss, rl(tfs), fss, rl(tfcaf), fss, rl(tfcas), fss, rl(2.5 * tff),
+                fss, rl(2.5 * tfcaf), 0.3 + 0.6 * sig((v - 10.0) / 10.0), sig((v + 18.08) / 2.7916),
+                xs1ss, rl(txs1), xs1ss, rl(txs2), torch.exp(vfrt),
+                0.1161 * torch.exp(0.2990 * vfrt), 0.2442 * torch.exp(-1.604 * vfrt),
+                0.0578 * torch.exp(0.9710 * vfrt), 0.349e-3 * torch.exp(-1.062 * vfrt),
+                0.2533 * torch.exp(0.5953 * vfrt), 0.06525 * torch.exp(-0.8209 * vfrt),
+                0.52e-4 * torch.exp(1.525 * vfrt), torch.exp(0.1670 * vfrt), torch.exp(0.5224 * vfrt),
+                *inak_voltage_factors(vfrt), sig(-(v - 10.8968) / 23.9871))
+
+    def _rates(self, state, i_stim, dt):
+        """Currents, gate (target, Rush–Larsen factor exp(−dt/τ)) pairs and concentration
+        derivatives at ``state``."""
         p = self.p
         (v, nai, nass, ki, kss, cai, cass, cansr, cajsr, m, hp, h, j, jp, mL, hL, hLp,
          a, iF, iS, ap, iFp, iSp, d, ff, fs, fcaf, fcas, jca, nca, nca_i, ffp, fcafp,
@@ -328,59 +408,22 @@ class ToRORd(CellModel):
         ena = rtf * torch.log(p.nao / nai)
         ek = rtf * torch.log(p.ko / ki)
         eks = rtf * torch.log((p.ko + 0.01833 * p.nao) / (ki + 0.01833 * nai))
-        # INa (Grandi-based, with CaMK-phosphorylated h, j)
-        mss = 1.0 / (1.0 + torch.exp(-(v + 56.86) / 9.03)) ** 2
-        tm = 0.1292 * torch.exp(-((v + 45.79) / 15.54) ** 2) + 0.06487 * torch.exp(-((v - 4.823) / 51.12) ** 2)
-        low = v < -40.0
-        zero = torch.zeros_like(v)
-        ah = torch.where(low, 0.057 * torch.exp(-(v + 80.0) / 6.8), zero)
-        bh = torch.where(low, 2.7 * torch.exp(0.079 * v) + 3.1e5 * torch.exp(0.3485 * v),
-                         0.77 / (0.13 * (1.0 + torch.exp(-(v + 10.66) / 11.1))))
-        th = 1.0 / (ah + bh)
-        hss = 1.0 / (1.0 + torch.exp((v + 71.55) / 7.43)) ** 2
-        aj = torch.where(low, (-2.5428e4 * torch.exp(0.2444 * v) - 6.948e-6 * torch.exp(-0.04391 * v))
-                         * (v + 37.78) / (1.0 + torch.exp(0.311 * (v + 79.23))), zero)
-        bj = torch.where(low, 0.02424 * torch.exp(-0.01052 * v) / (1.0 + torch.exp(-0.1378 * (v + 40.14))),
-                         0.6 * torch.exp(0.057 * v) / (1.0 + torch.exp(-0.1 * (v + 32.0))))
-        tj = 1.0 / (aj + bj)
-        hssp = 1.0 / (1.0 + torch.exp((v + 77.55) / 7.43)) ** 2
-        g.update(m=(mss, tm), h=(hss, th), hp=(hssp, th), j=(hss, tj), jp=(hss, 1.46 * tj))
+        fv = dict(zip(V_FUNCTIONS, self._v_values(v, dt)))
+        g.update({k: (fv[f"{k}_inf"], fv[f"{k}_rl"]) for k in ("m", "h", "j", "jp", "mL", "a", "iF", "iS", "iFp", "iSp",
+                                                                   "d", "ff", "fs", "fcaf", "fcas", "ffp", "fcafp",
+                                                                   "xs1", "xs2")})
+        g.update(hp=(fv["hp_inf"], fv["h_rl"]), ap=(fv["ap_inf"], fv["a_rl"]), hL=(fv["hL_inf"], math.exp(-dt / 200.0)),
+                 hLp=(fv["hLp_inf"], math.exp(-dt / 600.0)), jca=(fv["jca_inf"], math.exp(-dt / 75.0)))
         i_na = self.gNa * (v - ena) * m ** 3 * ((1.0 - fp) * h * j + fp * hp * jp)
         # INaL
-        g.update(mL=(1.0 / (1.0 + torch.exp(-(v + 42.85) / 5.264)), tm),
-                 hL=(1.0 / (1.0 + torch.exp((v + 87.61) / 7.488)), 200.0),
-                 hLp=(1.0 / (1.0 + torch.exp((v + 93.81) / 7.488)), 600.0))
         i_nal = self.gNaL * (v - ena) * mL * ((1.0 - fp) * hL + fp * hLp)
         # Ito
-        ta = 1.0515 / (1.0 / (1.2089 * (1.0 + torch.exp(-(v - 18.4099) / 29.3814)))
-                       + 3.5 / (1.0 + torch.exp((v + 100.0) / 29.3814)))
-        iss = 1.0 / (1.0 + torch.exp((v + 43.94) / 5.711))
-        tiF = 4.562 + 1.0 / (0.3933 * torch.exp(-(v + 100.0) / 100.0) + 0.08004 * torch.exp((v + 50.0) / 16.59))
-        tiS = 23.62 + 1.0 / (0.001416 * torch.exp(-(v + 96.52) / 59.05) + 1.780e-8 * torch.exp((v + 114.1) / 8.079))
-        if self.celltype == "epi":
-            delta_epi = 1.0 - 0.95 / (1.0 + torch.exp((v + 70.0) / 5.0))
-            tiF, tiS = tiF * delta_epi, tiS * delta_epi
-        aif = 1.0 / (1.0 + torch.exp((v - 213.6) / 151.2))
-        dti = (1.354 + 1.0e-4 / (torch.exp((v - 167.4) / 15.89) + torch.exp(-(v - 12.23) / 0.2154))) * (
-            1.0 - 0.5 / (1.0 + torch.exp((v + 70.0) / 20.0)))
-        g.update(a=(1.0 / (1.0 + torch.exp(-(v - 14.34) / 14.82)), ta),
-                 ap=(1.0 / (1.0 + torch.exp(-(v - 24.34) / 14.82)), ta),
-                 iF=(iss, tiF), iS=(iss, tiS), iFp=(iss, dti * tiF), iSp=(iss, dti * tiS))
+        aif = fv["aif"]
         i_gate = aif * iF + (1.0 - aif) * iS
         ip_gate = aif * iFp + (1.0 - aif) * iSp
         i_to = self.gto * (v - ek) * ((1.0 - fp) * a * i_gate + fp * ap * ip_gate)
         # ICaL (with Na and K components), split into subspace and myoplasm
-        dss = torch.where(v > 31.4978, torch.ones_like(v), 1.0763 * torch.exp(-1.007 * torch.exp(-0.0829 * v)))
-        td = 0.6 + 1.0 / (torch.exp(-0.05 * (v + 6.0)) + torch.exp(0.09 * (v + 14.0)))
-        fss = 1.0 / (1.0 + torch.exp((v + 19.58) / 3.696))
-        tff = 7.0 + 1.0 / (0.0045 * torch.exp(-(v + 20.0) / 10.0) + 0.0045 * torch.exp((v + 20.0) / 10.0))
-        tfs = 1000.0 + 1.0 / (0.000035 * torch.exp(-(v + 5.0) / 4.0) + 0.000035 * torch.exp((v + 5.0) / 6.0))
-        tfcaf = 7.0 + 1.0 / (0.04 * torch.exp(-(v - 4.0) / 7.0) + 0.04 * torch.exp((v - 4.0) / 7.0))
-        tfcas = 100.0 + 1.0 / (0.00012 * torch.exp(-v / 3.0) + 0.00012 * torch.exp(v / 7.0))
-        afcaf = 0.3 + 0.6 / (1.0 + torch.exp((v - 10.0) / 10.0))
-        jcass = 1.0 / (1.0 + torch.exp((v + 18.08) / 2.7916))
-        g.update(d=(dss, td), ff=(fss, tff), fs=(fss, tfs), fcaf=(fss, tfcaf), fcas=(fss, tfcas),
-                 jca=(jcass, 75.0), ffp=(fss, 2.5 * tff), fcafp=(fss, 2.5 * tfcaf))
+        afcaf = fv["afcaf"]
         f = 0.6 * ff + 0.4 * fs
         fca = afcaf * fcaf + (1.0 - afcaf) * fcas
         fpp = 0.6 * ffp + 0.4 * fs
@@ -390,11 +433,12 @@ class ToRORd(CellModel):
         km2n = jca
         anca_ss = 1.0 / (k2n / km2n + (1.0 + 0.002 / cass) ** 4)
         anca_i = 1.0 / (k2n / km2n + (1.0 + 0.002 / cai) ** 4)
-        g.update(nca=(anca_ss * k2n / km2n, 1.0 / km2n), nca_i=(anca_i * k2n / km2n, 1.0 / km2n))
+        nca_rl = torch.exp(-dt * km2n)
+        g.update(nca=(anca_ss * k2n / km2n, nca_rl), nca_i=(anca_i * k2n / km2n, nca_rl))
         vs = ghk_safe(v)
         vfrt = vs * frt
         vffrt = vs * p.F * frt
-        e1 = torch.exp(vfrt)
+        e1 = fv["e1"]
         e2 = e1 * e1
         ca_ = self.constA
 
@@ -420,14 +464,9 @@ class ToRORd(CellModel):
         ical_ss, icana_ss, icak_ss = w_ss * phi_ca_ss, 0.00125 * w_ss * phi_na_ss, 3.574e-4 * w_ss * phi_k_ss
         ical_i, icana_i, icak_i = w_i * phi_ca_i, 0.00125 * w_i * phi_na_i, 3.574e-4 * w_i * phi_k_i
         # IKr (Lu–Vandenberg Markov chain)
-        alpha = 0.1161 * torch.exp(0.2990 * vfrt)
-        beta = 0.2442 * torch.exp(-1.604 * vfrt)
+        alpha, beta, alpha2, beta2, alphai, betai, alphac2i = (fv[k] for k in (
+            "ikr_alpha", "ikr_beta", "ikr_alpha2", "ikr_beta2", "ikr_alphai", "ikr_betai", "ikr_alphac2i"))
         alpha1, beta1 = 0.154375, 0.1911
-        alpha2 = 0.0578 * torch.exp(0.9710 * vfrt)
-        beta2 = 0.349e-3 * torch.exp(-1.062 * vfrt)
-        alphai = 0.2533 * torch.exp(0.5953 * vfrt)
-        betai = 0.06525 * torch.exp(-0.8209 * vfrt)
-        alphac2i = 0.52e-4 * torch.exp(1.525 * vfrt)
         betaic2 = beta2 * betai * alphac2i / (alpha2 * alphai)
         markov = {  # state -> (entry flux, exit rate)
             "ikr_c0": (c1 * beta, alpha),
@@ -438,10 +477,6 @@ class ToRORd(CellModel):
         }
         i_kr = self.gKr * o * (v - ek)
         # IKs
-        xs1ss = 1.0 / (1.0 + torch.exp(-(v + 11.60) / 8.932))
-        txs1 = 817.3 + 1.0 / (2.326e-4 * torch.exp((v + 48.28) / 17.80) + 0.001292 * torch.exp(-(v + 210.0) / 230.0))
-        txs2 = 1.0 / (0.01 * torch.exp((v - 50.0) / 20.0) + 0.0193 * torch.exp(-(v + 66.54) / 31.0))
-        g.update(xs1=(xs1ss, txs1), xs2=(xs1ss, txs2))
         ksca = 1.0 + 0.6 / (1.0 + (3.8e-5 / cai) ** 1.4)
         i_ks = self.gKs * ksca * xs1 * xs2 * (v - eks)
         # IK1
@@ -450,14 +485,13 @@ class ToRORd(CellModel):
             1.0 + torch.exp(-0.1629 * (v - ek + 14.207)))
         i_k1 = self.gK1 * ak1 / (ak1 + bk1) * (v - ek)
         # INaCa (myoplasm and subspace)
-        hca = torch.exp(0.1670 * vfrt)
-        hna = torch.exp(0.5224 * vfrt)
+        hca, hna = fv["hca"], fv["hna"]
         inaca_i = (1.0 - p.inaca_fraction_ss) * self.gNaCa * inaca_ord(hna, hca, nai, cai, p.nao, p.cao)
         inaca_ss = p.inaca_fraction_ss * self.gNaCa * inaca_ord(hna, hca, nass, cass, p.nao, p.cao)
         # INaK
-        i_nak = self.pNaK * inak_ord(vfrt, nai, ki, p.nao, p.ko)
+        i_nak = self.pNaK * inak_ord(vfrt, nai, ki, p.nao, p.ko, fv["knai"], fv["knao"])
         # background and pumps
-        i_kb = self.gKb * (v - ek) / (1.0 + torch.exp(-(v - 10.8968) / 23.9871))
+        i_kb = self.gKb * (v - ek) * fv["kb"]
         i_nab = p.p_Nab * vffrt * (nai * e1 - p.nao) / (e1 - 1.0)
         i_cab = p.p_Cab * 4.0 * vffrt * (gca_i * cai * e2 - self.gamma_cao * p.cao) / (e2 - 1.0)
         i_pca = p.g_pCa * cai / (0.0005 + cai)
@@ -467,7 +501,8 @@ class ToRORd(CellModel):
         jrel_inf = -self.jrel_ct * ical_ss / (1.0 + (1.7 / cajsr) ** 8)
         tau_rel = torch.clamp(4.75 / (1.0 + 0.0123 / cajsr), min=0.001)
         tau_relp = torch.clamp(1.25 * 4.75 / (1.0 + 0.0123 / cajsr), min=0.001)
-        g.update(Jrel_np=(0.5 * 4.75 * jrel_inf, tau_rel), Jrel_p=(0.5 * 1.25 * 4.75 * jrel_inf, tau_relp))
+        g.update(Jrel_np=(0.5 * 4.75 * jrel_inf, torch.exp(-dt / tau_rel)),
+                 Jrel_p=(0.5 * 1.25 * 4.75 * jrel_inf, torch.exp(-dt / tau_relp)))
         j_rel = p.scale_Jrel * 1.5378 * ((1.0 - fp) * jrel_np + fp * jrel_p)
         jupnp = 0.005425 * cai / (cai + 0.00092)
         jupp = 2.75 * 0.005425 * cai / (cai + 0.00092 - 0.00017)
@@ -507,24 +542,21 @@ class ToRORd(CellModel):
 
     def currents(self, state):
         """Dict of the ionic currents (µA/µF) and the SR fluxes Jrel, Jup (mM/ms) at ``state``."""
-        return self._rates(state, 0.0)[3]
+        return self._rates(state, 0.0, 1.0)[3]
 
     def step(self, state, i_stim, dt):
-        gates, markov, deriv, _ = self._rates(state, i_stim)
-        out = torch.empty_like(state)
-        idx = _INDEX
-        for k, (inf, tau) in gates.items():
-            x = state[idx[k]]
-            if isinstance(tau, float):  # constant time constant
-                out[idx[k]] = inf + (x - inf) * math.exp(-dt / tau)
-            else:
-                out[idx[k]] = rush_larsen(x, inf, tau, dt)
-        rows = [idx[k] for k in markov]
+        gates, markov, deriv, _ = self._rates(state, i_stim, dt)
+        new = {}
+        for k, (inf, factor) in gates.items():
+            x = state[_INDEX[k]]
+            new[k] = inf + (x - inf) * factor
         for k, (inflow, rate) in markov.items():
-            out[idx[k]] = rush_larsen(state[idx[k]], inflow / rate, 1.0 / rate, dt)
+            new[k] = rush_larsen(state[_INDEX[k]], inflow / rate, 1.0 / rate, dt)
         # The exact chain conserves probability; the diagonal step does not (it drifted ~1e-3 per
         # beat), so project back onto sum = 1.
-        out[rows[0]:rows[-1] + 1] /= out[rows[0]:rows[-1] + 1].sum(dim=0, keepdim=True)
+        total = sum(new[k] for k in markov)
+        for k in markov:
+            new[k] = new[k] / total
         for k, dx in deriv.items():
-            out[idx[k]] = state[idx[k]] + dt * dx
-        return out
+            new[k] = state[_INDEX[k]] + dt * dx
+        return torch.stack([new[k] for k in STATE_NAMES])

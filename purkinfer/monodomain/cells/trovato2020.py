@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import torch
 
 from ...errors import ConfigError, where
-from .base import CellModel, rush_larsen
+from .base import CellModel
 from .tor_ord import ghk_safe, inaca_ord, inak_ord
 
 STATE_NAMES = (
@@ -329,15 +329,11 @@ class Trovato2020(CellModel):
 
     def step(self, state, i_stim, dt):
         gates, deriv, _ = self._rates(state, i_stim)
-        out = torch.empty_like(state)
-        idx = _INDEX
+        new = {}
         for k, (inf, tau) in gates.items():
-            x = state[idx[k]]
-            if isinstance(tau, float):
-                out[idx[k]] = inf + (x - inf) * math.exp(-dt / tau)
-            else:
-                out[idx[k]] = rush_larsen(x, inf, tau, dt)
+            x = state[_INDEX[k]]
+            new[k] = inf + (x - inf) * (math.exp(-dt / tau) if isinstance(tau, float) else torch.exp(-dt / tau))
         for k, dx in deriv.items():
-            out[idx[k]] = state[idx[k]] + dt * dx
-        return out
+            new[k] = state[_INDEX[k]] + dt * dx
+        return torch.stack([new[k] for k in STATE_NAMES])
 
