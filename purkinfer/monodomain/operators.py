@@ -15,6 +15,7 @@ no-flux condition.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -201,14 +202,15 @@ def pcg(apply, b: torch.Tensor, x0: torch.Tensor, inv_diag: torch.Tensor, rtol: 
     place: one sync per iteration, for the stopping test."""
     op = apply if callable(apply) else apply.__matmul__
     x = x0.clone()
-    r = b - op(x)
-    bnorm = float(torch.linalg.vector_norm(b))
-    tol = rtol * bnorm if bnorm > 0 else rtol
+    # r = b - A x (one fused call for a sparse matrix); squared norms by dot (cheaper than a norm)
+    r = b - op(x) if callable(apply) else torch.addmv(b, apply, x, alpha=-1.0)
+    bnorm = math.sqrt(float(torch.dot(b, b)))
+    tol2 = (rtol * bnorm if bnorm > 0 else rtol) ** 2
     z = inv_diag * r
     p = z.clone()
     rz = torch.dot(r, z)
     for it in range(1, maxiter + 1):
-        if float(torch.linalg.vector_norm(r)) <= tol:
+        if float(torch.dot(r, r)) <= tol2:
             return x, it - 1
         q = op(p)
         alpha = rz / torch.dot(p, q)
@@ -218,8 +220,8 @@ def pcg(apply, b: torch.Tensor, x0: torch.Tensor, inv_diag: torch.Tensor, rtol: 
         rz_new = torch.dot(r, z)
         p.mul_(rz_new / rz).add_(z)
         rz = rz_new
-    rnorm = float(torch.linalg.vector_norm(r))
-    if rnorm > 1e3 * tol:
+    rnorm = math.sqrt(float(torch.dot(r, r)))
+    if rnorm > 1e3 * math.sqrt(tol2):
         raise SimulationError(f"{where(name, 'cg')}: PCG did not converge in {maxiter} iterations "
                               f"(residual {rnorm:.3g})")
     return x, maxiter
