@@ -20,20 +20,27 @@ class Interrupted(Exception):
     pass
 
 
-def test_an_interrupted_run_continues_bit_identically(tmp_path, monkeypatch):
-    kw = {"vm_every": 1.0, "trace_cells": [0, 5], "stop_when_quiet": 5.0}
-    whole = _solver().run(40.0, **kw)
-    ckpt = tmp_path / "run.ckpt"
-    save = solver_module._save_checkpoint
+def interrupt_after(monkeypatch, module, saves: int):
+    """Make ``module``'s checkpoint writer raise :class:`Interrupted` after ``saves`` real saves;
+    returns the original writer."""
+    save = module._save_checkpoint
     calls = []
 
     def save_then_stop(path, data):
         save(path, data)
         calls.append(data["k"])
-        if len(calls) == 300:  # 15 ms in: after the stimulus, the front halfway
+        if len(calls) == saves:
             raise Interrupted
 
-    monkeypatch.setattr(solver_module, "_save_checkpoint", save_then_stop)
+    monkeypatch.setattr(module, "_save_checkpoint", save_then_stop)
+    return save
+
+
+def test_an_interrupted_run_continues_bit_identically(tmp_path, monkeypatch):
+    kw = {"vm_every": 1.0, "trace_cells": [0, 5], "stop_when_quiet": 5.0}
+    whole = _solver().run(40.0, **kw)
+    ckpt = tmp_path / "run.ckpt"
+    save = interrupt_after(monkeypatch, solver_module, 300)  # 15 ms in: the front halfway
     with pytest.raises(Interrupted):
         _solver().run(40.0, checkpoint=ckpt, checkpoint_every_s=0.0, **kw)
     assert ckpt.is_file()
@@ -49,13 +56,7 @@ def test_an_interrupted_run_continues_bit_identically(tmp_path, monkeypatch):
 
 def test_a_checkpoint_of_another_set_up_is_refused(tmp_path, monkeypatch):
     ckpt = tmp_path / "run.ckpt"
-    save = solver_module._save_checkpoint
-
-    def save_then_stop(path, data):
-        save(path, data)
-        raise Interrupted
-
-    monkeypatch.setattr(solver_module, "_save_checkpoint", save_then_stop)
+    save = interrupt_after(monkeypatch, solver_module, 1)
     with pytest.raises(Interrupted):
         _solver().run(10.0, checkpoint=ckpt, checkpoint_every_s=0.0)
     monkeypatch.setattr(solver_module, "_save_checkpoint", save)
@@ -88,16 +89,7 @@ def test_an_interrupted_coupled_run_continues_bit_identically(tmp_path, monkeypa
     whole = _coupled().run(12.0, vm_every=1.0)
     assert np.isfinite(whole.tissue_activation).all() and np.isfinite(whole.purkinje_activation).any()
     ckpt = tmp_path / "coupled.ckpt"
-    save = coupled_module._save_checkpoint
-    calls = []
-
-    def save_then_stop(path, data):
-        save(path, data)
-        calls.append(data["k"])
-        if len(calls) == 250:
-            raise Interrupted
-
-    monkeypatch.setattr(coupled_module, "_save_checkpoint", save_then_stop)
+    save = interrupt_after(monkeypatch, coupled_module, 250)
     with pytest.raises(Interrupted):
         _coupled().run(12.0, vm_every=1.0, checkpoint=ckpt, checkpoint_every_s=0.0)
     monkeypatch.setattr(coupled_module, "_save_checkpoint", save)
@@ -108,8 +100,7 @@ def test_an_interrupted_coupled_run_continues_bit_identically(tmp_path, monkeypa
         assert (getattr(resumed, name) == getattr(whole, name)).all(), name
     assert torch.equal(resumed.tissue_state, whole.tissue_state)
     # a checkpoint of another time step is refused, naming the field
-    calls.clear()
-    monkeypatch.setattr(coupled_module, "_save_checkpoint", save_then_stop)
+    interrupt_after(monkeypatch, coupled_module, 1)
     with pytest.raises(Interrupted):
         _coupled().run(12.0, checkpoint=ckpt, checkpoint_every_s=0.0)
     monkeypatch.setattr(coupled_module, "_save_checkpoint", save)
