@@ -5,8 +5,8 @@ factors exp(−dt/τ(V)) of its gates, the GHK and exchanger exponentials. :clas
 evaluates such functions once on a uniform V grid and interpolates them linearly, which replaces
 tens of ``exp`` per cell and step by two gathered rows (the technique of CARP's LIMPET and of
 TorchCor). Linear interpolation at ``dv`` = 0.05 mV is far below the models' own accuracy (the
-relative error of a smooth rate is ~ dv²·|f''|/8); ``tests/test_cell_lookup.py`` compares whole
-action potentials and the Niederer slab with and without tables.
+relative error of a smooth rate is ~ dv²·|f''|/8); ``tests/test_cell_lookup.py`` compares one
+step at every V, the upstroke and early plateau, and slab activation times with and without tables.
 
 V outside [``v_min``, ``v_max``] gives NaN, never a clamped value, so a run that leaves the table's
 range is reported as diverged by the solver instead of continuing with wrong rates.
