@@ -851,7 +851,7 @@ def cohort_markdown(table) -> str:
         "\n\nPCC between the target and the simulated 12-lead QRS; std is the corrected "
         "standard deviation over seeds. Jobs: " + ", ".join(f"{v} {k}" for k, v in
                                                              sorted(counts.items())) + ".\n")
-    capped = table[table["time_capped"].fillna(False).astype(bool)]
+    capped = table[table["time_capped"].eq(True)]  # None (unknown) counts as not capped
     if len(capped):
         text += ("\nStopped by the recipe's time cap (results depend on machine speed, not "
                  "reproducible): " + ", ".join(f"`{j}`" for j in capped["job"]) + ".\n")
