@@ -82,3 +82,4 @@ def test_tensor_kinetic_constants_use_the_exact_model():
     out = m.step(state, 0.0, 0.01)
     assert not m._tables and torch.isfinite(out).all()
     assert not math.isclose(float(out[0, 0]), float(out[0, 1]))
+    assert torch.equal(out, get_cell_model("tt06:epi", T=t, lookup=False).step(state, 0.0, 0.01))

@@ -248,16 +248,25 @@ def inak_ord(vfrt, nai, ki, nao, ko, knai=None, knao=None):
     return j_na + j_k
 
 
-#: The functions of V alone that ToR-ORd tabulates (:meth:`ToRORd.v_functions`): gate steady
-#: states (``*_inf``) and Rush–Larsen factors exp(−dt/τ) (``*_rl``), then current factors.
+#: The functions of V alone that ToR-ORd tabulates (:meth:`ToRORd.v_functions`), each once:
+#: steady states (``*_inf``; ``hss``, ``iss``, ``fss``, ``xsss`` are shared by several gates) and
+#: Rush–Larsen factors exp(−dt/τ) (``*_rl``; m and mL share τ_m), then current factors.
 V_FUNCTIONS = (
-    "m_inf", "m_rl", "h_inf", "h_rl", "hp_inf", "j_inf", "j_rl", "jp_inf", "jp_rl", "mL_inf", "mL_rl",
-    "hL_inf", "hLp_inf", "a_inf", "a_rl", "ap_inf", "iF_inf", "iF_rl", "iS_inf", "iS_rl", "iFp_inf", "iFp_rl",
-    "iSp_inf", "iSp_rl", "aif", "d_inf", "d_rl", "ff_inf", "ff_rl", "fs_inf", "fs_rl", "fcaf_inf", "fcaf_rl",
-    "fcas_inf", "fcas_rl", "ffp_inf", "ffp_rl", "fcafp_inf", "fcafp_rl", "afcaf", "jca_inf",
-    "xs1_inf", "xs1_rl", "xs2_inf", "xs2_rl", "e1", "ikr_alpha", "ikr_beta", "ikr_alpha2", "ikr_beta2",
+    "m_inf", "m_rl", "hss", "h_rl", "hp_inf", "j_rl", "jp_rl", "mL_inf", "hL_inf", "hLp_inf",
+    "a_inf", "a_rl", "ap_inf", "iss", "iF_rl", "iS_rl", "iFp_rl", "iSp_rl", "aif", "d_inf", "d_rl",
+    "fss", "ff_rl", "fs_rl", "fcaf_rl", "fcas_rl", "ffp_rl", "fcafp_rl", "afcaf", "jca_inf",
+    "xsss", "xs1_rl", "xs2_rl", "e1", "ikr_alpha", "ikr_beta", "ikr_alpha2", "ikr_beta2",
     "ikr_alphai", "ikr_betai", "ikr_alphac2i", "hca", "hna", "knai", "knao", "kb",
 )
+#: gate -> (steady-state column, Rush–Larsen column) in :data:`V_FUNCTIONS`
+_V_GATES = {
+    "m": ("m_inf", "m_rl"), "h": ("hss", "h_rl"), "hp": ("hp_inf", "h_rl"), "j": ("hss", "j_rl"),
+    "jp": ("hss", "jp_rl"), "mL": ("mL_inf", "m_rl"), "a": ("a_inf", "a_rl"), "ap": ("ap_inf", "a_rl"),
+    "iF": ("iss", "iF_rl"), "iS": ("iss", "iS_rl"), "iFp": ("iss", "iFp_rl"), "iSp": ("iss", "iSp_rl"),
+    "d": ("d_inf", "d_rl"), "ff": ("fss", "ff_rl"), "fs": ("fss", "fs_rl"), "fcaf": ("fss", "fcaf_rl"),
+    "fcas": ("fss", "fcas_rl"), "ffp": ("fss", "ffp_rl"), "fcafp": ("fss", "fcafp_rl"),
+    "xs1": ("xsss", "xs1_rl"), "xs2": ("xsss", "xs2_rl"),
+}
 
 
 def _celltype(key, model):
@@ -353,11 +362,9 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
                          * (v + 37.78) * sig(0.311 * (v + 79.23)), zero)
         bj = torch.where(low, 0.02424 * torch.exp(-0.01052 * v) * sig(-0.1378 * (v + 40.14)),
                          0.6 * torch.exp(0.057 * v) * sig(-0.1 * (v + 32.0)))
-        hss = sig((v + 71.55) / 7.43) ** 2
         tj = 1.0 / (aj + bj)
         ta = 1.0515 / (1.0 / (1.2089 * (1.0 + torch.exp(-(v - 18.4099) / 29.3814)))
                        + 3.5 / (1.0 + torch.exp((v + 100.0) / 29.3814)))
-        iss = sig((v + 43.94) / 5.711)
         tif = 4.562 + 1.0 / (0.3933 * torch.exp(-(v + 100.0) / 100.0) + 0.08004 * torch.exp((v + 50.0) / 16.59))
         tis = 23.62 + 1.0 / (0.001416 * torch.exp(-(v + 96.52) / 59.05) + 1.780e-8 * torch.exp((v + 114.1) / 8.079))
         if self.celltype == "epi":
@@ -367,22 +374,20 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
             1.0 - 0.5 * sig((v + 70.0) / 20.0))
         dss = torch.where(v > 31.4978, torch.ones_like(v), 1.0763 * torch.exp(-1.007 * torch.exp(-0.0829 * v)))
         td = 0.6 + 1.0 / (torch.exp(-0.05 * (v + 6.0)) + torch.exp(0.09 * (v + 14.0)))
-        fss = sig((v + 19.58) / 3.696)
         tff = 7.0 + 1.0 / (0.0045 * torch.exp(-(v + 20.0) / 10.0) + 0.0045 * torch.exp((v + 20.0) / 10.0))
         tfs = 1000.0 + 1.0 / (0.000035 * torch.exp(-(v + 5.0) / 4.0) + 0.000035 * torch.exp((v + 5.0) / 6.0))
         tfcaf = 7.0 + 1.0 / (0.04 * torch.exp(-(v - 4.0) / 7.0) + 0.04 * torch.exp((v - 4.0) / 7.0))
         tfcas = 100.0 + 1.0 / (0.00012 * torch.exp(-v / 3.0) + 0.00012 * torch.exp(v / 7.0))
-        xs1ss = sig(-(v + 11.60) / 8.932)
         txs1 = 817.3 + 1.0 / (2.326e-4 * torch.exp((v + 48.28) / 17.80) + 0.001292 * torch.exp(-(v + 210.0) / 230.0))
         txs2 = 1.0 / (0.01 * torch.exp((v - 50.0) / 20.0) + 0.0193 * torch.exp(-(v + 66.54) / 31.0))
-        return (sig(-(v + 56.86) / 9.03) ** 2, rl(tm), hss, torch.exp(-dt * (ah + bh)),
-                sig((v + 77.55) / 7.43) ** 2, hss, rl(tj), hss, rl(1.46 * tj),
-                sig(-(v + 42.85) / 5.264), rl(tm), sig((v + 87.61) / 7.488), sig((v + 93.81) / 7.488),
+        return (sig(-(v + 56.86) / 9.03) ** 2, rl(tm), sig((v + 71.55) / 7.43) ** 2, torch.exp(-dt * (ah + bh)),
+                sig((v + 77.55) / 7.43) ** 2, rl(tj), rl(1.46 * tj),
+                sig(-(v + 42.85) / 5.264), sig((v + 87.61) / 7.488), sig((v + 93.81) / 7.488),
                 sig(-(v - 14.34) / 14.82), rl(ta), sig(-(v - 24.34) / 14.82),
-                iss, rl(tif), iss, rl(tis), iss, rl(dti * tif), iss, rl(dti * tis), sig((v - 213.6) / 151.2),
-                dss, rl(td), fss, rl(tff), fss, rl(tfs), fss, rl(tfcaf), fss, rl(tfcas), fss, rl(2.5 * tff),
-                fss, rl(2.5 * tfcaf), 0.3 + 0.6 * sig((v - 10.0) / 10.0), sig((v + 18.08) / 2.7916),
-                xs1ss, rl(txs1), xs1ss, rl(txs2), torch.exp(vfrt),
+                sig((v + 43.94) / 5.711), rl(tif), rl(tis), rl(dti * tif), rl(dti * tis), sig((v - 213.6) / 151.2),
+                dss, rl(td), sig((v + 19.58) / 3.696), rl(tff), rl(tfs), rl(tfcaf), rl(tfcas), rl(2.5 * tff),
+                rl(2.5 * tfcaf), 0.3 + 0.6 * sig((v - 10.0) / 10.0), sig((v + 18.08) / 2.7916),
+                sig(-(v + 11.60) / 8.932), rl(txs1), rl(txs2), torch.exp(vfrt),
                 0.1161 * torch.exp(0.2990 * vfrt), 0.2442 * torch.exp(-1.604 * vfrt),
                 0.0578 * torch.exp(0.9710 * vfrt), 0.349e-3 * torch.exp(-1.062 * vfrt),
                 0.2533 * torch.exp(0.5953 * vfrt), 0.06525 * torch.exp(-0.8209 * vfrt),
@@ -408,12 +413,10 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         ena = rtf * torch.log(p.nao / nai)
         ek = rtf * torch.log(p.ko / ki)
         eks = rtf * torch.log((p.ko + 0.01833 * p.nao) / (ki + 0.01833 * nai))
-        fv = dict(zip(V_FUNCTIONS, self._v_values(v, dt)))
-        g.update({k: (fv[f"{k}_inf"], fv[f"{k}_rl"]) for k in ("m", "h", "j", "jp", "mL", "a", "iF", "iS", "iFp", "iSp",
-                                                                   "d", "ff", "fs", "fcaf", "fcas", "ffp", "fcafp",
-                                                                   "xs1", "xs2")})
-        g.update(hp=(fv["hp_inf"], fv["h_rl"]), ap=(fv["ap_inf"], fv["a_rl"]), hL=(fv["hL_inf"], math.exp(-dt / 200.0)),
-                 hLp=(fv["hLp_inf"], math.exp(-dt / 600.0)), jca=(fv["jca_inf"], math.exp(-dt / 75.0)))
+        fv = dict(zip(V_FUNCTIONS, self._v_values(v, dt), strict=True))
+        g.update({k: (fv[inf], fv[factor]) for k, (inf, factor) in _V_GATES.items()})
+        g.update(hL=(fv["hL_inf"], math.exp(-dt / 200.0)), hLp=(fv["hLp_inf"], math.exp(-dt / 600.0)),
+                 jca=(fv["jca_inf"], math.exp(-dt / 75.0)))
         i_na = self.gNa * (v - ena) * m ** 3 * ((1.0 - fp) * h * j + fp * hp * jp)
         # INaL
         i_nal = self.gNaL * (v - ena) * mL * ((1.0 - fp) * hL + fp * hLp)
