@@ -28,6 +28,7 @@ from purkinfer.monodomain import (
     sphere,
 )
 from purkinfer.monodomain.calibration import (
+    PAPER_CONTROL1,
     cable_speed,
     calibrate_cable,
     calibrate_slab,
@@ -207,6 +208,16 @@ def test_shipped_tt06_calibration_resimulated():
     speeds = slab_speeds(get_cell_model("tt06:epi"), cal["conductivity"].with_(endo_factor=1.0), 0.5, compile=True)
     for k in ("fibre", "sheet", "normal"):
         assert abs(speeds[k] - cal["target"][k]) <= 0.01
+
+
+@pytest.mark.slow
+def test_tor_ord_at_the_papers_conductivities_gives_the_papers_speeds():
+    """Published truth: Table A1 lists, for Control-1, the conductivities MonoAlg3D's finite volumes
+    needed at 0.5 mm with ToR-ORd for 0.65 / 0.53 / 0.48 m/s; ours on the same slab give those
+    speeds within 5 % (the paper measures speed from the mean front displacement, we fit a line)."""
+    speeds = slab_speeds(get_cell_model("tor_ord:endo"), PAPER_CONTROL1, 0.5, t_end=80.0, compile=True)
+    for k, paper in (("fibre", 0.65), ("sheet", 0.53), ("normal", 0.48)):
+        assert speeds[k] == pytest.approx(paper, rel=0.05), k
 
 
 def test_calibration_toml_errors(tmp_path):

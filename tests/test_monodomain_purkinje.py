@@ -286,17 +286,17 @@ def test_trovato_y_branch_cv_matches_calibration():
 # ----------------------------------------------------------------------------- cable into slab
 @pytest.mark.slow
 def test_pmj_delay_paper_parameters_monotone_block_and_retrograde():
-    """Trovato cable into a TT06 slab (dx 0.5 mm), MonoAlg3D PMJ current: anterograde crossing
-    at R = 500 kΩ, N = 60 with a positive delay; the delay grows with R up to block, which is
-    reported as blocked with no delay; the slab stimulated crosses retrogradely."""
+    """The paper's set-up (Trovato cable at 2 m/s into a ToR-ORd slab at its Control-1
+    conductivities, dx 0.5 mm, MonoAlg3D PMJ current): R = 500 kΩ, N = 60 crosses anterogradely
+    with a delay in the physiological 3–25 ms (Wiedmann 1996); the delay grows with R up to block,
+    which is reported as blocked with no delay; the slab stimulated crosses retrogradely."""
     kw = {"compile": True}
     d500 = pmj_delay(500.0, 60, **kw)
     d750 = pmj_delay(750.0, 60, **kw)
     d1000 = pmj_delay(1000.0, 60, **kw)
     blocked = pmj_delay(2000.0, 60, **kw)
-    assert not d500.blocked and d500.delay_ms is not None and 0.5 < d500.delay_ms < 25.0
-    assert d500.delay_ms < d750.delay_ms < d1000.delay_ms
-    assert 3.0 <= d1000.delay_ms <= 25.0
+    assert not d500.blocked and d500.delay_ms is not None and 3.0 <= d500.delay_ms <= 25.0
+    assert d500.delay_ms < d750.delay_ms < d1000.delay_ms <= 25.0
     assert blocked.blocked and blocked.delay_ms is None and np.isfinite(blocked.upstream_lat)
     retro = pmj_delay(500.0, 60, direction="retrograde", **kw)
     assert not retro.blocked and retro.delay_ms is not None and 0.0 <= retro.delay_ms < 10.0

@@ -299,6 +299,10 @@ def calibrate(cell_model: str, speeds: dict[str, float], dx: float, dt: float = 
 #: The shipped tissue calibration (TT06 epi, Control-1 speeds, dx 0.5 mm).
 TISSUE_CALIBRATION = shipped_folder("calibrations") / "tt06_epi_dx0.5_control1.toml"
 
+#: The paper's Control-1 conductivities (Table A1; MonoAlg3D's mS/µm × 1000 = S/m), calibrated
+#: with ToR-ORd at 0.5 mm to 0.65 / 0.53 / 0.48 m/s along fibre / sheet / normal.
+PAPER_CONTROL1 = Conductivity(0.310, 0.245, 0.205)
+
 
 @dataclass
 class PMJDelayResult:
@@ -327,7 +331,7 @@ class PMJDelayResult:
 
 
 def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterograde",
-              tissue_model: str | CellModel = "tt06:endo", purkinje_model: str | CellModel = "trovato",
+              tissue_model: str | CellModel = "tor_ord:endo", purkinje_model: str | CellModel = "trovato",
               conductivity: Conductivity | None = None, purkinje_sigma: float | None = None,
               dx: float = 0.5, purkinje_dx: float = 0.1, purkinje_area: float | None = None,
               slab=(6.0, 6.0, 3.0), cable_length: float = 10.0,
@@ -336,9 +340,12 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
     """PMJ delay of one junction (ms) on the cable + slab set-up.
 
     Anterograde: the cable's first 25 elements get the paper's His pulse (40 µA/µF, 4 ms).
-    Retrograde: the slab's bottom layer gets 50 µA/µF for 2 ms. ``conductivity`` (S/m) defaults
-    to the shipped TT06 Control-1 calibration, ``purkinje_sigma`` to the Trovato cable
-    calibration; ``purkinje_area`` (mm², default ``purkinje_dx²``) is the cable's cross-section.
+    Retrograde: the slab's bottom layer gets 50 µA/µF for 2 ms. The defaults are the paper's
+    set-up: ToR-ORd endo tissue with the paper's Control-1 conductivities (:data:`PAPER_CONTROL1`,
+    S/m) at 0.5 mm, a Trovato cable at its shipped 2 m/s calibration (``purkinje_sigma`` S/m);
+    ``purkinje_area`` (mm², default ``purkinje_dx²``) is the cable's cross-section. The delay is a
+    steep function of the tissue load: at these R_PMJ, N_PMJ it shortens with smaller cubes (the
+    60 cells hold less charge) and grows to block as the tissue around the junction conducts more.
     Lengths mm; the cable runs along −z and ends 0.1 mm above the top face's centre.
     ``blocked``: anterograde — the stimulated cable fired and the linked tissue never did (whether
     the front died in the loaded end of the cable or at the junction); retrograde — the slab fired
@@ -354,7 +361,7 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
         raise ConfigError(f"{where('pmj_delay', 'cable_length')}: expected > 2.6 mm (2.5 mm are stimulated)")
     tm = get_cell_model(tissue_model) if isinstance(tissue_model, str) else tissue_model
     pm = get_cell_model(purkinje_model) if isinstance(purkinje_model, str) else purkinje_model
-    sigma = conductivity or load_calibration(TISSUE_CALIBRATION)["conductivity"].with_(endo_factor=1.0)
+    sigma = conductivity or PAPER_CONTROL1
     grid = VoxelGrid.box(slab, dx, name=f"PMJ slab@{dx}")
     top = grid.shape[2] * dx
     cx, cy = grid.shape[0] * dx / 2, grid.shape[1] * dx / 2
@@ -461,6 +468,7 @@ def load_calibration(path) -> dict:
 
 
 __all__ = [
+    "PAPER_CONTROL1",
     "TISSUE_CALIBRATION",
     "CalibrationResult",
     "PMJDelayResult",

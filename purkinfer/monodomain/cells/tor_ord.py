@@ -27,8 +27,8 @@ from dataclasses import dataclass, replace
 import torch
 
 from ...errors import ConfigError, where
-from .base import CellModel, rush_larsen
-from .lookup import TabulatedVoltageFunctions
+from .base import CellModel
+from .lookup import TabulatedVoltageFunctions, VoltageTable
 
 STATE_NAMES = (
     "V", "nai", "nass", "ki", "kss", "cai", "cass", "cansr", "cajsr",
@@ -170,20 +170,24 @@ def ghk_safe(v: torch.Tensor) -> torch.Tensor:
     return torch.where(v.abs() < 1e-6, torch.full_like(v, 1e-6), v)
 
 
-def inaca_ord(hna, hca, na, ca, nao, cao):
+def inaca_ord(hna, hca, na, ca, nao, cao, inv_hna=None, inv_hca=None):
     """O'Hara–Rudy NCX turnover: returns allo·(J_Na + 2 J_Ca) per unit G_ncx (1/s·(C/F) → µA/µF
-    after multiplying by G_ncx), given hna = exp(q_na V F/RT), hca = exp(q_ca V F/RT)."""
+    after multiplying by G_ncx), given hna = exp(q_na V F/RT), hca = exp(q_ca V F/RT) and, when at
+    hand, their reciprocals. Divisions by constants are written as products (a division costs
+    several multiplications in the vectorised step)."""
     kna1, kna2, kna3, kasymm = 15.0, 5.0, 88.12, 12.5
     wna, wca, wnaca, kcaon, kcaoff = 6.0e4, 6.0e4, 5.0e3, 1.5e6, 5.0e3
-    h1 = 1.0 + na / kna3 * (1.0 + hna)
-    h2 = na * hna / (kna3 * h1)
+    inv_hna = 1.0 / hna if inv_hna is None else inv_hna
+    inv_hca = 1.0 / hca if inv_hca is None else inv_hca
+    h1 = 1.0 + na * (1.0 / kna3) * (1.0 + hna)
     h3 = 1.0 / h1
-    h4 = 1.0 + na / kna1 * (1.0 + na / kna2)
-    h5 = na * na / (h4 * kna1 * kna2)
+    h2 = na * hna * h3 * (1.0 / kna3)
+    h4 = 1.0 + na * (1.0 / kna1) * (1.0 + na * (1.0 / kna2))
     h6 = 1.0 / h4
-    h7 = 1.0 + nao / kna3 * (1.0 + 1.0 / hna)
-    h8 = nao / (kna3 * hna * h7)
+    h5 = na * na * h6 * (1.0 / (kna1 * kna2))
+    h7 = 1.0 + nao / kna3 * (1.0 + inv_hna)
     h9 = 1.0 / h7
+    h8 = nao / kna3 * inv_hna * h9
     h10 = kasymm + 1.0 + nao / kna1 * (1.0 + nao / kna2)
     h11 = nao * nao / (h10 * kna1 * kna2)
     h12 = 1.0 / h10
@@ -192,7 +196,7 @@ def inaca_ord(hna, hca, na, ca, nao, cao):
     k3p = h9 * wca
     k3pp = h8 * wnaca
     k3 = k3p + k3pp
-    k4p = h3 * wca / hca
+    k4p = h3 * wca * inv_hca
     k4pp = h2 * wnaca
     k4 = k4p + k4pp
     k5 = kcaoff
@@ -203,61 +207,88 @@ def inaca_ord(hna, hca, na, ca, nao, cao):
     x2 = k1 * k7 * (k4 + k5) + k4 * k6 * (k1 + k8)
     x3 = k1 * k3 * (k7 + k6) + k8 * k6 * (k2 + k3)
     x4 = k2 * k8 * (k4 + k5) + k3 * k5 * (k1 + k8)
-    s = x1 + x2 + x3 + x4
-    e1, e2, e3, e4 = x1 / s, x2 / s, x3 / s, x4 / s
-    allo = 1.0 / (1.0 + (150.0e-6 / ca) ** 2)
+    inv_s = 1.0 / (x1 + x2 + x3 + x4)
+    e1, e2, e3, e4 = x1 * inv_s, x2 * inv_s, x3 * inv_s, x4 * inv_s
+    allo = ca * ca / (ca * ca + 150.0e-6 ** 2)  # 1 / (1 + (K/ca)²)
     j_na = 3.0 * (e4 * k7 - e1 * k8) + e3 * k4pp - e2 * k3pp
     j_ca = e2 * k2 - e1 * k1
     return allo * (j_na + 2.0 * j_ca)
 
 
 def inak_voltage_factors(vfrt):
-    """The V-dependent dissociation constants (knai, knao) of :func:`inak_ord`."""
+    """The reciprocals (1/knai, 1/knao) of the V-dependent dissociation constants of :func:`inak_ord`."""
     delta = -0.155
-    return 9.073 * torch.exp(delta * vfrt / 3.0), 27.78 * torch.exp((1.0 - delta) * vfrt / 3.0)
+    return torch.exp(-delta * vfrt / 3.0) / 9.073, torch.exp(-(1.0 - delta) * vfrt / 3.0) / 27.78
 
 
-def inak_ord(vfrt, nai, ki, nao, ko, knai=None, knao=None):
+def inak_ord(vfrt, nai, ki, nao, ko, inv_knai=None, inv_knao=None):
     """O'Hara–Rudy Na⁺/K⁺ pump cycle: J_Na + J_K per unit P_NaK (µA/µF after × P_NaK);
-    ``knai``, ``knao``: :func:`inak_voltage_factors` of ``vfrt`` when already at hand."""
+    ``inv_knai``, ``inv_knao``: :func:`inak_voltage_factors` of ``vfrt`` when already at hand."""
     k1p, k1m, k2p, k2m = 949.5, 182.4, 687.2, 39.4
     k3p, k3m, k4p, k4m = 1899.0, 79300.0, 639.0, 40.0
-    if knai is None:
-        knai, knao = inak_voltage_factors(vfrt)
+    if inv_knai is None:
+        inv_knai, inv_knao = inak_voltage_factors(vfrt)
     kki, kko = 0.5, 0.3582
     mgadp, mgatp, kmgatp, h_conc = 0.05, 9.8, 1.698e-7, 1.0e-7
     ep, khp, knap, kxkur = 4.2, 1.698e-7, 224.0, 292.0
-    p = ep / (1.0 + h_conc / khp + nai / knap + ki / kxkur)
-    di = (1.0 + nai / knai) ** 3 + (1.0 + ki / kki) ** 2 - 1.0
-    do = (1.0 + nao / knao) ** 3 + (1.0 + ko / kko) ** 2 - 1.0
-    a1 = k1p * (nai / knai) ** 3 / di
+    p = ep / (1.0 + h_conc / khp + nai * (1.0 / knap) + ki * (1.0 / kxkur))
+    ni, ko_ = nai * inv_knai, ki * (1.0 / kki)
+    no, kk = nao * inv_knao, ko * (1.0 / kko)
+    ni3, no3 = ni * ni * ni, no * no * no
+    inv_di = 1.0 / ((1.0 + ni) ** 3 + (1.0 + ko_) ** 2 - 1.0)
+    inv_do = 1.0 / ((1.0 + no) ** 3 + (1.0 + kk) ** 2 - 1.0)
+    a1 = k1p * ni3 * inv_di
     b1 = k1m * mgadp
     a2 = k2p
-    b2 = k2m * (nao / knao) ** 3 / do
-    a3 = k3p * (ko / kko) ** 2 / do
+    b2 = k2m * no3 * inv_do
+    a3 = k3p * kk * kk * inv_do
     b3 = k3m * p * h_conc / (1.0 + mgatp / kmgatp)
     a4 = k4p * mgatp / kmgatp / (1.0 + mgatp / kmgatp)
-    b4 = k4m * (ki / kki) ** 2 / di
+    b4 = k4m * ko_ * ko_ * inv_di
     x1 = a4 * a1 * a2 + b2 * b4 * b3 + a2 * b4 * b3 + b3 * a1 * a2
     x2 = b2 * b1 * b4 + a1 * a2 * a3 + a3 * b1 * b4 + a2 * a3 * b4
     x3 = a2 * a3 * a4 + b3 * b2 * b1 + b2 * b1 * a4 + a3 * a4 * b1
     x4 = b4 * b3 * b2 + a3 * a4 * a1 + b2 * a4 * a1 + b3 * b2 * a1
-    s = x1 + x2 + x3 + x4
-    j_na = 3.0 * (x1 * a3 - x2 * b3) / s
-    j_k = 2.0 * (x4 * b1 - x3 * a1) / s
-    return j_na + j_k
+    inv_s = 1.0 / (x1 + x2 + x3 + x4)
+    return (3.0 * (x1 * a3 - x2 * b3) + 2.0 * (x4 * b1 - x3 * a1)) * inv_s
 
 
 #: The functions of V alone that ToR-ORd tabulates (:meth:`ToRORd.v_functions`), each once:
 #: steady states (``*_inf``; ``hss``, ``iss``, ``fss``, ``xsss`` are shared by several gates) and
-#: Rush–Larsen factors exp(−dt/τ) (``*_rl``; m and mL share τ_m), then current factors.
+#: Rush–Larsen factors exp(−dt/τ) (``*_rl``; m and mL share τ_m), then current factors (``ghk*``:
+#: the GHK flux coefficients vffrt·e/(e−1) and vffrt/(e−1), e = exp(zVF/RT), smooth through V = 0
+#: where each alone is 0/0), and the
+#: factors exp(−dt·k) of the five IKr Markov states, whose exit rates k depend on V alone.
 V_FUNCTIONS = (
     "m_inf", "m_rl", "hss", "h_rl", "hp_inf", "j_rl", "jp_rl", "mL_inf", "hL_inf", "hLp_inf",
     "a_inf", "a_rl", "ap_inf", "iss", "iF_rl", "iS_rl", "iFp_rl", "iSp_rl", "aif", "d_inf", "d_rl",
     "fss", "ff_rl", "fs_rl", "fcaf_rl", "fcas_rl", "ffp_rl", "fcafp_rl", "afcaf", "jca_inf",
-    "xsss", "xs1_rl", "xs2_rl", "e1", "ikr_alpha", "ikr_beta", "ikr_alpha2", "ikr_beta2",
-    "ikr_alphai", "ikr_betai", "ikr_alphac2i", "hca", "hna", "knai", "knao", "kb",
+    "xsss", "xs1_rl", "xs2_rl", "ikr_alpha", "ikr_beta", "ikr_alpha2", "ikr_beta2",
+    "ikr_alphai", "ikr_betai", "ikr_alphac2i", "hca", "hna", "inv_hca", "inv_hna", "inv_knai", "inv_knao", "kb",
+    "ghk1_in", "ghk1_out", "ghk2_in", "ghk2_out",
+    "ikr_c0_rl", "ikr_c1_rl", "ikr_c2_rl", "ikr_o_rl", "ikr_i_rl",
 )
+#: IKr Markov chain: exit rate 1/ms of each state, given the V functions ``f`` (a dict) and
+#: ``betaic2`` (fixed by microscopic reversibility); α1 = 0.154375, β1 = 0.1911 are constants.
+_IKR_ALPHA1, _IKR_BETA1 = 0.154375, 0.1911
+
+
+def _ikr_exit_rates(f, betaic2):
+    return {"ikr_c0": f["ikr_alpha"], "ikr_c1": f["ikr_beta"] + _IKR_ALPHA1,
+            "ikr_c2": _IKR_BETA1 + f["ikr_alpha2"] + f["ikr_alphac2i"], "ikr_o": f["ikr_beta2"] + f["ikr_alphai"],
+            "ikr_i": betaic2 + f["ikr_betai"]}
+
+
+def _ikr_betaic2(f):
+    return f["ikr_beta2"] * f["ikr_betai"] * f["ikr_alphac2i"] / (f["ikr_alpha2"] * f["ikr_alphai"])
+
+
+def ik1_rectification(x):
+    """IK1's open fraction α/(α+β) as a function of x = V − E_K (mV), as a 1-tuple."""
+    ak1 = 4.094 / (1.0 + torch.exp(0.1217 * (x - 49.934)))
+    bk1 = (15.72 * torch.exp(0.0674 * (x - 3.257)) + torch.exp(0.0618 * (x - 594.31))) / (
+        1.0 + torch.exp(-0.1629 * (x + 14.207)))
+    return (ak1 / (ak1 + bk1),)
 #: gate -> (steady-state column, Rush–Larsen column) in :data:`V_FUNCTIONS`
 _V_GATES = {
     "m": ("m_inf", "m_rl"), "h": ("hss", "h_rl"), "hp": ("hp_inf", "h_rl"), "j": ("hss", "j_rl"),
@@ -345,6 +376,10 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         """The functions of V alone named by :data:`V_FUNCTIONS`, in that order."""
         p = self.p
         vfrt = ghk_safe(v) * (p.F / (p.R * p.T))
+        vffrt = vfrt * p.F
+        e1 = torch.exp(vfrt)
+        e2 = e1 * e1
+        hca, hna = torch.exp(0.1670 * vfrt), torch.exp(0.5224 * vfrt)
 
         def sig(x):
             return 1.0 / (1.0 + torch.exp(x))
@@ -380,6 +415,11 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         tfcas = 100.0 + 1.0 / (0.00012 * torch.exp(-v / 3.0) + 0.00012 * torch.exp(v / 7.0))
         txs1 = 817.3 + 1.0 / (2.326e-4 * torch.exp((v + 48.28) / 17.80) + 0.001292 * torch.exp(-(v + 210.0) / 230.0))
         txs2 = 1.0 / (0.01 * torch.exp((v - 50.0) / 20.0) + 0.0193 * torch.exp(-(v + 66.54) / 31.0))
+        ikr = {"ikr_alpha": 0.1161 * torch.exp(0.2990 * vfrt), "ikr_beta": 0.2442 * torch.exp(-1.604 * vfrt),
+               "ikr_alpha2": 0.0578 * torch.exp(0.9710 * vfrt), "ikr_beta2": 0.349e-3 * torch.exp(-1.062 * vfrt),
+               "ikr_alphai": 0.2533 * torch.exp(0.5953 * vfrt), "ikr_betai": 0.06525 * torch.exp(-0.8209 * vfrt),
+               "ikr_alphac2i": 0.52e-4 * torch.exp(1.525 * vfrt)}
+        ikr_rl = [torch.exp(-dt * k) for k in _ikr_exit_rates(ikr, _ikr_betaic2(ikr)).values()]
         return (sig(-(v + 56.86) / 9.03) ** 2, rl(tm), sig((v + 71.55) / 7.43) ** 2, torch.exp(-dt * (ah + bh)),
                 sig((v + 77.55) / 7.43) ** 2, rl(tj), rl(1.46 * tj),
                 sig(-(v + 42.85) / 5.264), sig((v + 87.61) / 7.488), sig((v + 93.81) / 7.488),
@@ -387,12 +427,22 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
                 sig((v + 43.94) / 5.711), rl(tif), rl(tis), rl(dti * tif), rl(dti * tis), sig((v - 213.6) / 151.2),
                 dss, rl(td), sig((v + 19.58) / 3.696), rl(tff), rl(tfs), rl(tfcaf), rl(tfcas), rl(2.5 * tff),
                 rl(2.5 * tfcaf), 0.3 + 0.6 * sig((v - 10.0) / 10.0), sig((v + 18.08) / 2.7916),
-                sig(-(v + 11.60) / 8.932), rl(txs1), rl(txs2), torch.exp(vfrt),
-                0.1161 * torch.exp(0.2990 * vfrt), 0.2442 * torch.exp(-1.604 * vfrt),
-                0.0578 * torch.exp(0.9710 * vfrt), 0.349e-3 * torch.exp(-1.062 * vfrt),
-                0.2533 * torch.exp(0.5953 * vfrt), 0.06525 * torch.exp(-0.8209 * vfrt),
-                0.52e-4 * torch.exp(1.525 * vfrt), torch.exp(0.1670 * vfrt), torch.exp(0.5224 * vfrt),
-                *inak_voltage_factors(vfrt), sig(-(v - 10.8968) / 23.9871))
+                sig(-(v + 11.60) / 8.932), rl(txs1), rl(txs2), *ikr.values(),
+                hca, hna, 1.0 / hca, 1.0 / hna, *inak_voltage_factors(vfrt), sig(-(v - 10.8968) / 23.9871),
+                vffrt * e1 / (e1 - 1.0), vffrt / (e1 - 1.0), 4.0 * vffrt * e2 / (e2 - 1.0), 4.0 * vffrt / (e2 - 1.0),
+                *ikr_rl)
+
+    def _k1(self, x):
+        """IK1 rectification at x = V − E_K, tabulated on −400…400 mV (it has no parameters)."""
+        if not self.lookup:
+            return ik1_rectification(x)
+        if "ik1" not in self._tables:
+            self._tables["ik1"] = VoltageTable(ik1_rectification, f"{self.name} IK1", -400.0, 400.0)
+        return self._tables["ik1"](x)
+
+    def prepare(self, dt, dtype, device):
+        super().prepare(dt, dtype, device)
+        self._k1(torch.zeros(1, dtype=dtype, device=device))
 
     def _rates(self, state, i_stim, dt):
         """Currents, gate (target, Rush–Larsen factor exp(−dt/τ)) pairs and concentration
@@ -438,11 +488,8 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         anca_i = 1.0 / (k2n / km2n + (1.0 + 0.002 / cai) ** 4)
         nca_rl = torch.exp(-dt * km2n)
         g.update(nca=(anca_ss * k2n / km2n, nca_rl), nca_i=(anca_i * k2n / km2n, nca_rl))
-        vs = ghk_safe(v)
-        vfrt = vs * frt
-        vffrt = vs * p.F * frt
-        e1 = fv["e1"]
-        e2 = e1 * e1
+        vfrt = ghk_safe(v) * frt
+        a1, b1, a2, b2 = fv["ghk1_in"], fv["ghk1_out"], fv["ghk2_in"], fv["ghk2_out"]
         ca_ = self.constA
 
         def dav(ionic):
@@ -451,14 +498,16 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
 
         dav_ss = dav(0.5 * (nass + kss + p.cli + 4.0 * cass) / 1000.0)
         dav_i = dav(0.5 * (nai + ki + p.cli + 4.0 * cai) / 1000.0)
-        gca_ss, gmono_ss = torch.exp(-ca_ * 4.0 * dav_ss), torch.exp(-ca_ * dav_ss)
-        gca_i, gmono_i = torch.exp(-ca_ * 4.0 * dav_i), torch.exp(-ca_ * dav_i)
-        phi_ca_ss = 4.0 * vffrt * (gca_ss * cass * e2 - self.gamma_cao * p.cao) / (e2 - 1.0)
-        phi_na_ss = vffrt * (gmono_ss * nass * e1 - self.gamma_mono_o * p.nao) / (e1 - 1.0)
-        phi_k_ss = vffrt * (gmono_ss * kss * e1 - self.gamma_mono_o * p.ko) / (e1 - 1.0)
-        phi_ca_i = 4.0 * vffrt * (gca_i * cai * e2 - self.gamma_cao * p.cao) / (e2 - 1.0)
-        phi_na_i = vffrt * (gmono_i * nai * e1 - self.gamma_mono_o * p.nao) / (e1 - 1.0)
-        phi_k_i = vffrt * (gmono_i * ki * e1 - self.gamma_mono_o * p.ko) / (e1 - 1.0)
+        gmono_ss, gmono_i = torch.exp(-ca_ * dav_ss), torch.exp(-ca_ * dav_i)
+        gca_ss, gca_i = (gmono_ss * gmono_ss) ** 2, (gmono_i * gmono_i) ** 2  # exp(-4x) = exp(-x)^4
+        # GHK fluxes: z²·vffrt·(γ_i·c_i·e − γ_o·c_o)/(e − 1) = a·γ_i·c_i − b·γ_o·c_o
+        cao_o, nao_o, ko_o = self.gamma_cao * p.cao, self.gamma_mono_o * p.nao, self.gamma_mono_o * p.ko
+        phi_ca_ss = a2 * gca_ss * cass - b2 * cao_o
+        phi_na_ss = a1 * gmono_ss * nass - b1 * nao_o
+        phi_k_ss = a1 * gmono_ss * kss - b1 * ko_o
+        phi_ca_i = a2 * gca_i * cai - b2 * cao_o
+        phi_na_i = a1 * gmono_i * nai - b1 * nao_o
+        phi_k_i = a1 * gmono_i * ki - b1 * ko_o
         # open fraction weights (non-phosphorylated + 1.1 × phosphorylated permeability)
         w_ss = d * ((1.0 - fp) * (f * (1.0 - nca) + jca * fca * nca)
                     + 1.1 * fp * (fpp * (1.0 - nca) + jca * fcap * nca)) * p.ical_fraction_ss * self.pCa
@@ -469,34 +518,31 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         # IKr (Lu–Vandenberg Markov chain)
         alpha, beta, alpha2, beta2, alphai, betai, alphac2i = (fv[k] for k in (
             "ikr_alpha", "ikr_beta", "ikr_alpha2", "ikr_beta2", "ikr_alphai", "ikr_betai", "ikr_alphac2i"))
-        alpha1, beta1 = 0.154375, 0.1911
-        betaic2 = beta2 * betai * alphac2i / (alpha2 * alphai)
-        markov = {  # state -> (entry flux, exit rate)
-            "ikr_c0": (c1 * beta, alpha),
-            "ikr_c1": (c0 * alpha + c2 * beta1, beta + alpha1),
-            "ikr_c2": (c1 * alpha1 + o * beta2 + ii * betaic2, beta1 + alpha2 + alphac2i),
-            "ikr_o": (c2 * alpha2 + ii * betai, beta2 + alphai),
-            "ikr_i": (c2 * alphac2i + o * alphai, betaic2 + betai),
-        }
+        alpha1, beta1 = _IKR_ALPHA1, _IKR_BETA1
+        betaic2 = _ikr_betaic2(fv)
+        inflow = {"ikr_c0": c1 * beta, "ikr_c1": c0 * alpha + c2 * beta1,
+                  "ikr_c2": c1 * alpha1 + o * beta2 + ii * betaic2, "ikr_o": c2 * alpha2 + ii * betai,
+                  "ikr_i": c2 * alphac2i + o * alphai}
+        # state -> (entry flux, exit rate, Rush–Larsen factor exp(−dt·rate))
+        markov = {k: (inflow[k], rate, fv[f"{k}_rl"]) for k, rate in _ikr_exit_rates(fv, betaic2).items()}
         i_kr = self.gKr * o * (v - ek)
         # IKs
         ksca = 1.0 + 0.6 / (1.0 + (3.8e-5 / cai) ** 1.4)
         i_ks = self.gKs * ksca * xs1 * xs2 * (v - eks)
         # IK1
-        ak1 = 4.094 / (1.0 + torch.exp(0.1217 * (v - ek - 49.934)))
-        bk1 = (15.72 * torch.exp(0.0674 * (v - ek - 3.257)) + torch.exp(0.0618 * (v - ek - 594.31))) / (
-            1.0 + torch.exp(-0.1629 * (v - ek + 14.207)))
-        i_k1 = self.gK1 * ak1 / (ak1 + bk1) * (v - ek)
+        (rect_k1,) = self._k1(v - ek)
+        i_k1 = self.gK1 * rect_k1 * (v - ek)
         # INaCa (myoplasm and subspace)
-        hca, hna = fv["hca"], fv["hna"]
-        inaca_i = (1.0 - p.inaca_fraction_ss) * self.gNaCa * inaca_ord(hna, hca, nai, cai, p.nao, p.cao)
-        inaca_ss = p.inaca_fraction_ss * self.gNaCa * inaca_ord(hna, hca, nass, cass, p.nao, p.cao)
+        ncx = (fv["hna"], fv["hca"])
+        ncx_inv = {"inv_hna": fv["inv_hna"], "inv_hca": fv["inv_hca"]}
+        inaca_i = (1.0 - p.inaca_fraction_ss) * self.gNaCa * inaca_ord(*ncx, nai, cai, p.nao, p.cao, **ncx_inv)
+        inaca_ss = p.inaca_fraction_ss * self.gNaCa * inaca_ord(*ncx, nass, cass, p.nao, p.cao, **ncx_inv)
         # INaK
-        i_nak = self.pNaK * inak_ord(vfrt, nai, ki, p.nao, p.ko, fv["knai"], fv["knao"])
+        i_nak = self.pNaK * inak_ord(vfrt, nai, ki, p.nao, p.ko, fv["inv_knai"], fv["inv_knao"])
         # background and pumps
         i_kb = self.gKb * (v - ek) * fv["kb"]
-        i_nab = p.p_Nab * vffrt * (nai * e1 - p.nao) / (e1 - 1.0)
-        i_cab = p.p_Cab * 4.0 * vffrt * (gca_i * cai * e2 - self.gamma_cao * p.cao) / (e2 - 1.0)
+        i_nab = p.p_Nab * (a1 * nai - b1 * p.nao)
+        i_cab = p.p_Cab * phi_ca_i
         i_pca = p.g_pCa * cai / (0.0005 + cai)
         i_clca = p.g_ClCa / (1.0 + 0.1 / cass) * (v - self.ecl)
         i_clb = p.g_Clb * (v - self.ecl)
@@ -553,8 +599,9 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         for k, (inf, factor) in gates.items():
             x = state[_INDEX[k]]
             new[k] = inf + (x - inf) * factor
-        for k, (inflow, rate) in markov.items():
-            new[k] = rush_larsen(state[_INDEX[k]], inflow / rate, 1.0 / rate, dt)
+        for k, (inflow, rate, factor) in markov.items():
+            inf = inflow / rate
+            new[k] = inf + (state[_INDEX[k]] - inf) * factor
         # The exact chain conserves probability; the diagonal step does not (it drifted ~1e-3 per
         # beat), so project back onto sum = 1.
         total = sum(new[k] for k in markov)
