@@ -257,8 +257,8 @@ def inak_ord(vfrt, nai, ki, nao, ko, inv_knai=None, inv_knao=None):
 #: steady states (``*_inf``; ``hss``, ``iss``, ``fss``, ``xsss`` are shared by several gates) and
 #: Rush–Larsen factors exp(−dt/τ) (``*_rl``; m and mL share τ_m), then current factors (``ghk*``:
 #: the GHK flux coefficients vffrt·e/(e−1) and vffrt/(e−1), e = exp(zVF/RT), smooth through V = 0
-#: where each alone is 0/0), and the
-#: factors exp(−dt·k) of the five IKr Markov states, whose exit rates k depend on V alone.
+#: where each alone is 0/0), and the factors exp(−dt·k) of the five IKr Markov states, whose exit
+#: rates k depend on V alone.
 V_FUNCTIONS = (
     "m_inf", "m_rl", "hss", "h_rl", "hp_inf", "j_rl", "jp_rl", "mL_inf", "hL_inf", "hLp_inf",
     "a_inf", "a_rl", "ap_inf", "iss", "iF_rl", "iS_rl", "iFp_rl", "iSp_rl", "aif", "d_inf", "d_rl",
@@ -268,18 +268,19 @@ V_FUNCTIONS = (
     "ghk1_in", "ghk1_out", "ghk2_in", "ghk2_out",
     "ikr_c0_rl", "ikr_c1_rl", "ikr_c2_rl", "ikr_o_rl", "ikr_i_rl",
 )
-#: IKr Markov chain: exit rate 1/ms of each state, given the V functions ``f`` (a dict) and
-#: ``betaic2`` (fixed by microscopic reversibility); α1 = 0.154375, β1 = 0.1911 are constants.
+#: IKr Markov chain: the two rates (1/ms) that do not depend on V.
 _IKR_ALPHA1, _IKR_BETA1 = 0.154375, 0.1911
 
 
 def _ikr_exit_rates(f, betaic2):
+    """Exit rate (1/ms) of each IKr state, given the V functions ``f`` (a dict by name) and ``betaic2``."""
     return {"ikr_c0": f["ikr_alpha"], "ikr_c1": f["ikr_beta"] + _IKR_ALPHA1,
             "ikr_c2": _IKR_BETA1 + f["ikr_alpha2"] + f["ikr_alphac2i"], "ikr_o": f["ikr_beta2"] + f["ikr_alphai"],
             "ikr_i": betaic2 + f["ikr_betai"]}
 
 
 def _ikr_betaic2(f):
+    """The I → C2 rate, fixed by microscopic reversibility of the chain."""
     return f["ikr_beta2"] * f["ikr_betai"] * f["ikr_alphac2i"] / (f["ikr_alpha2"] * f["ikr_alphai"])
 
 
@@ -289,6 +290,8 @@ def ik1_rectification(x):
     bk1 = (15.72 * torch.exp(0.0674 * (x - 3.257)) + torch.exp(0.0618 * (x - 594.31))) / (
         1.0 + torch.exp(-0.1629 * (x + 14.207)))
     return (ak1 / (ak1 + bk1),)
+
+
 #: gate -> (steady-state column, Rush–Larsen column) in :data:`V_FUNCTIONS`
 _V_GATES = {
     "m": ("m_inf", "m_rl"), "h": ("hss", "h_rl"), "hp": ("hp_inf", "h_rl"), "j": ("hss", "j_rl"),
