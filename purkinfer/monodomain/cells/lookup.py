@@ -32,11 +32,11 @@ class VoltageTable:
     """
 
     def __init__(self, rates: Callable[[torch.Tensor], Sequence[torch.Tensor]], name: str,
-                 v_min: float = V_MIN, v_max: float = V_MAX, dv: float = DV):
+                 v_min: float = V_MIN, v_max: float = V_MAX, dv: float = DV, variable: str = "V"):
         if not (v_max > v_min and dv > 0):
             raise ConfigError(f"{where(name, 'lookup table')}: expected v_max > v_min and dv > 0, got "
                               f"[{v_min}, {v_max}] mV step {dv}")
-        self.rates, self.name = rates, name
+        self.rates, self.name, self.variable = rates, name, variable
         self.v_min, self.dv = float(v_min), float(dv)
         self.rows = round((v_max - v_min) / dv) + 1
         self.v_max = self.v_min + (self.rows - 1) * self.dv
@@ -52,7 +52,7 @@ class VoltageTable:
             if not torch.isfinite(tab).all():
                 row, col = (int(i) for i in torch.nonzero(~torch.isfinite(tab))[0])
                 raise ConfigError(f"{where(self.name, 'lookup table')}: rate {col} is not finite at "
-                                  f"V = {float(v[row]):.4g} mV")
+                                  f"{self.variable} = {float(v[row]):.4g} mV")
             self._tables[key] = tab.to(dtype=dtype, device=device).contiguous()
         return self._tables[key]
 
@@ -86,12 +86,17 @@ class TabulatedVoltageFunctions:
         return self.lookup and tabulable(self.p, self._table_parameters)
 
     def _v_values(self, v, dt):
-        if not self._tabulated():
-            return self.v_functions(v, dt)
         key = float(dt)
+        return self._lookup(key, lambda x: self.v_functions(x, key), v, self._tabulated())
+
+    def _lookup(self, key, rates, x, tabulated: bool, v_min: float = V_MIN, v_max: float = V_MAX,
+                variable: str = "V"):
+        """``rates(x)``, interpolated from the table cached under ``key`` when ``tabulated``."""
+        if not tabulated:
+            return rates(x)
         if key not in self._tables:
-            self._tables[key] = VoltageTable(lambda x: self.v_functions(x, key), self.name)
-        return self._tables[key](v)
+            self._tables[key] = VoltageTable(rates, self.name, v_min, v_max, variable=variable)
+        return self._tables[key](x)
 
     def prepare(self, dt, dtype, device):
         if self._tabulated():

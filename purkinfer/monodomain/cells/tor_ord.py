@@ -28,7 +28,7 @@ import torch
 
 from ...errors import ConfigError, where
 from .base import CellModel
-from .lookup import TabulatedVoltageFunctions, VoltageTable
+from .lookup import TabulatedVoltageFunctions
 
 STATE_NAMES = (
     "V", "nai", "nass", "ki", "kss", "cai", "cass", "cansr", "cajsr",
@@ -437,11 +437,7 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
 
     def _k1(self, x):
         """IK1 rectification at x = V − E_K, tabulated on −400…400 mV (it has no parameters)."""
-        if not self.lookup:
-            return ik1_rectification(x)
-        if "ik1" not in self._tables:
-            self._tables["ik1"] = VoltageTable(ik1_rectification, f"{self.name} IK1", -400.0, 400.0)
-        return self._tables["ik1"](x)
+        return self._lookup("ik1", ik1_rectification, x, self.lookup, -400.0, 400.0, variable="V − E_K")
 
     def prepare(self, dt, dtype, device):
         super().prepare(dt, dtype, device)
