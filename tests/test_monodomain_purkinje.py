@@ -313,6 +313,64 @@ def test_calibrate_pmj_resistance_hits_target_delay():
         calibrate_pmj_resistance(60.0, 60, r_low=500.0, r_high=4000.0, max_iter=4, compile=True)
 
 
+def _junction(sink_below=100.0, block_above=1000.0, unstable_below=None):
+    """A stand-in for :func:`pmj_delay` with a known response: the front dies in the cable below
+    ``sink_below`` kΩ, the delay is 1 + 2·R/1000 ms up to ``block_above`` kΩ, block above it."""
+    from purkinfer.monodomain.calibration import PMJDelayResult
+    from purkinfer.monodomain.coupled import UnstableCouplingError
+
+    def fake(r, n, **kw):
+        if unstable_below is not None and r < unstable_below:
+            raise UnstableCouplingError("unstable")
+        if r < sink_below:
+            return PMJDelayResult(None, True, "anterograde", math.inf, math.inf, math.nan, r, n)
+        if r > block_above:
+            return PMJDelayResult(None, True, "anterograde", 5.0, 4.9, math.nan, r, n)
+        return PMJDelayResult(1.0 + 2.0 * r / 1000.0, False, "anterograde", 5.0, 4.9, 7.0, r, n)
+    return fake
+
+
+def test_calibration_counts_sink_block_as_too_low_and_skips_unstable_r(monkeypatch):
+    """Low R: the tissue's load stops the front in the cable (sink block) — R must rise; an R whose
+    PMJ current is unstable at dt is skipped upwards; the bisection then finds the delay."""
+    import purkinfer.monodomain.calibration as cal
+
+    monkeypatch.setattr(cal, "pmj_delay", _junction(sink_below=100.0, unstable_below=8.0))
+    r, res, rows = calibrate_pmj_resistance(2.0, 60, r_low=1.0, r_high=5000.0, tol_ms=0.01)
+    assert r == pytest.approx(500.0, rel=0.01) and res.delay_ms == pytest.approx(2.0, abs=0.01)
+    assert rows[0][0] == 8.0  # 1, 2, 4 kΩ were unstable
+
+
+def test_calibration_keeps_a_margin_from_block(monkeypatch):
+    """With ``block_margin`` the R is capped at margin × the block threshold (1000 kΩ, found to
+    5 %): a target beyond block gives that R and its (shorter) delay; a target below it is kept."""
+    import purkinfer.monodomain.calibration as cal
+
+    monkeypatch.setattr(cal, "pmj_delay", _junction())
+    with pytest.raises(SimulationError, match="longest delay before block"):
+        calibrate_pmj_resistance(4.0, 60, r_low=200.0, r_high=5000.0, tol_ms=0.1)
+    r, res, _ = calibrate_pmj_resistance(4.0, 60, r_low=200.0, r_high=5000.0, tol_ms=0.1, block_margin=0.8)
+    assert 0.8 * 950.0 <= r <= 0.8 * 1000.0 and res.delay_ms == pytest.approx(1.0 + 2.0 * r / 1000.0)
+    r, res, _ = calibrate_pmj_resistance(1.6, 60, r_low=200.0, r_high=5000.0, tol_ms=0.01, block_margin=0.8)
+    assert r == pytest.approx(300.0, rel=0.01)
+    with pytest.raises(ConfigError, match="block_margin"):
+        calibrate_pmj_resistance(1.6, 60, block_margin=1.5)
+
+
+def test_fast_layer_under_the_junction_blocks_what_plain_tissue_conducts():
+    """The layer's extra load (the twin's set-up: a fast endocardial layer two cubes thick at
+    factor 3.3, isotropic) turns an R that crosses into plain tissue into block."""
+    sigma = Conductivity(0.197, 0.059, 0.135, 3.33, endo_isotropic=True)
+    kw = {"tissue_model": "bueno_orovio:endo", "conductivity": sigma, "purkinje_sigma": 2.05, "slab": (6.0, 6.0, 3.0),
+          "coupling": "semi-implicit", "dt": 0.05, "t_end": 40.0}
+    plain = pmj_delay(1500.0, 60, **kw)
+    layer = pmj_delay(1500.0, 60, endo_layer=2, **kw)
+    assert not plain.blocked and plain.delay_ms is not None
+    assert layer.blocked and layer.delay_ms is None and np.isfinite(layer.purkinje_lat)
+    with pytest.raises(ConfigError, match="endo_layer"):
+        pmj_delay(1500.0, 60, endo_layer=7, **kw)
+
+
 def test_weak_purkinje_source_is_reported_as_block():
     """A Bueno-Orovio cable (weak upstroke) cannot drive 60 cells through 1000 kΩ: the branch fires,
     the junction blocks, and the result says so (no delay number)."""

@@ -234,3 +234,31 @@ def test_the_transmural_axis_is_the_one_along_the_gradient_of_tm():
     other = {"sheet": "normal", "normal": "sheet"}[axis]
     swapped = dataclasses.replace(heart, sheet=heart.normal, normal=heart.sheet)
     assert transmural_axis(swapped) == other
+
+
+def test_the_fast_layer_stays_whole_on_a_grid_finer_than_the_mesh():
+    """Cubes of 1 mm on a 3 mm mesh lie up to ~1.5 mm from any node: the layer is the endocardial
+    cubes whose nearest endocardial node is a fast-layer node, one face-connected sheet per
+    ventricle (a distance cut tied to dx broke it into islands), and nothing above ab 0.9."""
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    from purkinfer.forward.stencil import fast_layer
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+    from purkinfer.monodomain import VoxelGrid
+    from purkinfer.pipeline.twin import eikonal_fast_layer
+
+    heart = synthetic_biventricle(3.0)
+    grid = largest_component(VoxelGrid.from_heart(heart, 1.0, endo_thickness=2.0))
+    layer = eikonal_fast_layer(grid, heart, 1.5, 1.0)
+    occupied = np.zeros(grid.shape, bool)
+    occupied[tuple(grid.ijk[layer.endocardium].T)] = True
+    sizes = np.bincount(ndimage.label(occupied)[0].ravel())[1:]
+    assert len(sizes) <= 3 and np.sort(sizes)[-2:].sum() >= 0.99 * layer.endocardium.sum()
+    lv, rv, _ = fast_layer(heart)
+    endo_nodes = np.flatnonzero(heart.endocardium)
+    nearest = endo_nodes[cKDTree(heart.nodes[endo_nodes]).query(grid.centres[grid.endocardium])[1]]
+    np.testing.assert_array_equal(layer.endocardium[grid.endocardium], (lv | rv)[nearest])
+    assert layer.endocardium.sum() > 0.5 * grid.endocardium.sum()
+    sparse = layer.endo_scale[layer.endocardium] < 1.0
+    assert 0 < sparse.sum() < sparse.size and np.allclose(layer.endo_scale[layer.endocardium][sparse], (1.0 / 1.5) ** 2)

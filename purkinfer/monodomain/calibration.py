@@ -23,7 +23,7 @@ doubles its σ. Conductivities in S/m, speeds in m/s (= mm/ms).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -334,7 +334,7 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
               tissue_model: str | CellModel = "tor_ord:endo", purkinje_model: str | CellModel = "trovato",
               conductivity: Conductivity | None = None, purkinje_sigma: float | None = None,
               dx: float = 0.5, purkinje_dx: float = 0.1, purkinje_area: float | None = None,
-              slab=(6.0, 6.0, 3.0), cable_length: float = 10.0,
+              slab=(6.0, 6.0, 3.0), cable_length: float = 10.0, endo_layer: int = 0,
               pmj_current: str = "monoalg3d", coupling: str = "explicit", dt: float = 0.01,
               threshold: float = -40.0, t_end: float = 40.0, compile: bool = False, device=None) -> PMJDelayResult:
     """PMJ delay of one junction (ms) on the cable + slab set-up.
@@ -347,6 +347,8 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
     steep function of the tissue load: at these R_PMJ, N_PMJ it shortens with smaller cubes (the
     60 cells hold less charge) and grows to block as the tissue around the junction conducts more.
     Lengths mm; the cable runs along −z and ends 0.1 mm above the top face's centre.
+    ``endo_layer``: the slab's top ``endo_layer`` cube layers are its fast endocardial layer, where
+    ``conductivity.endo_factor`` applies (as beneath the junctions of a heart; 0 = none).
     ``blocked``: anterograde — the stimulated cable fired and the linked tissue never did (whether
     the front died in the loaded end of the cable or at the junction); retrograde — the slab fired
     and the terminal never did.
@@ -363,6 +365,10 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
     pm = get_cell_model(purkinje_model) if isinstance(purkinje_model, str) else purkinje_model
     sigma = conductivity or PAPER_CONTROL1
     grid = VoxelGrid.box(slab, dx, name=f"PMJ slab@{dx}")
+    if not (isinstance(endo_layer, int) and 0 <= endo_layer <= grid.shape[2]):
+        raise ConfigError(f"{where('pmj_delay', 'endo_layer')}: expected 0…{grid.shape[2]} cube layers, got {endo_layer!r}")
+    if endo_layer:
+        grid = replace(grid, endocardium=grid.ijk[:, 2] >= grid.shape[2] - endo_layer)
     top = grid.shape[2] * dx
     cx, cy = grid.shape[0] * dx / 2, grid.shape[1] * dx / 2
     cable = PurkinjeDomain.cable((cx, cy, top + cable_length), (cx, cy, top + 0.1), dx=purkinje_dx,
@@ -391,45 +397,109 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
 
 
 def calibrate_pmj_resistance(target_ms: float, n_pmj: int = 60, r_low: float = 100.0, r_high: float = 10000.0,
-                             tol_ms: float = 0.25, max_iter: int = 12, log=None,
+                             tol_ms: float = 0.25, max_iter: int = 12, log=None, block_margin: float | None = None,
                              **kwargs) -> tuple[float, PMJDelayResult, list]:
     """R_PMJ (kΩ) whose anterograde :func:`pmj_delay` is ``target_ms`` ± ``tol_ms``, by bisection
-    on log R in [``r_low``, ``r_high``] (a blocked junction counts as "R too high"). Raises
-    SimulationError when the target is outside what the bracket can give (e.g. beyond the
-    longest delay before block). Returns (R, result at R, [(R, delay or None, blocked)...])."""
+    on log R in [``r_low``, ``r_high``]. A junction whose terminal fired and whose tissue did not
+    counts as "R too high"; one so tightly coupled that the tissue's load stops the front in the
+    cable (sink block), or that its tissue fires with the loaded terminal before the branch's
+    front arrives (no anterograde delay), as "R too low". An ``r_low`` at which the coupling is
+    unstable at this ``dt`` is doubled until it is stable.
+
+    ``block_margin`` (0–1): also locate the block threshold (the largest R that crosses, to 5 %)
+    and return at most ``block_margin`` × it — near block the delay is steep in R and a junction
+    whose surroundings load it a little more than the slab's blocks — or that R when the target
+    lies beyond block. Without it, a target outside what the bracket gives raises SimulationError.
+    Returns (R, result at R, [(R, delay or None, blocked)...])."""
+    from .coupled import UnstableCouplingError
+
     if not (target_ms > 0):
         raise ConfigError(f"{where('calibrate_pmj_resistance', 'target_ms')}: expected a positive delay (ms)")
-    rows = []
+    if block_margin is not None and not (0 < block_margin <= 1):
+        raise ConfigError(f"{where('calibrate_pmj_resistance', 'block_margin')}: expected 0 < margin <= 1")
+    rows, results = [], {}
 
     def run(r):
         res = pmj_delay(r, n_pmj, **kwargs)
         rows.append((r, res.delay_ms, res.blocked))
+        results[r] = res
         if log:
             log({"r_pmj": r, "delay_ms": res.delay_ms, "blocked": res.blocked})
         return res
 
+    def too_high(res):
+        if res.delay_ms is not None:
+            return res.delay_ms > target_ms
+        if not np.isfinite(res.purkinje_lat):  # the front died in the cable's loaded end: sink block
+            return False
+        return res.blocked or not np.isfinite(res.tissue_lat)  # else: all linked cells fired at once
+
+    def hit(res):
+        return res.delay_ms is not None and abs(res.delay_ms - target_ms) <= tol_ms
+
     lo, hi = float(r_low), float(r_high)
-    res_lo = run(lo)
-    if res_lo.delay_ms is None or res_lo.delay_ms > target_ms + tol_ms:
+    while True:  # an R whose explicit PMJ current is unstable at this dt cannot be run: raise r_low past it
+        try:
+            res = run(lo)
+            break
+        except UnstableCouplingError:
+            if 2 * lo >= hi:
+                raise
+            if log:
+                log({"r_pmj": lo, "unstable": True})
+            lo *= 2
+    if not hit(res) and too_high(res):
         raise SimulationError(f"{where('calibrate_pmj_resistance', 'r_low')}: R={lo:g} kΩ already gives "
-                              f"{'block' if res_lo.delay_ms is None else f'{res_lo.delay_ms:.3g} ms'}, "
-                              f"above the target {target_ms} ms; lower r_low")
-    if abs(res_lo.delay_ms - target_ms) <= tol_ms:
-        return lo, res_lo, rows
-    for _ in range(max_iter):
+                              f"{'block' if res.delay_ms is None else f'{res.delay_ms:.3g} ms'}, "
+                              f"above the target {target_ms} ms; "
+                              + ("lower r_low" if lo == float(r_low) else
+                                 f"R below it is unstable at this dt ({kwargs.get('dt', 0.01)} ms): use a smaller dt"))
+    found = lo if hit(res) else None
+    for _ in range(max_iter if found is None else 0):
         mid = math.sqrt(lo * hi)
         res = run(mid)
-        if res.delay_ms is not None and abs(res.delay_ms - target_ms) <= tol_ms:
-            return mid, res, rows
-        if res.delay_ms is None or res.delay_ms > target_ms:
+        if hit(res):
+            found = mid
+            break
+        if too_high(res):
             hi = mid
         else:
             lo = mid
+    if block_margin is None:
+        if found is not None:
+            return found, results[found], rows
+    elif any(x.delay_ms is not None for x in results.values()):
+        cap = block_margin * _block_threshold(results, float(r_high), run, too_high)
+        if found is not None and found <= cap:
+            return found, results[found], rows
+        if math.isfinite(cap) and run(cap).delay_ms is not None:
+            return cap, results[cap], rows
     longest = max((d for _r, d, _b in rows if d is not None), default=None)
     raise SimulationError(f"{where('calibrate_pmj_resistance', 'target_ms')}: no R in [{r_low:g}, {r_high:g}] kΩ "
                           f"gives {target_ms} ± {tol_ms} ms (longest delay before block "
                           f"{longest if longest is None else round(longest, 3)} ms, between {lo:.4g} and "
                           f"{hi:.4g} kΩ); N_PMJ={n_pmj}")
+
+
+def _block_threshold(results: dict, r_high: float, run, too_high) -> float:
+    """The largest R (kΩ, to 5 %) that still crosses, from the runs so far (``results``: R ->
+    PMJDelayResult, at least one crossing) and more ``run`` calls; inf when ``r_high`` crosses."""
+    a = max(r for r, x in results.items() if x.delay_ms is not None)
+    b = min((r for r, x in results.items() if r > a and x.delay_ms is None and too_high(x)), default=None)
+    if b is None:
+        if a >= r_high:
+            return math.inf
+        x = run(r_high)
+        if x.delay_ms is not None or not too_high(x):
+            return math.inf
+        b = r_high
+    while b / a > 1.05:
+        mid = math.sqrt(a * b)
+        if run(mid).delay_ms is not None:
+            a = mid
+        else:
+            b = mid
+    return a
 
 
 def load_calibration(path) -> dict:

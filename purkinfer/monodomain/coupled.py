@@ -41,6 +41,7 @@ both checks run at construction. The implicit form is always stable.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -63,6 +64,10 @@ from .stimuli import Stimulus, StimulusSchedule
 #: Paper §2.7 defaults.
 R_PMJ = 500.0  # kΩ
 N_PMJ = 60
+
+
+class UnstableCouplingError(SimulationError):
+    """The PMJ current's explicit part is unstable at this dt and R_PMJ (raised at construction)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -288,8 +293,13 @@ class CoupledSolver:
             self._J = _matvec(jo, self.device)
         system = system.tocsr()
         self._operator_digest = _digest(torch.from_numpy(system.data), torch.from_numpy(cap))
-        self._M = _matvec(system, self.device)
-        self._inv_diag = torch.as_tensor(1.0 / system.diagonal(), dtype=torch.float64, device=self.device)
+        inv_diag = torch.as_tensor(1.0 / system.diagonal(), dtype=torch.float64, device=self.device)
+        # Without the implicit off-diagonal links the system is block diagonal: the tissue and the
+        # network are solved apart, so that the stiff 0.1 mm cable's many PCG iterations are
+        # iterations over its elements only, not over the whole heart.
+        cuts = [0, nt, nt + npk] if coupling != "implicit" and nt else [0, nt + npk]
+        self._blocks = [(slice(a, b), _matvec(system[a:b, a:b], self.device, threads=b - a >= 20000), inv_diag[a:b])
+                        for a, b in itertools.pairwise(cuts)]
         self._cap = torch.as_tensor(cap, dtype=torch.float64, device=self.device)
         self.schedule_t = StimulusSchedule(list(stimuli), nt, dtype=dtype, device=self.device)
         self.schedule_p = StimulusSchedule(list(purkinje_stimuli), npk, dtype=dtype, device=self.device)
@@ -339,15 +349,22 @@ class CoupledSolver:
                 worst, worst_k = amp, kk
         self.explicit_amplification = worst
         if worst > 1.0 + 1e-9:
-            raise SimulationError(
+            other = ("coupling='semi-implicit' (or 'implicit' with pmj_current='conservative')"
+                     if self.coupling == "explicit" else "coupling='implicit' with pmj_current='conservative'")
+            raise UnstableCouplingError(
                 f"{where('CoupledSolver', 'dt')}: the {self.coupling} PMJ current is unstable at dt={self.dt} ms "
                 f"(amplification {worst:.3g} > 1 at PMJ {worst_k}, R={links.r_pmj[worst_k]:g} kΩ, "
-                f"N={links.n_pmj[worst_k]}); use coupling='semi-implicit' (or 'implicit'), a smaller dt or a "
-                "larger R_PMJ")
+                f"N={links.n_pmj[worst_k]}); use a smaller dt, a larger R_PMJ or {other}")
 
     # ------------------------------------------------------------------ diffusion
     def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
-        return pcg(self._M, b, x0, self._inv_diag, self.cg_rtol, self.cg_maxiter, "CoupledSolver")
+        """Solve each diagonal block; returns (x, PCG iterations summed over the blocks)."""
+        xs, its = [], 0
+        for rows, op, inv_diag in self._blocks:
+            x, it = pcg(op, b[rows], x0[rows], inv_diag, self.cg_rtol, self.cg_maxiter, "CoupledSolver")
+            xs.append(x)
+            its += it
+        return (xs[0] if len(xs) == 1 else torch.cat(xs)), its
 
     # ------------------------------------------------------------------ run
     def _locate(self, i: int) -> str:
@@ -507,15 +524,16 @@ class _NoTissue(CellModel):
         return state
 
 
-def _matvec(m: sp.csr_matrix, device):
-    """``v -> m @ v`` for float64 vectors on ``device``. On a CPU it is scipy's single-threaded CSR
-    product on the tensor's memory: torch's CSR product splits even a 60-row matrix across OpenMP
-    threads, which on a loaded 2-core machine made each product ~400x slower than one thread."""
+def _matvec(m: sp.csr_matrix, device, threads: bool = False):
+    """``v -> m @ v`` for float64 vectors on ``device``. On a CPU, unless ``threads``, it is scipy's
+    single-threaded CSR product on the tensor's memory: torch's CSR product splits even a 60-row
+    matrix across OpenMP threads, which on a loaded 2-core machine made each product ~400x slower
+    than one thread; a whole heart's tissue block (``threads``) takes torch's threaded product."""
     m = m.tocsr()
     m.sum_duplicates()
     m.sort_indices()
-    if torch.device(device).type == "cpu":
-        return lambda v: torch.from_numpy(m @ v.numpy())
+    if torch.device(device).type == "cpu" and not threads:
+        return lambda v: torch.from_numpy(m @ v.contiguous().numpy())
     t = _torch_csr(m, device)
     return lambda v: t @ v
 

@@ -48,6 +48,11 @@ from ..signals import ECG
 CONFIGURATIONS = ("roots", "minimal", "full")
 #: The cube edge (mm) at which the paper's N_PMJ = 60 tissue cells per junction are counted.
 PMJ_REFERENCE_DX_MM = 0.5
+#: Grids of at least this many cells compile their cell-model step (a compile costs ~40 s and saves
+#: ~0.2 s per step on a whole heart at 0.5 mm; a small grid never recovers it).
+COMPILE_MIN_CELLS = 100_000
+#: R_PMJ is at most this fraction of the block threshold found on the calibration slab.
+PMJ_BLOCK_MARGIN = 0.8
 #: A run ends once no tissue cell has activated for this long (ms): a whole heart may hold cubes
 #: no front reaches (thin walls at a coarse dx), which must not keep it running to the window's end.
 QUIET_MS = 8.0
@@ -198,7 +203,8 @@ class Twin:
         eik_len = int(min(round(float(sim.qrs_duration_ms[0])) + 1, sim.ecg.samples))
         self.eikonal = {"lat": sim.lat[0].double().numpy(), "ecg": sim.ecg, "length": eik_len,
                         "qrs_duration_ms": float(sim.qrs_duration_ms[0])}
-        self._grid = self._calibration = self._pmj = None
+        self._grid = self._calibration = None
+        self._pmj = {}  # endocardial factor -> PMJ calibration
         self._purkinje_times: dict[str, np.ndarray] = {}
         self.results: dict[str, ConfigurationResult] = {}
 
@@ -293,37 +299,47 @@ class Twin:
         c[tm["axis"]] = c[tm["axis"]] * tm["scale"]
         return c
 
-    def pmj(self) -> dict:
-        """The PMJ coupling at this dx: N_PMJ keeps the tissue volume the paper couples (``n_pmj``
-        cubes of :data:`PMJ_REFERENCE_DX_MM`, i.e. ``n_pmj·(0.5/dx)³`` cubes, at least 1), and
-        R_PMJ is calibrated (cable into slab, :func:`~purkinfer.monodomain.calibration.calibrate_pmj_resistance`)
-        so that the anterograde delay is ``pmj_delay_ms`` — with coarse cubes the paper's 500 kΩ
-        cannot drive its (much larger) tissue load and the junctions block. Cached beside the
-        conductivities. Returns ``{"r_pmj", "n_pmj", "delay_ms", "cached"}``."""
-        if self._pmj is not None:
-            return self._pmj
+    def pmj(self, factor: float | None = None) -> dict:
+        """The PMJ coupling at this dx and endocardial factor (default: the calibrated one). N_PMJ
+        keeps the tissue volume the paper couples (``n_pmj`` cubes of :data:`PMJ_REFERENCE_DX_MM`,
+        i.e. ``n_pmj·(0.5/dx)³`` cubes, at least 1); R_PMJ is calibrated (cable into slab,
+        :func:`~purkinfer.monodomain.calibration.calibrate_pmj_resistance`) so that the anterograde
+        delay is ``pmj_delay_ms``. The slab has the twin's fast layer under the junction, at
+        ``factor``: the layer's load moves the delay and the block threshold (on DTI004 at 0.5 mm
+        an R that gives 3.6 ms into plain tissue blocks into the layer at the calibrated factor),
+        so each factor of the search gets its own R. R stays at most :data:`PMJ_BLOCK_MARGIN` × the
+        block threshold (on a heart the surroundings of a junction load it more or less than the
+        slab's; near the threshold the delay is steep and the junction fragile), so
+        ``target_met`` is False where block comes before the target delay. Cached beside the
+        conductivities. Returns ``{"r_pmj", "n_pmj", "delay_ms", "endo_factor", "target_met", "cached"}``."""
         from ..monodomain import Conductivity
         from ..monodomain.calibration import calibrate_pmj_resistance
 
         o, cal = self.options, self.calibration()
+        factor = float(cal["conductivity"]["endo_factor"] if factor is None else factor)
+        if factor in self._pmj:
+            return self._pmj[factor]
         n = self.n_pmj
-        path = Path(cal["path"]).with_suffix(f".pmj{n}_{o.pmj_delay_ms:g}ms_{o.cell_model.replace(':', '-')}.json")
+        layer = o.endo_layer_cubes
+        slab = (max(6.0, 4 * o.dx),) * 2 + (max(3.0, (layer + 3) * o.dx),)
+        path = Path(cal["path"]).with_suffix(f".pmj{n}_{o.pmj_delay_ms:g}ms_{o.cell_model.replace(':', '-')}"
+                                             f"_layer{layer}_k{factor:.6g}.json")
         if path.is_file():
-            self._pmj = {**json.loads(path.read_text()), "cached": True}
-            return self._pmj
+            self._pmj[factor] = {**json.loads(path.read_text()), "cached": True}
+            return self._pmj[factor]
         c = self.tissue_conductivity()
-        sigma = Conductivity(c["fibre"], c["sheet"], c["normal"])
-        slab = (max(6.0, 4 * o.dx),) * 2 + (max(3.0, 3 * o.dx),)
+        sigma = Conductivity(c["fibre"], c["sheet"], c["normal"], factor, endo_isotropic=True)
         with torch_threads(o.threads):
             r, res, _ = calibrate_pmj_resistance(o.pmj_delay_ms, n, r_low=1.0, r_high=5000.0, tol_ms=0.5,
                                                  tissue_model=calibration_cell_model(o), purkinje_model=o.purkinje_model,
                                                  conductivity=sigma, purkinje_sigma=c["purkinje"], dx=o.dx,
-                                                 purkinje_dx=o.purkinje_dx, slab=slab, coupling="semi-implicit",
-                                                 dt=o.dt, t_end=60.0)
-        self._pmj = {"r_pmj": float(r), "n_pmj": int(n), "delay_ms": float(res.delay_ms)}
-        _write_atomic(path, json.dumps(self._pmj) + "\n")
-        self._pmj["cached"] = False
-        return self._pmj
+                                                 purkinje_dx=o.purkinje_dx, slab=slab, endo_layer=layer,
+                                                 coupling="semi-implicit", dt=o.dt, t_end=60.0, block_margin=PMJ_BLOCK_MARGIN)
+        self._pmj[factor] = {"r_pmj": float(r), "n_pmj": int(n), "delay_ms": float(res.delay_ms), "endo_factor": factor,
+                             "target_met": abs(res.delay_ms - o.pmj_delay_ms) <= 0.5}
+        _write_atomic(path, json.dumps(self._pmj[factor]) + "\n")
+        self._pmj[factor] = {**self._pmj[factor], "cached": False}
+        return self._pmj[factor]
 
     def tissue_model(self):
         from ..monodomain import get_cell_model, transmural_model
@@ -375,9 +391,10 @@ class Twin:
 
         o, cal = self.options, self.tissue_conductivity()
         sigma = Conductivity(cal["fibre"], cal["sheet"], cal["normal"], factor, endo_isotropic=True)
+        compile = self.grid.n_cells >= COMPILE_MIN_CELLS
         if configuration == "roots":
             return MonodomainSolver(self.grid, self.tissue_model(), sigma, self.root_stimuli(), dt=o.dt,
-                                    threads=o.threads), None
+                                    threads=o.threads, compile=compile), None
         domain = self.purkinje_domain(network)
         if self.pmj_coupling == "one-way":
             times = self.purkinje_times(configuration, domain)
@@ -388,11 +405,12 @@ class Twin:
                                       "of the network")
             stims = spheres(self.grid, domain.points[term[fired]], times[term[fired]] + o.pmj_delay_ms,
                             radius=o.stimulus_radius_mm)
-            return MonodomainSolver(self.grid, self.tissue_model(), sigma, stims, dt=o.dt, threads=o.threads), domain
-        pmj = self.pmj()
+            return MonodomainSolver(self.grid, self.tissue_model(), sigma, stims, dt=o.dt, threads=o.threads,
+                                    compile=compile), domain
+        pmj = self.pmj(factor)
         solver = CoupledSolver(self.grid, self.tissue_model(), sigma, domain, get_cell_model(o.purkinje_model),
                                r_pmj=pmj["r_pmj"], n_pmj=pmj["n_pmj"], purkinje_stimuli=[his_stimulus(domain)],
-                               dt=o.dt, coupling="semi-implicit")
+                               dt=o.dt, coupling="semi-implicit", compile=compile)
         return solver, domain
 
     @property
@@ -544,7 +562,7 @@ class Twin:
         domain = self.purkinje_domain(network)
         # two-way coupling: the calibrated junction; a coarse (one-way) twin exports the paper's
         # 500 kΩ with N_PMJ scaled to dx — run such an export at dx <= 0.5 mm
-        pmj = self.pmj() if self.pmj_coupling == "two-way" else {
+        pmj = self.pmj(c["endo_factor"]) if self.pmj_coupling == "two-way" else {
             "r_pmj": 500.0, "n_pmj": self.n_pmj}
         n_pmj = min(pmj["n_pmj"], self.grid.n_cells // max(1, int(network.is_pmj.sum())))
         return write_monoalg3d(folder, self.grid, sigma, network=network, purkinje_sigma=c["purkinje"],
@@ -564,7 +582,7 @@ class Twin:
                      "mesh_volume_ml": _mesh_volume(self.heart)},
             "calibration": {k: cal[k] for k in ("conductivity", "measured", "target", "cached", "path", "iterations",
                                                 "wall_time_s", "transmural")},
-            "pmj": self._pmj,
+            "pmj": list(self._pmj.values()),
             "eikonal_qrs_duration_ms": self.eikonal["qrs_duration_ms"],
             "qrs_duration_clinical_ms": self.clinical_qrs_ms,
             "target": self.target_report,
@@ -629,6 +647,8 @@ class Twin:
         if best["domain"] is not None:
             metrics.update({"purkinje_elements": int(best["domain"].n_elements), "pmj_coupling": self.pmj_coupling,
                             "pmjs": int(best["domain"].is_pmj.sum())})
+            if self.pmj_coupling == "two-way":
+                metrics["pmj_calibration"] = {k: v for k, v in self.pmj(best["factor"]).items() if k != "cached"}
         if best["pmj"] is not None:
             pmj = best["pmj"]
             delay = pmj["delay"][pmj["direction"] == "anterograde"]
@@ -729,21 +749,23 @@ def calibration_cell_model(options: TwinOptions) -> str:
 
 def eikonal_fast_layer(grid, heart, dense_speed: float, sparse_speed: float, endo_ab_max: float = 0.9):
     """The grid's fast endocardial layer where the Eikonal has one: endocardial cubes whose nearest
-    fast-layer node of the heart (endocardium with ``ab < endo_ab_max``) lies within 1.5 cubes, with
-    ``endo_scale`` = (sparse / dense speed)² in the sparse region (CV ∝ √σ), so that one endocardial
-    factor plays both inferred endocardial speeds (:func:`purkinfer.forward.stencil.fast_layer`)."""
+    endocardial node of the heart is a fast-layer node (``ab < endo_ab_max``), with ``endo_scale``
+    = (sparse / dense speed)² in the sparse region (CV ∝ √σ), so that one endocardial factor plays
+    both inferred endocardial speeds (:func:`purkinfer.forward.stencil.fast_layer`). The nearest
+    node, not a distance to it, decides: cubes finer than the mesh lie up to half a node spacing
+    from any node (a distance cut of 1.5 cubes broke DTI004's layer at 0.5 mm into 4,931 pieces)."""
     from scipy.spatial import cKDTree
 
     from ..forward.stencil import fast_layer
 
     lv, rv, dense = fast_layer(heart, endo_ab_max)
-    node = np.flatnonzero(lv | rv)
+    node = np.flatnonzero(np.asarray(heart.endocardium, bool) | lv | rv)
     endo = np.flatnonzero(np.asarray(grid.endocardium, bool))
     layer, scale = np.zeros(grid.n_cells, bool), np.ones(grid.n_cells)
     if node.size and endo.size:
-        d, j = cKDTree(heart.nodes[node]).query(grid.centres[endo])
-        layer[endo[d <= 1.5 * grid.dx]] = True
-        scale[endo] = np.where(dense[node[j]], 1.0, (float(sparse_speed) / float(dense_speed)) ** 2)
+        j = node[cKDTree(heart.nodes[node]).query(grid.centres[endo])[1]]
+        layer[endo[(lv | rv)[j]]] = True
+        scale[endo] = np.where(dense[j], 1.0, (float(sparse_speed) / float(dense_speed)) ** 2)
     return replace(grid, endocardium=layer, endo_scale=scale)
 
 
