@@ -1,12 +1,14 @@
 """Whole-heart monodomain throughput: DTI004 voxelised at ``--dx`` (default 0.5 mm), root-node
 stimulation (the paper's spheres: 2 mm, 4 ms, 53 µA/µF) at Purkinje-rule times, ``--t-end`` ms
-(default 150, one QRS), the default cell model ToR-ORd endo, the shipped TT06 Control-1
+(default 150, one QRS), the toolkit's default whole-heart model Bueno-Orovio endo (the twin's:
+a QRS is the depolarisation sequence, and conductivities are calibrated to speeds for any model;
+``--cell-model torord:endo`` for the paper's ToR-ORd), the shipped TT06 Control-1
 conductivities with the fast endocardial layer. Reports cell-steps per second and the wall time;
 TorchCor's TT06 on P1 tetrahedra whose nodes are the same voxel centres (same unknowns, the
 roots' nodes stimulated) is the baseline where it is installed and can run.
 
     python experiments/benchmarks/monodomain_heart.py [--dx 0.5] [--t-end 150] [--device cuda]
-        [--cell-model torord:endo] [--synthetic] [--threads N] [--json]
+        [--cell-model bo:endo|torord:endo|tt06:endo] [--synthetic] [--threads N] [--json]
 
 A 150 ms QRS at 0.5 mm is ~1.3e10 cell-steps: minutes on a GPU, hours on 2 CPU cores — use
 ``--t-end 1`` there to check that it runs.
@@ -78,7 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dx", type=float, default=0.5)
     ap.add_argument("--dt", type=float, default=0.01)
     ap.add_argument("--t-end", type=float, default=150.0)
-    ap.add_argument("--cell-model", default="torord:endo")
+    ap.add_argument("--cell-model", default="bo:endo")
     ap.add_argument("--roots", type=int, default=6)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: unchanged)")
