@@ -53,6 +53,8 @@ PMJ_REFERENCE_DX_MM = 0.5
 COMPILE_MIN_CELLS = 100_000
 #: R_PMJ is at most this fraction of the block threshold found on the calibration slab.
 PMJ_BLOCK_MARGIN = 0.8
+#: ms: how close the calibrated PMJ delay must come to ``pmj_delay_ms``.
+PMJ_DELAY_TOL_MS = 0.5
 #: A run ends once no tissue cell has activated for this long (ms): a whole heart may hold cubes
 #: no front reaches (thin walls at a coarse dx), which must not keep it running to the window's end.
 QUIET_MS = 8.0
@@ -330,13 +332,13 @@ class Twin:
         c = self.tissue_conductivity()
         sigma = Conductivity(c["fibre"], c["sheet"], c["normal"], factor, endo_isotropic=True)
         with torch_threads(o.threads):
-            r, res, _ = calibrate_pmj_resistance(o.pmj_delay_ms, n, r_low=1.0, r_high=5000.0, tol_ms=0.5,
+            r, res, _ = calibrate_pmj_resistance(o.pmj_delay_ms, n, r_low=1.0, r_high=5000.0, tol_ms=PMJ_DELAY_TOL_MS,
                                                  tissue_model=calibration_cell_model(o), purkinje_model=o.purkinje_model,
                                                  conductivity=sigma, purkinje_sigma=c["purkinje"], dx=o.dx,
                                                  purkinje_dx=o.purkinje_dx, slab=slab, endo_layer=layer,
                                                  coupling="semi-implicit", dt=o.dt, t_end=60.0, block_margin=PMJ_BLOCK_MARGIN)
         self._pmj[factor] = {"r_pmj": float(r), "n_pmj": int(n), "delay_ms": float(res.delay_ms), "endo_factor": factor,
-                             "target_met": abs(res.delay_ms - o.pmj_delay_ms) <= 0.5}
+                             "target_met": abs(res.delay_ms - o.pmj_delay_ms) <= PMJ_DELAY_TOL_MS}
         _write_atomic(path, json.dumps(self._pmj[factor]) + "\n")
         self._pmj[factor] = {**self._pmj[factor], "cached": False}
         return self._pmj[factor]
