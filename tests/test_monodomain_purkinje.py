@@ -1,9 +1,10 @@
 """Purkinje cable domain and PMJ coupling: the graph operator against the voxel cable (a second
 assembly), charge conservation at bifurcations and across PMJs, the PMJ current's scaling by
 cell capacitance checked by hand, explicit-coupling stability, divergence reports, branch CVs
-against the voxel-cable CV, His / PMJ stimulation, VTP and PMJ-table outputs, and (slow) the
-Trovato cable into a TT06 slab: anterograde delay, monotone in R_PMJ up to block, retrograde
-crossing, R_PMJ calibration."""
+against the voxel-cable CV, His / PMJ stimulation, VTP and PMJ-table outputs, the R_PMJ search
+against a stand-in junction with a known delay curve, a fast layer under the junction, and (slow)
+the Trovato cable into the paper's ToR-ORd slab: anterograde delay, monotone in R_PMJ up to block,
+retrograde crossing, R_PMJ calibration."""
 
 from __future__ import annotations
 
