@@ -417,11 +417,13 @@ def calibrate_pmj_resistance(target_ms: float, n_pmj: int = 60, r_low: float = 1
         raise ConfigError(f"{where('calibrate_pmj_resistance', 'target_ms')}: expected a positive delay (ms)")
     if block_margin is not None and not (0 < block_margin <= 1):
         raise ConfigError(f"{where('calibrate_pmj_resistance', 'block_margin')}: expected 0 < margin <= 1")
-    rows, results = [], {}
+    results = {}  # R -> PMJDelayResult, in the order run
+
+    def rows():
+        return [(r, x.delay_ms, x.blocked) for r, x in results.items()]
 
     def run(r):
         res = pmj_delay(r, n_pmj, **kwargs)
-        rows.append((r, res.delay_ms, res.blocked))
         results[r] = res
         if log:
             log({"r_pmj": r, "delay_ms": res.delay_ms, "blocked": res.blocked})
@@ -455,26 +457,27 @@ def calibrate_pmj_resistance(target_ms: float, n_pmj: int = 60, r_low: float = 1
                               + ("lower r_low" if lo == float(r_low) else
                                  f"R below it is unstable at this dt ({kwargs.get('dt', 0.01)} ms): use a smaller dt"))
     found = lo if hit(res) else None
-    for _ in range(max_iter if found is None else 0):
+    for _ in range(max_iter):
+        if found is not None:
+            break
         mid = math.sqrt(lo * hi)
         res = run(mid)
         if hit(res):
             found = mid
-            break
-        if too_high(res):
+        elif too_high(res):
             hi = mid
         else:
             lo = mid
     if block_margin is None:
         if found is not None:
-            return found, results[found], rows
+            return found, results[found], rows()
     elif any(x.delay_ms is not None for x in results.values()):
         cap = block_margin * _block_threshold(results, float(r_high), run, too_high)
         if found is not None and found <= cap:
-            return found, results[found], rows
+            return found, results[found], rows()
         if math.isfinite(cap) and run(cap).delay_ms is not None:
-            return cap, results[cap], rows
-    longest = max((d for _r, d, _b in rows if d is not None), default=None)
+            return cap, results[cap], rows()
+    longest = max((x.delay_ms for x in results.values() if x.delay_ms is not None), default=None)
     raise SimulationError(f"{where('calibrate_pmj_resistance', 'target_ms')}: no R in [{r_low:g}, {r_high:g}] kΩ "
                           f"gives {target_ms} ± {tol_ms} ms (longest delay before block "
                           f"{longest if longest is None else round(longest, 3)} ms, between {lo:.4g} and "

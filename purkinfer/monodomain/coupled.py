@@ -58,7 +58,7 @@ from .cells.base import CellModel
 from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, pcg, stiffness_matrix
 from .purkinje import PurkinjeDomain
-from .solver import Quiet, _digest, _load_checkpoint, _save_checkpoint
+from .solver import SMALL_GRID_CELLS, Quiet, _digest, _load_checkpoint, _save_checkpoint
 from .stimuli import Stimulus, StimulusSchedule
 
 #: Paper §2.7 defaults.
@@ -298,7 +298,7 @@ class CoupledSolver:
         # network are solved apart, so that the stiff 0.1 mm cable's many PCG iterations are
         # iterations over its elements only, not over the whole heart.
         cuts = [0, nt, nt + npk] if coupling != "implicit" and nt else [0, nt + npk]
-        self._blocks = [(slice(a, b), _matvec(system[a:b, a:b], self.device, threads=b - a >= 20000), inv_diag[a:b])
+        self._blocks = [(slice(a, b), _matvec(system[a:b, a:b], self.device, threads=b - a >= SMALL_GRID_CELLS), inv_diag[a:b])
                         for a, b in itertools.pairwise(cuts)]
         self._cap = torch.as_tensor(cap, dtype=torch.float64, device=self.device)
         self.schedule_t = StimulusSchedule(list(stimuli), nt, dtype=dtype, device=self.device)

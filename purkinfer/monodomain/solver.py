@@ -43,6 +43,9 @@ from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator, pcg
 from .stimuli import Stimulus, StimulusSchedule
 
+#: Below this many cells a CPU run keeps one thread: OpenMP synchronisation outweighs the work.
+SMALL_GRID_CELLS = 20000
+
 
 @dataclass
 class MonodomainResult:
@@ -156,7 +159,7 @@ class MonodomainSolver:
         self._fused = torch.compile(fused, dynamic=False) if compile else fused
         self._post = post
         if threads == "auto":
-            threads = 1 if (self.device.type == "cpu" and grid.n_cells < 20000) else None
+            threads = 1 if (self.device.type == "cpu" and grid.n_cells < SMALL_GRID_CELLS) else None
         if threads is not None and not (isinstance(threads, int) and threads >= 1):
             raise ConfigError(f"{where('MonodomainSolver', 'threads')}: expected 'auto', None or an int >= 1, "
                               f"got {threads!r}")

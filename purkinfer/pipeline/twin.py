@@ -761,7 +761,7 @@ def eikonal_fast_layer(grid, heart, dense_speed: float, sparse_speed: float, end
     from ..forward.stencil import fast_layer
 
     lv, rv, dense = fast_layer(heart, endo_ab_max)
-    node = np.flatnonzero(np.asarray(heart.endocardium, bool) | lv | rv)
+    node = np.flatnonzero(heart.endocardium)  # LV or RV endocardium, a superset of lv | rv
     endo = np.flatnonzero(np.asarray(grid.endocardium, bool))
     layer, scale = np.zeros(grid.n_cells, bool), np.ones(grid.n_cells)
     if node.size and endo.size:
