@@ -309,8 +309,11 @@ def _add_twin(sub):
     p.add_argument("--target-ecg", default=None, help="clinical QRS CSV (default: the inference's target.csv, "
                    "else the subject's ECG)")
     p.add_argument("--cell-model", default="bueno_orovio",
-                   help="tissue cell model (transmural endo/mid/epi for bueno_orovio, tt06, tor_ord; "
-                        "'name:endo' for one cell type); default bueno_orovio")
+                   help="tissue cell model (bueno_orovio, tt06, tor_ord run as their endocardial cell, or as "
+                        "endo/mid/epi with --transmural; 'name:epi' for another cell type); default bueno_orovio")
+    p.add_argument("--transmural", action="store_true",
+                   help="endo/mid/epi cells from tm (default: endocardial cells throughout; the cell types' "
+                        "early plateaus add a signal inside the QRS, large for bueno_orovio)")
     p.add_argument("--purkinje-model", default="trovato2020", help="Purkinje cell model (default trovato2020)")
     p.add_argument("--dx", type=float, default=1.0, help="tissue cube edge, mm (default 1.0; the paper 0.4-0.5)")
     p.add_argument("--dt", type=float, default=0.05,
@@ -323,6 +326,9 @@ def _add_twin(sub):
     p.add_argument("--no-transmural-calibration", dest="transmural_calibration", action="store_false",
                    help="keep the slab's transmural conductivity beneath the fast layer (default: scale it so the "
                         "wall activates at the Eikonal's head-wave slope)")
+    p.add_argument("--no-ventricle-balance", dest="balance_ventricles", action="store_false",
+                   help="one endocardial factor for both ventricles (default: the RV layer's own, set so that "
+                        "the RV's endocardium lags the Eikonal as much as the LV's)")
     p.add_argument("--calibration-cache", default=None,
                    help="folder of cached calibrations (default $PURKINFER_CACHE or ~/.cache/purkinfer)")
     p.add_argument("--export", nargs="*", default=[], choices=["monoalg3d", "opencarp"],

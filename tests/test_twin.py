@@ -52,6 +52,65 @@ def test_endo_factor_search_treats_incomplete_activation_as_too_slow():
     assert math.isinf(runs[0]["qrs_duration_ms"])
 
 
+def _stand_in_twin(balance: bool, k_lv: float = 3.0, k_rv: float = 6.0):
+    """A Twin whose runs follow an analytic heart: the LV's endocardium activates on average at
+    30·√(k_lv / factor) ms against the Eikonal's 30 ms, the RV's at 30·(0.7·√(k_rv / (r·factor))
+    + 0.3·√(k_lv / factor)) (partly driven from the LV), so the RV layer's ratio r = k_rv / k_lv
+    balances them; the QRS duration falls with the factor as :func:`_qrs`."""
+    from purkinfer.pipeline.twin import Twin
+
+    twin = Twin.__new__(Twin)
+    twin.options = TwinOptions(cell_model="ms", balance_ventricles=balance, max_runs=8)
+    twin.target_report = {"qrs_duration_target_ms": 100.0}
+    twin._calibration = {"conductivity": {"endo_factor": 2.0}}
+    twin._rv_layer = np.array([True, False])
+    twin.progress = False
+    calls = []
+
+    def simulate(configuration, k, network, r=1.0):
+        calls.append((k, r))
+        lv = 30.0 * math.sqrt(k_lv / k)
+        rv = 30.0 * (0.7 * math.sqrt(k_rv / (r * k)) + 0.3 * math.sqrt(k_lv / k))
+        return {"factor": k, "rv_ratio": r, "qrs_duration_ms": _qrs(k), "lags": {"lv": lv - 30, "rv": rv - 30, "rv_lat": rv}}
+
+    twin._simulate = simulate
+    twin.layer_lags = lambda run: run["lags"]
+    return twin, calls
+
+
+def test_the_ventricle_balance_gives_each_layer_the_factor_that_matches_the_eikonal():
+    twin, calls = _stand_in_twin(True)
+    runs, best = twin._search("roots", None)
+    assert abs(best["qrs_duration_ms"] - 100.0) <= 2.0
+    assert abs(best["lags"]["rv"] - best["lags"]["lv"]) <= 1.0
+    assert best["rv_ratio"] == pytest.approx(2.0, rel=0.15)  # k_rv / k_lv
+    assert len(calls) == len(set(calls)) == len(runs) <= 8  # no run twice
+    assert [r["run"] for r in runs] == list(range(1, len(runs) + 1))
+
+
+def test_without_the_balance_the_search_is_the_factor_search_alone():
+    twin, calls = _stand_in_twin(False)
+    runs, best = twin._search("roots", None)
+    ref, ref_best = endo_factor_search(lambda k: {"qrs_duration_ms": _qrs(k)}, 100.0, 2.0, (1.0, 60.0), 2.0, 8)
+    assert {r for _, r in calls} == {1.0} and len(runs) == len(ref)
+    assert [k for k, _ in calls] == [r["factor"] for r in ref]
+    assert best["factor"] == ref_best["factor"]
+
+
+def test_the_rv_layer_is_the_rv_side_of_the_fast_layer():
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+    from purkinfer.monodomain import VoxelGrid
+    from purkinfer.pipeline.twin import eikonal_fast_layer, rv_layer_cells
+
+    heart = synthetic_biventricle(3.0)
+    grid = eikonal_fast_layer(largest_component(VoxelGrid.from_heart(heart, 1.5, endo_thickness=3.0)), heart, 1.5, 1.0)
+    rv = rv_layer_cells(grid, heart)
+    assert rv.any() and not rv[~grid.endocardium].any() and (grid.endocardium & ~rv).any()
+    # the voxeliser's interpolated ventricle coordinate (tv: 0 LV, 1 RV) agrees cube for cube
+    tv = grid.coords["tv"]
+    assert np.mean(tv[rv] > 0.5) > 0.95 and np.mean(tv[grid.endocardium & ~rv] < 0.5) > 0.95
+
+
 def test_largest_component_drops_islands():
     from purkinfer.monodomain import VoxelGrid
 
@@ -179,11 +238,11 @@ def test_an_interrupted_search_resumes_without_repeating_runs(synthetic_twin, tm
     first = Twin(heart, act, target, cond, options, out=folder, cache=cache, system=ps)
     done, real = [], first._simulate_now
 
-    def one_run_then_stop(configuration, factor, network):
+    def one_run_then_stop(configuration, factor, network, *rest):
         if done:
             raise KeyboardInterrupt
         done.append(factor)
-        return real(configuration, factor, network)
+        return real(configuration, factor, network, *rest)
 
     first._simulate_now = one_run_then_stop
     with pytest.raises(KeyboardInterrupt):
@@ -191,7 +250,7 @@ def test_an_interrupted_search_resumes_without_repeating_runs(synthetic_twin, tm
     assert len(list((folder / "roots" / "search").glob("k*.npz"))) == 1
     again = Twin(heart, act, target, cond, options, out=folder, cache=cache, system=ps, resume=True)
     seen, real2 = [], again._simulate_now
-    again._simulate_now = lambda c, k, n: (seen.append(k), real2(c, k, n))[1]
+    again._simulate_now = lambda c, k, n, *rest: (seen.append(k), real2(c, k, n, *rest))[1]
     result = again.run("roots")
     reference = summary["configurations"]["roots"]
     assert done[0] not in seen and len(seen) == reference["monodomain_runs"] - 1

@@ -236,3 +236,22 @@ def test_bad_input_names_the_field(twin, tmp_path):
     for writer in (write_monoalg3d, write_opencarp):
         with pytest.raises(ConfigError, match="'folder'"):
             writer(blocker / "sub", grid, SIGMA, stimuli=stimuli)
+
+
+def test_per_cube_layer_factors_are_named_as_not_exported(twin, tmp_path):
+    """Both formats take one factor for the fast layer: a grid whose layer has per-cube factors
+    (the Eikonal's sparse region, the RV's own factor) says in the written header that they are
+    not carried, with their range and count; a one-factor layer writes no such line."""
+    import dataclasses
+
+    grid, _, stimuli, _ = twin
+    assert grid.endocardium.any()
+    scale = np.where(np.arange(grid.n_cells) % 2 == 0, 1.0, 0.64)
+    scaled = dataclasses.replace(grid, endo_scale=scale)
+    n_other = int((grid.endocardium & (scale != 1.0)).sum())
+    for write, key in ((write_monoalg3d, "ini"), (write_opencarp, "par")):
+        text = write(tmp_path / write.__name__, scaled, SIGMA, stimuli=stimuli, tissue_model="ms")[key].read_text()
+        assert "NOT EXPORTED" in text and f"on {n_other} of {int(grid.endocardium.sum())} cubes" in text
+        assert "0.64-1" in text
+        plain = write(tmp_path / (write.__name__ + "_plain"), grid, SIGMA, stimuli=stimuli, tissue_model="ms")
+        assert "NOT EXPORTED" not in plain[key].read_text()

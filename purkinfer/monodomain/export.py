@@ -321,7 +321,7 @@ def write_monoalg3d(folder, grid: VoxelGrid, conductivity: Conductivity, *, netw
         lib, extra = _MONOALG3D_MIXED[family]
     else:
         lib, extra = _MONOALG3D_LIB[family], None
-    notes = _MONOALG3D_NOTES.get(family, [])
+    notes = _MONOALG3D_NOTES.get(family, []) + _layer_scale_note(grid)
     if family == "tor_ord" and celltype not in (None, "endo"):
         raise ConfigError(f"{where(func, 'tissue_model')}: MonoAlg3D ships ToR-ORd for one cell type only as "
                           f"ToRORd_fkatp_endo; got {tissue_model!r} (use 'tor_ord:endo' or 'tor_ord' for the mixed library)")
@@ -388,6 +388,20 @@ def write_monoalg3d(folder, grid: VoxelGrid, conductivity: Conductivity, *, netw
     return paths
 
 
+def _layer_scale_note(grid: VoxelGrid) -> list[str]:
+    """The header line saying that the grid's per-cube fast-layer factors (``endo_scale``) are not
+    written (both formats take one factor for the layer), or none when the layer has one factor."""
+    if grid.endo_scale is None or not grid.endocardium.any():
+        return []
+    scale = np.asarray(grid.endo_scale, dtype=np.float64)[np.asarray(grid.endocardium, bool)]
+    if np.allclose(scale, 1.0):
+        return []
+    other = int((~np.isclose(scale, 1.0)).sum())
+    return [(f"NOT EXPORTED: the fast layer's per-cube factors ({scale.min():.4g}-{scale.max():.4g} x the endocardial "
+             f"factor on {other} of {scale.size} cubes: the sparse region, the RV's own factor); this file's layer "
+             "runs at the endocardial factor throughout")]
+
+
 # ---------------------------------------------------------------------------------------------- openCARP
 def _hex_mesh(grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray]:
     """(nodes (N, 3) lattice corner indices, hexes (n, 8) node numbers in VTK order)."""
@@ -435,6 +449,7 @@ def write_opencarp(folder, grid: VoxelGrid, conductivity: Conductivity, *, stimu
     lines = ["# purkinfer twin export for openCARP: monodomain; lengths um, conductivities S/m, dt us, tend ms",
              f"# grid {grid.name}: {grid.n_cells} hexahedra (tag 1 myocardium, 2 fast endocardium), dx {grid.dx} mm",
              "# not exported (no openCARP equivalent): Purkinje network, PMJ coupling, His stimulus, transmural labels",
+             *(f"# {line}" for line in _layer_scale_note(grid)),
              f"meshname = {base}", "bidomain = 0", "bidm_eqv_mono = 0", "parab_solve = 1",
              f"dt = {_num(dt * 1000.0)}", f"tend = {_num(t_end)}", "",
              "num_gregions = 2"]

@@ -18,6 +18,8 @@ Translation, for one particle (root nodes, their times and the five Eikonal spee
 3. **Fast-endocardial scaling** (paper §2.8): the factor of the endocardial layer's conductivity is
    searched (bracketing, then regula falsi on log k) until the monodomain QRS duration matches the
    clinical one within ``qrs_tolerance_ms``; every run is one whole-heart monodomain simulation.
+   Beside it the RV layer's factor relative to the LV's is set so that both ventricles' endocardium
+   lag the Eikonal's alike (``balance_ventricles``).
 4. **Comparison**: the monodomain pseudo-ECG (same lead field as the Eikonal, cropped at the first
    tissue activation, normalised with the target's lead polarity exactly as in the inference) —
    PCC per lead and lead-averaged against the clinical QRS and against the Eikonal QRS of the same
@@ -60,17 +62,30 @@ PMJ_DELAY_TOL_MS = 0.5
 QUIET_MS = 8.0
 #: Below this activated fraction of the tissue a run's QRS counts as too long (inf).
 MIN_ACTIVATED = 0.98
+#: ms: the ventricle balance stops once the RV's endocardium lags the Eikonal within this of the LV's ...
+BALANCE_TOL_MS = 1.0
+#: ... or after this many updates of the RV factor's ratio, which stays within these bounds.
+BALANCE_STEPS = 3
+RV_RATIO_BOUNDS = (0.25, 4.0)
 
 
 @dataclass(frozen=True)
 class TwinOptions:
     """How the monodomain twin is built (lengths mm, times ms, R kΩ).
 
-    ``cell_model``: tissue model (:func:`purkinfer.monodomain.get_cell_model` names); with
-    ``transmural`` and a family that has cell types (bueno_orovio, tentusscher2006, tor_ord) the
-    wall is split endo / mid / epi from ``tm`` (:func:`~purkinfer.monodomain.transmural_model`).
-    The default Bueno-Orovio is a human ventricular model with those three cell types that runs a
-    whole heart on a laptop; ``tor_ord`` is the paper's (about 10× the cost per cell).
+    ``cell_model``: tissue model (:func:`purkinfer.monodomain.get_cell_model` names). A family
+    with cell types (bueno_orovio, tentusscher2006, tor_ord) named without one runs as its
+    endocardial cell throughout, or, with ``transmural``, as endo / mid / epi cells from ``tm``
+    (:func:`~purkinfer.monodomain.transmural_model`). The default Bueno-Orovio is a human
+    ventricular model that runs a whole heart on a laptop; ``tor_ord`` is the paper's (about 10×
+    the cost per cell). ``transmural`` is off by default: the activation being translated was
+    inferred with one upstroke shape everywhere, and the cell types' different early plateaus (the
+    epicardial spike-and-dome notch) add a signal inside the QRS that the clinical QRS was not
+    fitted with. On DTI004 at 1 mm, Bueno-Orovio endo / mid / epi cost the roots twin 0.27 of its
+    PCC against the clinical QRS (0.50 against 0.77 with endocardial cells, the same
+    activation); ToR-ORd's and TT06's notches are smaller (with the Eikonal's own LAT and
+    single-cell action potentials as templates: −0.02 for ToR-ORd and TT06, −0.21 for
+    Bueno-Orovio).
     ``dx``: tissue cube edge (the paper: 0.4–0.5 mm; 1 mm default keeps a whole heart on 2 cores
     within minutes per run — the conductivities are calibrated at this dx, so the speeds hold).
     ``endo_layer_cubes``: thickness of the fast endocardial layer in cubes (default 2: on a curved
@@ -88,13 +103,18 @@ class TwinOptions:
     (:func:`~purkinfer.monodomain.layer_calibration.calibrate_transmural`; without it the
     monodomain's endocardium is late and its epicardium early against the Eikonal it translates —
     on DTI004 at 1 mm the roots twin's PCC went 0.62 → 0.78, its endocardial |ΔLAT| 4.4 → 2.2 ms).
+    ``balance_ventricles``: the RV's fast layer gets its own factor, ``rv_ratio`` × the LV's, set
+    so that the RV's endocardium lags the Eikonal's as much as the LV's does (:meth:`Twin._search`).
+    With one factor, DTI004's RV layer lagged the Eikonal by 8.3 ms on average and the LV's by
+    3.9 ms (1 mm, roots); at RV × 1.31 (one update, 3 runs instead of 2) the lags were 3.7 and 2.8 ms
+    and the PCC went 0.770 → 0.805 against the clinical QRS, 0.776 → 0.858 against the Eikonal's.
     ``threads``: torch intra-op threads for the calibration and monodomain runs (default 1: these
     runs are memory-bound, and on a shared machine more threads thrash — 12x slower measured on 2
     busy cores; None leaves the process setting).
     """
 
     cell_model: str = "bueno_orovio"
-    transmural: bool = True
+    transmural: bool = False
     purkinje_model: str = "trovato2020"
     dx: float = 1.0
     dt: float = 0.05
@@ -107,6 +127,7 @@ class TwinOptions:
     stimulus_radius_mm: float = 2.0
     endo_layer_cubes: int = 2
     transmural_calibration: bool = True
+    balance_ventricles: bool = True
     frame_ms: float = 1.0
     threads: int | None = 1
 
@@ -205,7 +226,7 @@ class Twin:
         eik_len = int(min(round(float(sim.qrs_duration_ms[0])) + 1, sim.ecg.samples))
         self.eikonal = {"lat": sim.lat[0].double().numpy(), "ecg": sim.ecg, "length": eik_len,
                         "qrs_duration_ms": float(sim.qrs_duration_ms[0])}
-        self._grid = self._calibration = None
+        self._grid = self._calibration = self._rv_layer = None
         self._pmj = {}  # endocardial factor -> PMJ calibration
         self._purkinje_times: dict[str, np.ndarray] = {}
         self.results: dict[str, ConfigurationResult] = {}
@@ -235,6 +256,38 @@ class Twin:
             sp = self.activation.speeds
             self._grid = eikonal_fast_layer(grid, self.heart, sp["endo_dense"], sp["endo_sparse"])
         return self._grid
+
+    @property
+    def rv_layer(self) -> np.ndarray:
+        """(n_cells,) bool: the RV's cubes of the :attr:`grid`'s fast layer (:func:`rv_layer_cells`)."""
+        if self._rv_layer is None:
+            self._rv_layer = rv_layer_cells(self.grid, self.heart)
+        return self._rv_layer
+
+    def layer_grid(self, rv_ratio: float = 1.0):
+        """:attr:`grid` with its RV layer's conductivity factor × ``rv_ratio``."""
+        if rv_ratio == 1.0:
+            return self.grid
+        scale = np.ones(self.grid.n_cells) if self.grid.endo_scale is None else self.grid.endo_scale
+        return replace(self.grid, endo_scale=np.where(self.rv_layer, rv_ratio, 1.0) * scale)
+
+    def layer_lags(self, run: dict) -> dict:
+        """ms: how far a run's endocardium lags the Eikonal's, per ventricle — the mean of
+        monodomain minus Eikonal LAT (both from their first activation) over each ventricle's
+        fast-layer nodes (``lv``, ``rv``; nan where none activated), and ``rv_lat``, the run's mean
+        LAT there."""
+        from ..forward.stencil import fast_layer
+        from ..monodomain.outputs import heart_to_grid_map
+
+        lat = run["tissue_lat"][heart_to_grid_map(self.grid, self.heart)] - run["onset_ms"]
+        eik = self.eikonal["lat"] - self.eikonal["lat"].min()
+        out = {}
+        for name, mask in zip(("lv", "rv"), fast_layer(self.heart)[:2]):
+            m = mask & np.isfinite(lat)
+            out[name] = float(np.mean(lat[m] - eik[m])) if m.any() else math.nan
+            if name == "rv":
+                out["rv_lat"] = float(np.mean(lat[m])) if m.any() else math.nan
+        return out
 
     def calibration(self) -> dict:
         """The calibrated conductivities (S/m; ``endo_factor``; ``purkinje``), from the cache when
@@ -350,7 +403,14 @@ class Twin:
         family = _FAMILY.get(self.options.cell_model.split(":")[0].lower())
         if self.options.transmural and family and ":" not in self.options.cell_model:
             return transmural_model(family, self.grid)
-        return get_cell_model(self.options.cell_model)
+        return get_cell_model(calibration_cell_model(self.options))
+
+    @property
+    def tissue_model_name(self) -> str:
+        """The tissue model as :func:`~purkinfer.monodomain.get_cell_model` (or, transmural, the
+        family alone) names it: what :meth:`tissue_model` runs."""
+        o = self.options
+        return o.cell_model if o.transmural and ":" not in o.cell_model else calibration_cell_model(o)
 
     # ------------------------------------------------------------------ conduction systems
     def network(self, configuration: str):
@@ -388,14 +448,15 @@ class Twin:
         """Tissue cubes per PMJ: the paper's ``n_pmj`` cubes of :data:`PMJ_REFERENCE_DX_MM`, by volume."""
         return max(1, round(self.options.n_pmj * (PMJ_REFERENCE_DX_MM / self.options.dx) ** 3))
 
-    def _solver(self, configuration: str, factor: float, network):
+    def _solver(self, configuration: str, factor: float, network, rv_ratio: float = 1.0):
         from ..monodomain import Conductivity, CoupledSolver, MonodomainSolver, get_cell_model, his_stimulus, spheres
 
         o, cal = self.options, self.tissue_conductivity()
         sigma = Conductivity(cal["fibre"], cal["sheet"], cal["normal"], factor, endo_isotropic=True)
-        compile = self.grid.n_cells >= COMPILE_MIN_CELLS
+        grid = self.layer_grid(rv_ratio)
+        compile = grid.n_cells >= COMPILE_MIN_CELLS
         if configuration == "roots":
-            return MonodomainSolver(self.grid, self.tissue_model(), sigma, self.root_stimuli(), dt=o.dt,
+            return MonodomainSolver(grid, self.tissue_model(), sigma, self.root_stimuli(), dt=o.dt,
                                     threads=o.threads, compile=compile), None
         domain = self.purkinje_domain(network)
         if self.pmj_coupling == "one-way":
@@ -407,10 +468,12 @@ class Twin:
                                       "of the network")
             stims = spheres(self.grid, domain.points[term[fired]], times[term[fired]] + o.pmj_delay_ms,
                             radius=o.stimulus_radius_mm)
-            return MonodomainSolver(self.grid, self.tissue_model(), sigma, stims, dt=o.dt, threads=o.threads,
+            return MonodomainSolver(grid, self.tissue_model(), sigma, stims, dt=o.dt, threads=o.threads,
                                     compile=compile), domain
-        pmj = self.pmj(factor)
-        solver = CoupledSolver(self.grid, self.tissue_model(), sigma, domain, get_cell_model(o.purkinje_model),
+        # one R for all junctions, calibrated into the faster (more loading) of the two layers: the
+        # block threshold falls as the layer's factor grows
+        pmj = self.pmj(factor * max(1.0, rv_ratio))
+        solver = CoupledSolver(grid, self.tissue_model(), sigma, domain, get_cell_model(o.purkinje_model),
                                r_pmj=pmj["r_pmj"], n_pmj=pmj["n_pmj"], purkinje_stimuli=[his_stimulus(domain)],
                                dt=o.dt, coupling="semi-implicit", compile=compile)
         return solver, domain
@@ -438,22 +501,23 @@ class Twin:
             cache[configuration] = res.purkinje_activation
         return cache[configuration]
 
-    def _run_path(self, configuration: str, factor: float, suffix: str) -> Path | None:
+    def _run_path(self, configuration: str, factor: float, rv_ratio: float, suffix: str) -> Path | None:
         """Where the search keeps one run of ``configuration`` (None without ``out``)."""
         if self.out is None:
             return None
-        return self.out / configuration / "search" / f"k{factor:.9g}{suffix}"
+        rv = "" if rv_ratio == 1.0 else f"_rv{rv_ratio:.9g}"
+        return self.out / configuration / "search" / f"k{factor:.9g}{rv}{suffix}"
 
-    def _simulate(self, configuration: str, factor: float, network) -> dict:
+    def _simulate(self, configuration: str, factor: float, network, rv_ratio: float = 1.0) -> dict:
         """One monodomain run at endocardial factor ``factor``: tissue LAT, QRS duration, ECG frames.
         With ``out``, the run (tissue, or two-way coupled) checkpoints to
         ``<configuration>/search/k<factor>.ckpt`` and a
         finished run is kept as ``k<factor>.npz`` (Vm frames in float32) until its configuration is
         written, so ``resume`` repeats no finished run and continues an interrupted one."""
-        done = self._run_path(configuration, factor, ".npz")
+        done = self._run_path(configuration, factor, rv_ratio, ".npz")
         if self.resume and done is not None and done.is_file():
             return self._load_run(done, network)
-        out = self._simulate_now(configuration, factor, network)
+        out = self._simulate_now(configuration, factor, network, rv_ratio)
         if done is not None:
             from .twin_outputs import write_run
 
@@ -467,11 +531,11 @@ class Twin:
         out["domain"] = None if network is None else self.purkinje_domain(network)
         return out
 
-    def _simulate_now(self, configuration: str, factor: float, network) -> dict:
+    def _simulate_now(self, configuration: str, factor: float, network, rv_ratio: float = 1.0) -> dict:
         o = self.options
-        solver, domain = self._solver(configuration, factor, network)
+        solver, domain = self._solver(configuration, factor, network, rv_ratio)
         t_end = 60.0 + 2.0 * self.clinical_qrs_ms
-        ckpt = self._run_path(configuration, factor, ".ckpt")
+        ckpt = self._run_path(configuration, factor, rv_ratio, ".ckpt")
         if ckpt is not None and not self.resume:
             ckpt.unlink(missing_ok=True)  # a fresh twin does not continue another's run
         if domain is None or self.pmj_coupling == "one-way":
@@ -488,7 +552,8 @@ class Twin:
         onset = float(tissue[finite].min()) if finite.any() else math.nan
         quiet = finite.any() and res.t_end < t_end - 1e-9  # stopped because no front was left
         qrs = float(tissue[finite].max() - onset) if quiet and fraction >= MIN_ACTIVATED else math.inf
-        return {"factor": float(factor), "qrs_duration_ms": qrs, "activated_fraction": fraction, "onset_ms": onset,
+        return {"factor": float(factor), "rv_ratio": float(rv_ratio), "qrs_duration_ms": qrs,
+                "activated_fraction": fraction, "onset_ms": onset,
                 "wall_time_s": float(wall), "steps": int(res.steps), "tissue_lat": tissue, "purkinje_lat": purk,
                 "frames": frames, "frame_times": np.asarray(res.vm_times), "domain": domain,
                 "pmj": res.pmj_delays() if hasattr(res, "pmj_delays") else None}
@@ -504,11 +569,7 @@ class Twin:
             return done
         t0 = time.perf_counter()
         network = None if configuration == "roots" else self.network(configuration)
-        cal = self.calibration()
-        k0 = float(cal["conductivity"].get("endo_factor", 1.0))
-        runs, best = endo_factor_search(lambda k: self._simulate(configuration, k, network), self.clinical_qrs_ms,
-                                        k0, self.options.endo_factor_bounds, self.options.qrs_tolerance_ms,
-                                        self.options.max_runs, log=self._log(configuration))
+        runs, best = self._search(configuration, network)
         result = self._compare(configuration, best, runs, network, time.perf_counter() - t0)
         self.results[configuration] = result
         if self.out is not None:
@@ -517,6 +578,56 @@ class Twin:
             write_configuration(self, result, best)
             shutil.rmtree(self.out / configuration / "search", ignore_errors=True)
         return result
+
+    def _search(self, configuration: str, network) -> tuple[list, dict]:
+        """The endocardial factor k (:func:`endo_factor_search`: the QRS duration) and, with
+        ``balance_ventricles``, the RV layer's ratio r (its factor is r·k): a first run at the
+        calibrated k, then alternately an update of r and a factor search from the best k at that
+        r, until the RV's endocardium lags the Eikonal's as much as the LV's does
+        (:meth:`layer_lags`, within :data:`BALANCE_TOL_MS`) and the QRS matches, after
+        :data:`BALANCE_STEPS` updates, or when ``max_runs`` runs are spent. The first update
+        assumes the RV's LAT scales as 1/√r (the layer's speed grows as √factor); the next ones
+        are secant steps on log r through the lag differences. Returns (runs, best)."""
+        o = self.options
+        k = float(self.calibration()["conductivity"].get("endo_factor", 1.0))
+        memo: dict[tuple[float, float], dict] = {}
+        runs: list[dict] = []
+        log = self._log(configuration)
+
+        def simulate(k, r):
+            if (k, r) not in memo:
+                run = memo[(k, r)] = self._simulate(configuration, k, network, r)
+                run["run"] = len(runs) + 1
+                runs.append(run)
+                if log:
+                    log(run)
+            return memo[(k, r)]
+
+        balance = o.balance_ventricles and bool(self.rv_layer.any())
+        r, pts = 1.0, []  # pts: (log r, RV lag - LV lag) of each search's best run
+        for step in range(BALANCE_STEPS + 1 if balance else 1):
+            budget = 1 if balance and step == 0 else o.max_runs - len(runs) + ((k, r) in memo)
+            _, best = endo_factor_search(lambda k, r=r: simulate(k, r), self.clinical_qrs_ms, k, o.endo_factor_bounds,
+                                         o.qrs_tolerance_ms, budget)
+            if not balance:
+                break
+            lags = best["layer_lags"] = self.layer_lags(best)
+            g = lags["rv"] - lags["lv"]
+            matched = abs(best["qrs_duration_ms"] - self.clinical_qrs_ms) <= o.qrs_tolerance_ms
+            if not math.isfinite(g) or (abs(g) <= BALANCE_TOL_MS and matched) \
+                    or step == BALANCE_STEPS or len(runs) >= o.max_runs:
+                break
+            if abs(g) > BALANCE_TOL_MS:
+                pts.append((math.log(r), g))
+                if len(pts) >= 2 and pts[-1][1] != pts[-2][1]:
+                    (a, ga), (b, gb) = pts[-2], pts[-1]
+                    r = math.exp(b - gb * (b - a) / (gb - ga))
+                else:
+                    t = lags["rv_lat"]
+                    r *= (t / max(t - g, 0.5 * t)) ** 2
+                r = float(min(max(r, RV_RATIO_BOUNDS[0]), RV_RATIO_BOUNDS[1]))
+            k = best["factor"]
+        return runs, best
 
     def run_all(self, configurations=CONFIGURATIONS) -> dict:
         """Run several configurations and write ``summary.json`` and the figures; returns the summary.
@@ -541,7 +652,9 @@ class Twin:
         (:mod:`purkinfer.monodomain.export`; openCARP takes the tissue and root stimuli only). The
         conductivities are the twin's (transmural factor included); the fast layer is exported as
         MonoAlg3D's, all three tissue conductivities × the endocardial factor, since its input has
-        no isotropic layer — the exported layer is anisotropic where the twin's is isotropic."""
+        no isotropic layer — the exported layer is anisotropic where the twin's is isotropic — and
+        at one factor: the sparse region's and the RV's own factors are not carried, and the
+        written header says so."""
         from ..monodomain import Conductivity, his_stimulus
         from ..monodomain.export import write_monoalg3d, write_opencarp
 
@@ -549,14 +662,15 @@ class Twin:
             raise ConfigError(f"{where('twin export', 'configuration')}: {configuration!r} has not been run")
         c = self.results[configuration].metrics["conductivities"]
         sigma = Conductivity(c["fibre"], c["sheet"], c["normal"], c["endo_factor"])
+        grid = self.layer_grid(self.results[configuration].metrics.get("rv_layer_ratio", 1.0))
         o = self.options
         t_end = 60.0 + 2.0 * self.clinical_qrs_ms
-        common = {"tissue_model": o.cell_model, "dt": o.dt, "t_end": t_end}
+        common = {"tissue_model": self.tissue_model_name, "dt": o.dt, "t_end": t_end}
         if configuration == "roots":
             stims = self.root_stimuli()
             if kind == "opencarp":
-                return write_opencarp(folder, self.grid, sigma, stimuli=stims, **common)
-            return write_monoalg3d(folder, self.grid, sigma, stimuli=stims, purkinje_model=o.purkinje_model, **common)
+                return write_opencarp(folder, grid, sigma, stimuli=stims, **common)
+            return write_monoalg3d(folder, grid, sigma, stimuli=stims, purkinje_model=o.purkinje_model, **common)
         if kind == "opencarp":
             raise ConfigError(f"{where('twin export', '--export')}: openCARP input carries no Purkinje network; "
                               f"export the roots configuration, or {configuration} to monoalg3d")
@@ -564,10 +678,10 @@ class Twin:
         domain = self.purkinje_domain(network)
         # two-way coupling: the calibrated junction; a coarse (one-way) twin exports the paper's
         # 500 kΩ with N_PMJ scaled to dx — run such an export at dx <= 0.5 mm
-        pmj = self.pmj(c["endo_factor"]) if self.pmj_coupling == "two-way" else {
+        pmj = self.pmj(max(c["endo_factor"], c.get("rv_endo_factor", 0.0))) if self.pmj_coupling == "two-way" else {
             "r_pmj": 500.0, "n_pmj": self.n_pmj}
         n_pmj = min(pmj["n_pmj"], self.grid.n_cells // max(1, int(network.is_pmj.sum())))
-        return write_monoalg3d(folder, self.grid, sigma, network=network, purkinje_sigma=c["purkinje"],
+        return write_monoalg3d(folder, grid, sigma, network=network, purkinje_sigma=c["purkinje"],
                                r_pmj=pmj["r_pmj"], n_pmj=n_pmj,
                                his=his_stimulus(domain), purkinje_model=o.purkinje_model,
                                purkinje_dx=o.purkinje_dx, **common)
@@ -626,6 +740,7 @@ class Twin:
         d = lat[endo] - eik["lat"][endo]
         pearson = float(np.corrcoef(lat[endo], eik["lat"][endo])[0, 1]) if endo.sum() > 2 else math.nan
         cal = self.tissue_conductivity()
+        lags = best.get("layer_lags") or self.layer_lags(best)
         metrics = {
             "pcc_clinical": float(per_lead.mean()),
             "pcc_clinical_per_lead": dict(zip(target.leads, per_lead.round(4).tolist())),
@@ -637,20 +752,25 @@ class Twin:
             "lat_mae_ms": float(np.abs(d).mean()),
             "lat_pearson": pearson,
             "endo_scaling_factor": best["factor"],
+            "rv_layer_ratio": best["rv_ratio"],
+            "endo_lag_lv_ms": lags["lv"],
+            "endo_lag_rv_ms": lags["rv"],
             "qrs_matched": abs(qrs - self.clinical_qrs_ms) <= self.options.qrs_tolerance_ms,
             "monodomain_runs": len(runs),
-            "search": [{k: r[k] for k in ("factor", "qrs_duration_ms", "activated_fraction", "wall_time_s")}
+            "search": [{k: r[k] for k in ("factor", "rv_ratio", "qrs_duration_ms", "activated_fraction", "wall_time_s")}
                        for r in runs],
             "wall_time_s": wall,
             "conductivities": {"fibre": cal["fibre"], "sheet": cal["sheet"], "normal": cal["normal"],
-                               "endo_factor": best["factor"], "purkinje": cal.get("purkinje") if network else None},
+                               "endo_factor": best["factor"], "rv_endo_factor": best["factor"] * best["rv_ratio"],
+                               "purkinje": cal.get("purkinje") if network else None},
             "tissue_activated_fraction": best["activated_fraction"],
         }
         if best["domain"] is not None:
             metrics.update({"purkinje_elements": int(best["domain"].n_elements), "pmj_coupling": self.pmj_coupling,
                             "pmjs": int(best["domain"].is_pmj.sum())})
             if self.pmj_coupling == "two-way":
-                metrics["pmj_calibration"] = {k: v for k, v in self.pmj(best["factor"]).items() if k != "cached"}
+                metrics["pmj_calibration"] = {k: v for k, v in self.pmj(best["factor"] * max(1.0, best["rv_ratio"])).items()
+                                              if k != "cached"}
         if best["pmj"] is not None:
             pmj = best["pmj"]
             delay = pmj["delay"][pmj["direction"] == "anterograde"]
@@ -673,7 +793,8 @@ class Twin:
         import sys
 
         def log(row):
-            print(f"purkinfer twin {configuration}: run {row['run']}: endocardial factor {row['factor']:.3g} -> "
+            rv = f" (RV x{row['rv_ratio']:.3g})" if row.get("rv_ratio", 1.0) != 1.0 else ""
+            print(f"purkinfer twin {configuration}: run {row['run']}: endocardial factor {row['factor']:.3g}{rv} -> "
                   f"QRS {row['qrs_duration_ms']:.1f} ms (clinical {self.clinical_qrs_ms:.1f} ms), "
                   f"{row['wall_time_s']:.0f} s", file=sys.stderr)
         return log
@@ -694,7 +815,8 @@ def endo_factor_search(simulate, target_ms: float, k0: float, bounds, tol: float
     k, side = float(min(max(k0, lo_k), hi_k)), 0
     for i in range(max_runs):
         r = simulate(k)
-        r["run"], r["factor"] = i + 1, k
+        r.setdefault("run", i + 1)
+        r["factor"] = k
         runs.append(r)
         if log:
             log(r)
@@ -736,17 +858,16 @@ def endo_factor_search(simulate, target_ms: float, k0: float, bounds, tol: float
 
 
 def calibration_cell_model(options: TwinOptions) -> str:
-    """The model the conductivities are calibrated with: the family's endocardial cell for a
-    transmural wall (the largest share of the wall, and the fast layer's), else the model as named."""
+    """The model the conductivities are calibrated with: a family named without a cell type is its
+    endocardial cell (the homogeneous wall's, and a transmural wall's largest share and fast layer),
+    else the model as named."""
     from ..monodomain.transmural import _FAMILY
 
     name, _, celltype = options.cell_model.lower().partition(":")
     family = _FAMILY.get(name)
     if family is None:
         return options.cell_model
-    if options.transmural and not celltype:
-        return f"{family}:endo"
-    return f"{family}:{celltype}" if celltype else family
+    return f"{family}:{celltype or 'endo'}"
 
 
 def eikonal_fast_layer(grid, heart, dense_speed: float, sparse_speed: float, endo_ab_max: float = 0.9):
@@ -756,19 +877,36 @@ def eikonal_fast_layer(grid, heart, dense_speed: float, sparse_speed: float, end
     both inferred endocardial speeds (:func:`purkinfer.forward.stencil.fast_layer`). The nearest
     node, not a distance to it, decides: cubes finer than the mesh lie up to half a node spacing
     from any node (a distance cut of 1.5 cubes broke DTI004's layer at 0.5 mm into 4,931 pieces)."""
-    from scipy.spatial import cKDTree
-
     from ..forward.stencil import fast_layer
 
     lv, rv, dense = fast_layer(heart, endo_ab_max)
-    node = np.flatnonzero(heart.endocardium)  # LV or RV endocardium, a superset of lv | rv
-    endo = np.flatnonzero(np.asarray(grid.endocardium, bool))
+    endo, j = _nearest_endocardial_node(grid, heart)
     layer, scale = np.zeros(grid.n_cells, bool), np.ones(grid.n_cells)
-    if node.size and endo.size:
-        j = node[cKDTree(heart.nodes[node]).query(grid.centres[endo])[1]]
-        layer[endo[(lv | rv)[j]]] = True
-        scale[endo] = np.where(dense[j], 1.0, (float(sparse_speed) / float(dense_speed)) ** 2)
+    layer[endo[(lv | rv)[j]]] = True
+    scale[endo] = np.where(dense[j], 1.0, (float(sparse_speed) / float(dense_speed)) ** 2)
     return replace(grid, endocardium=layer, endo_scale=scale)
+
+
+def rv_layer_cells(grid, heart, endo_ab_max: float = 0.9) -> np.ndarray:
+    """(n_cells,) bool: the cubes of :func:`eikonal_fast_layer`'s layer that belong to the RV's."""
+    from ..forward.stencil import fast_layer
+
+    _, rv, _ = fast_layer(heart, endo_ab_max)
+    endo, j = _nearest_endocardial_node(grid, heart)
+    out = np.zeros(grid.n_cells, bool)
+    out[endo[rv[j]]] = True
+    return out
+
+
+def _nearest_endocardial_node(grid, heart):
+    """(cells, nodes): the grid's endocardial cubes and, for each, its nearest endocardial node."""
+    from scipy.spatial import cKDTree
+
+    node = np.flatnonzero(heart.endocardium)  # LV or RV endocardium
+    endo = np.flatnonzero(np.asarray(grid.endocardium, bool))
+    if not (node.size and endo.size):
+        return endo[:0], node[:0]
+    return endo, node[cKDTree(heart.nodes[node]).query(grid.centres[endo])[1]]
 
 
 def transmural_axis(heart) -> str:

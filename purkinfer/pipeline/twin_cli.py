@@ -12,9 +12,10 @@ def cli_twin(args) -> dict:
     """Run the twin(s) of ``args`` (see :mod:`purkinfer.cli`); returns a short JSON-ready digest."""
     from .outputs import output_folder
 
-    options = TwinOptions(cell_model=args.cell_model, purkinje_model=args.purkinje_model, dx=args.dx, dt=args.dt,
-                          qrs_tolerance_ms=args.qrs_tolerance, max_runs=args.max_runs, threads=args.threads,
-                          endo_layer_cubes=args.endo_layer, transmural_calibration=args.transmural_calibration)
+    options = TwinOptions(cell_model=args.cell_model, transmural=args.transmural, purkinje_model=args.purkinje_model,
+                          dx=args.dx, dt=args.dt, qrs_tolerance_ms=args.qrs_tolerance, max_runs=args.max_runs,
+                          threads=args.threads, endo_layer_cubes=args.endo_layer,
+                          transmural_calibration=args.transmural_calibration, balance_ventricles=args.balance_ventricles)
     configs = CONFIGURATIONS if args.conduction_system == "all" else (args.conduction_system,)
     out = output_folder(args.out, finished="summary.json", resume=args.resume)
     if args.particles is not None:

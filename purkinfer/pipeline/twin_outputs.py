@@ -77,7 +77,7 @@ def write_configuration(twin, result, best: dict) -> None:
     write_text(folder / "result.json", json.dumps(_clean(result.metrics), indent=2, default=_json) + "\n")
 
 
-_RUN_SCALARS = ("factor", "qrs_duration_ms", "activated_fraction", "onset_ms", "wall_time_s", "steps")
+_RUN_SCALARS = ("factor", "rv_ratio", "qrs_duration_ms", "activated_fraction", "onset_ms", "wall_time_s", "steps")
 _PMJ_KEYS = ("terminal", "purkinje_lat", "upstream_lat", "tissue_lat", "first_tissue_lat", "delay", "direction",
              "blocked")
 
