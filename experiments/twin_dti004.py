@@ -4,7 +4,8 @@ duration difference, the Eikonal-vs-monodomain endocardial LAT agreement and the
 each stage.
 
     python experiments/twin_dti004.py --out /tmp/twin-dti004 [--posterior DIR] [--recipe smc-abc]
-        [--dx 1.0] [--cell-model bueno_orovio] [--configurations roots minimal full]
+        [--dx 1.0] [--cell-model bueno_orovio] [--transmural] [--no-ventricle-balance]
+        [--configurations roots minimal full]
 
 Without ``--posterior`` the inference is run first (``--recipe``, default the paper's smc-abc;
 ``quick`` takes minutes instead of an hour on 2 cores). Prints a Markdown table and writes the
@@ -33,6 +34,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cell-model", default="bueno_orovio")
     ap.add_argument("--configurations", nargs="+", default=["roots", "minimal", "full"])
     ap.add_argument("--max-runs", type=int, default=8)
+    ap.add_argument("--transmural", action="store_true", help="endo/mid/epi cells (default: endocardial)")
+    ap.add_argument("--no-ventricle-balance", dest="balance", action="store_false",
+                    help="one endocardial factor for both ventricles")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore")
     from purkinfer.pipeline import infer
@@ -51,7 +55,8 @@ def main(argv=None) -> int:
     inference = json.loads((Path(posterior) / "summary.json").read_text())
     t0 = time.perf_counter()
     twin = build("dti004", posterior, options=TwinOptions(cell_model=args.cell_model, dx=args.dx, dt=args.dt,
-                                                          max_runs=args.max_runs),
+                                                          max_runs=args.max_runs, transmural=args.transmural,
+                                                          balance_ventricles=args.balance),
                  out=out / "twin", resume=True, progress=True)
     stages["setup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -66,12 +71,12 @@ def main(argv=None) -> int:
           f"{args.cell_model}, dt {args.dt} ms, calibration {'cached' if cal['cached'] else 'computed'}; "
           f"load {load:.1f} at start")
     print("| configuration | PCC clinical | PCC Eikonal | QRS (ms) | clinical QRS (ms) | ΔQRS (ms) | endo factor | "
-          "runs | endo LAT MAE (ms) | LAT Pearson | wall (s) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "RV layer × | runs | endo LAT MAE (ms) | LAT Pearson | wall (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, m in summary["configurations"].items():
         print(f"| {name} | {m['pcc_clinical']:.3f} | {m['pcc_eikonal']:.3f} | {m['qrs_duration_ms']:.1f} | "
               f"{m['qrs_duration_clinical_ms']:.1f} | {m['qrs_duration_ms'] - m['qrs_duration_clinical_ms']:+.1f} | "
-              f"{m['endo_scaling_factor']:.2f} | {m['monodomain_runs']} | {m['lat_mae_ms']:.1f} | "
+              f"{m['endo_scaling_factor']:.2f} | {m['rv_layer_ratio']:.2f} | {m['monodomain_runs']} | {m['lat_mae_ms']:.1f} | "
               f"{m['lat_pearson']:.3f} | {m['wall_time_s']:.0f} |")
     print("stages (s):", json.dumps({k: round(v, 1) for k, v in stages.items()}))
     return 0

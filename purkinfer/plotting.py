@@ -81,11 +81,14 @@ def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
             if n not in names:
                 handles.append(h)
                 names.append(n)
-    if handles:
-        fig.legend(handles, names, loc="upper right", ncol=len(names), frameon=False)
+    top = 1.0
     if title:
-        fig.suptitle(title, x=0.01, ha="left")
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
+        fig.suptitle(title, x=0.01, y=0.995, ha="left")
+        top -= 0.04
+    if handles:  # on its own line below the title: a long legend would run into it
+        fig.legend(handles, names, loc="upper center", bbox_to_anchor=(0.5, top), ncol=len(names), frameon=False)
+        top -= 0.04
+    fig.tight_layout(rect=(0, 0, 1, top))
     fig.savefig(path, dpi=120)
     return path
 

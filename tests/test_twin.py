@@ -97,6 +97,23 @@ def test_without_the_balance_the_search_is_the_factor_search_alone():
     assert best["factor"] == ref_best["factor"]
 
 
+@pytest.mark.parametrize("model", ["bueno_orovio", "tt06", "tor_ord"])
+def test_a_family_runs_as_the_endocardial_cell_it_was_calibrated_with_unless_transmural(model):
+    from purkinfer.monodomain import get_cell_model
+    from purkinfer.pipeline.twin import Twin, calibration_cell_model
+
+    twin = Twin.__new__(Twin)
+    twin.options = TwinOptions(cell_model=model)
+    calibrated = calibration_cell_model(twin.options)
+    assert calibrated.endswith(":endo") and twin.tissue_model_name == calibrated
+    assert twin.tissue_model().name == get_cell_model(calibrated).name
+    assert get_cell_model(calibrated).celltype == "endo"
+    twin.options = TwinOptions(cell_model=model, transmural=True)
+    assert twin.tissue_model_name == model and calibration_cell_model(twin.options) == calibrated
+    twin.options = TwinOptions(cell_model=f"{model}:epi", transmural=True)  # a named cell type is kept
+    assert twin.tissue_model_name == calibration_cell_model(twin.options) and twin.tissue_model_name.endswith(":epi")
+
+
 def test_the_rv_layer_is_the_rv_side_of_the_fast_layer():
     from purkinfer.geometry.synthetic import synthetic_biventricle
     from purkinfer.monodomain import VoxelGrid

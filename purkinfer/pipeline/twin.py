@@ -396,6 +396,12 @@ class Twin:
         self._pmj[factor] = {**self._pmj[factor], "cached": False}
         return self._pmj[factor]
 
+    def junction(self, factor: float, rv_ratio: float = 1.0) -> dict:
+        """:meth:`pmj` for a run at LV factor ``factor`` and RV ratio ``rv_ratio``: one R for all
+        junctions, calibrated into the faster of the two layers (the block threshold falls as the
+        layer's factor grows, so no junction is driven closer to block than the margin)."""
+        return self.pmj(factor * max(1.0, rv_ratio))
+
     def tissue_model(self):
         from ..monodomain import get_cell_model, transmural_model
         from ..monodomain.transmural import _FAMILY
@@ -470,9 +476,7 @@ class Twin:
                             radius=o.stimulus_radius_mm)
             return MonodomainSolver(grid, self.tissue_model(), sigma, stims, dt=o.dt, threads=o.threads,
                                     compile=compile), domain
-        # one R for all junctions, calibrated into the faster (more loading) of the two layers: the
-        # block threshold falls as the layer's factor grows
-        pmj = self.pmj(factor * max(1.0, rv_ratio))
+        pmj = self.junction(factor, rv_ratio)
         solver = CoupledSolver(grid, self.tissue_model(), sigma, domain, get_cell_model(o.purkinje_model),
                                r_pmj=pmj["r_pmj"], n_pmj=pmj["n_pmj"], purkinje_stimuli=[his_stimulus(domain)],
                                dt=o.dt, coupling="semi-implicit", compile=compile)
@@ -678,8 +682,8 @@ class Twin:
         domain = self.purkinje_domain(network)
         # two-way coupling: the calibrated junction; a coarse (one-way) twin exports the paper's
         # 500 kΩ with N_PMJ scaled to dx — run such an export at dx <= 0.5 mm
-        pmj = self.pmj(max(c["endo_factor"], c.get("rv_endo_factor", 0.0))) if self.pmj_coupling == "two-way" else {
-            "r_pmj": 500.0, "n_pmj": self.n_pmj}
+        pmj = self.junction(c["endo_factor"], self.results[configuration].metrics.get("rv_layer_ratio", 1.0)) \
+            if self.pmj_coupling == "two-way" else {"r_pmj": 500.0, "n_pmj": self.n_pmj}
         n_pmj = min(pmj["n_pmj"], self.grid.n_cells // max(1, int(network.is_pmj.sum())))
         return write_monoalg3d(folder, grid, sigma, network=network, purkinje_sigma=c["purkinje"],
                                r_pmj=pmj["r_pmj"], n_pmj=n_pmj,
@@ -769,7 +773,7 @@ class Twin:
             metrics.update({"purkinje_elements": int(best["domain"].n_elements), "pmj_coupling": self.pmj_coupling,
                             "pmjs": int(best["domain"].is_pmj.sum())})
             if self.pmj_coupling == "two-way":
-                metrics["pmj_calibration"] = {k: v for k, v in self.pmj(best["factor"] * max(1.0, best["rv_ratio"])).items()
+                metrics["pmj_calibration"] = {k: v for k, v in self.junction(best["factor"], best["rv_ratio"]).items()
                                               if k != "cached"}
         if best["pmj"] is not None:
             pmj = best["pmj"]

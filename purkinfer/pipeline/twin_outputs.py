@@ -100,7 +100,8 @@ def write_run(path: Path, run: dict) -> None:
 def read_run(path: Path) -> dict:
     """The dict :func:`write_run` wrote (``domain`` left for the caller)."""
     with np.load(path) as z:
-        run = {k: z[k].item() for k in _RUN_SCALARS}
+        run = {k: z[k].item() for k in _RUN_SCALARS if k != "rv_ratio"}
+        run["rv_ratio"] = z["rv_ratio"].item() if "rv_ratio" in z else 1.0  # runs from before the balance
         run.update(tissue_lat=z["tissue_lat"], frames=z["frames"].astype(np.float64), frame_times=z["frame_times"],
                    purkinje_lat=z.get("purkinje_lat"),
                    pmj={k: z[f"pmj_{k}"] for k in _PMJ_KEYS} if "pmj_delay" in z else None)
