@@ -52,11 +52,11 @@ def test_endo_factor_search_treats_incomplete_activation_as_too_slow():
     assert math.isinf(runs[0]["qrs_duration_ms"])
 
 
-def _stand_in_twin(balance: bool, k_lv: float = 3.0, k_rv: float = 6.0):
+def _stand_in_twin(balance: bool, k_lv: float = 3.0, k_rv: float = 6.0, grip: float = 0.7):
     """A Twin whose runs follow an analytic heart: the LV's endocardium activates on average at
-    30·√(k_lv / factor) ms against the Eikonal's 30 ms, the RV's at 30·(0.7·√(k_rv / (r·factor))
-    + 0.3·√(k_lv / factor)) (partly driven from the LV), so the RV layer's ratio r = k_rv / k_lv
-    balances them; the QRS duration falls with the factor as :func:`_qrs`."""
+    30·√(k_lv / factor) ms against the Eikonal's 30 ms, the RV's at 30·(grip·√(k_rv / (r·factor))
+    + (1 − grip)·√(k_lv / factor)) (partly driven from the LV), so the RV layer's ratio
+    r = k_rv / k_lv balances them; the QRS duration falls with the factor as :func:`_qrs`."""
     from purkinfer.pipeline.twin import Twin
 
     twin = Twin.__new__(Twin)
@@ -70,7 +70,7 @@ def _stand_in_twin(balance: bool, k_lv: float = 3.0, k_rv: float = 6.0):
     def simulate(configuration, k, network, r=1.0):
         calls.append((k, r))
         lv = 30.0 * math.sqrt(k_lv / k)
-        rv = 30.0 * (0.7 * math.sqrt(k_rv / (r * k)) + 0.3 * math.sqrt(k_lv / k))
+        rv = 30.0 * (grip * math.sqrt(k_rv / (r * k)) + (1.0 - grip) * math.sqrt(k_lv / k))
         return {"factor": k, "rv_ratio": r, "qrs_duration_ms": _qrs(k), "lags": {"lv": lv - 30, "rv": rv - 30, "rv_lat": rv}}
 
     twin._simulate = simulate
@@ -86,6 +86,17 @@ def test_the_ventricle_balance_gives_each_layer_the_factor_that_matches_the_eiko
     assert best["rv_ratio"] == pytest.approx(2.0, rel=0.15)  # k_rv / k_lv
     assert len(calls) == len(set(calls)) == len(runs) <= 8  # no run twice
     assert [r["run"] for r in runs] == list(range(1, len(runs) + 1))
+
+
+def test_a_balance_without_grip_keeps_the_one_factor_result():
+    """When the RV layer's factor hardly moves the RV's timing (a layer that does not conduct as
+    one), no update is kept: the result is the plain factor search's, at r = 1."""
+    twin, calls = _stand_in_twin(True, k_rv=30.0, grip=0.05)
+    runs, best = twin._search("roots", None)
+    plain, _ = _stand_in_twin(False, k_rv=30.0, grip=0.05)
+    _, ref = plain._search("roots", None)
+    assert best["rv_ratio"] == 1.0 and best["factor"] == ref["factor"]
+    assert len(runs) > len([c for c in calls if c[1] == 1.0])  # an update was tried, and dropped
 
 
 def test_without_the_balance_the_search_is_the_factor_search_alone():
@@ -258,7 +269,7 @@ def test_an_interrupted_search_resumes_without_repeating_runs(synthetic_twin, tm
     def one_run_then_stop(configuration, factor, network, *rest):
         if done:
             raise KeyboardInterrupt
-        done.append(factor)
+        done.append((factor, *rest))
         return real(configuration, factor, network, *rest)
 
     first._simulate_now = one_run_then_stop
@@ -267,7 +278,7 @@ def test_an_interrupted_search_resumes_without_repeating_runs(synthetic_twin, tm
     assert len(list((folder / "roots" / "search").glob("k*.npz"))) == 1
     again = Twin(heart, act, target, cond, options, out=folder, cache=cache, system=ps, resume=True)
     seen, real2 = [], again._simulate_now
-    again._simulate_now = lambda c, k, n, *rest: (seen.append(k), real2(c, k, n, *rest))[1]
+    again._simulate_now = lambda c, k, n, *rest: (seen.append((k, *rest)), real2(c, k, n, *rest))[1]
     result = again.run("roots")
     reference = summary["configurations"]["roots"]
     assert done[0] not in seen and len(seen) == reference["monodomain_runs"] - 1

@@ -64,9 +64,11 @@ QUIET_MS = 8.0
 MIN_ACTIVATED = 0.98
 #: ms: the ventricle balance stops once the RV's endocardium lags the Eikonal within this of the LV's ...
 BALANCE_TOL_MS = 1.0
-#: ... or after this many updates of the RV factor's ratio, which stays within these bounds.
+#: ... or after this many updates of the RV factor's ratio, which stays within these bounds ...
 BALANCE_STEPS = 3
 RV_RATIO_BOUNDS = (0.25, 4.0)
+#: ... or at the first update that does not cut the lag difference by this fraction (it is not kept).
+BALANCE_MIN_GAIN = 0.3
 
 
 @dataclass(frozen=True)
@@ -106,8 +108,8 @@ class TwinOptions:
     ``balance_ventricles``: the RV's fast layer gets its own factor, ``rv_ratio`` × the LV's, set
     so that the RV's endocardium lags the Eikonal's as much as the LV's does (:meth:`Twin._search`).
     With one factor, DTI004's RV layer lagged the Eikonal by 8.3 ms on average and the LV's by
-    3.9 ms (1 mm, roots); at RV × 1.31 (one update, 3 runs instead of 2) the lags were 3.7 and 2.8 ms
-    and the PCC went 0.770 → 0.805 against the clinical QRS, 0.776 → 0.858 against the Eikonal's.
+    3.9 ms (1 mm, roots); at RV × 1.33 (one update, 3 runs instead of 2) the lags were 3.6 and 2.7 ms
+    and the PCC went 0.770 → 0.800 against the clinical QRS, 0.776 → 0.856 against the Eikonal's.
     ``threads``: torch intra-op threads for the calibration and monodomain runs (default 1: these
     runs are memory-bound, and on a shared machine more threads thrash — 12x slower measured on 2
     busy cores; None leaves the process setting).
@@ -585,52 +587,59 @@ class Twin:
 
     def _search(self, configuration: str, network) -> tuple[list, dict]:
         """The endocardial factor k (:func:`endo_factor_search`: the QRS duration) and, with
-        ``balance_ventricles``, the RV layer's ratio r (its factor is r·k): a first run at the
-        calibrated k, then alternately an update of r and a factor search from the best k at that
-        r, until the RV's endocardium lags the Eikonal's as much as the LV's does
-        (:meth:`layer_lags`, within :data:`BALANCE_TOL_MS`) and the QRS matches, after
-        :data:`BALANCE_STEPS` updates, or when ``max_runs`` runs are spent. The first update
-        assumes the RV's LAT scales as 1/√r (the layer's speed grows as √factor); the next ones
-        are secant steps on log r through the lag differences. Returns (runs, best)."""
+        ``balance_ventricles``, the RV layer's ratio r (its factor is r·k): the factor search at
+        r = 1, then updates of r, each followed by a factor search from the best k, while the RV's
+        endocardium lags the Eikonal's more or less than the LV's does (:meth:`layer_lags`) by more
+        than :data:`BALANCE_TOL_MS`. The first update assumes the RV's LAT scales as 1/√r (the
+        layer's speed grows as √factor), the next ones are secant steps on log r. An update is
+        kept only when its search matches the QRS and cuts the lag difference by at least
+        :data:`BALANCE_MIN_GAIN`; otherwise the layer's factor has no grip on the RV's timing (on a
+        coarse grid a thin layer hardly conducts as a layer) and the last kept result stands. At
+        most :data:`BALANCE_STEPS` updates and ``max_runs`` runs in all. Returns (runs, best)."""
         o = self.options
-        k = float(self.calibration()["conductivity"].get("endo_factor", 1.0))
         memo: dict[tuple[float, float], dict] = {}
         runs: list[dict] = []
         log = self._log(configuration)
 
-        def simulate(k, r):
-            if (k, r) not in memo:
-                run = memo[(k, r)] = self._simulate(configuration, k, network, r)
-                run["run"] = len(runs) + 1
-                runs.append(run)
-                if log:
-                    log(run)
-            return memo[(k, r)]
+        def search(k, r):
+            def simulate(k):
+                if (k, r) not in memo:
+                    run = memo[(k, r)] = self._simulate(configuration, k, network, r)
+                    run["run"] = len(runs) + 1
+                    runs.append(run)
+                    if log:
+                        log(run)
+                return memo[(k, r)]
 
-        balance = o.balance_ventricles and bool(self.rv_layer.any())
-        r, pts = 1.0, []  # pts: (log r, RV lag - LV lag) of each search's best run
-        for step in range(BALANCE_STEPS + 1 if balance else 1):
-            budget = 1 if balance and step == 0 else o.max_runs - len(runs) + ((k, r) in memo)
-            _, best = endo_factor_search(lambda k, r=r: simulate(k, r), self.clinical_qrs_ms, k, o.endo_factor_bounds,
-                                         o.qrs_tolerance_ms, budget)
-            if not balance:
+            budget = o.max_runs - len(runs) + ((k, r) in memo)
+            return endo_factor_search(simulate, self.clinical_qrs_ms, k, o.endo_factor_bounds, o.qrs_tolerance_ms,
+                                      budget)[1]
+
+        best = search(float(self.calibration()["conductivity"].get("endo_factor", 1.0)), 1.0)
+        if not (o.balance_ventricles and self.rv_layer.any()):
+            return runs, best
+        lags = best["layer_lags"] = self.layer_lags(best)
+        pts = [(0.0, lags["rv"] - lags["lv"])]  # (log r, RV lag - LV lag) of the kept results
+        for _ in range(BALANCE_STEPS):
+            g = pts[-1][1]
+            if not math.isfinite(g) or abs(g) <= BALANCE_TOL_MS or len(runs) >= o.max_runs:
                 break
-            lags = best["layer_lags"] = self.layer_lags(best)
-            g = lags["rv"] - lags["lv"]
-            matched = abs(best["qrs_duration_ms"] - self.clinical_qrs_ms) <= o.qrs_tolerance_ms
-            if not math.isfinite(g) or (abs(g) <= BALANCE_TOL_MS and matched) \
-                    or step == BALANCE_STEPS or len(runs) >= o.max_runs:
+            if len(pts) >= 2 and pts[-1][1] != pts[-2][1]:
+                (a, ga), (b, gb) = pts[-2], pts[-1]
+                r = math.exp(b - gb * (b - a) / (gb - ga))
+            else:
+                t = lags["rv_lat"]
+                r = best["rv_ratio"] * (t / max(t - g, 0.5 * t)) ** 2
+            r = float(min(max(r, RV_RATIO_BOUNDS[0]), RV_RATIO_BOUNDS[1]))
+            trial = search(best["factor"], r)
+            trial_lags = self.layer_lags(trial)
+            g_trial = trial_lags["rv"] - trial_lags["lv"]
+            matched = abs(trial["qrs_duration_ms"] - self.clinical_qrs_ms) <= o.qrs_tolerance_ms
+            if not (matched and abs(g_trial) <= (1.0 - BALANCE_MIN_GAIN) * abs(g)):
                 break
-            if abs(g) > BALANCE_TOL_MS:
-                pts.append((math.log(r), g))
-                if len(pts) >= 2 and pts[-1][1] != pts[-2][1]:
-                    (a, ga), (b, gb) = pts[-2], pts[-1]
-                    r = math.exp(b - gb * (b - a) / (gb - ga))
-                else:
-                    t = lags["rv_lat"]
-                    r *= (t / max(t - g, 0.5 * t)) ** 2
-                r = float(min(max(r, RV_RATIO_BOUNDS[0]), RV_RATIO_BOUNDS[1]))
-            k = best["factor"]
+            best, lags = trial, trial_lags
+            best["layer_lags"] = lags
+            pts.append((math.log(r), g_trial))
         return runs, best
 
     def run_all(self, configurations=CONFIGURATIONS) -> dict:
