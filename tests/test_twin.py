@@ -121,6 +121,11 @@ def test_a_family_runs_as_the_endocardial_cell_it_was_calibrated_with_unless_tra
     assert get_cell_model(calibrated).celltype == "endo"
     twin.options = TwinOptions(cell_model=model, transmural=True)
     assert twin.tissue_model_name == model and calibration_cell_model(twin.options) == calibrated
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+    from purkinfer.monodomain import TransmuralCellModel, VoxelGrid
+
+    twin._grid = VoxelGrid.from_heart(synthetic_biventricle(4.0), 3.0)
+    assert isinstance(twin.tissue_model(), TransmuralCellModel)
     twin.options = TwinOptions(cell_model=f"{model}:epi", transmural=True)  # a named cell type is kept
     assert twin.tissue_model_name == calibration_cell_model(twin.options) and twin.tissue_model_name.endswith(":epi")
 

@@ -283,13 +283,13 @@ class Twin:
 
         lat = run["tissue_lat"][heart_to_grid_map(self.grid, self.heart)] - run["onset_ms"]
         eik = self.eikonal["lat"] - self.eikonal["lat"].min()
-        out = {}
-        for name, mask in zip(("lv", "rv"), fast_layer(self.heart)[:2]):
-            m = mask & np.isfinite(lat)
-            out[name] = float(np.mean(lat[m] - eik[m])) if m.any() else math.nan
-            if name == "rv":
-                out["rv_lat"] = float(np.mean(lat[m])) if m.any() else math.nan
-        return out
+        lv, rv, _ = fast_layer(self.heart)
+        lv, rv = lv & np.isfinite(lat), rv & np.isfinite(lat)
+
+        def mean(x, m):
+            return float(np.mean(x[m])) if m.any() else math.nan
+
+        return {"lv": mean(lat - eik, lv), "rv": mean(lat - eik, rv), "rv_lat": mean(lat, rv)}
 
     def calibration(self) -> dict:
         """The calibrated conductivities (S/m; ``endo_factor``; ``purkinje``), from the cache when
@@ -408,10 +408,8 @@ class Twin:
         from ..monodomain import get_cell_model, transmural_model
         from ..monodomain.transmural import _FAMILY
 
-        family = _FAMILY.get(self.options.cell_model.split(":")[0].lower())
-        if self.options.transmural and family and ":" not in self.options.cell_model:
-            return transmural_model(family, self.grid)
-        return get_cell_model(calibration_cell_model(self.options))
+        family = _FAMILY.get(self.options.cell_model.lower()) if self.options.transmural else None  # no cell type
+        return transmural_model(family, self.grid) if family else get_cell_model(self.tissue_model_name)
 
     @property
     def tissue_model_name(self) -> str:
