@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from contextlib import contextmanager
@@ -76,3 +78,27 @@ def write_text(path, text: str) -> Path:
     with atomic(path) as tmp:
         tmp.write_text(text)
     return Path(path)
+
+
+def json_safe(x):
+    """A JSON-ready copy of ``x``: numpy scalars and arrays become Python numbers and lists,
+    non-finite floats become ``None`` (JSON has no NaN), other unknown objects their ``str``."""
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, (str, bool, int)) or x is None:
+        return x
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if hasattr(x, "tolist"):  # numpy and torch scalars and arrays
+        return json_safe(x.tolist())
+    return str(x)
+
+
+def write_json(path, data, *, indent: int | None = 2) -> Path:
+    """Write ``data`` as JSON to ``path`` atomically (through :func:`json_safe`), creating the
+    folder if needed. Every result file of the jobs is written by this function."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_text(path, json.dumps(json_safe(data), indent=indent) + "\n")
