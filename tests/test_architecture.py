@@ -14,9 +14,10 @@ PACKAGE = ROOT / "purkinfer"
 
 #: unit -> the purkinfer units it may import (besides itself). A unit is a top-level module or
 #: sub-package of purkinfer.
-BASE = {"errors", "units", "config"}
+BASE = {"errors", "units", "config", "threads"}
 ALLOWED = {
     "errors": set(),
+    "threads": set(),
     "units": {"errors"},
     "config": {"errors"},
     "resources": BASE,
