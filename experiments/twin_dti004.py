@@ -63,8 +63,8 @@ def main(argv=None) -> int:
     cal = twin.calibration()
     stages["calibration_s"] = time.perf_counter() - t0
     summary = twin.run_all(args.configurations)
-    for name, m in summary["configurations"].items():
-        stages[f"{name}_s"] = m["wall_time_s"]
+    for name, r in twin.results.items():
+        stages[f"{name}_s"] = r.wall_time_s
     print(f"DTI004 twin: inference {inference['sampler']} ({inference['simulations']} simulations, best Eikonal PCC "
           f"{inference['best_pcc']:.3f}), grid {summary['grid']['cells']} cubes at {args.dx} mm "
           f"({summary['grid']['myocardial_volume_ml']:.1f} ml vs mesh {summary['grid']['mesh_volume_ml']:.1f} ml), "
@@ -73,11 +73,10 @@ def main(argv=None) -> int:
     print("| configuration | PCC clinical | PCC Eikonal | QRS (ms) | clinical QRS (ms) | ΔQRS (ms) | endo factor | "
           "RV layer × | runs | endo LAT MAE (ms) | LAT Pearson | wall (s) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, m in summary["configurations"].items():
-        print(f"| {name} | {m['pcc_clinical']:.3f} | {m['pcc_eikonal']:.3f} | {m['qrs_duration_ms']:.1f} | "
-              f"{m['qrs_duration_clinical_ms']:.1f} | {m['qrs_duration_ms'] - m['qrs_duration_clinical_ms']:+.1f} | "
-              f"{m['endo_scaling_factor']:.2f} | {m['rv_layer_ratio']:.2f} | {m['monodomain_runs']} | {m['lat_mae_ms']:.1f} | "
-              f"{m['lat_pearson']:.3f} | {m['wall_time_s']:.0f} |")
+    for name, r in twin.results.items():
+        print(f"| {name} | {r.pcc:.3f} | {r.pcc_eikonal:.3f} | {r.qrs_duration_ms:.1f} | {r.qrs_duration_clinical_ms:.1f} | "
+              f"{r.qrs_duration_ms - r.qrs_duration_clinical_ms:+.1f} | {r.endo_factor:.2f} | {r.rv_layer_ratio:.2f} | "
+              f"{r.monodomain_runs} | {r.lat_mae_ms:.1f} | {r.lat_pearson:.3f} | {r.wall_time_s:.0f} |")
     print("stages (s):", json.dumps({k: round(v, 1) for k, v in stages.items()}))
     return 0
 

@@ -339,9 +339,17 @@ def _add_twin(sub):
 
 
 def _run_twin(args):
-    from .pipeline.twin_cli import cli_twin
+    from .pipeline.twin import TwinOptions, run_twin
 
-    print(json.dumps(cli_twin(args)))
+    options = TwinOptions(cell_model=args.cell_model, transmural=args.transmural, purkinje_model=args.purkinje_model,
+                          dx=args.dx, dt=args.dt, qrs_tolerance_ms=args.qrs_tolerance, max_runs=args.max_runs,
+                          threads=args.threads, endo_layer_cubes=args.endo_layer,
+                          transmural_calibration=args.transmural_calibration, balance_ventricles=args.balance_ventricles)
+    print(json.dumps(run_twin(args.subject, posterior=args.posterior, params=args.params, particle=args.particle,
+                              particles=args.particles, conduction_system=args.conduction_system,
+                              conduction=args.conduction, target_ecg=args.target_ecg, options=options,
+                              calibration_cache=args.calibration_cache, export=args.export, resume=args.resume,
+                              progress=args.progress, out=args.out)))
 
 
 def _add_compare_models(sub):

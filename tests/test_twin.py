@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from purkinfer.errors import ConfigError
-from purkinfer.pipeline.twin import TwinOptions, endo_factor_search, largest_component
+from purkinfer.pipeline.twin import TwinOptions, balanced_factor_search, endo_factor_search, largest_component
 
 
 def _qrs(k):
@@ -52,35 +52,31 @@ def test_endo_factor_search_treats_incomplete_activation_as_too_slow():
     assert math.isinf(runs[0]["qrs_duration_ms"])
 
 
-def _stand_in_twin(balance: bool, k_lv: float = 3.0, k_rv: float = 6.0, grip: float = 0.7):
-    """A Twin whose runs follow an analytic heart: the LV's endocardium activates on average at
+def _analytic_heart(balance: bool, k_lv: float = 3.0, k_rv: float = 6.0, grip: float = 0.7):
+    """The balanced search on an analytic heart: the LV's endocardium activates on average at
     30·√(k_lv / factor) ms against the Eikonal's 30 ms, the RV's at 30·(grip·√(k_rv / (r·factor))
     + (1 − grip)·√(k_lv / factor)) (partly driven from the LV), so the RV layer's ratio
-    r = k_rv / k_lv balances them; the QRS duration falls with the factor as :func:`_qrs`."""
-    from purkinfer.pipeline.twin import Twin
-
-    twin = Twin.__new__(Twin)
-    twin.options = TwinOptions(cell_model="ms", balance_ventricles=balance, max_runs=8)
-    twin.target_report = {"qrs_duration_target_ms": 100.0}
-    twin._calibration = {"conductivity": {"endo_factor": 2.0}}
-    twin._rv_layer = np.array([True, False])
-    twin.progress = False
+    r = k_rv / k_lv balances them; the QRS duration falls with the factor as :func:`_qrs`. Returns
+    (search: () -> (runs, best), calls (k, r)); a start factor of 2, a 100 ms target within 2 ms,
+    at most 8 runs."""
     calls = []
 
-    def simulate(configuration, k, network, r=1.0):
+    def simulate(k, r):
         calls.append((k, r))
         lv = 30.0 * math.sqrt(k_lv / k)
         rv = 30.0 * (grip * math.sqrt(k_rv / (r * k)) + (1.0 - grip) * math.sqrt(k_lv / k))
         return {"factor": k, "rv_ratio": r, "qrs_duration_ms": _qrs(k), "lags": {"lv": lv - 30, "rv": rv - 30, "rv_lat": rv}}
 
-    twin._simulate = simulate
-    twin.layer_lags = lambda run: run["lags"]
-    return twin, calls
+    def search():
+        return balanced_factor_search(simulate, 100.0, 2.0, (1.0, 60.0), 2.0, 8,
+                                      lags=(lambda run: run["lags"]) if balance else None)
+
+    return search, calls
 
 
 def test_the_ventricle_balance_gives_each_layer_the_factor_that_matches_the_eikonal():
-    twin, calls = _stand_in_twin(True)
-    runs, best = twin._search("roots", None)
+    search, calls = _analytic_heart(True)
+    runs, best = search()
     assert abs(best["qrs_duration_ms"] - 100.0) <= 2.0
     assert abs(best["lags"]["rv"] - best["lags"]["lv"]) <= 1.0
     assert best["rv_ratio"] == pytest.approx(2.0, rel=0.15)  # k_rv / k_lv
@@ -91,17 +87,17 @@ def test_the_ventricle_balance_gives_each_layer_the_factor_that_matches_the_eiko
 def test_a_balance_without_grip_keeps_the_one_factor_result():
     """When the RV layer's factor hardly moves the RV's timing (a layer that does not conduct as
     one), no update is kept: the result is the plain factor search's, at r = 1."""
-    twin, calls = _stand_in_twin(True, k_rv=30.0, grip=0.05)
-    runs, best = twin._search("roots", None)
-    plain, _ = _stand_in_twin(False, k_rv=30.0, grip=0.05)
-    _, ref = plain._search("roots", None)
+    search, calls = _analytic_heart(True, k_rv=30.0, grip=0.05)
+    runs, best = search()
+    plain, _ = _analytic_heart(False, k_rv=30.0, grip=0.05)
+    _, ref = plain()
     assert best["rv_ratio"] == 1.0 and best["factor"] == ref["factor"]
     assert len(runs) > len([c for c in calls if c[1] == 1.0])  # an update was tried, and dropped
 
 
 def test_without_the_balance_the_search_is_the_factor_search_alone():
-    twin, calls = _stand_in_twin(False)
-    runs, best = twin._search("roots", None)
+    search, calls = _analytic_heart(False)
+    runs, best = search()
     ref, ref_best = endo_factor_search(lambda k: {"qrs_duration_ms": _qrs(k)}, 100.0, 2.0, (1.0, 60.0), 2.0, 8)
     assert {r for _, r in calls} == {1.0} and len(runs) == len(ref)
     assert [k for k, _ in calls] == [r["factor"] for r in ref]
@@ -110,24 +106,33 @@ def test_without_the_balance_the_search_is_the_factor_search_alone():
 
 @pytest.mark.parametrize("model", ["bueno_orovio", "tt06", "tor_ord"])
 def test_a_family_runs_as_the_endocardial_cell_it_was_calibrated_with_unless_transmural(model):
-    from purkinfer.monodomain import get_cell_model
-    from purkinfer.pipeline.twin import Twin, calibration_cell_model
-
-    twin = Twin.__new__(Twin)
-    twin.options = TwinOptions(cell_model=model)
-    calibrated = calibration_cell_model(twin.options)
-    assert calibrated.endswith(":endo") and twin.tissue_model_name == calibrated
-    assert twin.tissue_model().name == get_cell_model(calibrated).name
-    assert get_cell_model(calibrated).celltype == "endo"
-    twin.options = TwinOptions(cell_model=model, transmural=True)
-    assert twin.tissue_model_name == model and calibration_cell_model(twin.options) == calibrated
     from purkinfer.geometry.synthetic import synthetic_biventricle
-    from purkinfer.monodomain import TransmuralCellModel, VoxelGrid
+    from purkinfer.monodomain import TransmuralCellModel, VoxelGrid, get_cell_model
+    from purkinfer.pipeline.twin import calibration_cell_model
+    from purkinfer.pipeline.twin.assembly import tissue_cell_model
+    from purkinfer.pipeline.twin.options import tissue_model_spec
 
-    twin._grid = VoxelGrid.from_heart(synthetic_biventricle(4.0), 3.0)
-    assert isinstance(twin.tissue_model(), TransmuralCellModel)
-    twin.options = TwinOptions(cell_model=f"{model}:epi", transmural=True)  # a named cell type is kept
-    assert twin.tissue_model_name == calibration_cell_model(twin.options) and twin.tissue_model_name.endswith(":epi")
+    grid = VoxelGrid.from_heart(synthetic_biventricle(4.0), 3.0)
+    options = TwinOptions(cell_model=model)
+    calibrated = calibration_cell_model(options)
+    assert calibrated.endswith(":endo") and tissue_model_spec(options) == calibrated
+    assert tissue_cell_model(options, grid).name == get_cell_model(calibrated).name
+    assert get_cell_model(calibrated).celltype == "endo"
+    options = TwinOptions(cell_model=model, transmural=True)
+    assert tissue_model_spec(options) == model and calibration_cell_model(options) == calibrated
+    assert isinstance(tissue_cell_model(options, grid), TransmuralCellModel)
+    options = TwinOptions(cell_model=f"{model}:epi", transmural=True)  # a named cell type is kept
+    assert tissue_model_spec(options) == calibration_cell_model(options) and tissue_model_spec(options).endswith(":epi")
+
+
+def test_cell_family_names_the_family_of_a_typed_model():
+    from purkinfer.monodomain.cells import cell_family
+
+    assert cell_family("tt06") == cell_family("TenTusscher:epi") == "tentusscher2006"
+    assert cell_family("bo") == "bueno_orovio" and cell_family("tomek2019") == "tor_ord"
+    assert cell_family("ms") is None and cell_family("trovato2020") is None
+    with pytest.raises(ConfigError, match="cell model"):
+        cell_family("nosuchmodel")
 
 
 def test_the_rv_layer_is_the_rv_side_of_the_fast_layer():
@@ -156,6 +161,40 @@ def test_largest_component_drops_islands():
     clean = largest_component(grid)
     assert clean.n_cells == g.n_cells
     assert np.array_equal(clean.coords["tm"], np.arange(g.n_cells, dtype=float))
+
+
+def test_select_cells_cuts_every_per_cell_field_alike():
+    import dataclasses
+
+    from purkinfer.errors import GeometryError
+    from purkinfer.monodomain import VoxelGrid
+    from purkinfer.monodomain.regions import select_cells
+
+    g = VoxelGrid.box((3.0, 2.0, 1.0), 1.0)
+    n = g.n_cells
+    g = dataclasses.replace(g, endocardium=np.arange(n) % 2 == 0, endo_scale=1.0 + np.arange(n),
+                            coords={"tm": np.linspace(0, 1, n)})
+    keep = np.array([0, 2, 5])
+    for sel in (keep, np.isin(np.arange(n), keep)):
+        sub = select_cells(g, sel)
+        assert sub.n_cells == 3 and sub.shape == g.shape and sub.dx == g.dx and sub.name == g.name
+        np.testing.assert_array_equal(sub.ijk, g.ijk[keep])
+        np.testing.assert_array_equal(sub.centres, g.centres[keep])
+        np.testing.assert_array_equal(sub.endocardium, [True, True, False])
+        np.testing.assert_array_equal(sub.endo_scale, [1.0, 3.0, 6.0])
+        np.testing.assert_array_equal(sub.coords["tm"], g.coords["tm"][keep])
+    with pytest.raises(GeometryError, match="keep"):
+        select_cells(g, np.array([2, 1]))
+
+
+def test_run_twin_checks_its_inputs(tmp_path):
+    from purkinfer.forward.activation import Activation
+    from purkinfer.pipeline.twin import run_twin
+
+    params = tmp_path / "params.json"
+    Activation({"fibre": 0.6, "sheet": 0.4, "normal": 0.3, "endo_dense": 1.5, "endo_sparse": 1.0}, [10], [0.0]).write(params)
+    with pytest.raises(ConfigError, match="--particles"):
+        run_twin("synthetic:4", params=params, particles=3, out=tmp_path / "out")
 
 
 def test_options_are_checked():

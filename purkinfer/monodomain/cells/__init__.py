@@ -40,6 +40,21 @@ def get_cell_model(spec: str, **kwargs) -> CellModel:
     return cls(**kwargs)
 
 
+def cell_family(spec: str) -> str | None:
+    """The family of a model name whose model has cell types (endo / mid / epi), as
+    :data:`MODELS` names it: ``"tt06"`` and ``"tt06:epi"`` -> ``"tentusscher2006"``, ``"bo"`` ->
+    ``"bueno_orovio"``, ``"torord"`` -> ``"tor_ord"``; None for a model without cell types
+    (``"ms"``, ``"trovato2020"``). A cell type after ``:`` is ignored.
+
+    Raises ConfigError for an unknown model name."""
+    name = str(spec).lower().partition(":")[0]
+    name = ALIASES.get(name, name)
+    if name not in MODELS:
+        raise ConfigError(f"{where('cell model', 'name')}: unknown {spec!r}; expected one of "
+                          f"{sorted(MODELS) + sorted(ALIASES)}")
+    return name if MODELS[name][1] else None
+
+
 __all__ = [
     "MODELS",
     "BuenoOrovio",
@@ -48,6 +63,7 @@ __all__ = [
     "TenTusscher2006",
     "ToRORd",
     "Trovato2020",
+    "cell_family",
     "get_cell_model",
     "rush_larsen",
 ]
