@@ -33,7 +33,7 @@ Modules: :mod:`.options` (:class:`TwinOptions` and the fixed rules), :mod:`.cali
 (:class:`ConfigurationResult`), :mod:`.runs` (files), :mod:`.figures`, :mod:`.core`
 (:class:`Twin`), :mod:`.factory` (:func:`build`) and :mod:`.job` (:func:`run_twin`, the
 ``purkinfer twin`` command). The voxel regions (fast layer, RV layer, largest component,
-transmural axis) are :mod:`purkinfer.monodomain.regions`'.
+transmural axis) live in :mod:`purkinfer.monodomain.regions`.
 """
 
 from ...monodomain.regions import eikonal_fast_layer, largest_component, rv_layer_cells, transmural_axis
