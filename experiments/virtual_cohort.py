@@ -41,6 +41,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from purkinfer.pipeline import cohort
+    from purkinfer.pipeline.outputs import write_json
     from purkinfer.pipeline.virtual_cohort import make_virtual_cohort, recovery_summary, recovery_table
 
     out = Path(args.out)
@@ -58,7 +59,7 @@ def main(argv=None):
     summary = {"subjects": args.subjects, "failed": len(failed), **recovery_summary(rec),
                "config": {"recipe": args.recipe, "conduction": args.conduction, "seeds": seeds,
                           "spacing_mm": args.spacing, "spread": args.spread, "seed": args.seed}}
-    (out / "recovery.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(out / "recovery.json", summary)
     for name, s in summary.items():
         if isinstance(s, dict) and "coverage_90" in s:
             print(f"{name:>12}: truth in the 90 % interval in {100 * s['coverage_90']:.0f} % of jobs, "

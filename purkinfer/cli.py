@@ -146,9 +146,14 @@ def _add_cohort(sub):
 
 
 def _run_cohort(args):
-    from .pipeline.cohort import cli_cohort
+    from .pipeline.cohort import Cohort, cohort_summary
 
-    cli_cohort(args)
+    cohort = Cohort.from_toml(args.cohort)
+    table = cohort.run(args.out, scheduler=args.scheduler, workers=args.workers,
+                       threads_per_worker=args.threads_per_worker or 1, progress=args.progress)
+    print(json.dumps(cohort_summary(table, args.out)))
+    for r in table[table["status"] == "failed"].itertuples():
+        print(f"purkinfer cohort: job {r.job} failed: {r.error}", file=sys.stderr)
 
 
 def _add_predict(sub):
@@ -162,9 +167,9 @@ def _add_predict(sub):
 
 
 def _run_predict(args):
-    from .pipeline.predict import cli_predict
+    from .pipeline.predict import predict_to_folder
 
-    s = cli_predict(args)
+    s = predict_to_folder(args.subject, args.posterior, args.out, particles=args.particles, seed=args.seed)
     print(json.dumps({k: s[k] for k in ("particles", "ess", "lat_std_ms", "wall_time_s")}))
 
 
@@ -250,9 +255,12 @@ def _add_infer(sub):
 
 
 def _run_infer(args):
-    from .pipeline.inference import cli_infer
+    from .pipeline.inference import infer_to_folder
 
-    summary = cli_infer(args)
+    summary = infer_to_folder(args.subject, args.out, recipe=args.recipe, conduction=args.conduction,
+                              target_ecg=args.target_ecg, seed=args.seed, resume=args.resume,
+                              overwrite=args.overwrite, progress=args.progress, scheduler=args.scheduler,
+                              workers=args.workers)
     print(json.dumps({k: summary[k] for k in (
         "sampler", "simulations", "iterations", "wall_time_s", "final_tolerance", "best_pcc",
         "population_pcc_mean", "population_pcc_std")}))
@@ -267,9 +275,12 @@ def _add_demo(sub):
 
 
 def _run_demo(args):
-    from .pipeline.demo import cli_demo
+    from .pipeline.demo import demo_report, demo_to_folder
 
-    cli_demo(args)
+    s = demo_to_folder(args.out, recipe=args.recipe, conduction=args.conduction, seed=args.seed,
+                       resume=args.resume, overwrite=args.overwrite, progress=args.progress,
+                       spacing_mm=args.spacing)
+    print(demo_report(s, args.out))
 
 
 def _add_compare(sub):
@@ -288,9 +299,11 @@ def _add_compare(sub):
 
 
 def _run_compare(args):
-    from .pipeline.disease import cli_compare
+    from .pipeline.disease import compare_conduction_to_folder
 
-    print(json.dumps(cli_compare(args)))
+    print(json.dumps(compare_conduction_to_folder(args.subject, args.conduction, args.out, recipe=args.recipe,
+                                                  target_ecg=args.target_ecg, seed=args.seed,
+                                                  progress=args.progress)))
 
 
 def _add_twin(sub):
@@ -367,9 +380,12 @@ def _add_compare_models(sub):
 
 
 def _run_compare_models(args):
-    from .pipeline.model_choice import cli_compare_models
+    from .pipeline.model_choice import compare_models_to_folder
 
-    print(json.dumps(cli_compare_models(args)))
+    print(json.dumps(compare_models_to_folder(args.subject, args.conduction, args.out, recipe=args.recipe,
+                                              seeds=args.seeds, target_ecg=args.target_ecg, epsilon=args.epsilon,
+                                              model_prior=args.model_prior, overwrite=args.overwrite,
+                                              progress=args.progress)))
 
 
 COMMANDS = {"info": (_add_info, _run_info), "export": (_add_export, _run_export),

@@ -10,25 +10,7 @@ import torch
 
 from purkinfer import subjects
 from purkinfer.cli import main
-from purkinfer.geometry.synthetic import synthetic_biventricle
 from purkinfer.signals import ECG
-
-TINY = """
-seed = 1
-[sampler]
-name = "smc-abc"
-particles = 8
-keep_fraction = 0.75
-max_mcmc_steps = 2
-[stop]
-max_simulations = 30
-[discrepancy]
-name = "paper-dtw"
-[simulator]
-batch_size = 16
-[demo]
-spacing_mm = 4.0
-"""
 
 SUMMARY_KEYS = {"sampler", "simulations", "iterations", "wall_time_s", "final_tolerance",
                 "best_pcc", "population_pcc_mean", "population_pcc_std"}
@@ -45,16 +27,16 @@ def numpy_mean_pcc(x, y):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, tiny_recipe):
     root = tmp_path_factory.mktemp("cli")
     recipe = root / "tiny.toml"
-    recipe.write_text(TINY)
+    recipe.write_text(tiny_recipe(30, extra="[demo]\nspacing_mm = 4.0\n"))
     demo = root / "demo"
     assert main(["demo", "--recipe", str(recipe), "--out", str(demo), "--progress", "off"]) == 0
     return root, recipe, demo
 
 
-def test_demo_writes_everything(runs, capsys):
+def test_demo_writes_everything(runs, capsys, synthetic_heart):
     _, _, demo = runs
     for name in ("posterior.csv", "posterior.npz", "summary.json", "best_ecg.png", "roots.png",
                  "checkpoint.pt", "target_ecg.csv"):
@@ -67,16 +49,16 @@ def test_demo_writes_everything(runs, capsys):
     # root errors both ways, recomputed from the node coordinates with scipy
     from scipy.spatial.distance import cdist
 
-    x = synthetic_biventricle(spacing_mm=4.0).nodes
+    x = synthetic_heart.nodes
     d = cdist(x[s["truth"]["roots"]], x[s["best_roots"]])
     assert s["root_error_mm"] == pytest.approx(d.min(1).mean(), rel=1e-9)
     assert s["root_error_found_to_true_mm"] == pytest.approx(d.min(0).mean(), rel=1e-9)
     assert s["root_count_best"] == len(s["best_roots"])
 
 
-def test_infer_cli_with_target_csv_and_resume(runs, monkeypatch, capsys):
+def test_infer_cli_with_target_csv_and_resume(runs, monkeypatch, capsys, synthetic_heart):
     root, recipe, demo = runs
-    heart = synthetic_biventricle(spacing_mm=4.0)
+    heart = synthetic_heart
     monkeypatch.setattr(subjects, "load_subject",
                         lambda spec: subjects.Subject("synthetic", heart, None, "test"))
     out = root / "infer"

@@ -21,41 +21,17 @@ for _module in ("distributed", "dask_jobqueue", "pyarrow"):  # the `dist` extra
     pytest.importorskip(_module, reason=f"cohort runs need {_module} (pip install -e '.[dist]')")
 pd = pytest.importorskip("pandas", reason="cohort tables need pandas (pip install -e '.[dist]')")
 
-TINY = """
-seed = 1
-[sampler]
-name = "smc-abc"
-particles = 8
-keep_fraction = 0.75
-max_mcmc_steps = 2
-[stop]
-max_simulations = {sims}
-[discrepancy]
-name = "paper-dtw"
-[simulator]
-batch_size = 16
-"""
-
-SPEEDS = {"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55, "endo_sparse": 1.05}
-
-
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory):
+def folder(tmp_path_factory, tiny_recipe, synthetic_heart, synthetic_truth):
     """A cohort folder: two tiny recipes, a simulated target and a broken one."""
-    from purkinfer.forward import Activation
     from purkinfer.pipeline import simulated_qrs
-    from purkinfer.subjects import load_subject
 
     root = tmp_path_factory.mktemp("cohort")
     (root / "recipes").mkdir()
-    (root / "recipes" / "tiny.toml").write_text(TINY.format(sims=30))
-    (root / "recipes" / "tiny-long.toml").write_text(TINY.format(sims=90))
-    heart = load_subject("synthetic:4").heart
-    truth = Activation(SPEEDS, root_nodes=[np.flatnonzero(heart.lv_endocardium)[0],
-                                           np.flatnonzero(heart.rv_endocardium)[0]],
-                       root_times=[0.0, 5.0])
+    (root / "recipes" / "tiny.toml").write_text(tiny_recipe(30))
+    (root / "recipes" / "tiny-long.toml").write_text(tiny_recipe(90))
     (root / "ecg").mkdir()
-    simulated_qrs(heart, truth).to_csv(root / "ecg" / "target.csv")
+    simulated_qrs(synthetic_heart, synthetic_truth).to_csv(root / "ecg" / "target.csv")
     lines = (root / "ecg" / "target.csv").read_text().splitlines()
     cells = lines[6].split(",")
     cells[3] = "oops"
@@ -98,8 +74,7 @@ seeds = [7]
     assert ident["target_sha256"] is not None and ident["recipe_settings_sha256"] is not None
 
 
-def test_explicit_jobs(folder):
-    path = write(folder / "explicit.toml", """
+EXPLICIT = """
 recipe = "recipes/tiny.toml"
 subjects = [{subject = "synthetic:4", name = "syn", target = "ecg/target.csv"}]
 [[jobs]]
@@ -112,7 +87,11 @@ conduction = "pk200"
 seed = 1
 id = "other"
 target = "ecg/broken.csv"
-""")
+"""
+
+
+def test_explicit_jobs(folder):
+    path = write(folder / "explicit.toml", EXPLICIT)
     a, b = cohort.load_cohort(path)
     assert (a.id, a.subject, a.target) == ("syn-simultaneous-s3", "syn",
                                            str((folder / "ecg" / "target.csv").resolve()))
@@ -124,7 +103,7 @@ BASE = 'recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n'
 JOB = '[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\nseed = 1\n'
 
 
-@pytest.mark.parametrize("text, field", [
+ERRORS = [
     ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubject = ["x"]\n', "subject"),
     ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "nobody"\n',
      "subjects[0].subject"),
@@ -141,7 +120,10 @@ JOB = '[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\nseed = 1\n'
      "subjects[0].subject"),
     ('recipe = "quick"\nsubjects = ["dti004"]\n' + JOB + JOB, "jobs[1].id"),
     (BASE + 'subjects = ["dti004"]\n[cluster]\ncpus = 4\n', "cluster.cpus"),
-])
+]
+
+
+@pytest.mark.parametrize("text, field", ERRORS)
 def test_cohort_errors_name_file_and_field(folder, text, field):
     path = write(folder / "bad.toml", text)
     with pytest.raises(ConfigError) as err:
@@ -149,6 +131,45 @@ def test_cohort_errors_name_file_and_field(folder, text, field):
     msg = str(err.value)
     assert str(path) in msg and f"field '{field}'" in msg, msg
     assert "\n" not in msg
+
+
+@pytest.mark.parametrize("text, field", ERRORS)
+def test_a_bad_dict_gives_the_tomls_error(folder, text, field):
+    """The same keys as a dict: the same validation and message, naming <dict> and the field."""
+    import tomllib
+
+    path = write(folder / "bad.toml", text)
+    with pytest.raises(ConfigError) as from_toml:
+        cohort.Cohort.from_toml(path)
+    with pytest.raises(ConfigError) as from_dict:
+        cohort.Cohort.from_dict(tomllib.loads(text), base=folder)
+    msg = str(from_dict.value)
+    assert msg.startswith(f"<dict>: field '{field}'"), msg
+    assert msg == str(from_toml.value).replace(str(path), "<dict>")
+
+
+def test_a_dict_is_the_same_cohort_as_its_toml(folder, tmp_path, monkeypatch):
+    """Cohort.from_dict on the parsed TOML gives the TOML's jobs (relative paths against base)
+    and cluster; a Cohort built from jobs checks them."""
+    from dataclasses import replace
+
+    import tomllib
+
+    text = EXPLICIT + '[cluster]\nqueue = "heart"\ncores = 8\n'
+    path = write(folder / "from-dict.toml", text)
+    toml = cohort.Cohort.from_toml(path)
+    monkeypatch.chdir(tmp_path)  # base, not the working folder, anchors relative paths
+    d = cohort.Cohort.from_dict(tomllib.loads(text), base=folder)
+    assert d.source == "<dict>" and d.cluster == toml.cluster == {"queue": "heart", "cores": 8}
+    assert [replace(j, source=str(path)) for j in d.jobs] == toml.jobs
+    assert [j.source for j in d.jobs] == ["<dict>"] * len(toml.jobs)
+    assert cohort.read_cohort(path).jobs == cohort.load_cohort(path) == toml.jobs
+    with pytest.raises(ConfigError, match=r"<in memory>: field 'jobs': job id 'syn-simultaneous-s3' is used twice"):
+        cohort.Cohort([toml.jobs[0], toml.jobs[0]])
+    with pytest.raises(ConfigError, match=r"field 'jobs\[1\]': expected a Job, got dict"):
+        cohort.Cohort([toml.jobs[0], {"subject": "syn"}])
+    with pytest.raises(ConfigError, match=r"<dict>: field 'cohort': expected a table"):
+        cohort.Cohort.from_dict(["syn"])
 
 
 # ------------------------------------------------------------------------------ a Dask run
@@ -250,15 +271,14 @@ def test_broken_target_fails_alone(dask_run):
     assert not (out / "broken" / "summary.json").exists()
 
 
-def test_results_table(dask_run):
-    from purkinfer.geometry.synthetic import synthetic_biventricle
+def test_results_table(dask_run, synthetic_heart):
     from purkinfer.infer import Posterior
 
     jobs, out, _, _ = dask_run
     disk = pd.read_parquet(out / "cohort.parquet")
     assert list(disk["job"]) == [j.id for j in jobs]
     assert list(pd.read_csv(out / "cohort.csv")["job"]) == list(disk["job"])
-    heart = synthetic_biventricle(spacing_mm=4.0)
+    heart = synthetic_heart
     for job in jobs[:2]:
         row = disk.set_index("job").loc[job.id]
         s = json.loads((out / job.id / "summary.json").read_text())
@@ -316,23 +336,22 @@ def test_rerun_does_no_work(folder, dask_run, monkeypatch, capsys):
     def no_dask(*args, **kwargs):
         raise AssertionError("a finished cohort started Dask work")
 
-    monkeypatch.setattr(cohort, "_Session", no_dask)
-    monkeypatch.setattr(cohort, "run_job", no_dask)
+    monkeypatch.setattr(cohort.runner, "dask_session", no_dask)
+    monkeypatch.setattr(cohort.runner, "run_job", no_dask)
     again = cohort.run(finished, out, progress="off")
     assert list(again["status"]) == ["skipped"] * len(finished)
+    assert list(cohort.Cohort(finished).run(out, progress="off")["status"]) == ["skipped"] * len(finished)
     for j in finished:
         s = json.loads((out / j.id / "summary.json").read_text())
         assert again.set_index("job").loc[j.id, "simulations"] == s["simulations"]
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
-    # the command line: the same through cli_cohort (a cohort TOML without the failed job)
-    import argparse
+    # the command line: the same through purkinfer cohort (a cohort TOML without the failed job)
+    from purkinfer.cli import main
 
     text = (folder / "cohort.toml").read_text()
     write(folder / "finished.toml", text[: text.index("[[jobs]]\nsubject = \"syn\"\nconduction = \"pk200\"\n"
                                                       "seed = 1\nrecipe = \"recipes/tiny.toml\"\ntarget")])
-    args = argparse.Namespace(cohort=str(folder / "finished.toml"), out=str(out), scheduler=None,
-                              workers=None, threads_per_worker=1, progress="off")
-    cohort.cli_cohort(args)
+    assert main(["cohort", str(folder / "finished.toml"), "--out", str(out), "--progress", "off"]) == 0
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert printed["jobs"] == 2 and printed["skipped"] == 2 and printed["failed"] == 0
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
@@ -343,12 +362,12 @@ def test_rerun_does_no_work(folder, dask_run, monkeypatch, capsys):
         cohort.run([replace(finished[1], seed=5)], out, progress="off")
 
 
-def test_identity_skip_extend_or_refuse(folder, tmp_path):
+def test_identity_skip_extend_or_refuse(folder, tmp_path, tiny_recipe):
     """A finished job is skipped; the same recipe with a larger budget resumes (extends) it; other
     recipe settings are a different job and its finished folder is refused."""
     from purkinfer.pipeline.cohort import Job
 
-    recipe = write(tmp_path / "r.toml", TINY.format(sims=30))
+    recipe = write(tmp_path / "r.toml", tiny_recipe(30))
     job = Job("j", "syn", "synthetic:4", "pk200", "pk200", str(recipe), 1,
               str(folder / "ecg" / "target.csv"))
     out = tmp_path / "runs"
@@ -357,13 +376,13 @@ def test_identity_skip_extend_or_refuse(folder, tmp_path):
                                                     "status": "done"}))
     (out / "j" / "summary.json").write_text("{}")
     (out / "j" / "row.json").write_text(json.dumps({"job": "j", "status": "done"}))
-    assert cohort._plan(job, out) == ("skip", {"job": "j", "status": "skipped"})
+    assert cohort.plan_job(job, out) == ("skip", {"job": "j", "status": "skipped"})
     before = job.identity()
-    recipe.write_text(TINY.format(sims=40))
-    assert job.identity() == before and cohort._plan(job, out) == ("run", None)
-    recipe.write_text(TINY.format(sims=30).replace("particles = 8", "particles = 9"))
+    recipe.write_text(tiny_recipe(40))
+    assert job.identity() == before and cohort.plan_job(job, out) == ("run", None)
+    recipe.write_text(tiny_recipe(30).replace("particles = 8", "particles = 9"))
     with pytest.raises(OutputError, match=r"job\.json: field 'recipe_settings_sha256'"):
-        cohort._plan(job, out)
+        cohort.plan_job(job, out)
 
 
 def test_worker_cache_builds_each_heart_and_system_once(monkeypatch):
@@ -372,7 +391,7 @@ def test_worker_cache_builds_each_heart_and_system_once(monkeypatch):
     from purkinfer import subjects
     from purkinfer.pipeline import heart_problem, load_conduction
 
-    monkeypatch.setattr(cohort, "_CACHE", OrderedDict())
+    monkeypatch.setattr(cohort.cache, "_CACHE", OrderedDict())
     loads, builds = [], []
     real_load, real_build = subjects.load_subject, heart_problem.conduction_system
     monkeypatch.setattr(subjects, "load_subject", lambda spec: loads.append(spec) or real_load(spec))
@@ -386,8 +405,8 @@ def test_worker_cache_builds_each_heart_and_system_once(monkeypatch):
     assert builds == ["pk200"]
     for spec in ("synthetic:3.9", "synthetic:3.8"):  # CACHE_SUBJECTS = 2: the oldest goes
         cohort.cached_subject(spec)
-    assert ("subject", "synthetic:4") not in cohort._CACHE
-    assert not any(k[1] == "synthetic:4" for k in cohort._CACHE)
+    assert ("subject", "synthetic:4") not in cohort.cache._CACHE
+    assert not any(k[1] == "synthetic:4" for k in cohort.cache._CACHE)
     cohort.cached_subject("synthetic:4")
     assert loads.count("synthetic:4") == 2
 

@@ -11,17 +11,17 @@ import torch
 from purkinfer.errors import ConfigError
 from purkinfer.forward import Activation
 from purkinfer.pipeline import HeartProblem, load_conduction
-from purkinfer.pipeline.disease import SEPTUM_HALF_WIDTH, SEPTUM_RT, activation_statistics, compare_conduction
+from purkinfer.pipeline.disease import compare_conduction
 from purkinfer.pipeline.recipes import Recipe
 from purkinfer.pipeline.simulate import simulated_qrs
-from purkinfer.subjects import load_subject
+from purkinfer.pipeline.summaries import SEPTUM_HALF_WIDTH, SEPTUM_RT, activation_statistics
 
 SPEEDS = {"fibre": 0.6, "sheet": 0.4, "normal": 0.3, "endo_dense": 1.5, "endo_sparse": 1.0}
 
 
 @pytest.fixture(scope="module")
-def heart():
-    return load_subject("synthetic:4").heart
+def heart(synthetic_heart):
+    return synthetic_heart
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +148,6 @@ def test_lbbb_and_normal_truths_are_told_apart(heart, tmp_path):
     assert miss.max() <= 10.0, miss
     from purkinfer.forward import Simulator
     from purkinfer.forward.activation import batch
-    from purkinfer.pipeline.disease import activation_statistics
 
     true_lat = Simulator(heart, normalise=False).simulate(*batch([lbbb_truth])).lat
     true_delay = float(activation_statistics(heart, true_lat)["lv_rv_delay_ms"][0])

@@ -16,22 +16,6 @@ from purkinfer.errors import ConfigError, SimulationError
 from purkinfer.infer import BoxPrior, JointPrior, ParameterLayout, Problem, RootSetPrior, make_sampler, run
 from purkinfer.infer.problem import in_process
 
-TINY = """
-seed = 1
-[sampler]
-name = "smc-abc"
-particles = 8
-keep_fraction = 0.75
-max_mcmc_steps = 2
-[stop]
-max_simulations = 40
-[discrepancy]
-name = "paper-dtw"
-[simulator]
-batch_size = 3
-"""
-
-SPEEDS = {"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55, "endo_sparse": 1.05}
 TARGET = torch.tensor([0.3, -0.5], dtype=torch.float64)
 
 
@@ -106,12 +90,10 @@ def test_a_shipped_problem_maps_in_process():
     assert copy.map_batches is in_process and problem.map_batches is not in_process
 
 
-def test_a_heart_pickles_as_the_same_immutable_heart():
+def test_a_heart_pickles_as_the_same_immutable_heart(synthetic_heart):
     from types import MappingProxyType
 
-    from purkinfer.geometry.synthetic import synthetic_biventricle
-
-    heart = synthetic_biventricle(4.0)
+    heart = synthetic_heart
     copy = pickle.loads(pickle.dumps(heart))
     for name in ("nodes", "fibre", "ab", "lv_endocardium", "tetrahedra"):
         assert np.array_equal(getattr(copy, name), getattr(heart, name))
@@ -135,25 +117,18 @@ def client():
 
 
 @pytest.fixture(scope="module")
-def case(tmp_path_factory):
-    """(subject, tiny recipe, its path, target ECG, target CSV, the in-process result)."""
-    from purkinfer.forward import Activation
+def case(tmp_path_factory, tiny_recipe, synthetic_subject, synthetic_truth):
+    """(subject, tiny recipe, its folder, target ECG, the in-process result)."""
     from purkinfer.pipeline import infer, load_recipe, simulated_qrs
     from purkinfer.signals import ECG
-    from purkinfer.subjects import load_subject
 
     root = tmp_path_factory.mktemp("batches")
-    (root / "tiny.toml").write_text(TINY)
-    subject = load_subject("synthetic:4")
-    heart = subject.heart
-    truth = Activation(SPEEDS, root_nodes=[np.flatnonzero(heart.lv_endocardium)[0],
-                                           np.flatnonzero(heart.rv_endocardium)[0]],
-                       root_times=[0.0, 5.0])
-    simulated_qrs(heart, truth).to_csv(root / "target.csv")
+    (root / "tiny.toml").write_text(tiny_recipe(40, batch_size=3))
+    simulated_qrs(synthetic_subject.heart, synthetic_truth).to_csv(root / "target.csv")
     target = ECG.from_csv(root / "target.csv")  # what the CLI reads
     recipe = load_recipe(root / "tiny.toml")
-    here = infer(subject, recipe, "pk200", target=target, seed=1, progress="off")
-    return subject, recipe, root, target, here
+    here = infer(synthetic_subject, recipe, "pk200", target=target, seed=1, progress="off")
+    return synthetic_subject, recipe, root, target, here
 
 
 def worker_loads(client):
@@ -186,18 +161,14 @@ def test_dask_batches_give_the_in_process_posterior_and_ship_the_heart_once(clie
     assert there.problem.map_batches is in_process  # the result is not tied to the client
 
 
-def test_cli_infer_on_a_scheduler_address(client, case, tmp_path):
-    from argparse import Namespace
-
+def test_infer_to_folder_on_a_scheduler_address(client, case, tmp_path):
     from purkinfer.infer import Posterior
-    from purkinfer.pipeline.inference import cli_infer
+    from purkinfer.pipeline.inference import infer_to_folder
 
     _, _, root, _, here = case
-    args = Namespace(subject="synthetic:4", target_ecg=str(root / "target.csv"),
-                     recipe=str(root / "tiny.toml"), conduction="pk200", seed=1, resume=False,
-                     overwrite=False, progress="off", out=str(tmp_path / "run"),
-                     scheduler=client.scheduler.address, workers=None)
-    summary = cli_infer(args)
+    summary = infer_to_folder("synthetic:4", tmp_path / "run", target_ecg=str(root / "target.csv"),
+                              recipe=str(root / "tiny.toml"), conduction="pk200", seed=1, progress="off",
+                              scheduler=client.scheduler.address)
     assert_same_posterior(here.posterior, Posterior.load(tmp_path / "run"))
     assert summary["best_roots"] == here.summary["best_roots"]
 

@@ -141,15 +141,19 @@ def test_a_checkpoint_without_evidence_records_still_resumes(tmp_path):
 
 
 # ---------------------------------------------------------------------- the job, on a heart
-TINY = {"seed": 1, "sampler": {"name": "smc-abc", "particles": 8, "keep_fraction": 0.75, "max_mcmc_steps": 2},
-        "stop": {"max_simulations": 24}, "discrepancy": {"name": "paper-dtw"}, "simulator": {"batch_size": 16}}
+@pytest.fixture(scope="module")
+def tiny(tiny_recipe):
+    """The tiny recipe (24 simulations) as a dict."""
+    import tomllib
+
+    return tomllib.loads(tiny_recipe(24))
 
 
-def test_compare_models_errors_before_any_work():
+def test_compare_models_errors_before_any_work(tiny):
     from purkinfer.pipeline.model_choice import compare_models
     from purkinfer.pipeline.recipes import Recipe
 
-    recipe = Recipe.from_dict(TINY, "tiny")
+    recipe = Recipe.from_dict(tiny, "tiny")
     with pytest.raises(ConfigError, match="'conduction'.*no shipped conduction"):
         compare_models("no-such-subject", ["pk200", "nonsense"], recipe)
     with pytest.raises(ConfigError, match="'conduction'.*at least 2"):
@@ -160,27 +164,21 @@ def test_compare_models_errors_before_any_work():
         compare_models("no-such-subject", ["pk200", "pk400"], recipe, seeds=[1, 1])
     with pytest.raises(ConfigError, match="'prior'"):
         compare_models("no-such-subject", ["pk200", "pk400"], recipe, model_prior={"lbbb": 1.0})
-    other = Recipe.from_dict({**TINY, "sampler": {"name": "rejection", "particles": 8}}, "rej")
+    other = Recipe.from_dict({**tiny, "sampler": {"name": "rejection", "particles": 8}}, "rej")
     with pytest.raises(ConfigError, match="'sampler.name'"):
         compare_models("no-such-subject", ["pk200", "pk400"], other)
 
 
 @pytest.mark.parametrize("seeds", [[0], pytest.param([0, 1], marks=pytest.mark.slow)])
-def test_compare_models_on_the_synthetic_heart(tmp_path, seeds):
-    from purkinfer.forward import Activation
+def test_compare_models_on_the_synthetic_heart(tmp_path, seeds, tiny, synthetic_subject, synthetic_truth):
     from purkinfer.pipeline.model_choice import compare_models, model_choice_from_folders
     from purkinfer.pipeline.recipes import Recipe
     from purkinfer.pipeline.simulate import simulated_qrs
-    from purkinfer.subjects import load_subject
 
-    subject = load_subject("synthetic:4")
-    heart = subject.heart
-    truth = Activation({"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55, "endo_sparse": 1.05},
-                       [int(np.flatnonzero(heart.lv_endocardium)[0]), int(np.flatnonzero(heart.rv_endocardium)[0])],
-                       [0.0, 5.0])
     out = tmp_path / "models"
-    summary = compare_models(subject, ["pk200", "simultaneous"], Recipe.from_dict(TINY, "tiny"),
-                             target=simulated_qrs(heart, truth), seeds=seeds, out=out, progress="off")
+    summary = compare_models(synthetic_subject, ["pk200", "simultaneous"], Recipe.from_dict(tiny, "tiny"),
+                             target=simulated_qrs(synthetic_subject.heart, synthetic_truth), seeds=seeds, out=out,
+                             progress="off")
     saved = json.loads((out / "summary.json").read_text())
     assert saved == json.loads(json.dumps(summary))
     assert (out / "probabilities.png").stat().st_size > 0
@@ -210,19 +208,17 @@ def test_compare_models_on_the_synthetic_heart(tmp_path, seeds):
         model_choice_from_folders({**folders, "pk200": [tmp_path]})
 
 
-def test_cli_inputs_are_checked_before_any_work(tmp_path):
-    from argparse import Namespace
+def test_job_inputs_are_checked_before_any_work(tmp_path):
+    from purkinfer.pipeline.model_choice import compare_models_to_folder
 
-    from purkinfer.pipeline.model_choice import cli_compare_models
-
-    args = {"subject": "no-such-subject", "conduction": ["pk200", "pk400"], "recipe": "quick", "seeds": None,
+    args = {"subject": "no-such-subject", "configurations": ["pk200", "pk400"], "recipe": "quick", "seeds": None,
             "target_ecg": None, "epsilon": None, "model_prior": None, "out": str(tmp_path / "o"), "progress": "off"}
     with pytest.raises(ConfigError, match="'--epsilon'.*'max'"):
-        cli_compare_models(Namespace(**{**args, "epsilon": "large"}))
+        compare_models_to_folder(**{**args, "epsilon": "large"})
     with pytest.raises(ConfigError, match="'--model-prior'.*NAME=PROBABILITY"):
-        cli_compare_models(Namespace(**{**args, "model_prior": ["pk200:1"]}))
+        compare_models_to_folder(**{**args, "model_prior": ["pk200:1"]})
     with pytest.raises(ConfigError, match="'prior'.*missing"):
-        cli_compare_models(Namespace(**{**args, "model_prior": ["pk200=1"]}))
+        compare_models_to_folder(**{**args, "model_prior": ["pk200=1"]})
     with pytest.raises(ConfigError, match="'conduction'.*at least 2"):
-        cli_compare_models(Namespace(**{**args, "conduction": ["pk200"]}))
+        compare_models_to_folder(**{**args, "configurations": ["pk200"]})
     assert not (tmp_path / "o").exists()

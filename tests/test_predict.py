@@ -12,7 +12,7 @@ from scipy import stats
 
 from purkinfer.infer import ParameterLayout, Posterior
 from purkinfer.pipeline.predict import predictive, run_predict, weighted_quantiles
-from purkinfer.subjects import Subject, load_subject
+from purkinfer.subjects import Subject
 
 
 def test_weighted_quantiles_match_the_analytic_target_distribution():
@@ -27,8 +27,8 @@ def test_weighted_quantiles_match_the_analytic_target_distribution():
 
 
 @pytest.fixture(scope="module")
-def heart():
-    return load_subject("synthetic:4").heart
+def heart(synthetic_heart):
+    return synthetic_heart
 
 
 BASE = (0.65, 0.42, 0.48, 1.5, 1.0)  # fibre, sheet, normal, endo_dense, endo_sparse (mm/ms)

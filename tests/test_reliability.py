@@ -227,12 +227,11 @@ def test_atomic_writes_leave_the_old_file_on_failure(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def small_subject():
+def small_subject(synthetic_subject):
     from purkinfer.forward import Activation
     from purkinfer.pipeline.simulate import simulated_qrs
-    from purkinfer.subjects import load_subject
 
-    subject = load_subject("synthetic:4")
+    subject = synthetic_subject
     heart = subject.heart
     truth = Activation({"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55,
                         "endo_sparse": 1.05},

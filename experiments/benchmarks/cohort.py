@@ -70,13 +70,10 @@ def make_cohort(root: Path, args) -> Path:
 
 def plain_loop(jobs, out: Path) -> float:
     """Seconds for ``infer`` on every job, one after another, in this process (1 thread)."""
-    import numba
-    import torch
-
     from purkinfer.pipeline import infer
+    from purkinfer.threads import set_threads
 
-    torch.set_num_threads(1)
-    numba.set_num_threads(1)
+    set_threads(1, 1)
     t0 = time.perf_counter()
     for job in jobs:
         infer(job.subject_spec, job.recipe, job.conduction, target=job.target, seed=job.seed,

@@ -3,7 +3,6 @@ with the errors of what it found (roots both ways, speeds, interval coverage, PC
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -62,6 +61,7 @@ def run_demo(recipe: Recipe, conduction, out, *, seed=None, progress="auto", res
              spacing_mm: float | None = None):
     """Synthetic subject, hidden ground truth, quick inference, errors. Returns the summary."""
     from ..geometry.synthetic import synthetic_biventricle
+    from .outputs import write_json
 
     t0 = time.perf_counter()
     spacing = float(spacing_mm or recipe.demo.get("spacing_mm", 3.0))
@@ -106,7 +106,7 @@ def run_demo(recipe: Recipe, conduction, out, *, seed=None, progress="auto", res
         "demo_total_time_s": time.perf_counter() - t0,
         "demo_setup_time_s": setup,
     })
-    (Path(out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(Path(out) / "summary.json", summary)
     return summary
 
 
@@ -132,18 +132,19 @@ def demo_report(s: dict, out) -> str:
     return "\n".join(lines)
 
 
-def cli_demo(args) -> dict:
-    """``purkinfer demo``: quick inference against a hidden synthetic truth; prints the errors."""
+def demo_to_folder(out, *, recipe=None, conduction=None, seed: int | None = None,
+                   resume: bool = False, overwrite: bool = False, progress: str = "auto",
+                   spacing_mm: float | None = None) -> dict:
+    """The ``purkinfer demo`` job: recipe, conduction and the output folder checked first (a
+    finished one is refused unless ``resume`` or ``overwrite``), a line on stderr saying fresh
+    or resumed, then :func:`run_demo`. Returns its summary (:func:`demo_report` prints it)."""
     from .inference import announce
     from .outputs import output_folder
     from .recipes import load_conduction, load_recipe
 
-    recipe = load_recipe(args.recipe)
-    conduction = load_conduction(args.conduction, recipe)
-    out = output_folder(args.out, finished="summary.json", overwrite=args.overwrite,
-                        resume=args.resume)
-    announce(out, args.resume, args.overwrite)
-    s = run_demo(recipe, conduction, out, seed=args.seed, progress=args.progress,
-                 resume=args.resume, spacing_mm=args.spacing)
-    print(demo_report(s, args.out))
-    return s
+    recipe = load_recipe(recipe)
+    conduction = load_conduction(conduction, recipe)
+    out = output_folder(out, finished="summary.json", overwrite=overwrite, resume=resume)
+    announce(out, resume, overwrite)
+    return run_demo(recipe, conduction, out, seed=seed, progress=progress, resume=resume,
+                    spacing_mm=spacing_mm)

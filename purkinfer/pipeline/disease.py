@@ -1,53 +1,14 @@
-"""Conduction disease: the ventricular activation statistics clinicians read a bundle-branch block
-by, and the comparison of conduction hypotheses (normal, LBBB, RBBB, ...) for one target."""
+"""Conduction disease: the comparison of conduction hypotheses (normal, LBBB, RBBB, ...) for one
+target, judged by the discrepancy and read by the activation statistics clinicians read a
+bundle-branch block by (:func:`~.summaries.activation_statistics`)."""
 
 from __future__ import annotations
 
-import numpy as np
-import torch
+from .summaries import activation_statistics
 
-#: Cobiveco ``rt`` of the septum and the half-width (in rt) of the LV septal endocardium.
-SEPTUM_RT, SEPTUM_HALF_WIDTH = 0.85, 0.15
-
-
-def activation_statistics(heart, lat) -> dict:
-    """Per-particle ventricular activation statistics from LAT (B, N) ms (the earliest root at 0).
-
-    Returns (B,) arrays: ``lv_first_ms`` / ``rv_first_ms`` (first endocardial activation),
-    ``lv_mean_ms`` / ``rv_mean_ms`` (mean endocardial LAT), ``lv_rv_delay_ms`` (mean LV minus mean
-    RV endocardial LAT: large and positive in LBBB), ``septal_breakthrough_ms`` (first activation
-    of the LV septal endocardium, ``rt`` within ``SEPTUM_HALF_WIDTH`` of ``SEPTUM_RT``).
-    """
-    lat = torch.as_tensor(lat).detach().to(torch.float64).cpu().numpy()
-    lat = lat.reshape(-1, heart.n_nodes)
-    lv, rv = np.asarray(heart.lv_endocardium), np.asarray(heart.rv_endocardium)
-    rt = np.asarray(heart.rt)
-    septal = lv & (np.abs((rt - SEPTUM_RT + 0.5) % 1.0 - 0.5) <= SEPTUM_HALF_WIDTH)
-    out = {
-        "lv_first_ms": lat[:, lv].min(1), "rv_first_ms": lat[:, rv].min(1),
-        "lv_mean_ms": lat[:, lv].mean(1), "rv_mean_ms": lat[:, rv].mean(1),
-        "septal_breakthrough_ms": lat[:, septal].min(1) if septal.any() else np.full(len(lat), np.nan),
-    }
-    out["lv_rv_delay_ms"] = out["lv_mean_ms"] - out["rv_mean_ms"]
-    return out
-
-
-def activation_summary(problem, posterior) -> dict:
-    """``activation_statistics`` of the best particle and the weighted posterior mean ± std
-    (JSON-ready): {"best": {...}, "posterior_mean": {...}, "posterior_std": {...}}."""
-    lats = []
-    step = problem.batch_size or posterior.n_particles
-    with torch.no_grad():
-        for a in range(0, posterior.n_particles, step):
-            sim, _ = problem.simulate_full(posterior.theta[a:a + step])
-            lats.append(sim.lat.detach().cpu())
-    stats = activation_statistics(problem.heart, torch.cat(lats))
-    w = posterior.weights.numpy()
-    best = posterior.best_index()
-    mean = {k: float(np.sum(w * v)) for k, v in stats.items()}
-    std = {k: float(np.sqrt(np.sum(w * (v - mean[k]) ** 2))) for k, v in stats.items()}
-    return {"best": {k: float(v[best]) for k, v in stats.items()}, "posterior_mean": mean,
-            "posterior_std": std}
+#: ``activation_statistics`` is re-exported here, beside the comparison it serves (its home is
+#: :mod:`.summaries`).
+__all__ = ["activation_statistics", "compare_conduction", "compare_conduction_to_folder"]
 
 
 def compare_conduction(subject, configurations, recipe=None, *, target=None, seed=None,
@@ -87,23 +48,25 @@ def compare_conduction(subject, configurations, recipe=None, *, target=None, see
             "criterion": "lowest median discrepancy of the final population"}
 
 
-def cli_compare(args) -> dict:
-    """``purkinfer compare-conduction``: every input checked first; writes OUT/comparison.json."""
-    import json
-
+def compare_conduction_to_folder(subject, configurations, out, *, recipe="lbbb", target_ecg=None,
+                                 seed: int | None = None, progress: str = "auto") -> dict:
+    """The ``purkinfer compare-conduction`` job: every input (recipe, configurations, target CSV,
+    output folder) checked before the subject loads; one inference folder per configuration and
+    ``comparison.json`` in ``out`` (:func:`compare_conduction`'s result). Returns the preferred
+    configuration and, per configuration, the median discrepancy and the LV-RV delay (ms)."""
     from ..signals import ECG
     from ..subjects import load_subject
-    from .outputs import output_folder, write_text
+    from .outputs import output_folder, write_json
     from .recipes import load_conduction, load_recipe
 
-    recipe = load_recipe(args.recipe)
-    for spec in args.conduction:
+    recipe = load_recipe(recipe)
+    for spec in configurations:
         load_conduction(spec, recipe)
-    target = ECG.from_csv(args.target_ecg) if args.target_ecg else None
-    out = output_folder(args.out, finished="comparison.json")
-    result = compare_conduction(load_subject(args.subject), args.conduction, recipe, target=target,
-                                seed=args.seed, out=out, progress=args.progress)
-    write_text(out / "comparison.json", json.dumps(result, indent=2) + "\n")
+    target = ECG.from_csv(target_ecg) if target_ecg else None
+    out = output_folder(out, finished="comparison.json")
+    result = compare_conduction(load_subject(subject), configurations, recipe, target=target,
+                                seed=seed, out=out, progress=progress)
+    write_json(out / "comparison.json", result)
     return {"preferred": result["preferred"],
             "median_discrepancy": {k: v["median_discrepancy"] for k, v in result["configurations"].items()},
             "lv_rv_delay_ms": {k: v["lv_rv_delay_ms"] for k, v in result["configurations"].items()}}

@@ -1,4 +1,10 @@
-"""Simulation batches of one inference on the workers of a Dask client.
+"""Dask for the jobs, in one place: clients and clusters (a LocalCluster of worker processes, a
+scheduler address, Slurm / PBS clusters through ``dask_jobqueue``), the dashboard link, and the
+simulation batches of one inference on the workers of a client.
+
+:func:`dask_session` is the client of one run (the caller's, or one started and closed here);
+:func:`batch_client` the same for ``purkinfer infer --scheduler``; :func:`jobqueue_cluster` builds
+a Slurm or PBS cluster from a ``[cluster]`` table (:data:`CLUSTER_KEYS`).
 
 :func:`dask_batches` is a ``map_batches`` for :class:`purkinfer.infer.Problem`: the problem (for
 a heart: the heart, its Purkinje system, simulator and target) is scattered once to every worker
@@ -17,11 +23,146 @@ import inspect
 import os
 import uuid
 
-from ..config import number
+from ..config import check_keys, number
 from ..errors import ConfigError, SimulationError, where
+from ..threads import set_threads
 
-__all__ = ["DaskBatches", "batch_client", "dask_batches", "loads"]
+__all__ = ["CLUSTER_KEYS", "DaskBatches", "batch_client", "dashboard", "dask_batches", "dask_session",
+           "jobqueue_cluster", "loads"]
 
+#: ``[cluster]`` keys passed to dask_jobqueue's SLURMCluster / PBSCluster (their own names), plus
+#: ``max_workers`` (ours: the most workers to scale to; default one per pending task).
+CLUSTER_KEYS = {
+    "common": ("cores", "memory", "processes", "queue", "account", "walltime", "interface",
+               "local_directory", "log_directory", "job_extra_directives", "job_script_prologue",
+               "job_directives_skip", "worker_extra_args", "python", "job_name", "death_timeout",
+               "shebang", "max_workers"),
+    "slurm": ("job_cpu", "job_mem"),
+    "pbs": ("resource_spec", "project"),
+}
+
+
+# ---------------------------------------------------------------------------------- clusters
+def _lines(value, source, field_name) -> list[str]:
+    """A list of batch-script lines or arguments (one string is a list of one)."""
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        raise ConfigError(f"{where(source, field_name)}: expected a non-empty list of strings, got "
+                          f"{value!r}")
+    return value
+
+
+def jobqueue_cluster(kind: str, options: dict, source: str = "<in memory>"):
+    """A ``dask_jobqueue`` SLURMCluster (``kind="slurm"``) or PBSCluster (``"pbs"``) from a
+    ``[cluster]`` table (``max_workers`` is ours and not passed on). Starts a scheduler in this
+    process; submits nothing until scaled. Call ``.job_script()`` to see the batch script."""
+    import dask_jobqueue
+
+    if kind not in ("slurm", "pbs"):
+        raise ConfigError(f"{where(source, 'scheduler')}: expected slurm or pbs, got {kind!r}")
+    allowed = set(CLUSTER_KEYS["common"]) | set(CLUSTER_KEYS[kind])
+    check_keys(options, allowed, source, prefix="cluster.")
+    opts = {k: v for k, v in options.items() if k != "max_workers"}
+    for key in ("cores", "processes"):
+        if key in opts:
+            opts[key] = number(opts[key], source, f"cluster.{key}", integer=True, low=1)
+    for key in ("cores", "memory"):
+        if key not in opts:
+            raise ConfigError(f"{where(source, 'cluster.' + key)}: required for --scheduler "
+                              f"{kind} (e.g. cores = 8, memory = \"32GB\")")
+    for key in ("job_extra_directives", "job_script_prologue", "job_directives_skip",
+                "worker_extra_args"):
+        if key in opts:
+            opts[key] = _lines(opts[key], source, f"cluster.{key}")
+    cls = dask_jobqueue.SLURMCluster if kind == "slurm" else dask_jobqueue.PBSCluster
+    try:
+        return cls(**opts)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where(source, 'cluster')}: {exc}") from None
+
+
+@contextlib.contextmanager
+def dask_session(client=None, scheduler: str | None = None, *, workers: int | None = None,
+                 threads_per_worker: int = 1, task_threads: int = 1, tasks: int = 1,
+                 cluster: dict | None = None, source: str = "<in memory>"):
+    """The ``distributed.Client`` of one run: ``client`` itself when given (left open), else one
+    started here and closed (with its cluster) when the block ends.
+
+    ``scheduler``: None or ``"local"``: a LocalCluster of ``workers`` processes (default
+    cores // (threads_per_worker * task_threads), at least 1) with ``threads_per_worker``
+    threads each; ``"slurm"`` / ``"pbs"``: a :func:`jobqueue_cluster` from the ``cluster`` table,
+    scaled to ``workers`` (default ``tasks``, the pending tasks) and at most its
+    ``max_workers``; anything else: a scheduler address (``tcp://host:8786``).
+    ``task_threads``: the torch / numba threads each task uses.
+    """
+    if client is not None:
+        yield client
+        return
+    from distributed import Client, LocalCluster
+
+    options = cluster or {}
+    started = None
+    if scheduler in (None, "local"):
+        cores = os.cpu_count() or 1
+        n = int(workers) if workers else max(1, cores // (threads_per_worker * task_threads))
+        started = LocalCluster(n_workers=n, threads_per_worker=threads_per_worker, processes=True,
+                               dashboard_address=None, silence_logs=40)
+    elif scheduler in ("slurm", "pbs"):
+        started = jobqueue_cluster(scheduler, options, source)
+    try:
+        if scheduler in ("slurm", "pbs"):
+            limit = options.get("max_workers")
+            n = int(workers) if workers else tasks
+            if limit is not None:
+                n = min(n, number(limit, source, "cluster.max_workers", integer=True, low=1))
+            started.scale(n=n)
+        client = Client(started) if started is not None else Client(scheduler)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        if started is not None:
+            started.close()
+
+
+def dashboard(client) -> str | None:
+    """The Dask dashboard address of ``client``'s scheduler (None without one: the dashboard
+    needs bokeh on the scheduler's machine; only this one's can be checked)."""
+    import importlib.util
+
+    if importlib.util.find_spec("bokeh") is None:
+        return None
+    try:
+        services = client.scheduler_info().get("services", {})
+    except (OSError, RuntimeError, ValueError):
+        return None
+    return client.dashboard_link if "dashboard" in services else None
+
+
+@contextlib.contextmanager
+def batch_client(scheduler, workers: int | None = None, threads_per_worker: int = 1):
+    """A client for ``scheduler``: an existing ``distributed.Client`` (left open), ``"local"`` (a
+    LocalCluster of ``workers`` processes, default one per core, closed on exit) or a scheduler
+    address (``tcp://host:8786``); None yields None (in-process)."""
+    if scheduler is None or callable(getattr(scheduler, "submit", None)):
+        yield scheduler
+        return
+    if not isinstance(scheduler, str) or not scheduler:
+        raise ConfigError(f"{where('--scheduler', 'scheduler')}: expected local or a scheduler address "
+                          f"(tcp://host:8786), got {scheduler!r}")
+    if scheduler in ("slurm", "pbs"):
+        raise ConfigError(f"{where('--scheduler', 'scheduler')}: {scheduler} clusters need a [cluster] "
+                          "table; start one (purkinfer cohort, or dask_jobqueue) and pass its "
+                          "scheduler address, or use local")
+    n = number(workers, "--workers", "--workers", integer=True, low=1) if workers is not None else os.cpu_count() or 1
+    with dask_session(None, scheduler, workers=n, threads_per_worker=threads_per_worker,
+                      source=str(scheduler)) as client:
+        yield client
+
+
+# ---------------------------------------------------------------------------------- batches
 #: How many shipped problems this process has unpickled (one per worker and problem: the
 #: tests read it on every worker with ``client.run(loads)``).
 _LOADS = 0
@@ -50,9 +191,7 @@ class _Shipped:
 def _call(shipped: _Shipped, method: str | None, theta, threads: int | None):
     """What a worker runs: ``owner.method(theta)`` (``owner(theta)`` without a method)."""
     if threads:
-        from .cohort import _set_threads
-
-        _set_threads(threads)
+        set_threads(threads, threads)
     fn = shipped.owner if method is None else getattr(shipped.owner, method)
     return fn(theta)
 
@@ -111,25 +250,3 @@ def dask_batches(client, *, threads: int | None = 1) -> DaskBatches:
         raise ConfigError(f"{where('infer', 'client')}: expected a distributed.Client, got "
                           f"{type(client).__name__}")
     return DaskBatches(client, threads=threads)
-
-
-@contextlib.contextmanager
-def batch_client(scheduler, workers: int | None = None, threads_per_worker: int = 1):
-    """A client for ``scheduler``: an existing ``distributed.Client`` (left open), ``"local"`` (a
-    LocalCluster of ``workers`` processes, default one per core, closed on exit) or a scheduler
-    address (``tcp://host:8786``); None yields None (in-process). Reuses the cohort's sessions."""
-    if scheduler is None or callable(getattr(scheduler, "submit", None)):
-        yield scheduler
-        return
-    from .cohort import _Session
-
-    if not isinstance(scheduler, str) or not scheduler:
-        raise ConfigError(f"{where('--scheduler', 'scheduler')}: expected local or a scheduler address "
-                          f"(tcp://host:8786), got {scheduler!r}")
-    if scheduler in ("slurm", "pbs"):
-        raise ConfigError(f"{where('--scheduler', 'scheduler')}: {scheduler} clusters need a [cluster] "
-                          "table; start one (purkinfer cohort, or dask_jobqueue) and pass its "
-                          "scheduler address, or use local")
-    n = number(workers, "--workers", "--workers", integer=True, low=1) if workers is not None else os.cpu_count() or 1
-    with _Session(None, scheduler, n, threads_per_worker, {}, str(scheduler), n) as client:
-        yield client

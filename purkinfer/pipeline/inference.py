@@ -10,7 +10,6 @@ bull's-eye segments).
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, replace
@@ -23,9 +22,9 @@ from ..errors import ConfigError, where
 from ..forward.activation import Activation
 from ..infer import Posterior, run
 from ..signals import ECG
-from .disease import activation_summary
 from .heart_problem import HeartProblem
 from .recipes import Recipe, load_conduction, load_recipe
+from .summaries import activation_summary
 from .targets import prepare_target
 
 #: Sampling rate (Hz) of the simulated ECGs; targets at other rates are resampled explicitly.
@@ -48,17 +47,6 @@ class InferenceResult:
     def best(self) -> Activation:
         """The lowest-discrepancy particle as an :class:`Activation`."""
         return self.activation(self.posterior.best_index())
-
-
-def _plain(x):
-    """JSON form of numpy values in a summary (arrays as lists)."""
-    return x.tolist() if hasattr(x, "tolist") else str(x)
-
-
-def _json_safe(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Path | None = None,
@@ -97,6 +85,7 @@ def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Pat
     activation = activation_summary(problem, posterior)
     report_s = time.perf_counter() - t0
     best = posterior.best_index()
+    tolerance = float(posterior.tolerance)
     summary = {
         "subject": subject_name or heart.name,
         "sampler": sampler.name,
@@ -109,7 +98,7 @@ def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Pat
         "wall_time_s": float(posterior.wall_time_s),
         "setup_time_s": setup_s,
         "report_time_s": report_s,
-        "final_tolerance": _json_safe(float(posterior.tolerance)),
+        "final_tolerance": tolerance if math.isfinite(tolerance) else None,  # None: none reached
         "stop_reason": posterior.stop_reason,
         "best_discrepancy": float(posterior.discrepancy[best]),
         "best_pcc": float(pcc[best]),
@@ -139,7 +128,7 @@ def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Pat
 def write_results(result: InferenceResult, out: Path) -> None:
     """``posterior.*``, ``target.csv``, the figures and ``summary.json`` into ``out``."""
     from ..plotting import plot_bullseyes
-    from .outputs import atomic, write_text
+    from .outputs import atomic, write_json
 
     result.posterior.save(out)
     with atomic(out / "target.csv") as tmp:  # the QRS as fitted (cropped, at the simulation rate)
@@ -148,7 +137,7 @@ def write_results(result: InferenceResult, out: Path) -> None:
         plot_best_ecg(result.problem, result.posterior, tmp, result.summary)
     with atomic(out / "roots.png") as tmp:
         plot_bullseyes(root_segment_density(result.problem, result.posterior), tmp)
-    write_text(out / "summary.json", json.dumps(result.summary, indent=2, default=_plain) + "\n")
+    write_json(out / "summary.json", result.summary)
 
 
 def plot_best_ecg(problem: HeartProblem, posterior, path, summary=None):
@@ -274,25 +263,28 @@ def load_target(path) -> tuple[ECG, dict]:
     return ecg, {}
 
 
-def cli_infer(args) -> dict:
-    """``purkinfer infer``: every input checked before the subject loads; see :mod:`purkinfer.cli`."""
+def infer_to_folder(subject, out, *, recipe=None, conduction=None, target_ecg=None,
+                    seed: int | None = None, resume: bool = False, overwrite: bool = False,
+                    progress: str = "auto", scheduler=None, workers: int | None = None) -> dict:
+    """The ``purkinfer infer`` job: recipe, conduction, target (``target_ecg``: a QRS CSV or a
+    raw record, see :func:`load_target`) and the output folder ``out`` are checked before the
+    subject (a spec or a :class:`~purkinfer.subjects.Subject`) loads; a folder holding a
+    finished result is refused unless ``resume`` or ``overwrite``; one line on stderr says
+    whether the run starts fresh or resumes. ``scheduler`` / ``workers``: see
+    :func:`~.distributed.batch_client`. Returns the summary (``summary.json``)."""
     import sys
 
-    from ..subjects import load_subject
+    from .distributed import batch_client
     from .outputs import output_folder
 
-    recipe = load_recipe(args.recipe)
-    conduction = load_conduction(args.conduction, recipe)
-    target, prepared = load_target(args.target_ecg) if args.target_ecg else (None, {})
-    out = output_folder(args.out, finished="summary.json", overwrite=args.overwrite,
-                        resume=args.resume)
-    announce(out, args.resume, args.overwrite)
-    from .distributed import batch_client
-
-    with batch_client(getattr(args, "scheduler", None), getattr(args, "workers", None)) as client:
-        result = infer(load_subject(args.subject), recipe, conduction, target=target, seed=args.seed,
-                       out=out, resume=args.resume, progress=args.progress, extra_summary=prepared,
-                       client=client)
+    recipe = load_recipe(recipe)
+    conduction = load_conduction(conduction, recipe)
+    target, prepared = load_target(target_ecg) if target_ecg else (None, {})
+    out = output_folder(out, finished="summary.json", overwrite=overwrite, resume=resume)
+    announce(out, resume, overwrite)
+    with batch_client(scheduler, workers) as client:
+        result = infer(subject, recipe, conduction, target=target, seed=seed, out=out,
+                       resume=resume, progress=progress, extra_summary=prepared, client=client)
     if result.summary["time_capped"]:
         print(f"purkinfer: note: the time cap ended this run ({result.summary['stop_reason']}); "
               "its result depends on machine speed and is not reproducible", file=sys.stderr)

@@ -194,11 +194,11 @@ def _summary(choice, summaries, names) -> dict:
 
 def write_outputs(summary: dict, out: Path) -> None:
     """``summary.json`` and ``probabilities.png`` into ``out`` (atomically)."""
-    from .outputs import atomic, write_text
+    from .outputs import atomic, write_json
 
     with atomic(out / "probabilities.png") as tmp:
         plot_probabilities(summary, tmp)
-    write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_json(out / "summary.json", summary)
 
 
 def plot_probabilities(summary: dict, path) -> Path:
@@ -226,8 +226,11 @@ def plot_probabilities(summary: dict, path) -> Path:
 
 
 def _parse_prior(items) -> dict | None:
+    """A model prior from ``NAME=PROBABILITY`` items (a dict is taken as it is)."""
     if not items:
         return None
+    if isinstance(items, dict):
+        return dict(items)
     out = {}
     for item in items:
         name, sep, value = str(item).partition("=")
@@ -241,31 +244,38 @@ def _parse_prior(items) -> dict | None:
     return out
 
 
-def _parse_epsilon(text):
-    if text is None or text in ("max", "min"):
-        return text
+def _parse_epsilon(value):
+    """A tolerance from a number, a numeric string, ``"max"``, ``"min"`` or None."""
+    if value is None or value in ("max", "min"):
+        return value
     try:
-        return float(text)
-    except ValueError:
+        return float(value)
+    except (TypeError, ValueError):
         raise ConfigError(f"{where(SOURCE, '--epsilon')}: expected a positive number, 'max' or "
-                          f"'min', got {text!r}") from None
+                          f"'min', got {value!r}") from None
 
 
-def cli_compare_models(args) -> dict:
-    """``purkinfer compare-models``: every input checked first; writes OUT/summary.json and
-    OUT/probabilities.png; returns the probabilities, their errors and the best PCCs."""
+def compare_models_to_folder(subject, configurations, out, *, recipe="quick", seeds=None,
+                             target_ecg=None, epsilon=None, model_prior=None, overwrite: bool = False,
+                             progress: str = "auto") -> dict:
+    """The ``purkinfer compare-models`` job: every input checked before the subject loads, then
+    :func:`compare_models` into ``out`` (``summary.json``, ``probabilities.png``; a finished
+    folder is refused unless ``overwrite``).
+
+    ``epsilon``: a number (or its text), ``"max"`` or ``"min"``; ``model_prior``: a dict or
+    ``NAME=PROBABILITY`` items; ``target_ecg``: a QRS CSV or a raw record. Returns the
+    probabilities, their errors, the preferred configuration, epsilon and the best PCCs."""
     from ..subjects import load_subject
     from .inference import load_target
     from .outputs import output_folder
 
-    recipe = load_recipe(args.recipe)
-    epsilon = _parse_epsilon(getattr(args, "epsilon", None))
-    prior = _parse_prior(getattr(args, "model_prior", None))
-    specs, names, seeds = _check_inputs(args.conduction, recipe, args.seeds, epsilon)
+    recipe = load_recipe(recipe)
+    epsilon = _parse_epsilon(epsilon)
+    prior = _parse_prior(model_prior)
+    specs, names, seeds = _check_inputs(configurations, recipe, seeds, epsilon)
     check_model_prior(prior, names, SOURCE)
-    target, _ = load_target(args.target_ecg) if args.target_ecg else (None, {})
-    out = output_folder(args.out, finished="summary.json", overwrite=getattr(args, "overwrite", False))
-    summary = compare_models(load_subject(args.subject), specs, recipe, target=target, seeds=seeds,
-                             out=out, epsilon=epsilon, model_prior=prior,
-                             progress=getattr(args, "progress", "auto"))
+    target, _ = load_target(target_ecg) if target_ecg else (None, {})
+    out = output_folder(out, finished="summary.json", overwrite=overwrite)
+    summary = compare_models(load_subject(subject), specs, recipe, target=target, seeds=seeds,
+                             out=out, epsilon=epsilon, model_prior=prior, progress=progress)
     return {k: summary[k] for k in ("probabilities", "mc_error", "preferred", "epsilon", "best_pcc")}

@@ -12,7 +12,6 @@ loop). Files in ``--out``: ``ecg_band.csv`` (``time_ms`` and per lead ``<lead>_m
 from __future__ import annotations
 
 import csv
-import json
 import time
 from pathlib import Path
 
@@ -126,7 +125,7 @@ def run_predict(subject, folder, out, *, particles: int | None = None, seed: int
     from ..geometry.vtk_io import write_vtp, write_vtu
     from ..infer import Posterior
     from ..plotting import plot_bullseyes
-    from .outputs import write_text
+    from .outputs import write_json
 
     start = time.perf_counter()
     heart = subject.heart
@@ -175,7 +174,7 @@ def run_predict(subject, folder, out, *, particles: int | None = None, seed: int
         "inference_summary": str(summary_in) if summary_in.is_file() else None,
         "wall_time_s": time.perf_counter() - start,
     }
-    write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_json(out / "summary.json", summary)
     return summary
 
 
@@ -266,13 +265,15 @@ def _plot_speeds(path: Path, post) -> None:
     fig.savefig(path, dpi=100)
 
 
-def cli_predict(args) -> dict:
-    """``purkinfer predict``: inputs checked first."""
+def predict_to_folder(subject, posterior, out, *, particles: int | None = None, seed: int = 0) -> dict:
+    """The ``purkinfer predict`` job: the inference folder ``posterior`` and the output folder
+    ``out`` (a finished one is refused) checked before the subject (a spec or a Subject) loads,
+    then :func:`run_predict`. Returns its summary."""
     from ..infer import Posterior
-    from ..subjects import load_subject
+    from ..subjects import Subject, load_subject
     from .outputs import output_folder
 
-    Posterior.load(args.posterior)
-    out = output_folder(args.out, finished="summary.json")
-    return run_predict(load_subject(args.subject), args.posterior, out, particles=args.particles, seed=args.seed)
-
+    Posterior.load(posterior)
+    out = output_folder(out, finished="summary.json")
+    subject = subject if isinstance(subject, Subject) else load_subject(subject)
+    return run_predict(subject, posterior, out, particles=particles, seed=seed)

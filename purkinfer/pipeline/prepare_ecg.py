@@ -8,12 +8,12 @@ dict (the report plus the paths).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
 from ..errors import InputFileError
 from ..signals.prepare import prepare_ecg
+from .outputs import write_json
 
 __all__ = ["prepare_ecg_to_file"]
 
@@ -69,5 +69,5 @@ def prepare_ecg_to_file(
         "report": str(rep_path) if rep_path else None,
     }
     if rep_path is not None:
-        rep_path.write_text(json.dumps(summary, indent=2) + "\n")
+        write_json(rep_path, summary)
     return summary

@@ -113,6 +113,8 @@ def run_purkinje(heart, config: ConductionConfig, out: str | Path,
     ``full_network.txt``, ``monoalg3d_network.vtk``, ``monoalg3d_pmjs.vtk`` and the growth
     statistics to the summary.
     """
+    from .outputs import write_json
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     system = PurkinjeSystem.from_config(heart, config)
@@ -158,7 +160,7 @@ def run_purkinje(heart, config: ConductionConfig, out: str | Path,
     }
     if full:
         summary.update(_full_network(heart, system, network, out, full_config, lat_path, activation))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(out / "summary.json", summary)
     return summary
 
 

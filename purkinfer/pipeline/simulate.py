@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -71,6 +70,7 @@ def simulate_to_folder(subject, params_path, out, *, backend: str = "auto",
     from ..geometry.io import write_vtu
     from ..plotting import plot_ecgs
     from ..signals import ECG
+    from .outputs import write_json
 
     start = time.perf_counter()
     heart = subject.heart
@@ -120,5 +120,5 @@ def simulate_to_folder(subject, params_path, out, *, backend: str = "auto",
         "normalised": bool(normalise),
         "normalised_with_clinical_polarity": sim.target is not None and normalise,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(out / "summary.json", summary)
     return summary

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GeometryError
+from .outputs import write_json, write_text
 
 __all__ = ["make_virtual_cohort", "prior_truth", "random_heart", "recovery_summary",
            "recovery_table", "write_virtual_subject"]
@@ -80,7 +81,7 @@ def prior_truth(heart, recipe, conduction, generator, system=None):
 
 def _write_vtx(path: Path, mask) -> None:
     idx = np.flatnonzero(np.asarray(mask))
-    path.write_text(f"{len(idx)}\nintra\n" + "".join(f"{i}\n" for i in idx))
+    write_text(path, f"{len(idx)}\nintra\n" + "".join(f"{i}\n" for i in idx))
 
 
 def _subject_toml(name: str, folder: Path, with_ecg: bool, description: str) -> str:
@@ -100,7 +101,6 @@ def write_virtual_subject(folder, name: str, shape, heart, recipe, conduction, g
     from ..geometry.io import write_heart_vtu
     from ..subjects import load_subject_toml
     from .heart_problem import conduction_system
-    from .outputs import write_text
     from .simulate import simulated_qrs
 
     folder = Path(folder)
@@ -108,12 +108,12 @@ def write_virtual_subject(folder, name: str, shape, heart, recipe, conduction, g
     write_heart_vtu(heart, folder / "heart.vtu")
     _write_vtx(folder / "lv_endocardium.vtx", heart.lv_endocardium)
     _write_vtx(folder / "rv_endocardium.vtx", heart.rv_endocardium)
-    (folder / "electrodes.json").write_text(json.dumps(
-        {k: [float(x) for x in v] for k, v in heart.electrodes.items()}, indent=1) + "\n")
-    (folder / "shape.json").write_text(json.dumps(asdict(shape), indent=1) + "\n")
+    write_json(folder / "electrodes.json", {k: [float(x) for x in v] for k, v in heart.electrodes.items()},
+               indent=1)
+    write_json(folder / "shape.json", asdict(shape), indent=1)
     toml = folder / "subject.toml"
     desc = "virtual subject: synthetic biventricle of a random shape (shape.json, mm)"
-    toml.write_text(_subject_toml(name, folder, False, desc))
+    write_text(toml, _subject_toml(name, folder, False, desc))
     loaded = load_subject_toml(toml).heart
     truth = prior_truth(loaded, recipe, conduction, generator,
                         system=conduction_system(loaded, conduction))
@@ -159,9 +159,7 @@ def make_virtual_cohort(n_subjects: int, out, *, recipe="quick", conduction="pk2
             f"seeds = {[int(s) for s in seeds]}\n"
             + "".join(f'\n[[subjects]]\nsubject = "{name}/subject.toml"\nname = "{name}"\n'
                       for name in names))
-    path = out / "cohort.toml"
-    path.write_text(text)
-    return path
+    return write_text(out / "cohort.toml", text)
 
 
 def recovery_table(cohort_toml, runs):
@@ -174,7 +172,8 @@ def recovery_table(cohort_toml, runs):
     from ..forward.activation import Activation
     from ..infer import Posterior
     from ..subjects import load_subject_toml
-    from .cohort import INTERVAL, read_cohort
+    from .cohort.study import read_cohort
+    from .cohort.table import INTERVAL
     from .demo import root_errors_mm
 
     cohort = read_cohort(cohort_toml)
