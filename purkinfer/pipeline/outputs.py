@@ -62,9 +62,14 @@ def output_file(path, *, field: str = "OUT", suffixes: tuple[str, ...] = ()) -> 
 @contextmanager
 def atomic(path):
     """Yield a temporary path beside ``path``; rename it over ``path`` when the block ends
-    without error (so a crash never leaves a half-written or mixed result)."""
+    without error (so a crash never leaves a half-written or mixed result).
+
+    The temporary name is unique (it keeps ``path``'s suffix, which writers such as matplotlib
+    read the format from), so two processes writing the same file never share one."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    tmp = Path(name)
     try:
         yield tmp
         os.replace(tmp, path)
