@@ -15,6 +15,7 @@ geodesics are straight lines, so every rule's His->node length has a closed form
 from __future__ import annotations
 
 import itertools
+import json
 
 import numpy as np
 import pytest
@@ -30,9 +31,10 @@ from purkinfer.conduction import (
     RuleTable,
     length_from_his,
 )
+from purkinfer.conduction.rules import bundle_part, rules_from_dict
 from purkinfer.conduction.surface_graph import ventricle_graph
 from purkinfer.conduction.tree import BRANCH, TRUNK
-from purkinfer.errors import ConfigError
+from purkinfer.errors import ConfigError, GeometryError
 from purkinfer.geometry.heart import Heart
 
 R, L, WALL, N_PHI, N_Z = 20.0, 60.0, 4.0, 96, 61
@@ -145,7 +147,12 @@ def test_row_reached_nodes_have_exact_lengths(system):
     ("lv_freewall", 0, (0.4, 0.35), 0.4),
 ])
 def test_routed_lengths_match_unrolled_geodesics(system, rule, code, via, bundle_top):
-    tree = system.trees[code]
+    _check_unrolled_lengths(system.trees[code], rule, via, bundle_top)
+
+
+def _check_unrolled_lengths(tree, rule, via, bundle_top):
+    """Branch lengths of ``rule`` against the straight lines of the unrolled cylinder, leaving the
+    bundle at ab ``bundle_top`` (the lowest bundle node the rule may use) or from waypoint ``via``."""
     sel = np.flatnonzero((tree.rule == DEFAULT_RULES.names.index(rule)) & (tree.kind == BRANCH))
     sel = sel[tree.graph.ab[sel] >= bundle_top + 0.05]
     assert sel.size > 50
@@ -328,6 +335,103 @@ def test_rule_table_validation_names_the_problem():
         RuleTable(rules=(Rule("a", "lv", (Box(),), yields_to=("z",)),))
     with pytest.raises(ConfigError, match="attach"):
         RuleTable(rules=(Rule("a", "lv", (Box(),), attach="closest"),))
+
+
+def test_rules_apply_as_written_where_nothing_is_empty(system):
+    assert system.adaptations == ()
+    assert all(tree.adaptations == [] for tree in system.trees.values())
+
+
+@pytest.fixture(scope="module")
+def cut_heart(heart):
+    """The cylinders with the endocardium cut at mid-height (kept where ab >= 0.5), as a surface
+    that stops short of the apex: no bundle node below ab 0.5, no node near the ab 0.4 waypoints."""
+    keep = heart.ab >= 0.5
+    return heart.replace(lv_endocardium=heart.lv_endocardium & keep, rv_endocardium=heart.rv_endocardium & keep)
+
+
+@pytest.fixture(scope="module")
+def cut_system(cut_heart):
+    return PurkinjeSystem(cut_heart, lv_spacing_mm=15.0, rv_spacing_mm=25.0)
+
+
+def test_a_cut_endocardium_adapts_each_empty_bundle_part_and_waypoint(cut_system):
+    """Each rule whose bundle part lies below ab 0.5 leaves from the bundle's lowest node (ab 0.5);
+    each ab 0.4 waypoint snaps to the rim node of nearest rt (the mesh has rt = k / 96)."""
+    rim = 0.5
+    expected = [
+        ("lv_apical_septal", "lv", "bundle_ab", (0.0, 0.4), (rim, rim)),
+        ("lv_paraseptal_anterior", "lv", "bundle_ab", (0.0, 0.4), (rim, rim)),
+        ("lv_paraseptal_anterior", "lv", "via[0]", (0.4, 0.6), (rim, 58 / 96)),
+        ("lv_paraseptal_posterior", "lv", "bundle_ab", (0.0, 0.4), (rim, rim)),
+        ("lv_paraseptal_posterior", "lv", "via[0]", (0.4, 0.1), (rim, 10 / 96)),
+        ("lv_freewall", "lv", "bundle_ab", (0.0, 0.4), (rim, rim)),
+        ("lv_freewall", "lv", "via[0]", (0.4, 0.35), (rim, 34 / 96)),
+        ("rv_septal_paraseptal", "rv", "bundle_ab", (0.0, 0.2), (rim, rim)),
+    ]
+    got = cut_system.adaptations
+    assert [(a.rule, a.ventricle, a.field, a.requested) for a in got] == [e[:4] for e in expected]
+    for a, e in zip(got, expected):
+        assert a.used == pytest.approx(e[4], abs=1e-9)
+    assert "bundle spans ab [0.500, 1.000]" in got[0].reason
+    assert cut_system.unreachable == {"lv": 0, "rv": 0}
+    for tree in cut_system.trees.values():
+        assert tree.graph.ab[tree.bundle.apex] == rim
+        assert np.isfinite(tree.distance_mm[tree.eligible]).all()
+    rv = cut_system.trees[1]
+    served = (rv.rule == DEFAULT_RULES.names.index("rv_septal_paraseptal")) & (rv.kind == BRANCH)
+    assert served.sum() > 100 and np.all(rv.origin[served] == rv.bundle.apex)
+
+
+@pytest.mark.parametrize("rule, code, via", [
+    ("lv_apical_septal", 0, None),
+    ("rv_septal_paraseptal", 1, None),
+    ("lv_paraseptal_anterior", 0, (0.4, 0.6)),
+    ("lv_paraseptal_posterior", 0, (0.4, 0.1)),
+    ("lv_freewall", 0, (0.4, 0.35)),
+])
+def test_adapted_rules_route_along_unrolled_geodesics(cut_system, rule, code, via):
+    """On the cut cylinder the branches leave the bundle at the rim (ab 0.5), the waypoint legs run
+    along the rim row: the same closed forms as on the whole cylinder, with the bundle ending at 0.5."""
+    _check_unrolled_lengths(cut_system.trees[code], rule, via, 0.5)
+
+
+def test_an_empty_region_serves_no_node_and_changes_nothing(heart, system):
+    cap = Rule("lv_basal_cap", "lv", (Box(ab=(0.85, 1.0)),), bundle_ab=(0.9, 1.0))   # above max_ab 0.8
+    table = RuleTable(rules=(cap, *DEFAULT_RULES.rules), source="cap.toml")
+    s = PurkinjeSystem(heart, rules=table, lv_spacing_mm=15.0, rv_spacing_mm=25.0)
+    (a,) = s.adaptations
+    assert (a.rule, a.ventricle, a.field, a.requested, a.used) == (
+        "lv_basal_cap", "lv", "region", (((0.85, 1.0), (0.0, 1.0)),), None)
+    np.testing.assert_array_equal(s.candidates, system.candidates)
+    np.testing.assert_array_equal(s.node_path_length_mm, system.node_path_length_mm)
+    assert json.loads(json.dumps(a.as_dict()))["requested"] == [[[0.85, 1.0], [0.0, 1.0]]]
+    assert str(a).startswith("rule 'lv_basal_cap' (LV): field 'region': requested [[[0.850, 1.000], [0.000, 1.000]]], "
+                             "used nothing: no eligible LV endocardial node")
+
+
+def test_bundle_part_falls_back_to_the_nearest_bundle_nodes():
+    bab = np.array([1.0, 0.7, 0.45, 0.3, 0.3])
+    inside, none = bundle_part(Rule("a", "lv", (Box(),), bundle_ab=(0.0, 0.5)), bab)
+    assert none is None and inside.tolist() == [False, False, True, True, True]
+    low, a = bundle_part(Rule("a", "rv", (Box(),), bundle_ab=(0.0, 0.2)), bab)
+    assert low.tolist() == [False, False, False, True, True]
+    assert (a.field, a.ventricle, a.requested, a.used) == ("bundle_ab", "rv", (0.0, 0.2), (0.3, 0.3))
+    gap, b = bundle_part(Rule("a", "lv", (Box(),), bundle_ab=(0.5, 0.6)), bab)
+    assert gap.tolist() == [False, False, True, False, False] and b.used == (0.45, 0.45)   # 0.05 below vs 0.1 above
+
+
+def test_a_ventricle_without_a_bundle_stops_with_the_file_and_field(heart):
+    with pytest.raises(ConfigError, match="t.toml: field 'landmarks': the His point and the apex point coincide"):
+        rules_from_dict({"landmarks": {"his": [0.5, 0.85], "apex": [0.5, 0.85]}, "rules": [
+            {"name": "all", "ventricle": "lv", "region": {}}]}, source="t.toml")
+    ring = heart.ab == 0.5   # one row of nodes: both landmarks snap to the same node
+    flat = heart.replace(lv_endocardium=heart.lv_endocardium & ring)
+    with pytest.raises(GeometryError, match="cylinder fixture: field 'lv_endocardium': the His point .* same node"):
+        PurkinjeSystem(flat)
+    lv_only = RuleTable(rules=tuple(r for r in DEFAULT_RULES.rules if r.ventricle == "lv"), source="lv.toml")
+    with pytest.raises(ConfigError, match="lv.toml on cylinder fixture: field 'rules': .* RV endocardial nodes"):
+        PurkinjeSystem(heart, rules=lv_only)
 
 
 def test_a_changed_rule_changes_the_tree(heart):

@@ -10,12 +10,13 @@ from .full_config import FullNetworkConfig
 from .full_network import FullNetwork, PMJCandidates, grow_full_network
 from .network import PurkinjeNetwork, length_from_his, times_from_distance
 from .pmj import dense_region, endocardial_areas, sample_pmj_candidates
-from .rules import DEFAULT_RULES, Box, Rule, RuleTable, load_rules, rules_from_dict
+from .rules import DEFAULT_RULES, Adaptation, Box, Rule, RuleTable, load_rules, rules_from_dict
 from .system import PurkinjeSystem
 
 __all__ = [
     "BULLSEYE_SEGMENTS",
     "DEFAULT_RULES",
+    "Adaptation",
     "Box",
     "ConductionConfig",
     "FullNetwork",

@@ -25,6 +25,20 @@ The default table, :data:`DEFAULT_RULES`, reproduces the paper's rules (Camps, A
 Intervals are half-open ``[lo, hi)`` (an upper bound of 1 is inclusive); an ``rt`` interval with
 ``lo > hi`` wraps through 0. Tables load from TOML with :func:`load_rules` (see
 ``models/conduction/rules/camps2024.toml``, identical to the default).
+
+A table is written for an idealised ventricle, and a real geometry may leave part of a rule empty
+(an endocardium cut above the apex has no apical bundle, a coarse one no node near a waypoint).
+The rule then adapts in the one way that keeps its intent, and records an :class:`Adaptation`
+(rule, field, requested, used) that the conduction system reports:
+
+- ``bundle_ab``: no node of the ventricle's bundle has ``ab`` in the interval -> the branches leave
+  from the bundle nodes whose ``ab`` is closest to it (the nearest end of that bundle);
+- ``via``: no endocardial node lies within one edge (in (ab, rt)) of the waypoint -> the leg runs
+  to the node nearest to it, as it always does; the record says how far that node is;
+- ``region``: no eligible node lies in the region -> the rule serves no node (its nodes do not
+  exist on this geometry; the coverage check guarantees every eligible node has a rule).
+
+Where nothing is empty the rules apply exactly as written and nothing is recorded.
 """
 
 from __future__ import annotations
@@ -125,6 +139,9 @@ class RuleTable:
             raise ConfigError(f"{src}: field 'max_ab': expected a value in (0, 1], got {self.max_ab}")
         for key in ("his", "apex"):
             _interval(getattr(self, key), src, key, periodic=True)
+        if tuple(self.his) == tuple(self.apex):
+            raise ConfigError(f"{src}: field 'landmarks': the His point and the apex point coincide at {tuple(self.his)}, "
+                              "so no ventricle has a bundle between them")
         for i, rule in enumerate(self.rules):
             where_ = f"rules[{i}] ({rule.name})"
             if rule.ventricle not in VENTRICLES:
@@ -184,6 +201,80 @@ class RuleTable:
                         f"{int(both.sum())} nodes (e.g. ab {e_ab[j]:.3f}, rt {e_rt[j]:.3f}) without declaring "
                         f"it in yields_to"
                     )
+
+
+def coordinate_distance(ab: np.ndarray, rt: np.ndarray, point: tuple[float, float]) -> np.ndarray:
+    """Distance in (ab, rt) from ``point`` = (ab, rt) to nodes (ab (n,), rt (n,)), rt periodic in [0, 1)."""
+    drt = np.abs(np.asarray(rt) - point[1]) % 1.0
+    drt = np.minimum(drt, 1.0 - drt)
+    return np.hypot(np.asarray(ab) - point[0], drt)
+
+
+@dataclass(frozen=True)
+class Adaptation:
+    """How one rule met a geometry on which part of it is empty (see the module docstring).
+
+    Attributes:
+        rule: the rule's name; ``ventricle``: ``"lv"`` or ``"rv"``.
+        field: the rule field that adapted: ``"bundle_ab"``, ``"via[k]"`` or ``"region"``.
+        requested: what the table asks for: the ``(lo, hi)`` ab interval (``bundle_ab``), the
+            ``(ab, rt)`` waypoint (``via``), the region's boxes as ``((ab lo, hi), (rt lo, hi))``
+            pairs (``region``).
+        used: what the rule uses instead: the ``(lo, hi)`` ab span of the bundle nodes its
+            branches leave from, the ``(ab, rt)`` of the node the waypoint snaps to, or None (the
+            rule serves no node).
+        reason: why, with the numbers of the geometry (e.g. the bundle's ab span).
+    """
+
+    rule: str
+    ventricle: str
+    field: str
+    requested: tuple
+    used: tuple | None
+    reason: str
+
+    def as_dict(self) -> dict:
+        """JSON-ready form (tuples as lists)."""
+        def plain(x):
+            return [plain(v) for v in x] if isinstance(x, tuple) else x
+
+        return {"rule": self.rule, "ventricle": self.ventricle, "field": self.field,
+                "requested": plain(self.requested), "used": plain(self.used), "reason": self.reason}
+
+    def __str__(self) -> str:
+        used = "nothing" if self.used is None else _fmt(self.used)
+        return (f"rule {self.rule!r} ({self.ventricle.upper()}): field {self.field!r}: requested "
+                f"{_fmt(self.requested)}, used {used}: {self.reason}")
+
+
+def _fmt(x) -> str:
+    if isinstance(x, tuple):
+        return "[" + ", ".join(_fmt(v) for v in x) + "]"
+    return f"{x:.3f}" if isinstance(x, float) else str(x)
+
+
+def bundle_part(rule: Rule, bundle_ab: np.ndarray) -> tuple[np.ndarray, Adaptation | None]:
+    """Which bundle nodes a rule's branches leave from.
+
+    Args:
+        rule: the rule (its ``bundle_ab`` interval, inclusive at both ends).
+        bundle_ab: (b,) ab of the nodes of the rule's ventricle's bundle, b >= 1.
+
+    Returns:
+        (b,) bool mask, and None when the interval holds a bundle node; else the mask of the
+        bundle nodes whose ab is closest to the interval and the :class:`Adaptation` saying so.
+    """
+    lo, hi = rule.bundle_ab
+    bab = np.asarray(bundle_ab, dtype=np.float64)
+    inside = (bab >= lo) & (bab <= hi)
+    if inside.any():
+        return inside, None
+    gap = np.maximum(lo - bab, bab - hi)
+    nearest = gap == gap.min()
+    used = (float(bab[nearest].min()), float(bab[nearest].max()))
+    reason = (f"no {rule.ventricle.upper()} bundle node has ab in [{lo}, {hi}] (the bundle spans ab "
+              f"[{bab.min():.3f}, {bab.max():.3f}]); the branches leave from the bundle node(s) nearest to it")
+    return nearest, Adaptation(rule.name, rule.ventricle, "bundle_ab", (float(lo), float(hi)), used, reason)
 
 
 def _box(spec, src: str, name: str) -> Box:

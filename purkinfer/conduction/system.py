@@ -8,10 +8,12 @@ Build it once per heart; everything an inference needs afterwards is array look-
     system.path_length_mm        # (K,) His->candidate path length (mm)
     system.root_times(config)    # (K,) ms
     system.minimal_network([0, 3, 7])   # PurkinjeNetwork for candidates 0, 3 and 7
+    system.adaptations           # how the rules adapted to this geometry (empty: as written)
 """
 
 from __future__ import annotations
 
+import logging
 from functools import cached_property
 
 import numpy as np
@@ -27,6 +29,8 @@ from .surface_graph import ventricle_graph
 from .tree import build_tree
 
 VENTRICLE_CODES = {"lv": 0, "rv": 1}
+
+log = logging.getLogger(__name__)
 
 
 class PurkinjeSystem:
@@ -48,6 +52,10 @@ class PurkinjeSystem:
         node_path_length_mm: (N,) float64 His->node path length for every Heart node (inf: no path).
         trees: ``{0: lv, 1: rv}`` :class:`~purkinfer.conduction.tree.VentricleTree`.
         unreachable: ``{"lv": k, "rv": k}`` eligible endocardial nodes without a path.
+        adaptations: tuple of :class:`~purkinfer.conduction.rules.Adaptation`, LV rules then RV,
+            in table order: where a rule's bundle part, waypoint or region is empty on this heart
+            and how the rule adapted (rule, field, requested, used); each is also logged as a
+            warning. Empty when every rule applies as written.
     """
 
     def __init__(self, heart, rules: RuleTable = DEFAULT_RULES, lv_spacing_mm: float = 15.0,
@@ -90,6 +98,9 @@ class PurkinjeSystem:
         )
         self.node_path_length_mm = node_len
         self.unreachable = {name: int(self.trees[code].unreachable.sum()) for name, code in VENTRICLE_CODES.items()}
+        self.adaptations = tuple(a for code in VENTRICLE_CODES.values() for a in self.trees[code].adaptations)
+        for adaptation in self.adaptations:
+            log.warning("%s: %s: %s", heart.source or heart.name, rules.source, adaptation)
         for a in (self.candidates, self.candidate_ventricle, self.path_length_mm, self.node_path_length_mm):
             a.setflags(write=False)
 

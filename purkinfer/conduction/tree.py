@@ -9,6 +9,9 @@ the ventricle's endocardial graph, with predecessors kept, so no path is ever tr
   per bundle node that is actually used.
 - waypoints (``via``) are connected first, each becoming the single source of the next leg.
 
+Where a rule's bundle part, waypoint or region is empty on this geometry the rule adapts as
+:mod:`~purkinfer.conduction.rules` describes, and the tree lists each :class:`~purkinfer.conduction.rules.Adaptation`.
+
 No U-turns: a branch may *leave* its trunk (the bundle, and the His->waypoint legs it hangs from)
 but never *enter* a trunk node again, so every His->node path is a simple path and never runs back
 over the bundle (the defect the authors patched by deleting bundle edges). A node's path length is
@@ -21,9 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError, GeometryError, where
+from ..errors import GeometryError, where
 from .his import Bundle, his_bundle
-from .rules import RuleTable
+from .rules import Adaptation, Rule, RuleTable, bundle_part, coordinate_distance
 from .surface_graph import VentricleGraph, shortest_paths, walk_back
 
 #: ``kind`` codes of a node's path.
@@ -41,6 +44,7 @@ class VentricleTree:
         distance_mm: (n,) His->node path length; ``inf`` where there is no path.
         kind: (n,) NONE / TRUNK (path is a trunk prefix) / BRANCH.
         unreachable: (n,) bool, eligible but no path (cut off by the trunks).
+        adaptations: how the rules adapted to this geometry, in table order (empty: as written).
     """
 
     graph: VentricleGraph
@@ -50,6 +54,7 @@ class VentricleTree:
     distance_mm: np.ndarray
     kind: np.ndarray
     unreachable: np.ndarray
+    adaptations: list[Adaptation] = field(default_factory=list)
     # path encoding
     trunks: list = field(default_factory=list)          # list of (m,) local paths from the His point
     trunk_of: np.ndarray | None = None                   # (n,) trunk id or -1
@@ -96,18 +101,21 @@ def build_tree(graph: VentricleGraph, table: RuleTable, source: str | None = Non
 
     for index, rule in table.for_ventricle(v):
         name = f"{table.source}: rule {rule.name!r}"
-        lo, hi = rule.bundle_ab
-        bab = graph.ab[bundle.path]
-        sources = bundle.path[(bab >= lo) & (bab <= hi)]
-        if sources.size == 0:
-            raise ConfigError(
-                f"{name}: field 'bundle_ab': no {v.upper()} bundle node has ab in [{lo}, {hi}] on {source} "
-                f"(bundle ab spans [{bab.min():.3f}, {bab.max():.3f}])"
-            )
+        targets = np.flatnonzero(rule_of == index)
+        if targets.size == 0:
+            tree.adaptations.append(Adaptation(
+                rule.name, v, "region", tuple((box.ab, box.rt) for box in rule.region), None,
+                f"no eligible {v.upper()} endocardial node (ab <= {table.max_ab}, main component) lies in the "
+                "region and not in an earlier rule's; the rule serves no node"))
+            continue
+        part, adapted = bundle_part(rule, graph.ab[bundle.path])
+        if adapted is not None:
+            tree.adaptations.append(adapted)
+        sources = bundle.path[part]
         blocked = on_bundle.copy()
         attach = rule.attach
-        for ab, rt in rule.via:
-            w = graph.nearest(ab, rt)
+        for k, (ab, rt) in enumerate(rule.via):
+            w = _waypoint_node(graph, rule, k, tree.adaptations)
             if tree.trunk_of[w] < 0:
                 dist, pred, origin = _attach(graph, blocked, sources, [w], attach, graph.ab)
                 if not np.isfinite(dist[w]):
@@ -124,7 +132,6 @@ def build_tree(graph: VentricleGraph, table: RuleTable, source: str | None = Non
             blocked[trunk] = True
             sources, attach = np.asarray([w]), "nearest"
 
-        targets = np.flatnonzero(rule_of == index)
         on_trunk = tree.trunk_of[targets] >= 0
         for t in targets[on_trunk]:
             tree.kind[t] = TRUNK
@@ -146,6 +153,27 @@ def build_tree(graph: VentricleGraph, table: RuleTable, source: str | None = Non
             tree.distance_mm[hit] = trunk_dist[origin[hit]] + d[ok]
             tree.unreachable[group_targets[~ok]] = True
     return tree
+
+
+def _waypoint_node(graph: VentricleGraph, rule: Rule, k: int, adaptations: list) -> int:
+    """Local node of waypoint ``rule.via[k]``: the main-component node nearest to it in (ab, rt).
+
+    The waypoint counts as met when it lies within that node's longest edge (measured in (ab, rt)),
+    i.e. inside the mesh around the node; otherwise the endocardium has no node near it and the
+    snap is recorded in ``adaptations``.
+    """
+    point = rule.via[k]
+    w = graph.nearest(*point)
+    gap = float(coordinate_distance(graph.ab[w], graph.rt[w], point))
+    neighbours = graph.cols[graph.rows == w]
+    reach = float(coordinate_distance(graph.ab[neighbours], graph.rt[neighbours], (graph.ab[w], graph.rt[w])).max())
+    if gap > reach:
+        adaptations.append(Adaptation(
+            rule.name, graph.ventricle, f"via[{k}]", tuple(float(c) for c in point),
+            (float(graph.ab[w]), float(graph.rt[w])),
+            f"no {graph.ventricle.upper()} endocardial node lies within one edge of the waypoint (the nearest is "
+            f"{gap:.3f} away in (ab, rt), its edges reach {reach:.3f}); the leg runs to that nearest node"))
+    return w
 
 
 def _add_trunk(tree: VentricleTree, path, dist, trunk_dist, force_last: bool = False) -> None:
