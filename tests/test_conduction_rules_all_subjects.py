@@ -127,3 +127,17 @@ def test_adapted_rv_septum_on_crtdemo_is_not_an_outlier():
     t_root = system.root_times(config)[system.candidate_ventricle == 1]
     t_all = rv.distance_mm[rv.eligible] / config.purkinje_speed
     assert t_all.min() <= t_root.min() and t_root.max() <= t_all.max()
+
+
+def test_purkinje_summary_names_the_adaptation(tmp_path):
+    """`purkinfer purkinje crtdemo` builds and its summary.json says how the rule adapted."""
+    import json
+
+    from purkinfer.cli import main
+
+    if not (data_root() / "purkinje-learning-crtdemo-biv").is_dir():
+        pytest.skip(f"needs purkinje-learning-crtdemo-biv under {data_root()}")
+    assert main(["purkinje", "crtdemo", "--config", "pk200", "--out", str(tmp_path)]) == 0
+    (adapted,) = json.loads((tmp_path / "summary.json").read_text())["rule_adaptations"]
+    assert (adapted["rule"], adapted["field"]) == ("rv_septal_paraseptal", "bundle_ab")
+    assert adapted["requested"] == [0.0, 0.2] and adapted["used"][0] > 0.2

@@ -156,6 +156,7 @@ def run_purkinje(heart, config: ConductionConfig, out: str | Path,
         "network_length_mm": network.length_mm,
         "network_crossings": network.crossings,
         "max_time_error_ms": system.root_time_error_ms(network),
+        "rule_adaptations": [a.as_dict() for a in system.adaptations],
         "unreachable_nodes": system.unreachable,
     }
     if full:
