@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError, where
-from .cells import get_cell_model
+from .cells import cell_family, get_cell_model
 from .cells.base import CellModel
 
 LABELS = ("endo", "mid", "epi")
@@ -25,9 +25,6 @@ LABELS = ("endo", "mid", "epi")
 DEFAULT_FRACTIONS = {"endo": 0.45, "mid": 0.25, "epi": 0.30}
 #: What each family calls its mid-myocardial cell.
 _MID = {"tentusscher2006": "m", "bueno_orovio": "m", "tor_ord": "mid"}
-_FAMILY = {"tt06": "tentusscher2006", "tentusscher": "tentusscher2006", "tentusscher2006": "tentusscher2006",
-           "bo": "bueno_orovio", "bueno_orovio": "bueno_orovio", "minimal": "bueno_orovio",
-           "torord": "tor_ord", "tor_ord": "tor_ord", "tor-ord": "tor_ord", "tomek2019": "tor_ord"}
 
 
 def transmural_labels(tm, fractions: dict | None = None) -> np.ndarray:
@@ -61,7 +58,10 @@ class TransmuralCellModel(CellModel):
     independent_cells = False  # the step needs every cell's label
 
     def __init__(self, family: str, labels, **overrides):
-        key = _FAMILY.get(str(family).lower())
+        try:  # a family name, not one cell type of it ("tt06", not "tt06:epi")
+            key = None if ":" in str(family) else cell_family(family)
+        except ConfigError:
+            key = None
         if key is None:
             raise ConfigError(f"{where('TransmuralCellModel', 'family')}: expected one of tt06, bo, torord "
                               f"(with endo/mid/epi cell types), got {family!r}")
