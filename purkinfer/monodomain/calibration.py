@@ -316,7 +316,7 @@ class PMJDelayResult:
             the tissue fired and the terminal did not (retrograde block).
         direction: 'anterograde' or 'retrograde' (what was stimulated).
         purkinje_lat, upstream_lat, tissue_lat: ms (nan where not activated).
-        r_pmj kΩ, n_pmj; wall_s.
+        r_pmj, n_pmj, wall_s: the junction's resistance (kΩ) and linked tissue cells; the run's wall time (s).
     """
 
     delay_ms: float | None
