@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -81,3 +82,26 @@ def test_pk_infer_stays_the_job_whichever_is_imported_first(first):
                       "assert pk.infer.__module__ == 'purkinfer.pipeline.inference', pk.infer",
                       "import sys; assert sys.modules['purkinfer.infer'].SMCABC is SMCABC"])
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def _resolve(path: str):
+    """The object a dotted path names: the longest importable module, then attributes."""
+    parts = path.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for part in parts[i:]:
+            obj = getattr(obj, part)
+        return obj
+    raise ImportError(path)
+
+
+def test_the_api_reference_lists_every_name_with_its_home():
+    rows = re.findall(r"^\| `(\w+)` \| \[`([\w.]+)`\]\[([\w.]+)\] \|$",
+                      (ROOT / "docs" / "reference" / "index.md").read_text(), flags=re.MULTILINE)
+    assert sorted(name for name, _, _ in rows) == sorted(NAMES)
+    for name, shown, target in rows:
+        assert shown == target
+        assert _resolve(target) is getattr(pk, name), name
