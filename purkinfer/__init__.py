@@ -1,33 +1,35 @@
 """purkinfer: cardiac digital twins of the ventricular activation sequence.
 
-``import purkinfer as pk`` is the front door. Each name below loads its module on first use
-(PEP 562), so ``import purkinfer`` and ``import purkinfer.forward`` load no job of the
-application layer (``purkinfer.pipeline``). ``pk.infer`` is the inference job; the heart-free
-engine beneath it stays the package ``purkinfer.infer``, imported by its full name
-(``from purkinfer.infer import SMCABC``).
+``import purkinfer as pk`` is the front door. Each name loads its module on first use (PEP 562),
+so ``import purkinfer`` and ``import purkinfer.forward`` load no job of the application layer
+(``purkinfer.pipeline``). ``pk.infer`` is the inference job; the heart-free engine beneath it
+stays the package ``purkinfer.infer``, imported by its full name (``from purkinfer.infer import
+SMCABC``).
 
-Data:
-    Heart: the validated, immutable biventricular geometry (mm), from ``purkinfer.geometry``.
-    ECG: named leads, ``data`` (B, L, T) at ``sampling_hz``, from ``purkinfer.signals``.
-    Activation: conduction speeds by name (mm/ms), root nodes and root times (ms): the one
-        description of an activation every stage reads and writes (``purkinfer.forward.activation``).
-    Subject: a heart with its clinical ECG; ``load_subject(spec)`` makes one from a shipped name
-        (``"dti004"``), ``"synthetic:S"`` (the built-in heart at S mm), a subject TOML or a folder
-        (``purkinfer.subjects``).
-    PurkinferError: the base class of every error raised for bad input (``purkinfer.errors``).
+The data (lengths mm, times ms, speeds mm/ms):
 
-Jobs (``purkinfer.pipeline``):
-    simulate_qrs(heart, activation): the pseudo-ECG of an activation, cut to its QRS.
-    infer(subject, recipe, conduction, ...): SMC-ABC inference of root nodes and speeds from an
-        ECG, returning an ``InferenceResult``; ``load_recipe`` and ``load_conduction`` read the
-        shipped recipes and conduction configurations (or TOML files).
-    build_twin(subject, posterior=... | params=..., options=TwinOptions(...)): the calibrated
-        monodomain twin of an inferred activation.
-    Cohort, read_cohort: many inferences (subjects x conductions x seeds) run on Dask.
-    predict(subject, folder, out): the posterior-predictive files of an inference folder;
-        ``predictive(heart, posterior)`` the same in memory.
-    compare_models(subject, configurations, ...): posterior probabilities of conduction
-        configurations (ABC evidence); ``compare_conduction`` the discrepancy comparison.
+- ``Heart``: the validated, immutable biventricular geometry (``purkinfer.geometry``).
+- ``ECG``: named leads, ``data`` (B, L, T) at ``sampling_hz`` (``purkinfer.signals``).
+- ``Activation``: conduction speeds by name, root nodes and root times, the one description of an
+  activation every stage reads and writes (``purkinfer.forward.activation``).
+- ``Subject``, ``load_subject(spec)``: a heart with its clinical ECG, from a shipped name
+  (``"dti004"``), ``"synthetic:S"`` (the built-in heart at S mm), a subject TOML or a folder
+  (``purkinfer.subjects``).
+- ``PurkinferError``: the base class of every error raised for bad input (``purkinfer.errors``).
+
+The jobs (``purkinfer.pipeline``):
+
+- ``simulate_qrs(heart, activation)``: the pseudo-ECG of an activation, cut to its QRS.
+- ``infer(subject, recipe, conduction, ...)``: SMC-ABC inference of root nodes and speeds from an
+  ECG, returning an ``InferenceResult``; ``load_recipe`` and ``load_conduction`` read the shipped
+  recipes and conduction configurations, or TOML files.
+- ``build_twin(subject, posterior=... | params=..., options=TwinOptions(...))``: the calibrated
+  monodomain twin of an inferred activation.
+- ``Cohort``, ``read_cohort(path)``: many inferences (subjects × conductions × seeds) on Dask.
+- ``predict(subject, folder, out)``: the posterior-predictive files of an inference folder;
+  ``predictive(heart, posterior)`` the same in memory.
+- ``compare_models(subject, configurations, ...)``: posterior probabilities of conduction
+  configurations (ABC evidence); ``compare_conduction`` the discrepancy comparison.
 """
 
 import importlib
