@@ -1,4 +1,4 @@
-"""Griffe extension for the API reference: the two docstring conventions of purkinfer that
+"""Griffe extension for the API reference: the docstring conventions of purkinfer that
 Google-style parsing does not know.
 
 1. Cross-references are written as Sphinx roles (``:func:`~purkinfer.forward.Eikonal```,
@@ -10,6 +10,9 @@ Google-style parsing does not know.
    Griffe's own check would report the group as one unknown name, so it is switched off in
    ``mkdocs.yml`` and done here name by name: a documented parameter the signature lacks is a
    warning (an error under ``mkdocs build --strict``).
+3. Literal blocks are introduced the reStructuredText way, by a paragraph ending in ``::`` (or a
+   line of ``::`` alone) above an indented block. The indented block is already a Markdown code
+   block; the marker becomes ``:`` (or disappears), as Sphinx renders it.
 """
 
 from __future__ import annotations
@@ -20,12 +23,15 @@ import griffe
 
 ROLE = re.compile(r":(?:py:)?(?:func|class|meth|mod|data|attr|obj|exc|const):`(?P<body>[^`]+)`")
 EXPLICIT = re.compile(r"^(?P<title>.*?)\s*<(?P<target>[^<>]+)>$")
+LITERAL_ALONE = re.compile(r"^[ \t]*::[ \t]*\n", flags=re.MULTILINE)
+LITERAL_END = re.compile(r"(?<=\S)::[ \t]*$", flags=re.MULTILINE)
 
 
 def _resolve(obj: griffe.Object, name: str) -> str | None:
     """The full path ``name`` stands for in the scope of ``obj`` (None if it resolves nowhere)."""
     name = name.lstrip(".")
-    if name.startswith("purkinfer."):
+    root = obj.package.name
+    if name == root or name.startswith(root + "."):
         return name
     head, _, rest = name.partition(".")
     scope = obj
@@ -90,11 +96,12 @@ def _objects(obj: griffe.Object):
 
 
 class PurkinferDocstrings(griffe.Extension):
-    """Sphinx roles to links, and the grouped-parameter check (module docstring)."""
+    """Sphinx roles to links, the grouped-parameter check, literal-block markers (module docstring)."""
 
     def on_package(self, *, pkg: griffe.Module, **kwargs) -> None:
         for obj in _objects(pkg):
             if obj.docstring is None:
                 continue
             _check_parameters(obj)
-            obj.docstring.value = ROLE.sub(lambda m, o=obj: _link(o, m), obj.docstring.value)
+            text = ROLE.sub(lambda m, o=obj: _link(o, m), obj.docstring.value)
+            obj.docstring.value = LITERAL_END.sub(":", LITERAL_ALONE.sub("", text))

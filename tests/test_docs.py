@@ -98,12 +98,12 @@ def test_docs_block_runs(path, block, tmp_path, monkeypatch):
 def test_the_reference_extension_checks_grouped_parameters_and_links_roles(tmp_path, caplog):
     """``docs/griffe_purkinfer.py``: a grouped ``a, b:`` entry is checked name by name against the
     signature (a name the signature lacks is a warning, which fails ``mkdocs build --strict``), and a
-    Sphinx role becomes a link to the object it names."""
+    Sphinx role becomes a link to the object it names, and a literal block's ``::`` a colon."""
     griffe = pytest.importorskip("griffe")
     package = tmp_path / "planted"
     package.mkdir()
     (package / "__init__.py").write_text(
-        'def f(a, b):\n    """Calls :func:`g` and :func:`~planted.g`.\n\n    Args:\n'
+        'def f(a, b):\n    """Calls :func:`g` and :func:`~planted.g`, as in::\n\n        g()\n\n    Args:\n'
         '        a, b: both in the signature.\n        c, a: c is not.\n    """\n\n\n'
         'def g():\n    """A helper."""\n')
     extensions = griffe.load_extensions(str(DOCS / "griffe_purkinfer.py"))
@@ -114,4 +114,5 @@ def test_the_reference_extension_checks_grouped_parameters_and_links_roles(tmp_p
     assert not any("Parameter 'a'" in m or "Parameter 'b'" in m for m in warned), warned
     doc = module["f"].docstring.value
     assert ":func:" not in doc
-    assert '<autoref identifier="planted.g" optional><code>g</code></autoref>' in doc
+    link = '<autoref identifier="planted.g" optional><code>g</code></autoref>'
+    assert doc.startswith(f"Calls {link} and {link}, as in:\n\n    g()\n")
