@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from purkinfer.errors import GeometryError, InputFileError
+from purkinfer.geometry.fibres import orthogonal_frame
 from purkinfer.geometry.loaders_vtk import (
     match_points,
-    orthogonal_frame,
     read_legacy_vtk_points,
     read_vtk_geometry,
 )

@@ -1,9 +1,11 @@
-"""Rule-based fibres: a helix angle that varies linearly through the wall.
+"""Fibre frames: rule-based fibres, per-element directions mapped to the nodes, the angle between
+two direction fields, and a fibre completed to an orthonormal frame (:func:`orthogonal_frame`).
 
-Given per-node transmural and apicobasal directions and the transmural coordinate ``tm``
-(endo 1 -> epi 0), the fibre is the circumferential direction rotated about the transmural axis by
-the helix angle ``alpha(tm) = alpha_epi + (alpha_endo - alpha_epi) * tm``. Sheet = transmural,
-normal = fibre x sheet, so the frame is right-handed and orthonormal.
+Rule-based fibres: a helix angle that varies linearly through the wall. Given per-node transmural
+and apicobasal directions and the transmural coordinate ``tm`` (endo 1 -> epi 0), the fibre is the
+circumferential direction rotated about the transmural axis by the helix angle
+``alpha(tm) = alpha_epi + (alpha_endo - alpha_epi) * tm``. Sheet = transmural, normal = fibre x
+sheet, so the frame is right-handed and orthonormal.
 """
 
 from __future__ import annotations
@@ -82,3 +84,22 @@ def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     cos = np.abs(np.einsum("ij,ij->i", a, b)) / np.maximum(
         np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
     return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+def orthogonal_frame(fibre: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sheet and normal (each (N, 3) unit) completing unit ``fibre`` to a right-handed frame.
+
+    sheet = ``direction`` minus its fibre component, normalised; where ``direction`` is (nearly)
+    parallel to the fibre, the coordinate axis least aligned with the fibre is used instead.
+    normal = fibre x sheet.
+    """
+    f = np.asarray(fibre, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    s = d - np.einsum("ij,ij->i", d, f)[:, None] * f
+    weak = np.linalg.norm(s, axis=1) < 1e-6 * np.maximum(np.linalg.norm(d, axis=1), 1e-300)
+    if weak.any():
+        axis = np.eye(3)[np.argmin(np.abs(f[weak]), axis=1)]
+        s[weak] = axis - np.einsum("ij,ij->i", axis, f[weak])[:, None] * f[weak]
+    s /= np.linalg.norm(s, axis=1, keepdims=True)
+    normal = np.cross(f, s)
+    return s, normal / np.linalg.norm(normal, axis=1, keepdims=True)

@@ -27,8 +27,9 @@ from collections.abc import Mapping
 import numpy as np
 
 from ..errors import GeometryError, where
+from .completion import complete_frame
 from .elements import to_tetrahedra
-from .fibres import angle_between_deg, element_to_node_directions
+from .fibres import element_to_node_directions
 from .heart import SCALAR_FIELDS, Heart
 from .join import join_coincident_nodes, require_connected
 
@@ -272,25 +273,11 @@ def heart_from_arrays(
 
 
 def _frame(nodes, tets, parent, fibres, sheets, location, coords, report) -> dict:
-    """fibre/sheet/normal (N, 3) at the nodes: mapped, completed or rule-based (see module doc)."""
-    from .coordinates import fibres_from_coordinates
-    from .loaders_vtk import orthogonal_frame
-
+    """fibre/sheet/normal (N, 3) at the nodes: per-element fibres (and sheets) mapped to the nodes,
+    then completed or rule-based by :func:`purkinfer.geometry.completion.complete_frame`."""
     n = len(nodes)
-    rule = None
-    try:
-        if np.ptp(coords["tm"]) == 0:
-            raise GeometryError(f"{where(None, 'tm')}: the transmural coordinate is constant")
-        rule = fibres_from_coordinates(nodes, tets, coords)
-    except GeometryError as exc:  # e.g. constant tm on a test block: no transmural direction
-        if fibres is None:
-            raise
-        report["rule_based_fibres"] = f"not available ({exc})"
-    if fibres is None:
-        report["computed"].append("rule-based fibre/sheet/normal (helix +60 endo to -60 epi)")
-        f, s, nn = rule
-        return {"fibre": f, "sheet": s, "normal": nn}
-    if location == "elements":
+    f, s = fibres, sheets
+    if fibres is not None and location == "elements":
         p = nodes[tets]
         vol = (
             np.abs(
@@ -305,24 +292,10 @@ def _frame(nodes, tets, parent, fibres, sheets, location, coords, report) -> dic
             "per element -> nodes: dominant eigenvector of the volume-weighted "
             f"sum of f fᵀ (median coherence {float(np.median(coherence)):.3f})"
         )
-        s = None
         if sheets is not None:
             s, _ = element_to_node_directions(n, tets, vol, sheets[parent])
-    else:
-        f, s = fibres, sheets
+    elif fibres is not None:
         report["fibres"] = "per node (given)"
-    if s is None:
-        if rule is None:  # no transmural direction: any orthogonal direction
-            s, nn = orthogonal_frame(f, np.cross(f, [0.267, 0.535, 0.802]))
-        else:
-            s, nn = orthogonal_frame(f, rule[1])
-        report["computed"].append("sheet = transmural direction orthogonal to the fibres")
-    else:
-        s, nn = orthogonal_frame(f, s)  # re-orthonormalised against the fibre
-    if rule is not None:
-        angle = angle_between_deg(f, rule[0])
-        report["fibre_agreement_with_rule_based_deg"] = {
-            "median": round(float(np.median(angle)), 2),
-            "p90": round(float(np.percentile(angle, 90)), 2),
-        }
+    f, s, nn, computed = complete_frame(nodes, tets, coords, f, s, report)
+    report["computed"] += computed
     return {"fibre": f, "sheet": s, "normal": nn}

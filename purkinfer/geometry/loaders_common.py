@@ -22,6 +22,27 @@ def require_file(path: Path, field: str) -> Path:
     return path
 
 
+def read_lines(path: Path, field: str) -> list[str]:
+    """The non-blank lines of a text file; :class:`InputFileError` naming it and ``field`` if it is
+    missing or unreadable."""
+    path = require_file(path, field)
+    try:
+        return [line for line in path.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{path}: field '{field}': cannot read ({exc})") from None
+
+
+def header_count(lines: list[str], path: Path, field: str) -> int:
+    """The count that the first word of a file's header line (``lines[0]``) states."""
+    try:
+        count = int(lines[0].split()[0])
+    except (IndexError, ValueError):
+        raise InputFileError(
+            f"{path}: field '{field}': expected a header line with the count"
+        ) from None
+    return count
+
+
 def read_numeric_csv(path: Path, field: str, columns: int | None = None, rows: int | None = None) -> np.ndarray:
     """Headerless comma-separated numbers as float64, shape (rows, columns) or (rows,) for one column.
 
@@ -110,3 +131,29 @@ def read_electrodes_json(path: Path, scale: float) -> dict[str, np.ndarray]:
             raise GeometryError(f"{path}: field 'electrodes': electrode {name!r} must be 3 finite numbers, got {pos!r}")
         out[str(name)] = arr * scale
     return out
+
+
+def read_vtx(path: str | Path, n_nodes: int | None = None) -> np.ndarray:
+    """(K,) int64 0-based node indices of a ``.vtx`` vertex list (openCARP's format, also the VTK
+    loader's landmark lists): a header line with the count, optionally a line ``intra`` or
+    ``extra``, then one index per line. ``n_nodes``: the indices must lie in ``[0, n_nodes)``."""
+    path = Path(path)
+    lines = read_lines(path, "vtx")
+    n = header_count(lines, path, "vtx")
+    body = lines[1:]
+    if body and body[0].strip().lower() in ("intra", "extra"):
+        body = body[1:]
+    try:
+        idx = np.array([int(line.split()[0]) for line in body], dtype=np.int64)
+    except ValueError:
+        raise InputFileError(f"{path}: field 'vtx': non-integer node index") from None
+    if len(idx) != n:
+        raise GeometryError(
+            f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}"
+        )
+    if n_nodes is not None and idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
+        raise GeometryError(
+            f"{path}: field 'vtx': node index out of range [0, {n_nodes}): "
+            f"min {idx.min()}, max {idx.max()}"
+        )
+    return idx

@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import GeometryError, InputFileError
 from ..units import length_scale_to_mm
 from .from_arrays import heart_from_arrays
-from .loaders_common import read_electrodes_json, require_electrodes, require_file
+from .loaders_common import header_count, read_electrodes_json, read_lines, read_vtx, require_electrodes
 
 __all__ = ["load_opencarp_heart", "read_elem", "read_lon", "read_pts", "read_vtx"]
 
@@ -44,29 +44,11 @@ ELEMENT_TYPES = {
 }
 
 
-def _lines(path: Path, field: str) -> list[str]:
-    path = require_file(path, field)
-    try:
-        return [line for line in path.read_text().splitlines() if line.strip()]
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: field '{field}': cannot read ({exc})") from None
-
-
-def _count(lines: list[str], path: Path, field: str) -> int:
-    try:
-        count = int(lines[0].split()[0])
-    except (IndexError, ValueError):
-        raise InputFileError(
-            f"{path}: field '{field}': expected a header line with the count"
-        ) from None
-    return count
-
-
 def read_pts(path: str | Path) -> np.ndarray:
     """(N, 3) float64 node positions in the file's unit (openCARP: µm)."""
     path = Path(path)
-    lines = _lines(path, "pts")
-    n = _count(lines, path, "pts")
+    lines = read_lines(path, "pts")
+    n = header_count(lines, path, "pts")
     if len(lines) - 1 != n:
         raise GeometryError(
             f"{path}: field 'pts': header says {n} nodes, the file has {len(lines) - 1} rows"
@@ -87,8 +69,8 @@ def read_elem(path: str | Path) -> tuple[list[tuple[str, np.ndarray]], np.ndarra
     element in file order (-1 where absent) and ``order`` (E,): the file row of each element in
     the concatenated blocks (so per-element data in file order maps as ``data[order]``)."""
     path = Path(path)
-    lines = _lines(path, "elem")
-    n = _count(lines, path, "elem")
+    lines = read_lines(path, "elem")
+    n = header_count(lines, path, "elem")
     if len(lines) - 1 != n:
         raise GeometryError(
             f"{path}: field 'elem': header says {n} elements, the file has {len(lines) - 1} rows"
@@ -126,7 +108,7 @@ def read_elem(path: str | Path) -> tuple[list[tuple[str, np.ndarray]], np.ndarra
 def read_lon(path: str | Path, n_elements: int) -> tuple[np.ndarray, np.ndarray | None]:
     """Per-element fibres (E, 3) and sheets (E, 3) or None, in file order."""
     path = Path(path)
-    lines = _lines(path, "lon")
+    lines = read_lines(path, "lon")
     first = lines[0].split()
     body = lines[1:] if len(first) == 1 else lines
     if len(first) == 1 and first[0] not in ("1", "2"):
@@ -148,30 +130,6 @@ def read_lon(path: str | Path, n_elements: int) -> tuple[np.ndarray, np.ndarray 
     if not np.isfinite(data).all():
         raise GeometryError(f"{path}: field 'lon': NaN or inf")
     return data[:, :3], (data[:, 3:] if width == 6 else None)
-
-
-def read_vtx(path: str | Path, n_nodes: int | None = None) -> np.ndarray:
-    """(K,) int64 0-based node indices of a ``.vtx`` vertex list."""
-    path = Path(path)
-    lines = _lines(path, "vtx")
-    n = _count(lines, path, "vtx")
-    body = lines[1:]
-    if body and body[0].strip().lower() in ("intra", "extra"):
-        body = body[1:]
-    try:
-        idx = np.array([int(line.split()[0]) for line in body], dtype=np.int64)
-    except ValueError:
-        raise InputFileError(f"{path}: field 'vtx': non-integer node index") from None
-    if len(idx) != n:
-        raise GeometryError(
-            f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}"
-        )
-    if n_nodes is not None and idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
-        raise GeometryError(
-            f"{path}: field 'vtx': node index out of range [0, {n_nodes}): "
-            f"min {idx.min()}, max {idx.max()}"
-        )
-    return idx
 
 
 def load_opencarp_heart(

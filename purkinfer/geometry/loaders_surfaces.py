@@ -18,9 +18,10 @@ import numpy as np
 
 from ..errors import GeometryError, InputFileError
 from ..units import length_scale_to_mm
+from .completion import complete_fields
 from .heart import SCALAR_FIELDS, Heart
 from .loaders_common import check_finite, read_electrodes_json, require_electrodes
-from .loaders_vtk import complete_fields, read_meshio
+from .loaders_vtk import read_meshio
 from .meshing import tetrahedralise_surface
 from .vtk_io import read_vtp
 

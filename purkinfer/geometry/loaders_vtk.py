@@ -19,9 +19,9 @@ Inputs (all paths relative to the data folder):
 * ``base``, ``apex``, ``epicardium`` (optional landmarks for the coordinate solver): surface files
   matched by position like the endocardia, or ``.vtx`` node lists (0-based indices).
 
-Ventricular coordinates missing from the mesh are computed with
-``purkinfer.geometry.coordinates`` (Laplace-Dirichlet solves) and the sheet direction from their
-transmural gradient; without that module such a mesh raises a :class:`GeometryError` saying so.
+Ventricular coordinates and frame directions missing from the mesh are computed by
+:func:`purkinfer.geometry.completion.complete_fields` (Laplace-Dirichlet coordinates; the sheet
+from their transmural gradient).
 """
 
 from __future__ import annotations
@@ -33,16 +33,15 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import GeometryError, InputFileError, where
+from ..errors import GeometryError, InputFileError
 from ..units import length_scale_to_mm
+from .completion import complete_fields
+from .fibres import element_to_node_directions, orthogonal_frame
 from .heart import SCALAR_FIELDS, Heart
-from .loaders_common import check_finite, read_electrodes_json, require_electrodes, require_file
+from .loaders_common import check_finite, read_electrodes_json, read_vtx, require_electrodes, require_file
 from .vtk_io import read_legacy_vtk_points
 
 log = logging.getLogger(__name__)
-
-
-
 
 #: Readers by file extension (meshio's per-format modules; ``meshio.read`` itself calls
 #: ``sys.exit`` when a file fails to parse, so it is not used).
@@ -118,8 +117,6 @@ def read_volume_mesh(path: Path, field: str = "mesh"):
 
 def _cell_fibres(nodes, tets, parent, cell_data, path):
     """Per-cell fibre (and sheet) cell data -> unit node vectors (sign-free, volume-weighted)."""
-    from .fibres import element_to_node_directions
-
     name = "fibre" if "fibre" in cell_data else "fiber"
     f_cells = _normalised(np.asarray(cell_data[name], dtype=np.float64), path, name)
     p = nodes[tets]
@@ -142,8 +139,6 @@ def _node_set(path: Path, nodes: np.ndarray, scale: float, tolerance: float, fie
     position within ``tolerance`` mm)."""
     mask = np.zeros(len(nodes), bool)
     if Path(path).suffix.lower() == ".vtx":
-        from .loaders_opencarp import read_vtx
-
         idx = read_vtx(path, len(nodes) if old_to_new is None else len(old_to_new))
         mask[idx if old_to_new is None else old_to_new[idx]] = True
         return mask
@@ -319,74 +314,3 @@ def _normalised(vectors: np.ndarray, path, field: str) -> np.ndarray:
     if zero.size:
         raise GeometryError(f"{path}: field '{field}': {zero.size} zero-length vectors (e.g. row {zero[0]})")
     return vectors / norm
-
-
-def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict | None = None,
-                    report: dict | None = None) -> str:
-    """Fill in ``geo`` (in place) what the files lack; returns a sentence saying what was computed.
-
-    Missing ventricular coordinates come from
-    :func:`purkinfer.geometry.coordinates.ventricular_coordinates` (Laplace-Dirichlet solves on the
-    mesh; ``surfaces`` may give its ``base``/``epicardium`` masks). Without fibres the whole frame is
-    rule-based (:func:`purkinfer.geometry.coordinates.fibres_from_coordinates`); with shipped fibres
-    but no sheet, the sheet is the transmural direction made orthogonal to the fibre and
-    normal = fibre x sheet. Shipped fields are never overwritten. ``surfaces`` may also give the
-    ``apex``. With shipped fibres and a ``report`` dict, the sign-free angle between them and the
-    rule-based fibres is stored there as ``fibre_agreement_with_rule_based_deg`` (median, p90).
-    """
-    try:
-        from .coordinates import fibres_from_coordinates, ventricular_coordinates
-    except ImportError:
-        raise GeometryError(
-            f"{where(source, (missing or ['sheet'])[0])}: the files give no {'/'.join(missing or ['sheet'])} "
-            "and purkinfer.geometry.coordinates (Laplace coordinates) is not available to compute them"
-        ) from None
-    t0 = time.perf_counter()
-    surfaces = surfaces or {}
-    coords = ventricular_coordinates(
-        geo["nodes"], geo["tetrahedra"], geo["lv_endocardium"], geo["rv_endocardium"],
-        surfaces.get("base"), surfaces.get("epicardium"), apex=surfaces.get("apex"), source=source,
-        return_details=True,
-    )
-    done = []
-    for name in missing:
-        geo[name] = np.asarray(coords[name], dtype=np.float64)
-    if missing:
-        done.append(f"{', '.join(missing)} from Laplace-Dirichlet coordinates")
-    if geo["fibre"] is None:
-        geo["fibre"], geo["sheet"], geo["normal"] = fibres_from_coordinates(geo["nodes"], geo["tetrahedra"], coords)
-        done.append("rule-based fibre/sheet/normal (helix +60 endo to -60 epi)")
-    else:
-        rule, transmural, _ = fibres_from_coordinates(geo["nodes"], geo["tetrahedra"], coords)
-        if report is not None:
-            from .fibres import angle_between_deg
-
-            angle = angle_between_deg(geo["fibre"], rule)
-            report["fibre_agreement_with_rule_based_deg"] = {
-                "median": round(float(np.median(angle)), 2), "p90": round(float(np.percentile(angle, 90)), 2)}
-        if geo["sheet"] is None:
-            geo["sheet"], geo["normal"] = orthogonal_frame(geo["fibre"], transmural)
-            done.append("sheet = transmural direction orthogonal to the shipped fibres, normal = fibre x sheet")
-        else:
-            geo["sheet"], geo["normal"] = orthogonal_frame(geo["fibre"], geo["sheet"])
-    log.info("%s: computed %s in %.1f s", source, "; ".join(done), time.perf_counter() - t0)
-    return "; ".join(done) + f" ({time.perf_counter() - t0:.1f} s)"
-
-
-def orthogonal_frame(fibre: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sheet and normal (each (N, 3) unit) completing unit ``fibre`` to a right-handed frame.
-
-    sheet = ``direction`` minus its fibre component, normalised; where ``direction`` is (nearly)
-    parallel to the fibre, the coordinate axis least aligned with the fibre is used instead.
-    normal = fibre x sheet.
-    """
-    f = np.asarray(fibre, dtype=np.float64)
-    d = np.asarray(direction, dtype=np.float64)
-    s = d - np.einsum("ij,ij->i", d, f)[:, None] * f
-    weak = np.linalg.norm(s, axis=1) < 1e-6 * np.maximum(np.linalg.norm(d, axis=1), 1e-300)
-    if weak.any():
-        axis = np.eye(3)[np.argmin(np.abs(f[weak]), axis=1)]
-        s[weak] = axis - np.einsum("ij,ij->i", axis, f[weak])[:, None] * f[weak]
-    s /= np.linalg.norm(s, axis=1, keepdims=True)
-    normal = np.cross(f, s)
-    return s, normal / np.linalg.norm(normal, axis=1, keepdims=True)
