@@ -7,7 +7,7 @@ Independent truth used here:
 - achieved PMJ times are re-summed from the point coordinates (``length_from_his``), not read
   from the growth's own bookkeeping;
 - geometry checks use the Heart's own mesh edges and endocardial graphs, spacings a fresh Dijkstra;
-- the dense/sparse rule is compared with the Eikonal's (``forward.stencil.fast_layer``);
+- the graphs' dense/sparse flags are compared with the Eikonal's fast layer (``geometry.fast_endocardium.fast_layer``);
 - the MonoAlg3D files are parsed back with meshio's legacy-VTK reader.
 """
 
@@ -25,7 +25,6 @@ from purkinfer.conduction import (
     ConductionConfig,
     FullNetworkConfig,
     PurkinjeSystem,
-    dense_region,
     endocardial_areas,
     grow_full_network,
     length_from_his,
@@ -42,7 +41,7 @@ from purkinfer.conduction.pmj import graph_dense
 from purkinfer.conduction.surface_graph import ventricle_graph
 from purkinfer.errors import ConfigError
 from purkinfer.forward import Eikonal
-from purkinfer.forward.stencil import fast_layer
+from purkinfer.geometry.fast_endocardium import fast_layer
 from purkinfer.geometry.vtk_io import read_legacy_polydata
 from purkinfer.resources import data_root
 
@@ -103,13 +102,15 @@ def grown(synth):
 
 
 # --------------------------------------------------------------------------- PMJ candidates
-def test_dense_region_is_the_eikonal_rule(synth):
+def test_the_pmj_dense_region_is_the_eikonal_one(synth):
+    """Each ventricle's graph flags as dense exactly the Eikonal's dense fast-layer nodes."""
     heart = synth[0]
     lv, rv, dense = fast_layer(heart)
-    fast = lv | rv
-    mine = dense_region(heart.ab, heart.rt, heart.lv_endocardium, heart.rv_endocardium)
-    np.testing.assert_array_equal(mine[fast], dense[fast])
-    assert 0.1 < mine[fast].mean() < 0.9
+    for name, fast in (("lv", lv), ("rv", rv)):
+        g = ventricle_graph(heart, name)
+        on_layer = fast[g.nodes]
+        np.testing.assert_array_equal(graph_dense(g)[on_layer], dense[g.nodes][on_layer])
+        assert 0.1 < graph_dense(g)[on_layer].mean() < 0.9, name
 
 
 def test_pmj_candidates_are_geodesically_spaced_and_cover_each_region(synth):

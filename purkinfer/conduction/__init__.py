@@ -9,7 +9,7 @@ from .config import ConductionConfig
 from .full_config import FullNetworkConfig
 from .full_network import FullNetwork, PMJCandidates, grow_full_network
 from .network import PurkinjeNetwork, length_from_his, times_from_distance
-from .pmj import dense_region, endocardial_areas, sample_pmj_candidates
+from .pmj import endocardial_areas, sample_pmj_candidates
 from .rules import DEFAULT_RULES, Box, Rule, RuleTable, load_rules, rules_from_dict
 from .system import PurkinjeSystem
 
@@ -26,7 +26,6 @@ __all__ = [
     "Rule",
     "RuleTable",
     "bullseye_segments",
-    "dense_region",
     "endocardial_areas",
     "grow_full_network",
     "length_from_his",

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, where
+from ..geometry.fast_endocardium import dense_endocardium
 from .candidates import sample_candidates
 from .full_config import FullNetworkConfig
 from .growth import (
@@ -52,7 +53,7 @@ from .growth import (
     visiting_order,
 )
 from .network import PurkinjeNetwork, times_from_distance
-from .pmj import REGIONS, dense_region, endocardial_areas, graph_dense, sample_pmj_candidates
+from .pmj import REGIONS, endocardial_areas, graph_dense, sample_pmj_candidates
 
 _SRC = "grow_full_network"
 
@@ -357,7 +358,7 @@ def _stats(heart, network, minimal, cand: PMJCandidates, kinds, config) -> dict:
     conn = cand.connected
     err = np.abs(cand.lat_error[conn])
     p = int(cand.heart_node.size)
-    dense = dense_region(heart.ab, heart.rt, heart.lv_endocardium, heart.rv_endocardium)
+    dense = dense_endocardium(heart.ab, heart.rt, heart.lv_endocardium, heart.rv_endocardium)
     pmj = network.heart_node[network.is_pmj]
     vent = network.ventricle[network.is_pmj]
     counts = {

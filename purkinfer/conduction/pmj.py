@@ -1,9 +1,8 @@
 """PMJ candidates and endocardial areas for the full Purkinje network.
 
-- :func:`dense_region`: the Eikonal's dense fast-endocardium region (LV ``ab <= 0.4``; RV
-  ``ab <= 0.2`` or free wall ``0.2 < rt < 0.5``). The criterion is a *copy* of
-  ``purkinfer.forward.stencil.dense_endocardium`` (conduction must not import forward); a test
-  checks that the two agree node for node on a heart.
+- the dense and sparse regions are the Eikonal's fast-endocardium regions (LV ``ab <= 0.4``; RV
+  ``ab <= 0.2`` or free wall ``0.2 < rt < 0.5``), one rule for both:
+  :func:`purkinfer.geometry.fast_endocardium.dense_endocardium`.
 - :func:`sample_pmj_candidates`: geodesically equidistant Purkinje-myocardial-junction candidates
   on one endocardium (farthest-point sampling on the surface graph, as for candidate roots), at
   ``dense_spacing_mm`` in the dense region and ``sparse_spacing_mm`` in the sparse one, below the
@@ -18,21 +17,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse import csgraph
 
+from ..geometry.fast_endocardium import dense_endocardium
 from .candidates import sample_candidates
 from .surface_graph import VentricleGraph
 
 REGIONS = ("lv_dense", "lv_sparse", "rv_dense", "rv_sparse")
-
-
-def dense_region(ab: np.ndarray, rt: np.ndarray, lv: np.ndarray, rv: np.ndarray) -> np.ndarray:
-    """(N,) bool: the dense region (LV ``ab <= 0.4``; RV ``ab <= 0.2`` or ``0.2 < rt < 0.5``).
-
-    ``lv`` / ``rv`` are (N,) bool endocardial masks; ``ab``, ``rt`` (N,) ventricular coordinates.
-    Same rule as the Eikonal's fast endocardium (``forward.stencil.dense_endocardium``).
-    """
-    ab, rt = np.asarray(ab), np.asarray(rt) % 1.0
-    lv, rv = np.asarray(lv, bool), np.asarray(rv, bool)
-    return (lv & (ab <= 0.4)) | (rv & ((ab <= 0.2) | ((rt > 0.2) & (rt < 0.5))))
 
 
 def graph_dense(graph: VentricleGraph) -> np.ndarray:
@@ -40,8 +29,8 @@ def graph_dense(graph: VentricleGraph) -> np.ndarray:
     ones = np.ones(graph.n, bool)
     zeros = np.zeros(graph.n, bool)
     if graph.ventricle == "lv":
-        return dense_region(graph.ab, graph.rt, ones, zeros)
-    return dense_region(graph.ab, graph.rt, zeros, ones)
+        return dense_endocardium(graph.ab, graph.rt, ones, zeros)
+    return dense_endocardium(graph.ab, graph.rt, zeros, ones)
 
 
 def sample_pmj_candidates(
@@ -130,7 +119,7 @@ def endocardial_areas(heart, max_ab: float = 0.8) -> dict[str, float]:
     area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
     ab = np.asarray(heart.ab)
     below = ab[tri].mean(axis=1) <= max_ab
-    dense = dense_region(ab, heart.rt, heart.lv_endocardium, heart.rv_endocardium)
+    dense = dense_endocardium(ab, heart.rt, heart.lv_endocardium, heart.rv_endocardium)
     is_dense = dense[tri].sum(axis=1) >= 2
     out = {}
     for name, mask in (("lv", heart.lv_endocardium), ("rv", heart.rv_endocardium)):

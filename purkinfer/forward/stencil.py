@@ -16,7 +16,8 @@ dot product and a square root:
   cost linear in ``1/v_a^2`` under the root, so the coefficients are computed once per heart.
 * fast endocardial edge (both ends on the same endocardium and ``ab < endo_ab_max``): isotropic,
   ``cost = |d| / v_endo`` with ``v_endo = endo_dense`` where both ends lie in the dense region (LV
-  ``ab <= 0.4``; RV ``ab <= 0.2`` or free wall ``0.2 < rt < 0.5``) and ``endo_sparse`` otherwise.
+  ``ab <= 0.4``; RV ``ab <= 0.2`` or free wall ``0.2 < rt < 0.5``) and ``endo_sparse`` otherwise
+  (the layer and its regions: :mod:`purkinfer.geometry.fast_endocardium`).
 
 Shortest paths along mesh edges overestimate Eikonal times (the path zig-zags), and the error of
 any graph depends on the direction of travel. What matters is how evenly the stencil's directions
@@ -43,6 +44,7 @@ from numba import njit
 from scipy.sparse.csgraph import connected_components, reverse_cuthill_mckee
 
 from ..errors import GeometryError, where
+from ..geometry.fast_endocardium import fast_layer
 
 #: Edge kinds.
 TISSUE, DENSE, SPARSE = 0, 1, 2
@@ -306,19 +308,6 @@ def prune_collinear(edges: np.ndarray, nodes: np.ndarray, tau: float) -> np.ndar
     drop = _collinear_redundant(indptr, cols, lens, tau)
     keep = ~drop & (rows < cols)  # the test is symmetric in i and k (same common neighbours)
     return np.stack([rows[keep], cols[keep]], axis=1).astype(np.int64)
-
-
-def dense_endocardium(ab: np.ndarray, rt: np.ndarray, lv: np.ndarray, rv: np.ndarray) -> np.ndarray:
-    """(N,) bool: nodes in the dense fast-endocardial region (LV ab <= 0.4; RV ab <= 0.2 or 0.2 < rt < 0.5)."""
-    return (lv & (ab <= 0.4)) | (rv & ((ab <= 0.2) | ((rt > 0.2) & (rt < 0.5))))
-
-
-def fast_layer(heart, endo_ab_max: float = 0.9):
-    """(N,) bool masks (LV fast layer, RV fast layer, dense region) of a heart: endocardial nodes with
-    ``ab < endo_ab_max``; dense as in :func:`dense_endocardium`."""
-    lv = heart.lv_endocardium & (heart.ab < endo_ab_max)
-    rv = heart.rv_endocardium & (heart.ab < endo_ab_max)
-    return lv, rv, dense_endocardium(heart.ab, heart.rt, lv, rv)
 
 
 def build_graph(

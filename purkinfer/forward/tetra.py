@@ -47,8 +47,9 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import GeometryError, where
+from ..geometry.fast_endocardium import fast_layer
 from ._eikonal_numba import _sift_down, _sift_up
-from .stencil import EikonalGraph, fast_layer, graph_from_arrays
+from .stencil import EikonalGraph, graph_from_arrays
 
 #: Smallest accepted decrease of a node's time (ms); bounds the number of re-updates.
 TOL_MS = 1e-6
