@@ -29,14 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, SimulationError, where
-from ..resources import shipped_folder
+from .calibration_files import AXES, TISSUE_CALIBRATION, load_calibration
 from .cells import CellModel, get_cell_model
 from .grid import VoxelGrid
 from .operators import Conductivity
 from .solver import MonodomainSolver
 from .stimuli import box
-
-AXES = ("fibre", "sheet", "normal")
 
 
 def _axis_speed(positions: np.ndarray, times: np.ndarray) -> float:
@@ -296,9 +294,6 @@ def calibrate(cell_model: str, speeds: dict[str, float], dx: float, dt: float = 
                              purkinje_model=(purkinje_model or cell_model) if pk else None)
 
 
-#: The shipped tissue calibration (TT06 epi, Control-1 speeds, dx 0.5 mm).
-TISSUE_CALIBRATION = shipped_folder("calibrations") / "tt06_epi_dx0.5_control1.toml"
-
 #: The paper's Control-1 conductivities (Table A1; MonoAlg3D's mS/µm × 1000 = S/m), calibrated
 #: with ToR-ORd at 0.5 mm to 0.65 / 0.53 / 0.48 m/s along fibre / sheet / normal.
 PAPER_CONTROL1 = Conductivity(0.310, 0.245, 0.205)
@@ -503,41 +498,6 @@ def _block_threshold(results: dict, r_high: float, run, too_high) -> float:
         else:
             b = mid
     return a
-
-
-def load_calibration(path) -> dict:
-    """Read and validate a calibration TOML; returns the TOML's tables (``calibration``, ``target``,
-    ``measured``, raw ``conductivity_table``) plus ``conductivity`` (a :class:`Conductivity`, or
-    None when the file has no tissue values) and ``purkinje`` (S/m or None)."""
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python < 3.11
-        import tomli as tomllib
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read calibration TOML ({exc})") from None
-    for table in ("calibration", "conductivity"):
-        if table not in data:
-            raise ConfigError(f"{where(str(path), table)}: missing table [{table}]")
-    cal, cond = data["calibration"], data["conductivity"]
-    for key in ("cell_model", "dx_mm", "dt_ms"):
-        if key not in cal:
-            raise ConfigError(f"{where(str(path), 'calibration.' + key)}: missing")
-    get_cell_model(cal["cell_model"])
-    conductivity = None
-    if all(k in cond for k in AXES):
-        try:
-            conductivity = Conductivity(float(cond["fibre"]), float(cond["sheet"]), float(cond["normal"]),
-                                        float(cond.get("endo_factor", 1.0)))
-        except ConfigError as exc:
-            raise ConfigError(f"{path}: {exc}") from None
-    pk = cond.get("purkinje")
-    if pk is not None and not (float(pk) > 0):
-        raise ConfigError(f"{where(str(path), 'conductivity.purkinje')}: expected > 0 S/m, got {pk}")
-    return {**data, "conductivity_table": dict(cond), "conductivity": conductivity,
-            "purkinje": None if pk is None else float(pk)}
 
 
 __all__ = [

@@ -35,7 +35,7 @@ DEFAULT_CALIBRATION = shipped_folder("calibrations") / "trovato2020_purkinje_dx0
 
 def default_purkinje_conductivity() -> float:
     """σ (S/m) of the shipped Trovato 2020 cable calibration (2 m/s at dx 0.1 mm)."""
-    from .calibration import load_calibration
+    from .calibration_files import load_calibration
 
     return float(load_calibration(DEFAULT_CALIBRATION)["purkinje"])
 
