@@ -441,3 +441,60 @@ def test_ionic_chunks_give_the_unchunked_run_exactly():
     assert np.isfinite(runs[0].activation_times).any()
     with pytest.raises(ConfigError, match="ionic_chunk"):
         MonodomainSolver(grid, get_cell_model("ms"), Conductivity(0.13, 0.017, 0.017), [stim], ionic_chunk=0)
+
+
+def test_building_operators_and_solvers_gives_no_sparse_csr_warning():
+    """torch warns once per process when a CSR tensor is first built; the package filters that
+    notice where it builds them (no global filter), so a fresh process building the operator, a
+    tissue solver and a coupled solver records none."""
+    import subprocess
+    import sys
+
+    code = """
+import warnings
+import numpy as np
+from purkinfer.monodomain import (Conductivity, CoupledSolver, MonodomainSolver, PurkinjeDomain, VoxelGrid,
+                                  build_operator, get_cell_model)
+def global_filters():
+    return [f for f in warnings.filters if f[0] == "ignore" and issubclass(UserWarning, f[2])
+            and (f[1] is None or f[1].match("Sparse CSR tensor support is in beta state"))]
+import purkinfer.pipeline  # noqa: F401 -- importing the whole package installs no filter
+assert not global_filters(), global_filters()
+with warnings.catch_warnings(record=True) as seen:
+    warnings.simplefilter("always")
+    grid = VoxelGrid.box((2.0, 1.0, 1.0), 0.5)
+    model = get_cell_model("mitchell_schaeffer")
+    build_operator(grid, Conductivity(0.2, 0.1, 0.1)).implicit_system(0.05)
+    MonodomainSolver(grid, model, Conductivity(0.2, 0.1, 0.1), dt=0.05).run(0.1)
+    cable = PurkinjeDomain.cable((0.5, 0.5, 3.0), (0.5, 0.5, 1.1), dx=0.1, sigma=1.0)
+    CoupledSolver(grid, model, Conductivity.isotropic(0.2), cable, model, r_pmj=500.0, n_pmj=2,
+                  dt=0.01).run(0.05)
+sparse = [str(w.message) for w in seen if "Sparse" in str(w.message)]
+assert not sparse, sparse
+assert not global_filters(), global_filters()
+"""
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_run_sets_its_threads_only_while_it_runs():
+    """``threads`` holds during the run (seen from inside the ionic step) and the previous count
+    comes back afterwards, for the tissue and the coupled solver."""
+    from purkinfer.monodomain import CoupledSolver, PurkinjeDomain
+
+    class Counting(Passive):
+        def step(self, state, i_stim, dt):
+            seen.append(torch.get_num_threads())
+            return super().step(state, i_stim, dt)
+
+    grid = VoxelGrid.box((2.0, 1.0, 1.0), 0.5)
+    torch.set_num_threads(2)
+    seen = []
+    MonodomainSolver(grid, Counting(), Conductivity(0.2, 0.1, 0.1), dt=0.05, threads=1).run(0.1)
+    assert set(seen) == {1} and torch.get_num_threads() == 2
+    cable = PurkinjeDomain.cable((0.5, 0.5, 3.0), (0.5, 0.5, 1.1), dx=0.1, sigma=1.0)
+    seen = []
+    CoupledSolver(grid, Counting(), Conductivity.isotropic(0.2), cable, Counting(), r_pmj=500.0, n_pmj=2,
+                  dt=0.01).run(0.03, threads=1)
+    assert set(seen) == {1} and torch.get_num_threads() == 2
+    with pytest.raises(ConfigError, match="threads"):
+        MonodomainSolver(grid, Counting(), Conductivity(0.2, 0.1, 0.1), threads=0)

@@ -7,7 +7,7 @@ import torch
 
 from purkinfer.errors import ConfigError
 from purkinfer.monodomain import Conductivity, MonodomainSolver, VoxelGrid, box, get_cell_model
-from purkinfer.monodomain import solver as solver_module
+from purkinfer.monodomain import timeloop as loop_module
 
 
 def _solver(dt=0.05):
@@ -40,11 +40,11 @@ def test_an_interrupted_run_continues_bit_identically(tmp_path, monkeypatch):
     kw = {"vm_every": 1.0, "trace_cells": [0, 5], "stop_when_quiet": 5.0}
     whole = _solver().run(40.0, **kw)
     ckpt = tmp_path / "run.ckpt"
-    save = interrupt_after(monkeypatch, solver_module, 300)  # 15 ms in: the front halfway
+    save = interrupt_after(monkeypatch, loop_module, 300)  # 15 ms in: the front halfway
     with pytest.raises(Interrupted):
         _solver().run(40.0, checkpoint=ckpt, checkpoint_every_s=0.0, **kw)
     assert ckpt.is_file()
-    monkeypatch.setattr(solver_module, "_save_checkpoint", save)
+    monkeypatch.setattr(loop_module, "_save_checkpoint", save)
     resumed = _solver().run(40.0, checkpoint=ckpt, checkpoint_every_s=3600.0, **kw)
     assert not ckpt.exists()  # a finished run removes its checkpoint
     assert resumed.steps == whole.steps and resumed.t_end == whole.t_end
@@ -56,10 +56,10 @@ def test_an_interrupted_run_continues_bit_identically(tmp_path, monkeypatch):
 
 def test_a_checkpoint_of_another_set_up_is_refused(tmp_path, monkeypatch):
     ckpt = tmp_path / "run.ckpt"
-    save = interrupt_after(monkeypatch, solver_module, 1)
+    save = interrupt_after(monkeypatch, loop_module, 1)
     with pytest.raises(Interrupted):
         _solver().run(10.0, checkpoint=ckpt, checkpoint_every_s=0.0)
-    monkeypatch.setattr(solver_module, "_save_checkpoint", save)
+    monkeypatch.setattr(loop_module, "_save_checkpoint", save)
     with pytest.raises(ConfigError, match="dt"):
         _solver(dt=0.025).run(10.0, checkpoint=ckpt)
     other = _solver()
@@ -84,15 +84,13 @@ def _coupled(dt=0.02):
 
 
 def test_an_interrupted_coupled_run_continues_bit_identically(tmp_path, monkeypatch):
-    from purkinfer.monodomain import coupled as coupled_module
-
     whole = _coupled().run(12.0, vm_every=1.0)
     assert np.isfinite(whole.tissue_activation).all() and np.isfinite(whole.purkinje_activation).any()
     ckpt = tmp_path / "coupled.ckpt"
-    save = interrupt_after(monkeypatch, coupled_module, 250)
+    save = interrupt_after(monkeypatch, loop_module, 250)
     with pytest.raises(Interrupted):
         _coupled().run(12.0, vm_every=1.0, checkpoint=ckpt, checkpoint_every_s=0.0)
-    monkeypatch.setattr(coupled_module, "_save_checkpoint", save)
+    monkeypatch.setattr(loop_module, "_save_checkpoint", save)
     resumed = _coupled().run(12.0, vm_every=1.0, checkpoint=ckpt)
     assert not ckpt.exists()
     assert resumed.steps == whole.steps
@@ -100,9 +98,9 @@ def test_an_interrupted_coupled_run_continues_bit_identically(tmp_path, monkeypa
         assert (getattr(resumed, name) == getattr(whole, name)).all(), name
     assert torch.equal(resumed.tissue_state, whole.tissue_state)
     # a checkpoint of another time step is refused, naming the field
-    interrupt_after(monkeypatch, coupled_module, 1)
+    interrupt_after(monkeypatch, loop_module, 1)
     with pytest.raises(Interrupted):
         _coupled().run(12.0, checkpoint=ckpt, checkpoint_every_s=0.0)
-    monkeypatch.setattr(coupled_module, "_save_checkpoint", save)
+    monkeypatch.setattr(loop_module, "_save_checkpoint", save)
     with pytest.raises(ConfigError, match="dt"):
         _coupled(dt=0.01).run(12.0, checkpoint=ckpt)

@@ -45,21 +45,21 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
 from ..errors import ConfigError, SimulationError, where
-from ..progress import Progress
+from ..threads import thread_limits
 from .cells import get_cell_model
 from .cells.base import CellModel
 from .grid import VoxelGrid
-from .operators import CHI, CM, Conductivity, pcg, stiffness_matrix
+from .operators import CHI, CM, Conductivity, csr_tensor, pcg, stiffness_matrix
 from .purkinje import PurkinjeDomain
-from .solver import SMALL_GRID_CELLS, Quiet, _digest, _load_checkpoint, _save_checkpoint
+from .solver import SMALL_GRID_CELLS
 from .stimuli import Stimulus, StimulusSchedule
+from .timeloop import digest, time_loop
 
 #: Paper §2.7 defaults.
 R_PMJ = 500.0  # kΩ
@@ -292,7 +292,7 @@ class CoupledSolver:
                 self._check_explicit_stability(j, jd.tocsr(), cap)
             self._J = _matvec(jo, self.device)
         system = system.tocsr()
-        self._operator_digest = _digest(torch.from_numpy(system.data), torch.from_numpy(cap))
+        self._operator_digest = digest(torch.from_numpy(system.data), torch.from_numpy(cap))
         inv_diag = torch.as_tensor(1.0 / system.diagonal(), dtype=torch.float64, device=self.device)
         # Without the implicit off-diagonal links the system is block diagonal: the tissue and the
         # network are solved apart, so that the stiff 0.1 mm cable's many PCG iterations are
@@ -397,118 +397,100 @@ class CoupledSolver:
         Purkinje branches do); ``threads``: torch intra-op threads for this run only (default: leave the
         process setting alone); ``checkpoint``: a file the run's whole state is written to every
         ``checkpoint_every_s`` s of wall time and continued from, bit-identically, by a run that
-        finds it (as :meth:`MonodomainSolver.run`; deleted when the run finishes)."""
-        args = (t_end, state, vm_every, progress, stop_when_activated, stop_when_quiet, checkpoint, checkpoint_every_s)
-        if threads is None:
-            return self._run(*args)
-        if not (isinstance(threads, int) and threads >= 1):
+        finds it (as :meth:`MonodomainSolver.run`; deleted when the run finishes). The steps are
+        driven by :func:`purkinfer.monodomain.timeloop.time_loop`."""
+        if threads is not None and not (isinstance(threads, int) and threads >= 1):
             raise ConfigError(f"{where('CoupledSolver.run', 'threads')}: expected None or an int >= 1, got {threads!r}")
-        before = torch.get_num_threads()
-        torch.set_num_threads(threads)
-        try:
-            return self._run(*args)
-        finally:
-            torch.set_num_threads(before)
+        with thread_limits(threads):
+            run = _CoupledRun(self, state)
+            loop = time_loop(run, t_end, self.dt, "CoupledSolver.run", vm_every=vm_every, progress=progress,
+                             stop_when_activated=stop_when_activated, stop_when_quiet=stop_when_quiet,
+                             checkpoint=checkpoint, checkpoint_every_s=checkpoint_every_s)
+        nt = self.n_tissue
+        a = run.act.cpu().numpy()
+        fr = np.asarray(loop.frames) if loop.frames else np.zeros((0, nt + self.n_purkinje))
+        return CoupledResult(a[:nt], a[nt:], np.asarray(loop.frame_t), fr[:, :nt], fr[:, nt:], run.st, run.spk,
+                             self.links, loop.steps * self.dt, loop.steps, loop.cg_iterations, loop.wall_s,
+                             loop.timings, self.purkinje)
 
-    def _run(self, t_end, state, vm_every, progress, stop_when_activated, stop_when_quiet, checkpoint,
-             checkpoint_every_s) -> CoupledResult:
-        if not (math.isfinite(t_end) and t_end > 0):
-            raise ConfigError(f"{where('CoupledSolver.run', 't_end')}: expected a positive time in ms, got {t_end}")
-        mt, mp = self.tissue_model, self.purkinje_model
-        nt, npk, dt = self.n_tissue, self.n_purkinje, self.dt
+
+class _CoupledRun:
+    """The state of one :meth:`CoupledSolver.run`, advanced step by step by
+    :func:`~purkinfer.monodomain.timeloop.time_loop` (see its module docstring for the methods):
+    both ionic states, the shared potentials ``v`` (n_t + n_p) mV and the activation times."""
+
+    def __init__(self, solver: CoupledSolver, state):
+        self.solver = solver
+        mt, mp = solver.tissue_model, solver.purkinje_model
+        nt, npk = solver.n_tissue, solver.n_purkinje
         if state is None:
-            st, spk = self.initial_state()
+            st, spk = solver.initial_state()
         else:
-            st = torch.as_tensor(state[0], dtype=self.dtype, device=self.device).clone()
-            spk = torch.as_tensor(state[1], dtype=self.dtype, device=self.device).clone()
+            st = torch.as_tensor(state[0], dtype=solver.dtype, device=solver.device).clone()
+            spk = torch.as_tensor(state[1], dtype=solver.dtype, device=solver.device).clone()
             mt.check_state(st, "initial tissue state")
             mp.check_state(spk, "initial Purkinje state")
             if st.shape[1] != nt or spk.shape[1] != npk:
                 raise SimulationError(f"{where('initial state', 'state')}: expected {nt} tissue cells and {npk} "
                                       f"Purkinje elements, got {st.shape[1]} and {spk.shape[1]}")
-        vt, vp = mt.v_index, mp.v_index
-        n_steps = round(t_end / dt)
-        thr = self.threshold
-        act = torch.full((nt + npk,), math.inf, dtype=torch.float64, device=self.device)
-        v = torch.cat([st[vt].to(torch.float64), spk[vp].to(torch.float64)])
-        stride = None if not vm_every else max(1, round(vm_every / dt))
-        frames, frame_t = [], []
-        if stride:
-            frames.append(v.cpu().numpy().copy())
-            frame_t.append(0.0)
-        t_last = max(self.schedule_t.t_last, self.schedule_p.t_last)
-        # progress=True: a bar on a terminal, a log line every 100 steps otherwise
-        bar = Progress("auto", desc="coupled monodomain", total=n_steps, unit="step", log_every=100) if progress else None
-        cg_total, steps = 0, 0
-        quiet = Quiet(nt)
-        t_ion = t_diff = 0.0
-        wall0 = time.perf_counter()
-        k_start, signature = 0, None
-        if checkpoint is not None:
-            signature = {"n_tissue": nt, "n_purkinje": npk, "dt": dt, "n_steps": n_steps, "vm_stride": stride,
-                         "models": (mt.name, mp.name), "threshold": thr, "operator": self._operator_digest,
-                         "stimuli": _digest(*(getattr(sch, f) for sch in (self.schedule_t, self.schedule_p)
-                                              for f in ("cells", "start", "end", "amplitude")))}
-            if Path(checkpoint).is_file():
-                saved = _load_checkpoint(Path(checkpoint), signature)
-                k_start = saved["k"] + 1
-                st, spk, act, v = saved["st"], saved["spk"], saved["act"], saved["v"]
-                frames, frame_t, cg_total, steps = saved["frames"], saved["frame_t"], saved["cg_total"], saved["steps"]
-                quiet.count, quiet.since = saved["quiet"]
-                t_ion, t_diff = saved["timings"]
-                if bar is not None:
-                    bar.update(k_start)
-        saved_at = time.perf_counter()
-        for k in range(k_start, n_steps):
-            t = k * dt
-            t0 = time.perf_counter()
-            st = self._step_t(st, self.schedule_t.current(t), dt)
-            spk = self._step_p(spk, self.schedule_p.current(t), dt)
-            vstar = torch.cat([st[vt].to(torch.float64), spk[vp].to(torch.float64)])
-            t1 = time.perf_counter()
-            self._check_v(vstar, t, t + dt, "the ionic step")
-            b = self._cap * vstar
-            if self._J is not None:
-                b = b + dt * self._J(vstar)
-            v_new, it = self._pcg(b, vstar)
-            self._check_v(v_new, t, t + dt, "diffusion and PMJ coupling")
-            st[vt] = v_new[:nt].to(st.dtype)
-            spk[vp] = v_new[nt:].to(spk.dtype)
-            new = torch.isinf(act) & (v_new >= thr) & (v < thr)
-            frac = ((thr - v) / (v_new - v)).clamp(0.0, 1.0)
-            act = torch.where(new, t + dt * frac, act)
-            v = v_new
-            t_diff += time.perf_counter() - t1
-            t_ion += t1 - t0
-            cg_total += it
-            steps += 1
-            if stride and (k + 1) % stride == 0:
-                frames.append(v.cpu().numpy().copy())
-                frame_t.append((k + 1) * dt)
-            if bar is not None and (k + 1) % 100 == 0:
-                bar.update(100)
-            if t > t_last and (k + 1) % 50 == 0:
-                if stop_when_activated and not bool(torch.isinf(act).any()):
-                    break
-                if stop_when_quiet and quiet.update(int(torch.isinf(act[:nt]).sum()), t) >= stop_when_quiet:
-                    break
-            if checkpoint is not None and time.perf_counter() - saved_at >= checkpoint_every_s:
-                _save_checkpoint(Path(checkpoint), {
-                    "signature": signature, "k": k, "st": st, "spk": spk, "act": act, "v": v, "frames": frames,
-                    "frame_t": frame_t, "cg_total": cg_total, "steps": steps, "quiet": (quiet.count, quiet.since),
-                    "timings": (t_ion, t_diff)})
-                saved_at = time.perf_counter()
-        if bar is not None:
-            bar.close()
-        mt.check_state(st, f"{mt.name} tissue state at t={steps * dt:.3f} ms")
-        mp.check_state(spk, f"{mp.name} Purkinje state at t={steps * dt:.3f} ms")
-        if checkpoint is not None:
-            Path(checkpoint).unlink(missing_ok=True)
-        a = act.cpu().numpy()
-        fr = np.asarray(frames) if frames else np.zeros((0, nt + npk))
-        return CoupledResult(a[:nt], a[nt:], np.asarray(frame_t), fr[:, :nt], fr[:, nt:], st, spk, self.links,
-                             steps * dt, steps, cg_total, time.perf_counter() - wall0,
-                             {"ionic_s": t_ion, "diffusion_s": t_diff}, self.purkinje)
+        self.label = "coupled monodomain"
+        self.t_last = max(solver.schedule_t.t_last, solver.schedule_p.t_last)
+        self.quiet_cells = nt  # the quiet rule watches the tissue only
+        self.vt, self.vp = mt.v_index, mp.v_index
+        self.st, self.spk = st, spk
+        self.act = torch.full((nt + npk,), math.inf, dtype=torch.float64, device=solver.device)
+        self.v = torch.cat([st[self.vt].to(torch.float64), spk[self.vp].to(torch.float64)])
+
+    def advance(self, k: int, last: bool) -> tuple[float, float, int]:
+        sv, vt, vp = self.solver, self.vt, self.vp
+        nt, dt, thr = sv.n_tissue, sv.dt, sv.threshold
+        t = k * dt
+        t0 = time.perf_counter()
+        self.st = sv._step_t(self.st, sv.schedule_t.current(t), dt)
+        self.spk = sv._step_p(self.spk, sv.schedule_p.current(t), dt)
+        vstar = torch.cat([self.st[vt].to(torch.float64), self.spk[vp].to(torch.float64)])
+        t1 = time.perf_counter()
+        sv._check_v(vstar, t, t + dt, "the ionic step")
+        b = sv._cap * vstar
+        if sv._J is not None:
+            b = b + dt * sv._J(vstar)
+        v_new, it = sv._pcg(b, vstar)
+        sv._check_v(v_new, t, t + dt, "diffusion and PMJ coupling")
+        self.st[vt] = v_new[:nt].to(self.st.dtype)
+        self.spk[vp] = v_new[nt:].to(self.spk.dtype)
+        v = self.v
+        new = torch.isinf(self.act) & (v_new >= thr) & (v < thr)
+        frac = ((thr - v) / (v_new - v)).clamp(0.0, 1.0)
+        self.act = torch.where(new, t + dt * frac, self.act)
+        self.v = v_new
+        return t1 - t0, time.perf_counter() - t1, it
+
+    def frame(self) -> np.ndarray:
+        return self.v.cpu().numpy().copy()
+
+    def waiting(self) -> tuple[torch.Tensor, torch.Tensor]:
+        waiting = torch.isinf(self.act)
+        return waiting, waiting[: self.solver.n_tissue]
+
+    def signature(self, n_steps: int, vm_stride: int | None) -> dict:
+        sv = self.solver
+        return {"n_tissue": sv.n_tissue, "n_purkinje": sv.n_purkinje, "dt": sv.dt, "n_steps": n_steps,
+                "vm_stride": vm_stride, "models": (sv.tissue_model.name, sv.purkinje_model.name),
+                "threshold": sv.threshold, "operator": sv._operator_digest,
+                "stimuli": digest(*(getattr(sch, f) for sch in (sv.schedule_t, sv.schedule_p)
+                                    for f in ("cells", "start", "end", "amplitude")))}
+
+    def snapshot(self) -> dict:
+        return {"st": self.st, "spk": self.spk, "act": self.act, "v": self.v}
+
+    def restore(self, saved: dict) -> None:
+        self.st, self.spk, self.act, self.v = saved["st"], saved["spk"], saved["act"], saved["v"]
+
+    def finish(self, steps: int) -> None:
+        sv = self.solver
+        mt, mp = sv.tissue_model, sv.purkinje_model
+        mt.check_state(self.st, f"{mt.name} tissue state at t={steps * sv.dt:.3f} ms")
+        mp.check_state(self.spk, f"{mp.name} Purkinje state at t={steps * sv.dt:.3f} ms")
 
 
 class _NoTissue(CellModel):
@@ -543,9 +525,9 @@ def _torch_csr(m: sp.csr_matrix, device) -> torch.Tensor:
     m.sum_duplicates()
     m.sort_indices()
     idx = torch.int32 if m.nnz < 2**31 - 1 else torch.int64
-    return torch.sparse_csr_tensor(torch.from_numpy(m.indptr.astype(np.int64)).to(idx),
-                                   torch.from_numpy(m.indices.astype(np.int64)).to(idx),
-                                   torch.from_numpy(m.data.astype(np.float64)), m.shape).to(device)
+    return csr_tensor(torch.from_numpy(m.indptr.astype(np.int64)).to(idx),
+                      torch.from_numpy(m.indices.astype(np.int64)).to(idx),
+                      torch.from_numpy(m.data.astype(np.float64)), m.shape).to(device)
 
 
 __all__ = ["N_PMJ", "R_PMJ", "CoupledResult", "CoupledSolver", "PMJLinks", "Stimulus", "link_pmjs"]

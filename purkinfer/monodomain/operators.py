@@ -16,6 +16,7 @@ no-flux condition.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,15 +91,28 @@ class DiffusionOperator:
         """CSR matrix ``I + dt·A`` of one backward-Euler diffusion step."""
         n = self.n_cells
         a = self.matrix
-        eye = torch.sparse_csr_tensor(torch.arange(n + 1, dtype=a.crow_indices().dtype),
-                                      torch.arange(n, dtype=a.col_indices().dtype),
-                                      torch.ones(n, dtype=a.dtype), (n, n))
+        eye = csr_tensor(torch.arange(n + 1, dtype=a.crow_indices().dtype),
+                         torch.arange(n, dtype=a.col_indices().dtype), torch.ones(n, dtype=a.dtype), (n, n))
         return _csr_add(eye, a, dt)
 
     def to(self, device=None, dtype=None) -> DiffusionOperator:
         m = self.matrix.to(device=device, dtype=dtype)
         return DiffusionOperator(m, self.diagonal.to(device=device, dtype=dtype), self.explicit_dt_limit,
                                  self.conductivity, self.chi, self.cm, self.n_cells)
+
+
+def csr_tensor(crow_indices: torch.Tensor, col_indices: torch.Tensor, values: torch.Tensor, shape) -> torch.Tensor:
+    """A torch sparse CSR tensor from its (n+1,) row pointers, (nnz,) column indices and (nnz,)
+    values: every CSR tensor of the package is built here.
+
+    The UserWarning torch gives on the first one ("Sparse CSR tensor support is in beta state") is
+    filtered here, not globally. Invariant checks are off, torch's default, said explicitly so that
+    torch does not warn about that either (the indices come from scipy's canonical CSR or are built
+    sorted).
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state", category=UserWarning)
+        return torch.sparse_csr_tensor(crow_indices, col_indices, values, shape, check_invariants=False)
 
 
 def _csr_add(a: torch.Tensor, b: torch.Tensor, beta: float) -> torch.Tensor:
@@ -110,9 +124,8 @@ def _csr_add(a: torch.Tensor, b: torch.Tensor, beta: float) -> torch.Tensor:
 def _to_torch_csr(m: sp.csr_matrix, dtype) -> torch.Tensor:
     m.sum_duplicates()
     m.sort_indices()
-    return torch.sparse_csr_tensor(torch.from_numpy(m.indptr.astype(np.int64)),
-                                   torch.from_numpy(m.indices.astype(np.int64)),
-                                   torch.from_numpy(m.data).to(dtype), m.shape)
+    return csr_tensor(torch.from_numpy(m.indptr.astype(np.int64)), torch.from_numpy(m.indices.astype(np.int64)),
+                      torch.from_numpy(m.data).to(dtype), m.shape)
 
 
 def conductivity_tensors(grid: VoxelGrid, sigma: Conductivity) -> np.ndarray:

@@ -26,22 +26,20 @@ busy machine OpenMP barriers can make each small op orders of magnitude slower);
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..errors import ConfigError, SimulationError, where
-from ..progress import Progress
+from ..threads import thread_limits
 from .cells.base import CellModel
 from .grid import VoxelGrid
-from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator, pcg
+from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator, csr_tensor, pcg
 from .stimuli import Stimulus, StimulusSchedule
+from .timeloop import digest, time_loop
 
 #: Below this many cells a CPU run keeps one thread: OpenMP synchronisation outweighs the work.
 SMALL_GRID_CELLS = 20000
@@ -214,18 +212,7 @@ class MonodomainSolver:
     def initial_state(self) -> torch.Tensor:
         return self.model.initial_state(self.grid.n_cells, dtype=self.dtype, device=self.device)
 
-    def run(self, t_end: float, *args, **kwargs) -> MonodomainResult:
-        """Simulate ``t_end`` ms; see :meth:`_run` for the arguments."""
-        if self.threads is None or self.threads == torch.get_num_threads():
-            return self._run(t_end, *args, **kwargs)
-        before = torch.get_num_threads()
-        torch.set_num_threads(self.threads)
-        try:
-            return self._run(t_end, *args, **kwargs)
-        finally:
-            torch.set_num_threads(before)
-
-    def _run(self, t_end: float, state: torch.Tensor | None = None, vm_every: float | None = None,
+    def run(self, t_end: float, state: torch.Tensor | None = None, vm_every: float | None = None,
             trace_cells=None, check_every: int | None = None, progress: bool = False,
             stop_when_activated: bool = False, stop_when_quiet: float | None = None,
             checkpoint=None, checkpoint_every_s: float = 60.0) -> MonodomainResult:
@@ -243,178 +230,124 @@ class MonodomainSolver:
                 (atomically), a run that finds the file continues from it (bit-identical to an
                 uninterrupted run), and a finished run deletes it. The file must come from the same
                 solver set-up and arguments; a mismatch is an error naming the field.
+
+        The steps are driven by :func:`purkinfer.monodomain.timeloop.time_loop`, with torch's
+        intra-op threads set to the solver's ``threads`` meanwhile.
         """
-        if not (math.isfinite(t_end) and t_end > 0):
-            raise ConfigError(f"{where('MonodomainSolver.run', 't_end')}: expected a positive time in ms, got {t_end}")
-        model, dt, n = self.model, self.dt, self.grid.n_cells
+        with thread_limits(self.threads):
+            run = _TissueRun(self, state, trace_cells, check_every)
+            loop = time_loop(run, t_end, self.dt, "MonodomainSolver.run", vm_every=vm_every, progress=progress,
+                             stop_when_activated=stop_when_activated, stop_when_quiet=stop_when_quiet,
+                             checkpoint=checkpoint, checkpoint_every_s=checkpoint_every_s)
+        n = self.grid.n_cells
+        return MonodomainResult(
+            activation_times=run.act.cpu().numpy(), t_end=loop.steps * self.dt,
+            vm_times=np.asarray(loop.frame_t), vm=np.asarray(loop.frames) if loop.frames else np.zeros((0, n)),
+            trace_cells=np.zeros(0, np.int64) if run.tcells is None else run.tcells.cpu().numpy(),
+            traces=np.asarray(run.traces) if run.traces else np.zeros((0, 0)),
+            state=run.state, cg_iterations=loop.cg_iterations, wall_s=loop.wall_s, steps=loop.steps,
+            timings=loop.timings)
+
+
+class _TissueRun:
+    """The state of one :meth:`MonodomainSolver.run`, advanced step by step by
+    :func:`~purkinfer.monodomain.timeloop.time_loop` (see its module docstring for the methods).
+
+    The activation-time update and the divergence flag of step k-1's diffusion are computed inside
+    step k's (compiled) ionic call, one call per step; the update is idempotent, so it is applied
+    once more (eagerly) wherever the up-to-date times are needed (:meth:`waiting`, :meth:`finish`).
+    """
+
+    def __init__(self, solver: MonodomainSolver, state, trace_cells, check_every: int | None):
+        self.solver = solver
+        model, n = solver.model, solver.grid.n_cells
         if state is None:
-            state = self.initial_state()
+            state = solver.initial_state()
         else:
-            state = torch.as_tensor(state, dtype=self.dtype, device=self.device).clone()
+            state = torch.as_tensor(state, dtype=solver.dtype, device=solver.device).clone()
             model.check_state(state, "initial state")
             if state.shape[1] != n:
                 raise SimulationError(f"{where('initial state', 'state')}: expected {n} cells, got {state.shape[1]}")
-        vi = model.v_index
-        n_steps = round(t_end / dt)
-        check_every = check_every or (1 if self.device.type == "cpu" else 20)
-        act = torch.full((n,), math.inf, dtype=torch.float64, device=self.device)
-        vm_stride = None if not vm_every else max(1, round(vm_every / dt))
-        frames, frame_t = [], []
-        tcells = None if trace_cells is None else torch.as_tensor(np.asarray(trace_cells), dtype=torch.int64,
-                                                                   device=self.device)
-        traces = []
-        if vm_stride:
-            frames.append(state[vi].detach().cpu().numpy().copy())
-            frame_t.append(0.0)
-        cg_total = 0
-        t_ion = t_diff = 0.0
-        wall0 = time.perf_counter()
-        last_ok = 0.0
-        # progress=True: a bar on a terminal, a log line every 100 steps otherwise
-        bar = Progress("auto", desc="monodomain", total=n_steps, unit="step", log_every=100) if progress else None
-        steps = 0
-        quiet = Quiet(n)
-        # The activation-time update and the divergence flag of step k-1's diffusion are computed
-        # inside step k's (compiled) ionic call, one call per step; the update is idempotent, so
-        # it is applied once more (eagerly) wherever the up-to-date times are needed.
-        t_prev = torch.zeros((), dtype=torch.float64, device=self.device)
-        v_old = state[vi].to(torch.float64)  # V at the start of the previous step (none yet: no crossing)
-        v64 = v_old
-        check_prev = False
-        k_start = 0
-        signature = None
-        if checkpoint is not None:
-            signature = {"n_cells": n, "dt": dt, "n_steps": n_steps, "vm_stride": vm_stride, "model": model.name,
-                         "state_shape": tuple(state.shape), "threshold": self.threshold,
-                         "trace_cells": None if tcells is None else tcells.cpu().numpy().tolist(),
-                         "conductivity": _digest(self._A.values()),
-                         "stimuli": _digest(self.schedule.cells, self.schedule.start, self.schedule.end,
-                                            self.schedule.amplitude)}
-        if checkpoint is not None and Path(checkpoint).is_file():
-            saved = _load_checkpoint(Path(checkpoint), signature)
-            k_start, state, act, v_old = saved["k"] + 1, saved["state"], saved["act"], saved["v_old"]
-            t_prev.fill_(saved["t_prev"])
-            check_prev, last_ok, cg_total, steps = saved["check_prev"], saved["last_ok"], saved["cg_total"], saved["steps"]
-            frames, frame_t, traces = saved["frames"], saved["frame_t"], saved["traces"]
-            quiet.count, quiet.since = saved["quiet"]
-            t_ion, t_diff = saved["timings"]
-            v64 = state[vi].to(torch.float64)
-            if bar is not None:
-                bar.update(k_start)
-        saved_at = time.perf_counter()
-        ring = None if self._chunks is None else [torch.empty_like(state) for _ in range(3)]
-        for k in range(k_start, n_steps):
-            t = k * dt
-            v_prev = state[vi].to(torch.float64)  # a view for float64: the ionic step returns a new state
-            i_stim = self.schedule.current(t)
-            t0 = time.perf_counter()
-            # Chunked: three state buffers in turn (step k writes the one that neither its input nor
-            # the V of step k-1 lives in); a fresh whole-heart state every step costs as much again
-            # in page faults as the ionic arithmetic.
-            new = None if ring is None else ring[k % 3]
-            state, act, bad_diff, bad_ion = self._ionic(state, i_stim, act, v_old, t_prev, new)
-            t1 = time.perf_counter()
-            if check_prev:
-                if bool(bad_diff):
-                    self._check_v(v_prev, last_ok, k * dt, "diffusion")
-                last_ok = k * dt
-            checking = (k + 1) % check_every == 0 or k == n_steps - 1
-            if checking and bool(bad_ion):
-                # Before diffusion, so a NaN is reported at the cell that produced it (one implicit
-                # solve would spread it everywhere).
-                self._check_v(state[vi], last_ok, (k + 1) * dt, "the ionic step")
-            v_new, it = self._diffuse(state[vi])
-            state[vi] = v_new
-            t_diff += time.perf_counter() - t1
-            t_ion += t1 - t0
-            cg_total += it
-            steps += 1
-            v64 = v_new.to(torch.float64)
-            t_prev.fill_(t)
-            v_old = v_prev
-            check_prev = checking
-            if tcells is not None:
-                traces.append(v64[tcells].cpu().numpy().copy())
-            if vm_stride and (k + 1) % vm_stride == 0:
-                frames.append(v_new.detach().cpu().numpy().copy())
-                frame_t.append((k + 1) * dt)
-            if bar is not None and (k + 1) % 100 == 0:
-                bar.update(100)
-            if (stop_when_activated or stop_when_quiet) and t > self.schedule.t_last and (k + 1) % 50 == 0:
-                act_now, _ = self._post(act, v_old, v64, t_prev)
-                waiting = torch.isinf(act_now)
-                if stop_when_activated and not bool(waiting.any()):
-                    break
-                if stop_when_quiet and quiet.update(int(waiting.sum()), t) >= stop_when_quiet:
-                    break
-            if checkpoint is not None and time.perf_counter() - saved_at >= checkpoint_every_s:
-                _save_checkpoint(Path(checkpoint), {
-                    "signature": signature, "k": k, "state": state, "act": act, "v_old": v_old,
-                    "t_prev": float(t_prev), "check_prev": check_prev, "last_ok": last_ok, "cg_total": cg_total,
-                    "steps": steps, "frames": frames, "frame_t": frame_t, "traces": traces,
-                    "quiet": (quiet.count, quiet.since), "timings": (t_ion, t_diff)})
-                saved_at = time.perf_counter()
+        self.label, self.t_last, self.quiet_cells = "monodomain", solver.schedule.t_last, n
+        self.vi = model.v_index
+        self.check_every = check_every or (1 if solver.device.type == "cpu" else 20)
+        self.state = state
+        self.act = torch.full((n,), math.inf, dtype=torch.float64, device=solver.device)
+        self.tcells = None if trace_cells is None else torch.as_tensor(np.asarray(trace_cells), dtype=torch.int64,
+                                                                        device=solver.device)
+        self.traces = []
+        self.t_prev = torch.zeros((), dtype=torch.float64, device=solver.device)
+        self.v_old = state[self.vi].to(torch.float64)  # V at the start of the previous step (none yet: no crossing)
+        self.v64 = self.v_old
+        self.check_prev = False
+        self.last_ok = 0.0
+        # Chunked: three state buffers in turn (step k writes the one that neither its input nor the
+        # V of step k-1 lives in); a fresh whole-heart state every step costs as much again in page
+        # faults as the ionic arithmetic.
+        self.ring = None if solver._chunks is None else [torch.empty_like(state) for _ in range(3)]
+
+    def advance(self, k: int, last: bool) -> tuple[float, float, int]:
+        sv, vi, dt = self.solver, self.vi, self.solver.dt
+        t = k * dt
+        v_prev = self.state[vi].to(torch.float64)  # a view for float64: the ionic step returns a new state
+        i_stim = sv.schedule.current(t)
+        t0 = time.perf_counter()
+        new = None if self.ring is None else self.ring[k % 3]
+        self.state, self.act, bad_diff, bad_ion = sv._ionic(self.state, i_stim, self.act, self.v_old, self.t_prev, new)
+        t1 = time.perf_counter()
+        if self.check_prev:
+            if bool(bad_diff):
+                sv._check_v(v_prev, self.last_ok, k * dt, "diffusion")
+            self.last_ok = k * dt
+        checking = (k + 1) % self.check_every == 0 or last
+        if checking and bool(bad_ion):
+            # Before diffusion, so a NaN is reported at the cell that produced it (one implicit
+            # solve would spread it everywhere).
+            sv._check_v(self.state[vi], self.last_ok, (k + 1) * dt, "the ionic step")
+        v_new, it = sv._diffuse(self.state[vi])
+        self.state[vi] = v_new
+        t2 = time.perf_counter()
+        self.v64 = v_new.to(torch.float64)
+        self.t_prev.fill_(t)
+        self.v_old = v_prev
+        self.check_prev = checking
+        if self.tcells is not None:
+            self.traces.append(self.v64[self.tcells].cpu().numpy().copy())
+        return t1 - t0, t2 - t1, it
+
+    def frame(self) -> np.ndarray:
+        return self.state[self.vi].detach().cpu().numpy().copy()
+
+    def waiting(self) -> tuple[torch.Tensor, torch.Tensor]:
+        act_now, _ = self.solver._post(self.act, self.v_old, self.v64, self.t_prev)
+        waiting = torch.isinf(act_now)
+        return waiting, waiting
+
+    def signature(self, n_steps: int, vm_stride: int | None) -> dict:
+        sv = self.solver
+        return {"n_cells": sv.grid.n_cells, "dt": sv.dt, "n_steps": n_steps, "vm_stride": vm_stride,
+                "model": sv.model.name, "state_shape": tuple(self.state.shape), "threshold": sv.threshold,
+                "trace_cells": None if self.tcells is None else self.tcells.cpu().numpy().tolist(),
+                "conductivity": digest(sv._A.values()),
+                "stimuli": digest(sv.schedule.cells, sv.schedule.start, sv.schedule.end, sv.schedule.amplitude)}
+
+    def snapshot(self) -> dict:
+        return {"state": self.state, "act": self.act, "v_old": self.v_old, "t_prev": float(self.t_prev),
+                "check_prev": self.check_prev, "last_ok": self.last_ok, "traces": self.traces}
+
+    def restore(self, saved: dict) -> None:
+        self.state, self.act, self.v_old = saved["state"], saved["act"], saved["v_old"]
+        self.t_prev.fill_(saved["t_prev"])
+        self.check_prev, self.last_ok, self.traces = saved["check_prev"], saved["last_ok"], saved["traces"]
+        self.v64 = self.state[self.vi].to(torch.float64)
+
+    def finish(self, steps: int) -> None:
+        sv, model = self.solver, self.solver.model
         if steps:
-            act, bad_diff = self._post(act, v_old, v64, t_prev)
-            if check_prev and bool(bad_diff):
-                self._check_v(v64, last_ok, steps * dt, "diffusion")
-        if bar is not None:
-            bar.close()
-        model.check_state(state, f"{model.name} state at t={steps * dt:.3f} ms")
-        wall = time.perf_counter() - wall0
-        if checkpoint is not None:
-            Path(checkpoint).unlink(missing_ok=True)
-        return MonodomainResult(
-            activation_times=act.cpu().numpy(), t_end=steps * dt,
-            vm_times=np.asarray(frame_t), vm=np.asarray(frames) if frames else np.zeros((0, n)),
-            trace_cells=np.zeros(0, np.int64) if tcells is None else tcells.cpu().numpy(),
-            traces=np.asarray(traces) if traces else np.zeros((0, 0)),
-            state=state, cg_iterations=cg_total, wall_s=wall, steps=steps,
-            timings={"ionic_s": t_ion, "diffusion_s": t_diff})
-
-
-def _digest(*tensors) -> str:
-    """A fingerprint of tensors' values (the operator, the stimuli) for checkpoint signatures."""
-    h = hashlib.sha1()
-    for t in tensors:
-        h.update(t.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()
-
-
-def _save_checkpoint(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
-
-
-def _load_checkpoint(path: Path, signature: dict) -> dict:
-    try:
-        data = torch.load(path, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
-        raise ConfigError(f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({exc}); "
-                          "delete it to start the run afresh") from None
-    saved = data.get("signature", {}) if isinstance(data, dict) else {}
-    for key, value in signature.items():
-        if saved.get(key) != value:
-            raise ConfigError(f"{where(str(path), key)}: the checkpoint was written by another run ({key} = "
-                              f"{saved.get(key)!r}, this run {value!r}); delete it or use another path")
-    return data
-
-
-class Quiet:
-    """How long (ms) the count of cells still waiting to activate has not changed, counted from the
-    first activation (a front still on its way, e.g. along a Purkinje network, is not quiet)."""
-
-    def __init__(self, n_cells: int):
-        self.n, self.count, self.since = n_cells, -1, 0.0
-
-    def update(self, waiting: int, t: float) -> float:
-        if waiting >= self.n:
-            return 0.0
-        if waiting != self.count:
-            self.count, self.since = waiting, t
-        return t - self.since
+            self.act, bad_diff = sv._post(self.act, self.v_old, self.v64, self.t_prev)
+            if self.check_prev and bool(bad_diff):
+                sv._check_v(self.v64, self.last_ok, steps * sv.dt, "diffusion")
+        model.check_state(self.state, f"{model.name} state at t={steps * sv.dt:.3f} ms")
 
 
 def _int32_csr(m: torch.Tensor) -> torch.Tensor:
@@ -422,8 +355,7 @@ def _int32_csr(m: torch.Tensor) -> torch.Tensor:
     faster (same products, same summation order, bit-identical result)."""
     if m.layout != torch.sparse_csr or m.values().numel() >= 2**31 - 1 or m.shape[0] >= 2**31 - 1:
         return m
-    return torch.sparse_csr_tensor(m.crow_indices().to(torch.int32), m.col_indices().to(torch.int32),
-                                   m.values(), m.shape)
+    return csr_tensor(m.crow_indices().to(torch.int32), m.col_indices().to(torch.int32), m.values(), m.shape)
 
 
 def _step_functions(step, vi: int, dt: float, thr: float, v_bound: float):

@@ -1,0 +1,177 @@
+"""The monodomain time loop, written once for every solver: frames, progress, the stop rules,
+checkpoints and resumes.
+
+A solver hands :func:`time_loop` a *stepper*, the per-run state of its own equations, which
+advances one step at a time; the loop counts the steps, stores the Vm frames, shows progress,
+stops a run early by the activation rules and writes and reads the checkpoint of the whole run
+(the loop's counters and the stepper's state together), so a run continued from its checkpoint is
+bit-identical to an uninterrupted one.
+
+A stepper has:
+
+* ``label`` (progress-bar text), ``t_last`` (ms, the end of the last stimulus pulse) and
+  ``quiet_cells`` (how many cells the quiet rule watches);
+* ``advance(k, last) -> (ionic_s, diffusion_s, cg_iterations)``: step ``k`` over
+  ``[k·dt, (k+1)·dt]`` (``last``: it is the run's final step), with its wall time split into the
+  ionic and the diffusion part;
+* ``frame() -> (n,) ndarray``: the potentials (mV) to store now;
+* ``waiting() -> (mask, quiet mask)``: bool tensors of the cells not yet activated, all of them
+  and those the quiet rule counts;
+* ``signature(n_steps, vm_stride) -> dict``: what a checkpoint must match to be continued;
+  ``snapshot() -> dict`` and ``restore(saved)``: its state in and out of a checkpoint;
+* ``finish(steps)``: the checks of the run's end (after the last step, or a stop).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from ..errors import ConfigError, where
+from ..progress import Progress
+
+
+@dataclass
+class LoopRecord:
+    """What the loop itself records of a run.
+
+    Attributes:
+        steps: steps taken (``t_end = steps · dt``); cg_iterations: PCG iterations summed.
+        frames: Vm frames (each (n,) mV) at ``frame_t`` (ms).
+        wall_s: wall time of the run, s; timings: ``{"ionic_s", "diffusion_s"}`` summed.
+    """
+
+    steps: int
+    cg_iterations: int
+    frames: list
+    frame_t: list
+    wall_s: float
+    timings: dict = field(default_factory=dict)
+
+
+def time_loop(stepper, t_end: float, dt: float, owner: str, *, vm_every: float | None = None,
+              progress: bool = False, stop_when_activated: bool = False, stop_when_quiet: float | None = None,
+              checkpoint=None, checkpoint_every_s: float = 60.0) -> LoopRecord:
+    """Run ``stepper`` (see the module docstring) for ``t_end`` ms in steps of ``dt`` ms.
+
+    Args:
+        owner: the run's name in error messages (e.g. ``"MonodomainSolver.run"``).
+        vm_every: store a Vm frame every this many ms (and one at t = 0).
+        progress: a bar on a terminal, a log line every 100 steps otherwise.
+        stop_when_activated: stop once stimuli are over and every cell has activated.
+        stop_when_quiet: stop once stimuli are over, some watched cell has activated and none has
+            for this many ms (see :class:`Quiet`); both rules are checked every 50 steps.
+        checkpoint: a file path: the run's whole state is written there every
+            ``checkpoint_every_s`` s of wall time (atomically), a run that finds the file continues
+            from it, and a finished run deletes it. A file from another set-up (its signature
+            differs) is a :class:`ConfigError` naming the field.
+    """
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ConfigError(f"{where(owner, 't_end')}: expected a positive time in ms, got {t_end}")
+    n_steps = round(t_end / dt)
+    stride = None if not vm_every else max(1, round(vm_every / dt))
+    frames, frame_t = [], []
+    if stride:
+        frames.append(stepper.frame())
+        frame_t.append(0.0)
+    bar = Progress("auto", desc=stepper.label, total=n_steps, unit="step", log_every=100) if progress else None
+    cg_total = steps = 0
+    quiet = Quiet(stepper.quiet_cells)
+    t_ion = t_diff = 0.0
+    wall0 = time.perf_counter()
+    k_start, signature = 0, None
+    if checkpoint is not None:
+        signature = stepper.signature(n_steps, stride)
+        if Path(checkpoint).is_file():
+            saved = _load_checkpoint(Path(checkpoint), signature)
+            k_start = saved["k"] + 1
+            stepper.restore(saved)
+            frames, frame_t, cg_total, steps = saved["frames"], saved["frame_t"], saved["cg_total"], saved["steps"]
+            quiet.count, quiet.since = saved["quiet"]
+            t_ion, t_diff = saved["timings"]
+            if bar is not None:
+                bar.update(k_start)
+    saved_at = time.perf_counter()
+    try:
+        for k in range(k_start, n_steps):
+            t = k * dt
+            ionic_s, diffusion_s, iterations = stepper.advance(k, k == n_steps - 1)
+            t_ion += ionic_s
+            t_diff += diffusion_s
+            cg_total += iterations
+            steps += 1
+            if stride and (k + 1) % stride == 0:
+                frames.append(stepper.frame())
+                frame_t.append((k + 1) * dt)
+            if bar is not None and (k + 1) % 100 == 0:
+                bar.update(100)
+            if (stop_when_activated or stop_when_quiet) and t > stepper.t_last and (k + 1) % 50 == 0:
+                waiting, watched = stepper.waiting()
+                if stop_when_activated and not bool(waiting.any()):
+                    break
+                if stop_when_quiet and quiet.update(int(watched.sum()), t) >= stop_when_quiet:
+                    break
+            if checkpoint is not None and time.perf_counter() - saved_at >= checkpoint_every_s:
+                _save_checkpoint(Path(checkpoint), {
+                    "signature": signature, "k": k, **stepper.snapshot(), "frames": frames, "frame_t": frame_t,
+                    "cg_total": cg_total, "steps": steps, "quiet": (quiet.count, quiet.since),
+                    "timings": (t_ion, t_diff)})
+                saved_at = time.perf_counter()
+        stepper.finish(steps)
+    finally:
+        if bar is not None:
+            bar.close()
+    if checkpoint is not None:
+        Path(checkpoint).unlink(missing_ok=True)
+    return LoopRecord(steps, cg_total, frames, frame_t, time.perf_counter() - wall0,
+                      {"ionic_s": t_ion, "diffusion_s": t_diff})
+
+
+class Quiet:
+    """How long (ms) the count of cells still waiting to activate has not changed, counted from the
+    first activation (a front still on its way, e.g. along a Purkinje network, is not quiet)."""
+
+    def __init__(self, n_cells: int):
+        self.n, self.count, self.since = n_cells, -1, 0.0
+
+    def update(self, waiting: int, t: float) -> float:
+        if waiting >= self.n:
+            return 0.0
+        if waiting != self.count:
+            self.count, self.since = waiting, t
+        return t - self.since
+
+
+def digest(*tensors) -> str:
+    """A fingerprint of tensors' values (the operator, the stimuli) for checkpoint signatures."""
+    h = hashlib.sha1()
+    for t in tensors:
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _save_checkpoint(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path, signature: dict) -> dict:
+    try:
+        data = torch.load(path, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
+        raise ConfigError(f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({exc}); "
+                          "delete it to start the run afresh") from None
+    saved = data.get("signature", {}) if isinstance(data, dict) else {}
+    for key, value in signature.items():
+        if saved.get(key) != value:
+            raise ConfigError(f"{where(str(path), key)}: the checkpoint was written by another run ({key} = "
+                              f"{saved.get(key)!r}, this run {value!r}); delete it or use another path")
+    return data
