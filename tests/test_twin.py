@@ -374,7 +374,7 @@ def test_the_fast_layer_stays_whole_on_a_grid_finer_than_the_mesh():
     from scipy import ndimage
     from scipy.spatial import cKDTree
 
-    from purkinfer.forward.stencil import fast_layer
+    from purkinfer.geometry.fast_endocardium import fast_layer
     from purkinfer.geometry.synthetic import synthetic_biventricle
     from purkinfer.monodomain import VoxelGrid
     from purkinfer.pipeline.twin import eikonal_fast_layer

@@ -62,7 +62,7 @@ def eikonal_fast_layer(grid: VoxelGrid, heart, dense_speed: float, sparse_speed:
     (mm/ms). The nearest node decides rather than a distance to it: cubes finer than the mesh lie
     up to half a node spacing from any node, and a distance cut tied to ``dx`` breaks the layer
     into islands."""
-    from ..forward.stencil import fast_layer
+    from ..geometry.fast_endocardium import fast_layer
 
     lv, rv, dense = fast_layer(heart, endo_ab_max)
     endo, j = _nearest_endocardial_node(grid, heart)
@@ -75,7 +75,7 @@ def eikonal_fast_layer(grid: VoxelGrid, heart, dense_speed: float, sparse_speed:
 def rv_layer_cells(grid: VoxelGrid, heart, endo_ab_max: float = 0.9) -> np.ndarray:
     """(n_cells,) bool: the cubes of :func:`eikonal_fast_layer`'s layer whose nearest endocardial
     node lies in the RV's fast layer."""
-    from ..forward.stencil import fast_layer
+    from ..geometry.fast_endocardium import fast_layer
 
     _, rv, _ = fast_layer(heart, endo_ab_max)
     endo, j = _nearest_endocardial_node(grid, heart)

@@ -30,7 +30,7 @@ def endocardial_lags(run: dict, grid, heart, eikonal_lat: np.ndarray) -> dict:
     monodomain minus Eikonal LAT (both from their first activation; ``eikonal_lat`` (N,) ms) over
     each ventricle's fast-layer nodes (``lv``, ``rv``; nan where none activated), and ``rv_lat``,
     the run's mean LAT there."""
-    from ...forward.stencil import fast_layer
+    from ...geometry.fast_endocardium import fast_layer
 
     lat = run_lat(run, grid, heart)
     eik = eikonal_lat - eikonal_lat.min()
