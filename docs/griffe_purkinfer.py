@@ -84,8 +84,9 @@ def _check_parameters(obj: griffe.Object) -> None:
         return
     for name, line in _documented_parameters(obj.docstring):
         if name and name not in signature:
-            griffe.logger.warning(f"{obj.relative_filepath}:{line}: Parameter '{name}' of {obj.path} "
-                                  "does not appear in its signature")
+            griffe.logger.warning(
+                f"{obj.relative_filepath}:{line}: Parameter '{name}' of {obj.path} does not appear in its signature"
+            )
 
 
 def _objects(obj: griffe.Object):

@@ -53,37 +53,49 @@ def heart_mode(args):
     out = Path(args.out)
     rows, histories = [], {}
     for name in args.samplers:
-        recipe = Recipe.from_dict({
-            "seed": args.seed,
-            "sampler": {"name": name, **sampler_options(name, args.particles)},
-            "stop": {"max_simulations": args.budget},
-            "discrepancy": {"name": args.discrepancy, **({"gamma": args.gamma}
-                                                          if "soft" in args.discrepancy else {})},
-            "simulator": {"batch_size": 64},
-            "demo": {"spacing_mm": args.spacing},
-        }, f"compare_samplers[{name}]")
+        recipe = Recipe.from_dict(
+            {
+                "seed": args.seed,
+                "sampler": {"name": name, **sampler_options(name, args.particles)},
+                "stop": {"max_simulations": args.budget},
+                "discrepancy": {"name": args.discrepancy, **({"gamma": args.gamma} if "soft" in args.discrepancy else {})},
+                "simulator": {"batch_size": 64},
+                "demo": {"spacing_mm": args.spacing},
+            },
+            f"compare_samplers[{name}]",
+        )
         conduction = load_conduction(args.conduction, recipe)
         t0 = time.perf_counter()
         s = run_demo(recipe, conduction, out / name, progress="log")
         post = Posterior.load(out / name)
         histories[name] = post.history
-        rows.append({
-            "sampler": name, "simulations": s["simulations"], "iterations": s["iterations"],
-            "wall_time_s": s["wall_time_s"], "final_tolerance": s["final_tolerance"],
-            "best_discrepancy": s["best_discrepancy"], "root_error_mm": s["root_error_mm"],
-            "speed_abs_error_best": float(np.mean(np.abs(list(s["speed_error_best"].values())))),
-            "speed_abs_error_mean": float(np.mean(np.abs(list(s["speed_error_mean"].values())))),
-            "speed_error_best": s["speed_error_best"],
-            "truth_in_90pct": s["truth_in_90pct_interval"],
-            "best_pcc": s["best_pcc"], "population_pcc_mean": s["population_pcc_mean"],
-            "population_pcc_std": s["population_pcc_std"], "total_s": time.perf_counter() - t0,
-        })
+        rows.append(
+            {
+                "sampler": name,
+                "simulations": s["simulations"],
+                "iterations": s["iterations"],
+                "wall_time_s": s["wall_time_s"],
+                "final_tolerance": s["final_tolerance"],
+                "best_discrepancy": s["best_discrepancy"],
+                "root_error_mm": s["root_error_mm"],
+                "speed_abs_error_best": float(np.mean(np.abs(list(s["speed_error_best"].values())))),
+                "speed_abs_error_mean": float(np.mean(np.abs(list(s["speed_error_mean"].values())))),
+                "speed_error_best": s["speed_error_best"],
+                "truth_in_90pct": s["truth_in_90pct_interval"],
+                "best_pcc": s["best_pcc"],
+                "population_pcc_mean": s["population_pcc_mean"],
+                "population_pcc_std": s["population_pcc_std"],
+                "total_s": time.perf_counter() - t0,
+            }
+        )
     common = max(r["final_tolerance"] for r in rows if r["final_tolerance"] is not None)
     for r in rows:
         r["tolerance_reference"] = common
         r["simulations_to_reference"] = sims_to_reach(histories[r["sampler"]], common)
-    header = ("| sampler | sims | wall s | final tol | best D | root err mm | speed err (best) | "
-              f"speed err (mean) | best PCC | pop PCC | sims to tol {common:.3g} |")
+    header = (
+        "| sampler | sims | wall s | final tol | best D | root err mm | speed err (best) | "
+        f"speed err (mean) | best PCC | pop PCC | sims to tol {common:.3g} |"
+    )
     lines = [header, "|" + "---|" * 11]
     for r in rows:
         lines.append(
@@ -92,10 +104,16 @@ def heart_mode(args):
             f"{r['root_error_mm']:.1f} | {r['speed_abs_error_best']:.3f} | "
             f"{r['speed_abs_error_mean']:.3f} | {r['best_pcc']:.3f} | "
             f"{r['population_pcc_mean']:.3f} ± {r['population_pcc_std']:.3f} | "
-            f"{r['simulations_to_reference']} |")
+            f"{r['simulations_to_reference']} |"
+        )
     table = "\n".join(lines)
-    _figure(histories, out / "compare_samplers.png", "tolerance", "best_discrepancy",
-            f"synthetic heart, {args.discrepancy}, budget {args.budget}")
+    _figure(
+        histories,
+        out / "compare_samplers.png",
+        "tolerance",
+        "best_discrepancy",
+        f"synthetic heart, {args.discrepancy}, budget {args.budget}",
+    )
     return rows, table
 
 
@@ -111,10 +129,12 @@ def toy_mode(args):
     rows, histories = [], {}
     for name in args.samplers:
         layout = ParameterLayout(("a", "b"))
-        problem = Problem(JointPrior(layout, BoxPrior([-5, -5], [5, 5])),
-                          lambda th, generator=None: th + s * torch.randn(
-                              th.shape, dtype=torch.float64, generator=generator),
-                          lambda x: (x - y).norm(dim=1), differentiable=True)
+        problem = Problem(
+            JointPrior(layout, BoxPrior([-5, -5], [5, 5])),
+            lambda th, generator=None: th + s * torch.randn(th.shape, dtype=torch.float64, generator=generator),
+            lambda x: (x - y).norm(dim=1),
+            differentiable=True,
+        )
         trace, spent = [], [0.0]
 
         def record(state, trace=trace, spent=spent):
@@ -122,32 +142,51 @@ def toy_mode(args):
             w = state.get("weights")
             w = None if w is None else (w / w.sum()).numpy()
             x = state["theta"].numpy()
-            trace.append({"simulations": int(state["simulations"]),
-                          "tolerance": float(state["history"][-1]["tolerance"]),
-                          "w1": float(np.mean([wasserstein_distance(x[:, j], analytic[:, j],
-                                                                    u_weights=w)
-                                               for j in range(2)]))})
+            trace.append(
+                {
+                    "simulations": int(state["simulations"]),
+                    "tolerance": float(state["history"][-1]["tolerance"]),
+                    "w1": float(np.mean([wasserstein_distance(x[:, j], analytic[:, j], u_weights=w) for j in range(2)])),
+                }
+            )
             spent[0] += time.perf_counter() - t
 
         opts = sampler_options(name, args.particles)
         if name == "rejection":
             opts["batch_size"] = 2000
         t0 = time.perf_counter()
-        post = run(problem, make_sampler(name, {**opts, "stop": {"max_simulations": args.budget}}),
-                   seed=args.seed, progress="off", callback=record)
+        post = run(
+            problem,
+            make_sampler(name, {**opts, "stop": {"max_simulations": args.budget}}),
+            seed=args.seed,
+            progress="off",
+            callback=record,
+        )
         histories[name] = trace
         wall = time.perf_counter() - t0 - spent[0]  # without the W1 bookkeeping
-        rows.append({"sampler": name, "simulations": post.simulations,
-                     "final_tolerance": post.tolerance, "w1_final": trace[-1]["w1"],
-                     "wall_time_s": wall, "us_per_sim": 1e6 * wall / post.simulations})
-    lines = ["| sampler | sims | final tol | W1 to analytic | wall s | µs / sim (engine + toy sim) |",
-             "|---|---|---|---|---|---|"]
+        rows.append(
+            {
+                "sampler": name,
+                "simulations": post.simulations,
+                "final_tolerance": post.tolerance,
+                "w1_final": trace[-1]["w1"],
+                "wall_time_s": wall,
+                "us_per_sim": 1e6 * wall / post.simulations,
+            }
+        )
+    lines = [
+        "| sampler | sims | final tol | W1 to analytic | wall s | µs / sim (engine + toy sim) |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['sampler']} | {r['simulations']} | {r['final_tolerance']:.4f} | "
-                     f"{r['w1_final']:.4f} | {r['wall_time_s']:.1f} | "
-                     f"{r['us_per_sim']:.1f} |")
-    _figure(histories, Path(args.out) / "compare_samplers_toy.png", "tolerance", "w1",
-            "2-D Gaussian mean: ABC vs analytic posterior")
+        lines.append(
+            f"| {r['sampler']} | {r['simulations']} | {r['final_tolerance']:.4f} | "
+            f"{r['w1_final']:.4f} | {r['wall_time_s']:.1f} | "
+            f"{r['us_per_sim']:.1f} |"
+        )
+    _figure(
+        histories, Path(args.out) / "compare_samplers_toy.png", "tolerance", "w1", "2-D Gaussian mean: ABC vs analytic posterior"
+    )
     return rows, "\n".join(lines)
 
 
@@ -191,8 +230,7 @@ def main():
     rows, table = toy_mode(args) if args.toy else heart_mode(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"config": vars(args), "rows": rows,
-                                                  "load": os.getloadavg()}, indent=2))
+    (out / "results.json").write_text(json.dumps({"config": vars(args), "rows": rows, "load": os.getloadavg()}, indent=2))
     (out / "table.md").write_text(table + "\n")
     print(table)
     print(f"load average {os.getloadavg()}")

@@ -69,9 +69,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subject", default="dti004")
     ap.add_argument("--posterior", type=Path, default=None)
-    ap.add_argument(
-        "--config", type=Path, default=ROOT / "models" / "conduction" / "full-network.toml"
-    )
+    ap.add_argument("--config", type=Path, default=ROOT / "models" / "conduction" / "full-network.toml")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "conduction_configurations.png")
     ap.add_argument("--elev", type=float, default=10.0)
     ap.add_argument("--azim", type=float, default=-60.0)
@@ -155,9 +153,7 @@ def main(argv=None):
             net = fulls[k - 2].network
             _lines(ax, net, norm, cmap, 0.9)
             pmj = net.pmj_nodes
-            ax.scatter(
-                *net.points[pmj].T, c=cmap(norm(net.lat[pmj])), s=7, edgecolors="k", linewidths=0.2
-            )
+            ax.scatter(*net.points[pmj].T, c=cmap(norm(net.lat[pmj])), s=7, edgecolors="k", linewidths=0.2)
         ax.scatter(
             *minimal.points[roots].T,
             c=cmap(norm(minimal.lat[roots])),

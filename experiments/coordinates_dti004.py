@@ -63,8 +63,9 @@ def main(argv=None) -> int:
     results = {}
     for septum in ("cobiveco", "lv"):
         t0 = time.perf_counter()
-        ours = ventricular_coordinates(heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium,
-                                       septum=septum, source=heart.source)
+        ours = ventricular_coordinates(
+            heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium, septum=septum, source=heart.source
+        )
         results[septum] = {**agreement(ours, heart), "seconds": round(time.perf_counter() - t0, 2)}
     load = os.getloadavg()[0]
     print(f"DTI004: {heart.n_nodes} nodes, {heart.n_tetrahedra} tetrahedra (our mesh); load average {load:.1f}")
@@ -72,8 +73,17 @@ def main(argv=None) -> int:
     for key in results["cobiveco"]:
         print(f"{key:34s} {results['cobiveco'][key]:16.4f} {results['lv'][key]:12.4f}")
     if args.json:
-        print(json.dumps({"subject": "dti004", "nodes": heart.n_nodes, "tetrahedra": heart.n_tetrahedra,
-                          "load_average": load, "results": results}))
+        print(
+            json.dumps(
+                {
+                    "subject": "dti004",
+                    "nodes": heart.n_nodes,
+                    "tetrahedra": heart.n_tetrahedra,
+                    "load_average": load,
+                    "results": results,
+                }
+            )
+        )
     return 0
 
 

@@ -69,7 +69,7 @@ def kuhn_box(n: int, h: float):
     x, y, z = np.meshgrid(g, g, g, indexing="ij")
     nodes = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
     idx = np.arange((n + 1) ** 3).reshape(n + 1, n + 1, n + 1)
-    corner = [idx[i:n + i, j:n + j, k:n + k].ravel() for k in (0, 1) for j in (0, 1) for i in (0, 1)]
+    corner = [idx[i : n + i, j : n + j, k : n + k].ravel() for k in (0, 1) for j in (0, 1) for i in (0, 1)]
     paths = [(0, 1, 3, 7), (0, 1, 5, 7), (0, 2, 3, 7), (0, 2, 6, 7), (0, 4, 5, 7), (0, 4, 6, 7)]
     tets = np.concatenate([np.stack([corner[a], corner[b], corner[c], corner[d]], 1) for a, b, c, d in paths])
     return nodes, tets
@@ -100,7 +100,7 @@ def analytic_case(kind):
     frame = oblique_frame()
     src = int(np.argmin(np.linalg.norm(nodes - nodes.mean(0), axis=1)))
     d = nodes - nodes[src]
-    exact = np.sqrt(sum((d @ a) ** 2 / v ** 2 for a, v in zip(frame, SPEEDS)))
+    exact = np.sqrt(sum((d @ a) ** 2 / v**2 for a, v in zip(frame, SPEEDS)))
     mask = np.linalg.norm(d, axis=1) > 5 * h
     frames = [np.tile(a, (len(nodes), 1)) for a in frame]
     return nodes, unique_edges(tets), frames, [([src], exact, mask)], SPEEDS, tets
@@ -231,8 +231,7 @@ def heart_workload(heart, batch, rng):
         k = int(rng.integers(4, 10))
         roots[i, :k] = rng.choice(endo, k, replace=False)
         times[i, :k] = rng.uniform(0.0, 30.0, k)
-    speeds = torch.tensor(rng.uniform([0.5, 0.25, 0.4, 1.0, 0.7], [0.8, 0.6, 0.55, 1.9, 1.5], (batch, 5)),
-                          dtype=torch.float32)
+    speeds = torch.tensor(rng.uniform([0.5, 0.25, 0.4, 1.0, 0.7], [0.8, 0.6, 0.55, 1.9, 1.5], (batch, 5)), dtype=torch.float32)
     return speeds, torch.from_numpy(roots), torch.from_numpy(times)
 
 
@@ -278,8 +277,7 @@ def main(argv=None):
 
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
     rng = np.random.default_rng(0)
-    cases = {"analytic, structured box": analytic_case("structured"),
-             "analytic, unstructured box": analytic_case("unstructured")}
+    cases = {"analytic, structured box": analytic_case("structured"), "analytic, unstructured box": analytic_case("unstructured")}
     plane = plane_wave_case()
     fim_dir = data_root() / "kit-fim-eikonal-box-reference"
     if fim_dir.exists():
@@ -338,8 +336,10 @@ def main(argv=None):
         print(" | ".join(row), flush=True)
     table = "| " + " | ".join(header) + " |\n|" + "---|" * len(header) + "\n"
     table += "\n".join("| " + " | ".join(r) + " |" for r in rows) + "\n"
-    note = (f"\nthreads {args.threads}, batch {args.batch}, load average {os.getloadavg()}; mean signed "
-            "relative error / max |relative error| (FIM faces: mean over the 3 seed sets, each in brackets, max over them)\n")
+    note = (
+        f"\nthreads {args.threads}, batch {args.batch}, load average {os.getloadavg()}; mean signed "
+        "relative error / max |relative error| (FIM faces: mean over the 3 seed sets, each in brackets, max over them)\n"
+    )
     print(table + note)
     if args.out:
         with open(args.out, "w") as fh:

@@ -77,10 +77,12 @@ def seed_sets(n):
     if (136 * n) % 256:
         raise ValueError(f"seed_sets: the point (128, 128, 136) is not a node of a {n}-cell grid")
     point = np.array([[n // 2, n // 2, 136 * n // 256]])
-    return [grid_index(np.stack([zero, i, j], 1), n),   # x = 0
-            grid_index(np.stack([i, j, top], 1), n),    # z = 256
-            grid_index(np.stack([i, top, j], 1), n),    # y = 256
-            grid_index(point, n)]
+    return [
+        grid_index(np.stack([zero, i, j], 1), n),  # x = 0
+        grid_index(np.stack([i, j, top], 1), n),  # z = 256
+        grid_index(np.stack([i, top, j], 1), n),  # y = 256
+        grid_index(point, n),
+    ]
 
 
 def solve(model, sources, backend, **kw):
@@ -158,8 +160,12 @@ def analytic_check(cells, one_ring, tetra_mesh_from_arrays):
         del mesh, nodes
     e = exact[mask]
     p, why = observed_order([float(np.mean(t)) for t in ts], hs)
-    out = {"p": p, "why_not_convincing": why, **{f"tetra_h{h:.3g}_vs_exact": rel(t, e) for h, t in zip(hs, ts)},
-           "extrap_p1_vs_exact": rel(extrapolate(ts[1], ts[2], hs[1], hs[2], 1.0), e)}
+    out = {
+        "p": p,
+        "why_not_convincing": why,
+        **{f"tetra_h{h:.3g}_vs_exact": rel(t, e) for h, t in zip(hs, ts)},
+        "extrap_p1_vs_exact": rel(extrapolate(ts[1], ts[2], hs[1], hs[2], 1.0), e),
+    }
     if p is not None:
         out["extrap_vs_exact"] = rel(extrapolate(ts[1], ts[2], hs[1], hs[2], p), e)
     return out
@@ -186,8 +192,9 @@ def rel(x, ref):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cells", type=int, nargs=3, default=[32, 64, 96],
-                    help="cells per edge of the three grids (multiples of 32, increasing)")
+    ap.add_argument(
+        "--cells", type=int, nargs=3, default=[32, 64, 96], help="cells per edge of the three grids (multiples of 32, increasing)"
+    )
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="also write the table (markdown) here")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
@@ -235,8 +242,11 @@ def main(argv=None):
         tetra.append(np.array(out))
         timings[f"tetra n={n} build s"] = round(t1 - t0, 1)
         timings[f"tetra n={n} 4 solves s"] = round(t2 - t1, 1)
-        print(f"n={n} (h={h:.3g}): {len(nodes)} nodes, build {t1 - t0:.1f} s, 4 solves {t2 - t1:.1f} s, "
-              f"peak RSS {peak_rss_gb():.2f} GB", flush=True)
+        print(
+            f"n={n} (h={h:.3g}): {len(nodes)} nodes, build {t1 - t0:.1f} s, 4 solves {t2 - t1:.1f} s, "
+            f"peak RSS {peak_rss_gb():.2f} GB",
+            flush=True,
+        )
         del mesh, nodes
 
     # FIM and the default graph on the FIM mesh, mapped to the coarse-node order
@@ -257,8 +267,9 @@ def main(argv=None):
     for k, (a, b) in enumerate(zip(fim_seeds, seed_sets(N_COARSE))):
         if set(a.tolist()) != set(b.tolist()):
             raise ValueError(f"FIM seed set {k + 1} differs from {SEED_NAMES[k]}")
-    same_split = {tuple(sorted(t)) for t in grid_index(fijk, N_COARSE)[ftets].tolist()} == \
-        {tuple(sorted(t)) for t in kuhn_box(N_COARSE, 8.0)[1].tolist()}
+    same_split = {tuple(sorted(t)) for t in grid_index(fijk, N_COARSE)[ftets].tolist()} == {
+        tuple(sorted(t)) for t in kuhn_box(N_COARSE, 8.0)[1].tolist()
+    }
     res = meshio.read(os.path.join(fim_dir, "example", "result.vtu"))
     fim = np.array([np.asarray(res.point_data[f"seed{k + 1}"], np.float64)[fim_to_coarse] for k in range(4)])
     t0 = time.perf_counter()
@@ -267,14 +278,24 @@ def main(argv=None):
     gsol = np.array([solve(graph, s, "numba")[fim_to_coarse] for s, _, _ in fcases])
     t2 = time.perf_counter()
     timings["graph build s"], timings["graph 4 solves s"] = round(t1 - t0, 1), round(t2 - t1, 1)
-    print(f"default graph on the FIM mesh: options {graph.options}, {graph.edges_per_node:.1f} edges/node, "
-          f"build {t1 - t0:.1f} s, 4 solves {t2 - t1:.1f} s", flush=True)
+    print(
+        f"default graph on the FIM mesh: options {graph.options}, {graph.edges_per_node:.1f} edges/node, "
+        f"build {t1 - t0:.1f} s, 4 solves {t2 - t1:.1f} s",
+        flush=True,
+    )
     print(f"FIM mesh uses the same 6-tet (Kuhn) split as kuhn_box: {same_split}")
 
     # convergence, extrapolation, table
-    head = ["seed set", "observed order p (per-node median)", "FIM vs extrap.", "FIM vs extrap. with p = 1",
-            *[f"tetra h={h:.3g} vs extrap." for h in hs], "default graph vs extrap.", "graph vs FIM",
-            "tetra h=8 vs FIM"]
+    head = [
+        "seed set",
+        "observed order p (per-node median)",
+        "FIM vs extrap.",
+        "FIM vs extrap. with p = 1",
+        *[f"tetra h={h:.3g} vs extrap." for h in hs],
+        "default graph vs extrap.",
+        "graph vs FIM",
+        "tetra h=8 vs FIM",
+    ]
     rows, result = [], {}
     notes = []
     for k, name in enumerate(SEED_NAMES):
@@ -288,19 +309,31 @@ def main(argv=None):
             pcell = f"{p:.2f} ({p_node:.2f})"
         else:
             ref = tk[2]
-            pcell = (f"not convincing ({'none' if p is None else f'{p:.2f}'}; per node {p_node:.2f}); "
-                     f"ref = finest grid")
-            notes.append(f"{name}: no extrapolation, {why}; the columns 'vs extrap.' are against the finest "
-                         f"grid (h={hs[2]:.3g})")
-        vals = {"p": p, "why_not_convincing": why, "p_node_median": p_node, "p_node_count": n_ok,
-                "n_compared": int(mk.sum()), "fim_vs_ref": rel(fim[k][mk], ref),
-                "fim_vs_ref_p1": rel(fim[k][mk], ref1),
-                **{f"tetra_h{h:.3g}_vs_ref": rel(t, ref) for h, t in zip(hs, tk)},
-                "graph_vs_ref": rel(gsol[k][mk], ref), "graph_vs_fim": rel(gsol[k][mk], fim[k][mk]),
-                "tetra_h8_vs_fim": rel(tk[0], fim[k][mk]), "reference": "finest grid" if why else "extrapolated"}
+            pcell = f"not convincing ({'none' if p is None else f'{p:.2f}'}; per node {p_node:.2f}); ref = finest grid"
+            notes.append(f"{name}: no extrapolation, {why}; the columns 'vs extrap.' are against the finest grid (h={hs[2]:.3g})")
+        vals = {
+            "p": p,
+            "why_not_convincing": why,
+            "p_node_median": p_node,
+            "p_node_count": n_ok,
+            "n_compared": int(mk.sum()),
+            "fim_vs_ref": rel(fim[k][mk], ref),
+            "fim_vs_ref_p1": rel(fim[k][mk], ref1),
+            **{f"tetra_h{h:.3g}_vs_ref": rel(t, ref) for h, t in zip(hs, tk)},
+            "graph_vs_ref": rel(gsol[k][mk], ref),
+            "graph_vs_fim": rel(gsol[k][mk], fim[k][mk]),
+            "tetra_h8_vs_fim": rel(tk[0], fim[k][mk]),
+            "reference": "finest grid" if why else "extrapolated",
+        }
         result[name] = vals
-        pct = [vals["fim_vs_ref"], vals["fim_vs_ref_p1"], *[vals[f"tetra_h{h:.3g}_vs_ref"] for h in hs], vals["graph_vs_ref"],
-               vals["graph_vs_fim"], vals["tetra_h8_vs_fim"]]
+        pct = [
+            vals["fim_vs_ref"],
+            vals["fim_vs_ref_p1"],
+            *[vals[f"tetra_h{h:.3g}_vs_ref"] for h in hs],
+            vals["graph_vs_ref"],
+            vals["graph_vs_fim"],
+            vals["tetra_h8_vs_fim"],
+        ]
         rows.append([name, pcell, *[f"{100 * v:+.2f} %" for v in pct]])
     table = "| " + " | ".join(head) + " |\n|" + "---|" * len(head) + "\n"
     table += "\n".join("| " + " | ".join(r) + " |" for r in rows) + "\n"
@@ -309,27 +342,51 @@ def main(argv=None):
         t0 = time.perf_counter()
         check = analytic_check(cells, one_ring, tetra_mesh_from_arrays)
         timings["analytic check s"] = round(time.perf_counter() - t0, 1)
-        chead = ["analytic check (homogeneous oblique fibre, point source)", "observed order p",
-                 "extrap. vs exact", "extrap. with p = 1 vs exact", *[f"tetra h={h:.3g} vs exact" for h in hs]]
+        chead = [
+            "analytic check (homogeneous oblique fibre, point source)",
+            "observed order p",
+            "extrap. vs exact",
+            "extrap. with p = 1 vs exact",
+            *[f"tetra h={h:.3g} vs exact" for h in hs],
+        ]
         ex = check.get("extrap_vs_exact")
-        crow = ["same procedure, known T", "none" if check["p"] is None else f"{check['p']:.2f}",
-                "n/a" if ex is None else f"{100 * ex:+.2f} %", f"{100 * check['extrap_p1_vs_exact']:+.2f} %",
-                *[f"{100 * check[f'tetra_h{h:.3g}_vs_exact']:+.2f} %" for h in hs]]
-        table += ("\n| " + " | ".join(chead) + " |\n|" + "---|" * len(chead) + "\n| " + " | ".join(crow) + " |\n")
+        crow = [
+            "same procedure, known T",
+            "none" if check["p"] is None else f"{check['p']:.2f}",
+            "n/a" if ex is None else f"{100 * ex:+.2f} %",
+            f"{100 * check['extrap_p1_vs_exact']:+.2f} %",
+            *[f"{100 * check[f'tetra_h{h:.3g}_vs_exact']:+.2f} %" for h in hs],
+        ]
+        table += "\n| " + " | ".join(chead) + " |\n|" + "---|" * len(chead) + "\n| " + " | ".join(crow) + " |\n"
     total = time.perf_counter() - t_start
     timings["total s"] = round(total, 1)
-    note = (f"\nmean signed relative difference (X - ref) / ref over the coarse nodes > {MASK_DIST:g} from the "
-            f"seeds; grids n = {cells} cells; threads {args.threads}; total {total:.0f} s; peak RSS "
-            f"{peak_rss_gb():.2f} GB; load average {os.getloadavg()}\n")
+    note = (
+        f"\nmean signed relative difference (X - ref) / ref over the coarse nodes > {MASK_DIST:g} from the "
+        f"seeds; grids n = {cells} cells; threads {args.threads}; total {total:.0f} s; peak RSS "
+        f"{peak_rss_gb():.2f} GB; load average {os.getloadavg()}\n"
+    )
     note += "".join(f"note: {s}\n" for s in notes)
     print("\n" + table + note)
     if args.out:
         with open(args.out, "w") as fh:
             fh.write(table + note)
     if args.json:
-        print(json.dumps({"cells": cells, "h": hs, "threads": args.threads, "graph_options": graph.options,
-                          "fim_same_split": same_split, "seed_sets": result, "analytic_check": check, "timings": timings,
-                          "peak_rss_gb": round(peak_rss_gb(), 2)}, default=str))
+        print(
+            json.dumps(
+                {
+                    "cells": cells,
+                    "h": hs,
+                    "threads": args.threads,
+                    "graph_options": graph.options,
+                    "fim_same_split": same_split,
+                    "seed_sets": result,
+                    "analytic_check": check,
+                    "timings": timings,
+                    "peak_rss_gb": round(peak_rss_gb(), 2),
+                },
+                default=str,
+            )
+        )
     return 0
 
 

@@ -91,19 +91,35 @@ def main(argv=None) -> int:
                 post = Posterior.load(folder)
             else:
                 target = simulated_qrs(heart, truth)
-                post = infer(heart, recipe, conduction, target=target, seed=1 + t, out=folder, resume=True,
-                             progress="off").posterior
+                post = infer(
+                    heart, recipe, conduction, target=target, seed=1 + t, out=folder, resume=True, progress="off"
+                ).posterior
             w = post.weights.numpy().astype(np.float64)
             for j, speed in enumerate(post.layout.continuous):
                 if speed not in truth.speeds:
                     continue
                 x = post.continuous[:, j].numpy().astype(np.float64)
-                rows.append({"recipe": name, "truth": t, "speed": speed, "true": truth.speeds[speed],
-                             "mean": float(np.sum(w * x) / w.sum()), **interval_hits(x, w, truth.speeds[speed])})
+                rows.append(
+                    {
+                        "recipe": name,
+                        "truth": t,
+                        "speed": speed,
+                        "true": truth.speeds[speed],
+                        "mean": float(np.sum(w * x) / w.sum()),
+                        **interval_hits(x, w, truth.speeds[speed]),
+                    }
+                )
             run = json.loads((folder / "summary.json").read_text())
             mass = {f"mass_{r:g}mm": root_mass(post, heart, truth.root_nodes, r) for r in args.radius}
-            roots.append({"recipe": name, "truth": t, "final_tolerance": float(run["final_tolerance"]),
-                          "simulations": int(run["simulations"]), **mass})
+            roots.append(
+                {
+                    "recipe": name,
+                    "truth": t,
+                    "final_tolerance": float(run["final_tolerance"]),
+                    "simulations": int(run["simulations"]),
+                    **mass,
+                }
+            )
             print(f"{name} truth {t}: done", file=sys.stderr, flush=True)
     summary = write_tables(rows, roots, args.radius, out)
     print(json.dumps(summary))
@@ -125,13 +141,23 @@ def write_tables(rows, roots, radii, out: Path) -> dict:
         cov = {lv: float(g[f"in_{int(lv * 100)}"].mean()) for lv in LEVELS}
         se = {lv: float(np.sqrt(lv * (1 - lv) / n)) for lv in LEVELS}
         width = float(g["width_90"].mean())
-        summary.setdefault(recipe, {})[speed] = {"n": n, **{f"coverage_{int(lv * 100)}": cov[lv] for lv in LEVELS},
-                                                 **{f"nominal_se_{int(lv * 100)}": se[lv] for lv in LEVELS},
-                                                 "width_90": width}
-        lines.append(f"| {recipe} | {speed} | {n} | {cov[0.5]:.2f} (nominal 0.50 ± {se[0.5]:.2f}) | "
-                     f"{cov[0.9]:.2f} (nominal 0.90 ± {se[0.9]:.2f}) | {width:.3f} mm/ms |")
-    lines += ["", "| recipe | final ABC tolerance (median) | simulations (median) | "
-              + " | ".join(f"root mass within {r:g} mm" for r in radii) + " |", "|---|---|---|" + "---|" * len(radii)]
+        summary.setdefault(recipe, {})[speed] = {
+            "n": n,
+            **{f"coverage_{int(lv * 100)}": cov[lv] for lv in LEVELS},
+            **{f"nominal_se_{int(lv * 100)}": se[lv] for lv in LEVELS},
+            "width_90": width,
+        }
+        lines.append(
+            f"| {recipe} | {speed} | {n} | {cov[0.5]:.2f} (nominal 0.50 ± {se[0.5]:.2f}) | "
+            f"{cov[0.9]:.2f} (nominal 0.90 ± {se[0.9]:.2f}) | {width:.3f} mm/ms |"
+        )
+    lines += [
+        "",
+        "| recipe | final ABC tolerance (median) | simulations (median) | "
+        + " | ".join(f"root mass within {r:g} mm" for r in radii)
+        + " |",
+        "|---|---|---|" + "---|" * len(radii),
+    ]
     for recipe, g in rt.groupby("recipe"):
         vals = [float(g[f"mass_{r:g}mm"].mean()) for r in radii]
         tol, sims = float(g["final_tolerance"].median()), int(g["simulations"].median())

@@ -49,8 +49,16 @@ def main(argv=None):
         "normal": ([lv[len(lv) // 3], lv[2 * len(lv) // 3], rv[len(rv) // 2]], normal_speeds),
     }
     recipe = load_recipe(args.recipe)
-    out = {"config": {"spacing_mm": args.spacing, "budget": args.budget, "seed": args.seed, "recipe": args.recipe,
-                      "nodes": heart.n_nodes}, "truths": {}}
+    out = {
+        "config": {
+            "spacing_mm": args.spacing,
+            "budget": args.budget,
+            "seed": args.seed,
+            "recipe": args.recipe,
+            "nodes": heart.n_nodes,
+        },
+        "truths": {},
+    }
     x = np.asarray(heart.nodes)
     for name in args.truths:
         pick, speeds = truths[name]
@@ -59,33 +67,58 @@ def main(argv=None):
         true_delay = float(activation_statistics(heart, lat)["lv_rv_delay_ms"][0])
         target = simulated_qrs(heart, truth)
         t0 = time.perf_counter()
-        res = compare_conduction(heart, args.configurations, recipe, target=target, seed=args.seed,
-                                 stop={"max_simulations": args.budget}, progress="off")
+        res = compare_conduction(
+            heart,
+            args.configurations,
+            recipe,
+            target=target,
+            seed=args.seed,
+            stop={"max_simulations": args.budget},
+            progress="off",
+        )
         for row in res["configurations"].values():
             miss = np.linalg.norm(x[truth.root_nodes][:, None] - x[row["best_roots"]][None], axis=-1).min(1)
             row["root_error_mean_mm"], row["root_error_max_mm"] = float(miss.mean()), float(miss.max())
             vent = np.asarray(heart.rv_endocardium)[row["best_roots"]]
             row["best_roots_lv_rv"] = [int((~vent).sum()), int(vent.sum())]
         out["truths"][name] = {
-            "qrs_ms": float(target.duration_ms), "true_lv_rv_delay_ms": true_delay, "speeds": speeds,
+            "qrs_ms": float(target.duration_ms),
+            "true_lv_rv_delay_ms": true_delay,
+            "speeds": speeds,
             "preferred": res["preferred"],
             "wall_time_s": time.perf_counter() - t0,
-            "configurations": {k: {m: v[m] for m in ("median_discrepancy", "best_pcc", "best_lv_rv_delay_ms",
-                                                      "lv_rv_delay_ms", "lv_rv_delay_std_ms", "root_error_mean_mm",
-                                                      "root_error_max_mm", "best_roots_lv_rv")}
-                               for k, v in res["configurations"].items()},
+            "configurations": {
+                k: {
+                    m: v[m]
+                    for m in (
+                        "median_discrepancy",
+                        "best_pcc",
+                        "best_lv_rv_delay_ms",
+                        "lv_rv_delay_ms",
+                        "lv_rv_delay_std_ms",
+                        "root_error_mean_mm",
+                        "root_error_max_mm",
+                        "best_roots_lv_rv",
+                    )
+                }
+                for k, v in res["configurations"].items()
+            },
         }
     if args.json:
         print(json.dumps(out))
         return out
     for name, r in out["truths"].items():
-        print(f"{name} truth: QRS {r['qrs_ms']:.0f} ms, LV-RV delay {r['true_lv_rv_delay_ms']:.1f} ms; "
-              f"preferred {r['preferred']} ({r['wall_time_s']:.0f} s)")
+        print(
+            f"{name} truth: QRS {r['qrs_ms']:.0f} ms, LV-RV delay {r['true_lv_rv_delay_ms']:.1f} ms; "
+            f"preferred {r['preferred']} ({r['wall_time_s']:.0f} s)"
+        )
         for k, v in r["configurations"].items():
-            print(f"  {k:>6}: median D {v['median_discrepancy']:.4f}, best PCC {v['best_pcc']:.3f}, LV-RV delay "
-                  f"best {v['best_lv_rv_delay_ms']:.1f}, posterior {v['lv_rv_delay_ms']:.1f} ± "
-                  f"{v['lv_rv_delay_std_ms']:.1f} ms; root error mean {v['root_error_mean_mm']:.1f}, max "
-                  f"{v['root_error_max_mm']:.1f} mm; best roots LV/RV {v['best_roots_lv_rv']}")
+            print(
+                f"  {k:>6}: median D {v['median_discrepancy']:.4f}, best PCC {v['best_pcc']:.3f}, LV-RV delay "
+                f"best {v['best_lv_rv_delay_ms']:.1f}, posterior {v['lv_rv_delay_ms']:.1f} ± "
+                f"{v['lv_rv_delay_std_ms']:.1f} ms; root error mean {v['root_error_mean_mm']:.1f}, max "
+                f"{v['root_error_max_mm']:.1f} mm; best roots LV/RV {v['best_roots_lv_rv']}"
+            )
     return out
 
 

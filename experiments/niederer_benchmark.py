@@ -25,20 +25,45 @@ import torch
 from purkinfer.monodomain import Conductivity, MonodomainSolver, VoxelGrid, box, get_cell_model
 
 POINTS = {
-    "P1": (0, 0, 0), "P2": (0, 7, 0), "P3": (20, 0, 0), "P4": (20, 7, 0), "P5": (0, 0, 3),
-    "P6": (0, 7, 3), "P7": (20, 0, 3), "P8": (20, 7, 3), "P9": (10, 3.5, 1.5),
+    "P1": (0, 0, 0),
+    "P2": (0, 7, 0),
+    "P3": (20, 0, 0),
+    "P4": (20, 7, 0),
+    "P5": (0, 0, 3),
+    "P6": (0, 7, 3),
+    "P7": (20, 0, 3),
+    "P8": (20, 7, 3),
+    "P9": (10, 3.5, 1.5),
 }
 SIGMA_L = 0.17 * 0.62 / (0.17 + 0.62)
 SIGMA_T = 0.019 * 0.24 / (0.019 + 0.24)
 
 
-def run(dx: float, dt: float, t_end: float = 200.0, diffusion: str = "implicit", compile: bool = False,
-        device=None, dtype=torch.float64, progress: bool = False) -> dict:
+def run(
+    dx: float,
+    dt: float,
+    t_end: float = 200.0,
+    diffusion: str = "implicit",
+    compile: bool = False,
+    device=None,
+    dtype=torch.float64,
+    progress: bool = False,
+) -> dict:
     grid = VoxelGrid.box((20.0, 7.0, 3.0), dx, name=f"niederer@{dx}")
     sigma = Conductivity(SIGMA_L, SIGMA_T, SIGMA_T)
     stim = box(grid, (0, 0, 0), (1.5, 1.5, 1.5), start=0.0, duration=2.0, amplitude=50.0 / 1.4)
-    solver = MonodomainSolver(grid, get_cell_model("tt06:epi"), sigma, [stim], dt=dt, diffusion=diffusion,
-                              threshold=0.0, compile=compile, device=device, dtype=dtype)
+    solver = MonodomainSolver(
+        grid,
+        get_cell_model("tt06:epi"),
+        sigma,
+        [stim],
+        dt=dt,
+        diffusion=diffusion,
+        threshold=0.0,
+        compile=compile,
+        device=device,
+        dtype=dtype,
+    )
     res = solver.run(t_end, stop_when_activated=True, progress=progress)
     at = res.activation_times
     pts = np.array(list(POINTS.values()), dtype=float)
@@ -65,25 +90,30 @@ def main(argv=None) -> int:
     ap.add_argument("--diffusion", choices=("implicit", "explicit"), default="implicit")
     ap.add_argument("--compile", action="store_true", help="torch.compile the ionic step")
     ap.add_argument("--device", default=None)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch intra-op threads (default 1: fastest below ~20 000 cells on a CPU; 0 = leave "
-                         "torch's setting)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads (default 1: fastest below ~20 000 cells on a CPU; 0 = leave torch's setting)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", message=".*Sparse.*")
     if args.threads:
         torch.set_num_threads(args.threads)
     t0 = time.time()
-    out = run(args.dx, args.dt, args.t_end, args.diffusion, args.compile, args.device,
-              progress=sys.stderr.isatty())
+    out = run(args.dx, args.dt, args.t_end, args.diffusion, args.compile, args.device, progress=sys.stderr.isatty())
     out["total_wall_s"] = round(time.time() - t0, 2)
-    print(f"Niederer benchmark, finite volumes, dx={args.dx} mm, dt={args.dt} ms, {out['n_cells']} cells, "
-          f"{args.diffusion} diffusion")
+    print(
+        f"Niederer benchmark, finite volumes, dx={args.dx} mm, dt={args.dt} ms, {out['n_cells']} cells, "
+        f"{args.diffusion} diffusion"
+    )
     print("  " + "  ".join(f"{k}={out[k]:.2f}" for k in POINTS) + "  (ms)")
-    print("  diagonal P1->P8 (mm: ms): " + ", ".join(
-        f"{s:.1f}:{v:.1f}" for s, v in zip(out["diagonal_mm"][::4], out["diagonal_ms"][::4])))
-    print(f"  wall {out['wall_s']} s, {out['cell_steps_per_s']:.3g} cell-steps/s, "
-          f"{out['mean_cg_iterations']} CG iterations/step")
+    print(
+        "  diagonal P1->P8 (mm: ms): "
+        + ", ".join(f"{s:.1f}:{v:.1f}" for s, v in zip(out["diagonal_mm"][::4], out["diagonal_ms"][::4]))
+    )
+    print(f"  wall {out['wall_s']} s, {out['cell_steps_per_s']:.3g} cell-steps/s, {out['mean_cg_iterations']} CG iterations/step")
     if args.json:
         print(json.dumps(out))
     return 0

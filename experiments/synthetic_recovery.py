@@ -35,21 +35,30 @@ def main():
             recipe.stop["max_simulations"] = args.budget
             recipe.stop.pop("max_time_s", None)
         conduction = load_conduction(name, recipe)
-        s = run_demo(recipe, conduction, Path(args.out) / name, seed=args.seed, progress="log",
-                     spacing_mm=args.spacing)
-        rows.append({
-            "conduction": name, "simulations": s["simulations"], "wall_time_s": s["wall_time_s"],
-            "root_error_mm": s["root_error_mm"], "roots_true": s["root_count_true"],
-            "roots_best": s["root_count_best"], "speed_error_best": s["speed_error_best"],
-            "truth_in_90pct": s["truth_in_90pct_interval"], "best_pcc": s["best_pcc"],
-            "population_pcc_mean": s["population_pcc_mean"],
-            "population_pcc_std": s["population_pcc_std"],
-            "pass": bool(s["root_error_mm"] < 10 and all(s["truth_in_90pct_interval"].values())
-                         and s["best_pcc"] > 0.95),
-        })
-    lines = [("| conduction | sims | wall s | root err mm | roots true/best | speed err (best) "
-              "sheet / dense / sparse | truth in 90% | best PCC | pop PCC | pass |"),
-             "|---|---|---|---|---|---|---|---|---|---|"]
+        s = run_demo(recipe, conduction, Path(args.out) / name, seed=args.seed, progress="log", spacing_mm=args.spacing)
+        rows.append(
+            {
+                "conduction": name,
+                "simulations": s["simulations"],
+                "wall_time_s": s["wall_time_s"],
+                "root_error_mm": s["root_error_mm"],
+                "roots_true": s["root_count_true"],
+                "roots_best": s["root_count_best"],
+                "speed_error_best": s["speed_error_best"],
+                "truth_in_90pct": s["truth_in_90pct_interval"],
+                "best_pcc": s["best_pcc"],
+                "population_pcc_mean": s["population_pcc_mean"],
+                "population_pcc_std": s["population_pcc_std"],
+                "pass": bool(s["root_error_mm"] < 10 and all(s["truth_in_90pct_interval"].values()) and s["best_pcc"] > 0.95),
+            }
+        )
+    lines = [
+        (
+            "| conduction | sims | wall s | root err mm | roots true/best | speed err (best) "
+            "sheet / dense / sparse | truth in 90% | best PCC | pop PCC | pass |"
+        ),
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         e = r["speed_error_best"]
         lines.append(
@@ -57,12 +66,12 @@ def main():
             f"{r['root_error_mm']:.1f} | {r['roots_true']}/{r['roots_best']} | "
             f"{e['sheet']:+.3f} / {e['endo_dense']:+.3f} / {e['endo_sparse']:+.3f} | "
             f"{sum(r['truth_in_90pct'].values())}/3 | {r['best_pcc']:.3f} | "
-            f"{r['population_pcc_mean']:.3f} ± {r['population_pcc_std']:.3f} | {r['pass']} |")
+            f"{r['population_pcc_mean']:.3f} ± {r['population_pcc_std']:.3f} | {r['pass']} |"
+        )
     table = "\n".join(lines)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"config": vars(args), "rows": rows,
-                                                  "load": os.getloadavg()}, indent=2))
+    (out / "results.json").write_text(json.dumps({"config": vars(args), "rows": rows, "load": os.getloadavg()}, indent=2))
     (out / "table.md").write_text(table + "\n")
     print(table)
     print(f"load average {os.getloadavg()}")

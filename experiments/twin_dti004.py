@@ -35,8 +35,9 @@ def main(argv=None) -> int:
     ap.add_argument("--configurations", nargs="+", default=["roots", "minimal", "full"])
     ap.add_argument("--max-runs", type=int, default=8)
     ap.add_argument("--transmural", action="store_true", help="endo/mid/epi cells (default: endocardial)")
-    ap.add_argument("--no-ventricle-balance", dest="balance", action="store_false",
-                    help="one endocardial factor for both ventricles")
+    ap.add_argument(
+        "--no-ventricle-balance", dest="balance", action="store_false", help="one endocardial factor for both ventricles"
+    )
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore")
     from purkinfer.pipeline import infer
@@ -54,10 +55,21 @@ def main(argv=None) -> int:
         stages["inference_s"] = time.perf_counter() - t0
     inference = json.loads((Path(posterior) / "summary.json").read_text())
     t0 = time.perf_counter()
-    twin = build("dti004", posterior, options=TwinOptions(cell_model=args.cell_model, dx=args.dx, dt=args.dt,
-                                                          max_runs=args.max_runs, transmural=args.transmural,
-                                                          balance_ventricles=args.balance),
-                 out=out / "twin", resume=True, progress=True)
+    twin = build(
+        "dti004",
+        posterior,
+        options=TwinOptions(
+            cell_model=args.cell_model,
+            dx=args.dx,
+            dt=args.dt,
+            max_runs=args.max_runs,
+            transmural=args.transmural,
+            balance_ventricles=args.balance,
+        ),
+        out=out / "twin",
+        resume=True,
+        progress=True,
+    )
     stages["setup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     cal = twin.calibration()
@@ -65,18 +77,24 @@ def main(argv=None) -> int:
     summary = twin.run_all(args.configurations)
     for name, r in twin.results.items():
         stages[f"{name}_s"] = r.wall_time_s
-    print(f"DTI004 twin: inference {inference['sampler']} ({inference['simulations']} simulations, best Eikonal PCC "
-          f"{inference['best_pcc']:.3f}), grid {summary['grid']['cells']} cubes at {args.dx} mm "
-          f"({summary['grid']['myocardial_volume_ml']:.1f} ml vs mesh {summary['grid']['mesh_volume_ml']:.1f} ml), "
-          f"{args.cell_model}, dt {args.dt} ms, calibration {'cached' if cal['cached'] else 'computed'}; "
-          f"load {load:.1f} at start")
-    print("| configuration | PCC clinical | PCC Eikonal | QRS (ms) | clinical QRS (ms) | ΔQRS (ms) | endo factor | "
-          "RV layer × | runs | endo LAT MAE (ms) | LAT Pearson | wall (s) |")
+    print(
+        f"DTI004 twin: inference {inference['sampler']} ({inference['simulations']} simulations, best Eikonal PCC "
+        f"{inference['best_pcc']:.3f}), grid {summary['grid']['cells']} cubes at {args.dx} mm "
+        f"({summary['grid']['myocardial_volume_ml']:.1f} ml vs mesh {summary['grid']['mesh_volume_ml']:.1f} ml), "
+        f"{args.cell_model}, dt {args.dt} ms, calibration {'cached' if cal['cached'] else 'computed'}; "
+        f"load {load:.1f} at start"
+    )
+    print(
+        "| configuration | PCC clinical | PCC Eikonal | QRS (ms) | clinical QRS (ms) | ΔQRS (ms) | endo factor | "
+        "RV layer × | runs | endo LAT MAE (ms) | LAT Pearson | wall (s) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, r in twin.results.items():
-        print(f"| {name} | {r.pcc:.3f} | {r.pcc_eikonal:.3f} | {r.qrs_duration_ms:.1f} | {r.qrs_duration_clinical_ms:.1f} | "
-              f"{r.qrs_duration_ms - r.qrs_duration_clinical_ms:+.1f} | {r.endo_factor:.2f} | {r.rv_layer_ratio:.2f} | "
-              f"{r.monodomain_runs} | {r.lat_mae_ms:.1f} | {r.lat_pearson:.3f} | {r.wall_time_s:.0f} |")
+        print(
+            f"| {name} | {r.pcc:.3f} | {r.pcc_eikonal:.3f} | {r.qrs_duration_ms:.1f} | {r.qrs_duration_clinical_ms:.1f} | "
+            f"{r.qrs_duration_ms - r.qrs_duration_clinical_ms:+.1f} | {r.endo_factor:.2f} | {r.rv_layer_ratio:.2f} | "
+            f"{r.monodomain_runs} | {r.lat_mae_ms:.1f} | {r.lat_pearson:.3f} | {r.wall_time_s:.0f} |"
+        )
     print("stages (s):", json.dumps({k: round(v, 1) for k, v in stages.items()}))
     return 0
 

@@ -46,28 +46,50 @@ def main(argv=None):
 
     out = Path(args.out)
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-    toml = make_virtual_cohort(args.subjects, out, recipe=args.recipe, conduction=args.conduction,
-                               seeds=seeds, spacing_mm=args.spacing, spread=args.spread, seed=args.seed)
+    toml = make_virtual_cohort(
+        args.subjects,
+        out,
+        recipe=args.recipe,
+        conduction=args.conduction,
+        seeds=seeds,
+        spacing_mm=args.spacing,
+        spread=args.spread,
+        seed=args.seed,
+    )
     print(f"virtual cohort: {args.subjects} subjects in {out}", file=sys.stderr)
-    table = cohort.run(toml, out / "runs", scheduler=args.scheduler, workers=args.workers,
-                       progress=args.progress)
+    table = cohort.run(toml, out / "runs", scheduler=args.scheduler, workers=args.workers, progress=args.progress)
     failed = table[table["status"] == "failed"]
     for r in failed.itertuples():
         print(f"job {r.job} failed: {r.error}", file=sys.stderr)
     rec = recovery_table(toml, out / "runs")
     rec.to_csv(out / "recovery.csv", index=False)
-    summary = {"subjects": args.subjects, "failed": len(failed), **recovery_summary(rec),
-               "config": {"recipe": args.recipe, "conduction": args.conduction, "seeds": seeds,
-                          "spacing_mm": args.spacing, "spread": args.spread, "seed": args.seed}}
+    summary = {
+        "subjects": args.subjects,
+        "failed": len(failed),
+        **recovery_summary(rec),
+        "config": {
+            "recipe": args.recipe,
+            "conduction": args.conduction,
+            "seeds": seeds,
+            "spacing_mm": args.spacing,
+            "spread": args.spread,
+            "seed": args.seed,
+        },
+    }
     write_json(out / "recovery.json", summary)
     for name, s in summary.items():
         if isinstance(s, dict) and "coverage_90" in s:
-            print(f"{name:>12}: truth in the 90 % interval in {100 * s['coverage_90']:.0f} % of jobs, "
-                  f"mean error {s['mean_error']:+.3f} mm/ms, RMS {s['rms_error']:.3f}", file=sys.stderr)
+            print(
+                f"{name:>12}: truth in the 90 % interval in {100 * s['coverage_90']:.0f} % of jobs, "
+                f"mean error {s['mean_error']:+.3f} mm/ms, RMS {s['rms_error']:.3f}",
+                file=sys.stderr,
+            )
     if len(rec):
-        print(f"roots: median miss {summary['root_true_to_found_median_mm']:.1f} mm, median extra "
-              f"{summary['root_found_to_true_median_mm']:.1f} mm; best PCC {summary['best_pcc_mean']:.3f}",
-              file=sys.stderr)
+        print(
+            f"roots: median miss {summary['root_true_to_found_median_mm']:.1f} mm, median extra "
+            f"{summary['root_found_to_true_median_mm']:.1f} mm; best PCC {summary['best_pcc_mean']:.3f}",
+            file=sys.stderr,
+        )
     print(json.dumps(summary))
     return summary
 

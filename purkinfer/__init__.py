@@ -62,9 +62,28 @@ _EXPORTS = {
     "compare_conduction": ("purkinfer.pipeline.disease", "compare_conduction"),
 }
 
-__all__ = ["ECG", "Activation", "Cohort", "Heart", "InferenceResult", "PurkinferError", "Subject", "TwinOptions",
-           "__version__", "build_twin", "compare_conduction", "compare_models", "infer", "load_conduction",
-           "load_recipe", "load_subject", "predict", "predictive", "read_cohort", "simulate_qrs"]
+__all__ = [
+    "ECG",
+    "Activation",
+    "Cohort",
+    "Heart",
+    "InferenceResult",
+    "PurkinferError",
+    "Subject",
+    "TwinOptions",
+    "__version__",
+    "build_twin",
+    "compare_conduction",
+    "compare_models",
+    "infer",
+    "load_conduction",
+    "load_recipe",
+    "load_subject",
+    "predict",
+    "predictive",
+    "read_cohort",
+    "simulate_qrs",
+]
 
 
 def __getattr__(name: str):

@@ -37,14 +37,14 @@ def read_toml(path: str | Path, what: str) -> dict:
         raise ConfigError(f"{where(str(path), what)}: not valid TOML ({exc})") from None
 
 
-def check_keys(data: dict, allowed: Iterable[str], source: str, prefix: str = "",
-               required: Iterable[str] = (), what: str = "key") -> None:
+def check_keys(
+    data: dict, allowed: Iterable[str], source: str, prefix: str = "", required: Iterable[str] = (), what: str = "key"
+) -> None:
     """Unknown keys of ``data`` and missing ``required`` ones are errors naming the key."""
     allowed = set(allowed)
     unknown = sorted(set(data) - allowed)
     if unknown:
-        raise ConfigError(f"{where(source, prefix + unknown[0])}: unknown {what}; allowed: "
-                          f"{sorted(allowed)}")
+        raise ConfigError(f"{where(source, prefix + unknown[0])}: unknown {what}; allowed: {sorted(allowed)}")
     for key in required:
         if key not in data:
             raise ConfigError(f"{where(source, prefix + key)}: required {what} is missing")
@@ -71,9 +71,18 @@ def table(data: dict, key: str, source: str, prefix: str = "") -> dict:
     return dict(value)
 
 
-def number(value: Any, source: str, field: str, *, integer: bool = False,
-           positive: bool = False, low: float | None = None, high: float | None = None,
-           unit: str = "", allow_none: bool = False):
+def number(
+    value: Any,
+    source: str,
+    field: str,
+    *,
+    integer: bool = False,
+    positive: bool = False,
+    low: float | None = None,
+    high: float | None = None,
+    unit: str = "",
+    allow_none: bool = False,
+):
     """``value`` checked as a finite number (an int if ``integer``), > 0 if ``positive``, within
     [``low``, ``high``] when given; returns it as float (or int)."""
     if value is None and allow_none:
@@ -83,10 +92,8 @@ def number(value: Any, source: str, field: str, *, integer: bool = False,
     ok = ok and (not positive or value > 0)
     ok = ok and (low is None or value >= low) and (high is None or value <= high)
     if not ok:
-        text = ("a positive " if positive else "an " if integer else "a ") + (
-            "integer" if integer else "number")
-        bounds = [b for b in (f">= {low}" if low is not None else "",
-                              f"<= {high}" if high is not None else "") if b]
+        text = ("a positive " if positive else "an " if integer else "a ") + ("integer" if integer else "number")
+        bounds = [b for b in (f">= {low}" if low is not None else "", f"<= {high}" if high is not None else "") if b]
         text += (" " + " and ".join(bounds) if bounds else "") + (f" ({unit})" if unit else "")
         raise ConfigError(f"{where(source, field)}: expected {text}, got {value!r}")
     return int(value) if integer else float(value)

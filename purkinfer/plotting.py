@@ -26,9 +26,16 @@ CLINICAL_LAYOUT: tuple[tuple[str, ...], ...] = (
 )
 
 
-def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
-              path: str | Path = "ecg.png", *, item: int = 0, title: str | None = None,
-              sharey: bool = True, ylabel: str = "normalised amplitude") -> Path:
+def plot_ecgs(
+    ecgs: ECG | Sequence[ECG],
+    labels: Sequence[str] | None = None,
+    path: str | Path = "ecg.png",
+    *,
+    item: int = 0,
+    title: str | None = None,
+    sharey: bool = True,
+    ylabel: str = "normalised amplitude",
+) -> Path:
     """Draw one or more ECGs (batch item ``item`` of each) overlaid in the clinical layout.
 
     Args:
@@ -62,15 +69,13 @@ def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
                     continue
                 data = ecg.data[item, ecg.leads.index(lead)]
                 data = data.detach().cpu().numpy() if hasattr(data, "detach") else np.asarray(data)
-                ax.plot(ecg.time_ms, data, color=colours[k % len(colours)],
-                        lw=1.6 if k == 0 else 1.2, label=label)
+                ax.plot(ecg.time_ms, data, color=colours[k % len(colours)], lw=1.6 if k == 0 else 1.2, label=label)
                 drawn = True
             ax.set_title(lead, loc="left", fontsize=11, fontweight="bold")
             ax.axhline(0.0, color="0.8", lw=0.6, zorder=0)
             ax.grid(True, color="0.92", lw=0.5)
             if not drawn:
-                ax.text(0.5, 0.5, "not available", ha="center", va="center",
-                        transform=ax.transAxes, color="0.5")
+                ax.text(0.5, 0.5, "not available", ha="center", va="center", transform=ax.transAxes, color="0.5")
             if r == 2:
                 ax.set_xlabel("time (ms)")
             if c == 0:
@@ -93,8 +98,13 @@ def plot_ecgs(ecgs: ECG | Sequence[ECG], labels: Sequence[str] | None = None,
     return path
 
 
-def plot_bullseyes(densities: dict, path: str | Path, *, label: str = "posterior probability of "
-                   "a root in segment", title: str = "fraction of particles with a root") -> Path:
+def plot_bullseyes(
+    densities: dict,
+    path: str | Path,
+    *,
+    label: str = "posterior probability of a root in segment",
+    title: str = "fraction of particles with a root",
+) -> Path:
     """Bull's-eye charts of per-segment values in [0, 1], one per ventricle.
 
     ``densities``: name (e.g. ``"lv"``, ``"rv"``) -> (17,) values indexed by AHA segment - 1.
@@ -117,10 +127,16 @@ def plot_bullseyes(densities: dict, path: str | Path, *, label: str = "posterior
         d = np.asarray(d, dtype=float)
 
         def wedge(r1, width, lo, hi, s, rr, a, ax=ax, d=d):
-            ax.add_patch(Wedge((0, 0), r1, lo, hi, width=width, facecolor=cmap(d[s - 1]),
-                               edgecolor="w"))
-            ax.text(rr * math.cos(math.radians(a)), rr * math.sin(math.radians(a)),
-                    f"{s}\n{d[s - 1]:.2f}", ha="center", va="center", fontsize=7, color="w")
+            ax.add_patch(Wedge((0, 0), r1, lo, hi, width=width, facecolor=cmap(d[s - 1]), edgecolor="w"))
+            ax.text(
+                rr * math.cos(math.radians(a)),
+                rr * math.sin(math.radians(a)),
+                f"{s}\n{d[s - 1]:.2f}",
+                ha="center",
+                va="center",
+                fontsize=7,
+                color="w",
+            )
 
         for r0, r1, segs in rings:
             for i, s in enumerate(segs):
@@ -129,16 +145,19 @@ def plot_bullseyes(densities: dict, path: str | Path, *, label: str = "posterior
         for s, centre in ((13, 90), (14, 180), (15, 270), (16, 0)):
             wedge(2.0, 1.0, centre - 45, centre + 45, s, 1.5, centre)
         wedge(1.0, 1.0, 0, 360, 17, 0.0, 0)
-        for text, xy, rot in (("anterior", (0, 4.35), 0), ("inferior", (0, -4.35), 0),
-                              ("septal", (-4.35, 0), 90), ("lateral", (4.35, 0), 270)):
+        for text, xy, rot in (
+            ("anterior", (0, 4.35), 0),
+            ("inferior", (0, -4.35), 0),
+            ("septal", (-4.35, 0), 90),
+            ("lateral", (4.35, 0), 270),
+        ):
             ax.text(*xy, text, ha="center", va="center", rotation=rot, fontsize=8, color="0.3")
         ax.set_xlim(-4.7, 4.7)
         ax.set_ylim(-4.7, 4.7)
         ax.set_aspect("equal")
         ax.axis("off")
         ax.set_title(f"{name.upper()}: {title}")
-    fig.colorbar(ScalarMappable(cmap=cmap, norm=Normalize(0, 1)), ax=list(axes), shrink=0.7,
-                 label=label)
+    fig.colorbar(ScalarMappable(cmap=cmap, norm=Normalize(0, 1)), ax=list(axes), shrink=0.7, label=label)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

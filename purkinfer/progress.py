@@ -18,8 +18,15 @@ class Progress:
     steps already done (a resumed run).
     """
 
-    def __init__(self, mode: str = "auto", desc: str = "purkinfer", total: int | None = None,
-                 unit: str = "iteration", log_every: int = 1, initial: int = 0):
+    def __init__(
+        self,
+        mode: str = "auto",
+        desc: str = "purkinfer",
+        total: int | None = None,
+        unit: str = "iteration",
+        log_every: int = 1,
+        initial: int = 0,
+    ):
         if mode not in ("auto", "bar", "log", "off"):
             raise ValueError(f"progress mode {mode!r}: expected auto, bar, log or off")
         if mode == "auto":
@@ -31,8 +38,7 @@ class Progress:
         if mode == "bar":
             from tqdm.auto import tqdm
 
-            self._bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True,
-                             initial=self.count)
+            self._bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True, initial=self.count)
 
     def update(self, n: int = 1, **fields) -> None:
         """Advance by ``n`` steps; ``fields`` (name -> value) are shown beside the count."""

@@ -51,8 +51,10 @@ def resolve(kind: str, spec: str | Path, field: str) -> Path:
     names = shipped(kind)
     if str(spec) in names:
         return names[str(spec)]
-    raise ConfigError(f"{spec}: field {field!r}: no such file and no shipped {kind} TOML of that "
-                      f"name; expected a TOML path or one of {sorted(names)}")
+    raise ConfigError(
+        f"{spec}: field {field!r}: no such file and no shipped {kind} TOML of that "
+        f"name; expected a TOML path or one of {sorted(names)}"
+    )
 
 
 def data_root() -> Path:
@@ -66,6 +68,5 @@ def data_root() -> Path:
     if env:
         return Path(env).expanduser()
     checkout = Path(__file__).resolve().parents[1]
-    candidates = [checkout.parent / "shared" / "data", Path.cwd().parent / "shared" / "data",
-                  Path.cwd() / "shared" / "data"]
+    candidates = [checkout.parent / "shared" / "data", Path.cwd().parent / "shared" / "data", Path.cwd() / "shared" / "data"]
     return next((c for c in candidates if c.is_dir()), candidates[0])

@@ -70,9 +70,15 @@ from .signals.readers import read_ecg_rows, read_ecg_table
 from .units import length_scale_to_mm
 
 __all__ = [
-    "CAMPS_ECG_LEADS", "FORMATS", "Subject", "load_subject", "load_subject_toml",
-    "read_subject_toml", "subject_tomls",
+    "CAMPS_ECG_LEADS",
+    "FORMATS",
+    "Subject",
+    "load_subject",
+    "load_subject_toml",
+    "read_subject_toml",
+    "subject_tomls",
 ]
+
 
 @dataclass(frozen=True, eq=False)
 class Subject:
@@ -92,23 +98,56 @@ class Subject:
 FORMATS = ("camps-csv", "vtk", "surfaces", "opencarp")
 
 # key -> (type, required) per table; "files" tables differ per format.
-_TOP = {"name": (str, True), "description": (str, False), "format": (str, True), "data": (str, True),
-        "units": (str, True), "files": (dict, False), "ecg": (dict, False), "mesh": (dict, False)}
-_FILES = {
-    "camps-csv": {"subject": (str, False), "resolution": (str, False), "index_base": (int, False),
-                  "electrodes": (str, False), "electrode_order": (list, False)},
-    "vtk": {"mesh": (str, True), "fibres": (str, False), "fibre_field": (str, False),
-            "lv_endocardium": (str, True), "rv_endocardium": (str, True), "electrodes": (str, True),
-            "coordinates": (str, False), "base": (str, False), "apex": (str, False),
-            "epicardium": (str, False)},
-    "surfaces": {"surface": (str, True), "label_field": (str, False), "labels": (dict, False),
-                 "electrodes": (str, False)},
-    "opencarp": {"mesh": (str, True), "lv_endocardium": (str, True), "rv_endocardium": (str, True),
-                 "electrodes": (str, False), "fibres": (str, False), "base": (str, False),
-                 "apex": (str, False), "epicardium": (str, False)},
+_TOP = {
+    "name": (str, True),
+    "description": (str, False),
+    "format": (str, True),
+    "data": (str, True),
+    "units": (str, True),
+    "files": (dict, False),
+    "ecg": (dict, False),
+    "mesh": (dict, False),
 }
-_ECG = {"file": (str, True), "layout": (str, True), "leads": (list, False), "sampling_hz": ((int, float), False),
-        "time_column": (str, False), "rename": (dict, False)}
+_FILES = {
+    "camps-csv": {
+        "subject": (str, False),
+        "resolution": (str, False),
+        "index_base": (int, False),
+        "electrodes": (str, False),
+        "electrode_order": (list, False),
+    },
+    "vtk": {
+        "mesh": (str, True),
+        "fibres": (str, False),
+        "fibre_field": (str, False),
+        "lv_endocardium": (str, True),
+        "rv_endocardium": (str, True),
+        "electrodes": (str, True),
+        "coordinates": (str, False),
+        "base": (str, False),
+        "apex": (str, False),
+        "epicardium": (str, False),
+    },
+    "surfaces": {"surface": (str, True), "label_field": (str, False), "labels": (dict, False), "electrodes": (str, False)},
+    "opencarp": {
+        "mesh": (str, True),
+        "lv_endocardium": (str, True),
+        "rv_endocardium": (str, True),
+        "electrodes": (str, False),
+        "fibres": (str, False),
+        "base": (str, False),
+        "apex": (str, False),
+        "epicardium": (str, False),
+    },
+}
+_ECG = {
+    "file": (str, True),
+    "layout": (str, True),
+    "leads": (list, False),
+    "sampling_hz": ((int, float), False),
+    "time_column": (str, False),
+    "rename": (dict, False),
+}
 #: [mesh] keys per format: how the loader builds tetrahedra (camps-csv: node-cloud filter factors;
 #: surfaces: largest interior element size in mm). Formats that ship tetrahedra take none.
 _MESH = {
@@ -188,30 +227,32 @@ def load_subject_toml(path: str | Path):
     info: dict[str, Any] = {"toml": str(path), "format": fmt, "data": str(folder)}
     if fmt == "camps-csv":
         heart, _, report = load_camps_csv(
-            folder, subject=files.get("subject"), resolution=files.get("resolution", "coarse"),
-            units=cfg["units"], index_base=files.get("index_base", 1),
+            folder,
+            subject=files.get("subject"),
+            resolution=files.get("resolution", "coarse"),
+            units=cfg["units"],
+            index_base=files.get("index_base", 1),
             electrodes_file=files.get("electrodes"),
             electrode_order=tuple(files.get("electrode_order", CAMPS_ELECTRODE_ORDER)),
-            ecg_file=None, mesh_options=dict(cfg.get("mesh", {})), return_report=True,
+            ecg_file=None,
+            mesh_options=dict(cfg.get("mesh", {})),
+            return_report=True,
         )
         info.update(report)
     elif fmt == "vtk":
         from .geometry.loaders_vtk import load_vtk_heart
 
-        heart, report = load_vtk_heart(folder, units=cfg["units"], return_report=True, **files,
-                                       **cfg.get("mesh", {}))
+        heart, report = load_vtk_heart(folder, units=cfg["units"], return_report=True, **files, **cfg.get("mesh", {}))
         info.update(report)
     elif fmt == "opencarp":
         from .geometry.loaders_opencarp import load_opencarp_heart
 
-        heart, report = load_opencarp_heart(folder, units=cfg["units"], return_report=True, **files,
-                                            **cfg.get("mesh", {}))
+        heart, report = load_opencarp_heart(folder, units=cfg["units"], return_report=True, **files, **cfg.get("mesh", {}))
         info.update(report)
     else:
         from .geometry.loaders_surfaces import load_surface_heart
 
-        heart, report = load_surface_heart(folder, units=cfg["units"], return_report=True,
-                                           **files, **cfg.get("mesh", {}))
+        heart, report = load_surface_heart(folder, units=cfg["units"], return_report=True, **files, **cfg.get("mesh", {}))
         info.update(report)
     ecg = _load_ecg(cfg, folder) if "ecg" in cfg else None
     heart = heart.replace(name=cfg["name"])
@@ -257,9 +298,7 @@ def _load_subject_path(spec: str):
             f"{path}: field 'data': no loader recognises this folder (not named by a subject TOML "
             f"in {sorted(shipped)} and not a Camps CSV layout); write a subject TOML for it"
         )
-    raise ConfigError(
-        f"{spec}: unknown subject; expected 'synthetic', one of {sorted(shipped)}, a subject TOML or a data folder"
-    )
+    raise ConfigError(f"{spec}: unknown subject; expected 'synthetic', one of {sorted(shipped)}, a subject TOML or a data folder")
 
 
 def load_subject(spec: str | Path) -> Subject:
@@ -276,8 +315,10 @@ def load_subject(spec: str | Path) -> Subject:
         except ValueError:
             spacing = float("nan")
         if not spacing > 0:
-            raise ConfigError(f"{text}: field 'subject': expected synthetic:SPACING with a "
-                              f"positive spacing in mm (e.g. synthetic:3), got {value!r}")
+            raise ConfigError(
+                f"{text}: field 'subject': expected synthetic:SPACING with a "
+                f"positive spacing in mm (e.g. synthetic:3), got {value!r}"
+            )
         heart = synthetic_biventricle(spacing_mm=spacing)
         return Subject(text, heart, None, "built-in", {"spacing_mm": spacing})
     return _load_subject_path(text)

@@ -13,6 +13,5 @@ def length_scale_to_mm(unit: str, source: str | None = None) -> float:
         return _TO_MM[unit.strip().lower()]
     except (KeyError, AttributeError):
         raise UnitError(
-            f"{source or '<in memory>'}: field 'units': unknown length unit {unit!r}; "
-            f"expected one of {sorted(_TO_MM)}"
+            f"{source or '<in memory>'}: field 'units': unknown length unit {unit!r}; expected one of {sorted(_TO_MM)}"
         ) from None

@@ -27,15 +27,13 @@ def kuhn_tets(n):
 def box_tets(shape, spacing=1.0, origin=(0.0, 0.0, 0.0)):
     """Nodes (N, 3) mm and conforming tetrahedra (6 per cube, Kuhn split) of a box grid."""
     nx, ny, nz = shape
-    g = np.stack(np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), np.arange(nz + 1),
-                             indexing="ij"), -1).reshape(-1, 3)
+    g = np.stack(np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), np.arange(nz + 1), indexing="ij"), -1).reshape(-1, 3)
     nodes = g * float(spacing) + np.asarray(origin, float)
 
     def nid(i, j, k):
         return (i * (ny + 1) + j) * (nz + 1) + k
 
-    cubes = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"),
-                     -1).reshape(-1, 3)
+    cubes = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)
     tets = []
     for perm in itertools.permutations(range(3)):
         corner = np.zeros((len(cubes), 3), int)
@@ -47,8 +45,7 @@ def box_tets(shape, spacing=1.0, origin=(0.0, 0.0, 0.0)):
     return nodes, np.concatenate(tets)
 
 
-def box_heart(shape=(20, 10, 10), spacing=1.0, origin=(0.0, 0.0, 0.0), electrodes=None,
-              jitter=0.0, seed=0):
+def box_heart(shape=(20, 10, 10), spacing=1.0, origin=(0.0, 0.0, 0.0), electrodes=None, jitter=0.0, seed=0):
     """A box-shaped Heart: fibres along x, LV 'endocardium' at x = min, RV at x = max."""
     nodes, tets = box_tets(shape, spacing, origin)
     if jitter:
@@ -60,12 +57,20 @@ def box_heart(shape=(20, 10, 10), spacing=1.0, origin=(0.0, 0.0, 0.0), electrode
     lo, hi = nodes.min(0), nodes.max(0)
     unit = (nodes - lo) / (hi - lo)
     return Heart(
-        nodes=nodes, tetrahedra=tets,
-        fibre=np.tile([1.0, 0, 0], (n, 1)), sheet=np.tile([0, 1.0, 0], (n, 1)),
+        nodes=nodes,
+        tetrahedra=tets,
+        fibre=np.tile([1.0, 0, 0], (n, 1)),
+        sheet=np.tile([0, 1.0, 0], (n, 1)),
         normal=np.tile([0, 0, 1.0], (n, 1)),
-        ab=unit[:, 2], rt=np.zeros(n), tm=unit[:, 1], tv=np.zeros(n),
-        lv_endocardium=np.isclose(nodes[:, 0], lo[0]), rv_endocardium=np.isclose(nodes[:, 0], hi[0]),
-        electrodes=electrodes or {}, name="box", source="box-test-heart",
+        ab=unit[:, 2],
+        rt=np.zeros(n),
+        tm=unit[:, 1],
+        tv=np.zeros(n),
+        lv_endocardium=np.isclose(nodes[:, 0], lo[0]),
+        rv_endocardium=np.isclose(nodes[:, 0], hi[0]),
+        electrodes=electrodes or {},
+        name="box",
+        source="box-test-heart",
     )
 
 

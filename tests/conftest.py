@@ -58,6 +58,8 @@ def synthetic_truth(synthetic_heart):
     endocardial node (0 ms) and the first RV endocardial node (5 ms)."""
     from purkinfer.forward import Activation
 
-    return Activation(TRUTH_SPEEDS, root_nodes=[np.flatnonzero(synthetic_heart.lv_endocardium)[0],
-                                                np.flatnonzero(synthetic_heart.rv_endocardium)[0]],
-                      root_times=[0.0, 5.0])
+    return Activation(
+        TRUTH_SPEEDS,
+        root_nodes=[np.flatnonzero(synthetic_heart.lv_endocardium)[0], np.flatnonzero(synthetic_heart.rv_endocardium)[0]],
+        root_times=[0.0, 5.0],
+    )

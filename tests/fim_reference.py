@@ -27,8 +27,11 @@ def load_fim():
     helper = np.where(np.abs(f[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     s = np.cross(f, helper)
     s /= np.linalg.norm(s, axis=1, keepdims=True)
-    seeds = [np.array(line.split(), np.int64)
-             for line in (folder / "example" / "seeds.txt").read_text().splitlines() if line.strip()]
-    cases = [(seed, np.asarray(res.point_data[f"seed{k + 1}"], np.float64),
-              cKDTree(nodes[seed]).query(nodes)[0] > 5 * 8.0) for k, seed in enumerate(seeds)]
+    seeds = [
+        np.array(line.split(), np.int64) for line in (folder / "example" / "seeds.txt").read_text().splitlines() if line.strip()
+    ]
+    cases = [
+        (seed, np.asarray(res.point_data[f"seed{k + 1}"], np.float64), cKDTree(nodes[seed]).query(nodes)[0] > 5 * 8.0)
+        for k, seed in enumerate(seeds)
+    ]
     return nodes, tets, (f, s, np.cross(f, s)), cases

@@ -89,8 +89,7 @@ def test_every_package_imports_only_downwards():
 def test_the_layer_check_sees_violations():
     """The checker itself: upward imports in a library module are reported, at any depth."""
     fake = PACKAGE / "forward" / "probe.py"
-    text = ("from ..pipeline import infer\n"
-            "def f():\n    from purkinfer.cli import main\n    import purkinfer.infer.run\n")
+    text = "from ..pipeline import infer\ndef f():\n    from purkinfer.cli import main\n    import purkinfer.infer.run\n"
     assert {t for _, t in _imports(fake, text)} == {"pipeline", "cli", "infer"}
 
 
@@ -243,13 +242,16 @@ def test_pyproject_ships_every_package():
     assert {"purkinfer._models", "purkinfer._recipes"} <= listed
 
 
-@pytest.mark.parametrize("module", ["purkinfer.infer", "purkinfer.forward", "purkinfer.geometry",
-                                    "purkinfer.discrepancy", "purkinfer.conduction"])
+@pytest.mark.parametrize(
+    "module", ["purkinfer.infer", "purkinfer.forward", "purkinfer.geometry", "purkinfer.discrepancy", "purkinfer.conduction"]
+)
 def test_library_packages_load_without_the_application_layer(module):
     """Importing a library package must not pull in pipeline/ or the CLI."""
     import subprocess
     import sys
 
-    code = (f"import sys, {module}; bad = [m for m in sys.modules if m.startswith("
-            f"('purkinfer.pipeline', 'purkinfer.cli'))]; assert not bad, bad")
+    code = (
+        f"import sys, {module}; bad = [m for m in sys.modules if m.startswith("
+        f"('purkinfer.pipeline', 'purkinfer.cli'))]; assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -19,8 +19,10 @@ from purkinfer.pipeline.twin import calibration as cal
 
 OPTIONS = TwinOptions(cell_model="ms", purkinje_model="ms", dx=2.0, dt=0.05, purkinje_dx=0.2, endo_layer_cubes=1)
 #: mm/ms: two particles' speeds (two conductivity keys)
-SPEEDS = {"a": {"fibre": 0.65, "sheet": 0.4, "normal": 0.3, "endocardial": 1.5, "purkinje": 2.0},
-          "b": {"fibre": 0.6, "sheet": 0.4, "normal": 0.3, "endocardial": 1.5, "purkinje": 2.0}}
+SPEEDS = {
+    "a": {"fibre": 0.65, "sheet": 0.4, "normal": 0.3, "endocardial": 1.5, "purkinje": 2.0},
+    "b": {"fibre": 0.6, "sheet": 0.4, "normal": 0.3, "endocardial": 1.5, "purkinje": 2.0},
+}
 #: S/m: the calibrated conductivities the transmural and PMJ calibrations start from
 CONDUCTIVITY = {"fibre": 0.2, "sheet": 0.08, "normal": 0.05, "endo_factor": 4.0, "purkinje": 1.5}
 AXES = {"a": "sheet", "b": "normal"}  # transmural: two keys
@@ -31,8 +33,17 @@ KINDS = ("conductivity", "transmural", "pmj")
 def _fake_calibrate(model, speeds, dx, dt, purkinje_dx=0.1, purkinje_model=None):
     conductivity = {k: 0.3 * speeds[k] ** 2 for k in ("fibre", "sheet", "normal")}
     conductivity.update(endo_factor=(speeds["endocardial"] / speeds["fibre"]) ** 2, purkinje=0.4 * speeds["purkinje"] ** 2)
-    return CalibrationResult(model, dx, dt, dict(speeds), conductivity, dict(speeds), 7,
-                             purkinje_dx=purkinje_dx, purkinje_model=purkinje_model or model)
+    return CalibrationResult(
+        model,
+        dx,
+        dt,
+        dict(speeds),
+        conductivity,
+        dict(speeds),
+        7,
+        purkinje_dx=purkinje_dx,
+        purkinje_model=purkinje_model or model,
+    )
 
 
 def _fake_transmural(cell_model, sigma, fibre_speed, transmural_speed, dx, dt, layer_mm, axis="sheet"):
@@ -165,8 +176,9 @@ def test_an_entry_copied_from_another_key_has_other_inputs(cache, capsys, kind):
 def test_an_entry_without_inputs_and_checksum_is_recomputed_once(cache, capsys, kind):
     fresh, path = cache.call(kind)
     if kind == "conductivity":  # the calibration TOML alone
-        bare = _fake_calibrate(cal.calibration_cell_model(OPTIONS), SPEEDS["a"], OPTIONS.dx, OPTIONS.dt,
-                               OPTIONS.purkinje_dx, OPTIONS.purkinje_model).to_toml()
+        bare = _fake_calibrate(
+            cal.calibration_cell_model(OPTIONS), SPEEDS["a"], OPTIONS.dx, OPTIONS.dt, OPTIONS.purkinje_dx, OPTIONS.purkinje_model
+        ).to_toml()
     else:  # the result alone
         bare = json.dumps(json.loads(path.read_text())["result"])
     path.write_text(bare)
@@ -177,5 +189,5 @@ def test_the_conductivity_entry_is_a_calibration_file(cache):
     out, path = cache.call("conductivity")
     data = load_calibration(path)
     assert data["conductivity_table"] == out["conductivity"]
-    assert data["conductivity"].fibre == pytest.approx(0.3 * 0.65 ** 2)
-    assert data["purkinje"] == pytest.approx(0.4 * 2.0 ** 2)
+    assert data["conductivity"].fibre == pytest.approx(0.3 * 0.65**2)
+    assert data["purkinje"] == pytest.approx(0.4 * 2.0**2)

@@ -22,8 +22,8 @@ def test_linear_interpolation_error_bound_and_range():
     v = torch.linspace(-150.0, 150.0, 10007, dtype=torch.float64)
     sig, ex = table(v)
     # |error| <= dv^2/8 max|f''|; sigmoid(v/k)'' <= 0.0962/k^2, exp(-v/40)'' = exp(-v/40)/1600.
-    assert (sig - torch.sigmoid(v / k)).abs().max() <= 0.05 ** 2 / 8 * 0.0962 / k ** 2 * 1.01
-    assert ((ex - torch.exp(-v / 40.0)) / torch.exp(-v / 40.0)).abs().max() <= 0.05 ** 2 / 8 / 1600 * 1.01
+    assert (sig - torch.sigmoid(v / k)).abs().max() <= 0.05**2 / 8 * 0.0962 / k**2 * 1.01
+    assert ((ex - torch.exp(-v / 40.0)) / torch.exp(-v / 40.0)).abs().max() <= 0.05**2 / 8 / 1600 * 1.01
     out = table(torch.tensor([-200.0, 200.0, -200.01, 250.0, float("nan")], dtype=torch.float64))[0]
     assert torch.isfinite(out[:2]).all() and torch.isnan(out[2:]).all()  # never a clamped value
 
@@ -67,8 +67,9 @@ def test_slab_activation_times_match_the_exact_model():
     stim = box(grid, (0, 0, 0), (1.0, 2.0, 1.0), 0.0, 2.0, 50.0)
     times = []
     for lookup in (False, True):
-        solver = MonodomainSolver(grid, get_cell_model("tt06:epi", lookup=lookup), Conductivity(0.13, 0.017, 0.017),
-                                  [stim], dt=0.02, threshold=-20.0)
+        solver = MonodomainSolver(
+            grid, get_cell_model("tt06:epi", lookup=lookup), Conductivity(0.13, 0.017, 0.017), [stim], dt=0.02, threshold=-20.0
+        )
         times.append(solver.run(30.0, stop_when_activated=True).activation_times)
     assert np.isfinite(times[0]).all()
     assert np.abs(times[0] - times[1]).max() < 1e-3

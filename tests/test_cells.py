@@ -156,8 +156,7 @@ def _myokit_bo(t_end):
 
     y0 = model.initial_values(as_floats=True)
     a = solve_ivp(rhs, (0, 1.0), y0, method="LSODA", max_step=0.01, rtol=1e-8, atol=1e-10)
-    b = solve_ivp(rhs, (1.0, t_end), a.y[:, -1], method="LSODA", max_step=0.5, rtol=1e-8, atol=1e-10,
-                  dense_output=True)
+    b = solve_ivp(rhs, (1.0, t_end), a.y[:, -1], method="LSODA", max_step=0.5, rtol=1e-8, atol=1e-10, dense_output=True)
     t = np.arange(0.0, t_end, 0.01)
     u = np.where(t < 1.0, np.interp(t, a.t, a.y[0]), b.sol(np.maximum(t, 1.0))[0])
     return t, 85.7 * u - 84.0
@@ -208,8 +207,7 @@ def test_mitchell_schaeffer_against_scipy_reference():
         return [dv, dh]
 
     a = solve_ivp(rhs, (0, 1.0), [0.0, 1.0], method="LSODA", max_step=0.01, rtol=1e-9, atol=1e-12)
-    b = solve_ivp(rhs, (1.0, 500.0), a.y[:, -1], method="LSODA", max_step=0.2, rtol=1e-9, atol=1e-12,
-                  dense_output=True)
+    b = solve_ivp(rhs, (1.0, 500.0), a.y[:, -1], method="LSODA", max_step=0.2, rtol=1e-9, atol=1e-12, dense_output=True)
     tr = np.arange(1.0, 500.0, 0.01)
     vr = b.sol(tr)[0]
     t, v, _ = paced("ms", 50.0, 500.0, dt=0.01)

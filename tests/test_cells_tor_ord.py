@@ -50,8 +50,8 @@ def test_rest_state_and_layout():
 def test_upstroke_matches_published_figures():
     t, v, st = pace(ToRORd("endo"), 8.0)
     m = ap_metrics(t, v)
-    assert 30.0 < m["peak"] < 40.0          # overshoot about +35 mV
-    assert 250.0 < m["dvdt_max"] < 400.0    # V/s (= mV/ms)
+    assert 30.0 < m["peak"] < 40.0  # overshoot about +35 mV
+    assert 250.0 < m["dvdt_max"] < 400.0  # V/s (= mV/ms)
     ikr = [STATE_NAMES.index(k) for k in ("ikr_c0", "ikr_c1", "ikr_c2", "ikr_o", "ikr_i")]
     assert abs(float(st[ikr].sum()) - 1.0) < 1e-12  # the Markov chain keeps total occupancy 1
     assert float(st[ikr].min()) >= 0.0

@@ -36,7 +36,7 @@ def test_rest_state_and_layout():
     assert model.n_states == 46 == len(STATE_NAMES) == len(PUBLISHED_STATE)
     _, v, st = pace(model, 5.0, amplitude=0.0)
     assert torch.isfinite(st).all()
-    assert -88.0 < v[-1] < -84.0          # published RMP about -86 mV
+    assert -88.0 < v[-1] < -84.0  # published RMP about -86 mV
     assert abs(v[-1] - PUBLISHED_STATE[0]) < 0.3
     s0 = published()
     slow = [STATE_NAMES.index(k) for k in ("nai", "nasl", "ki", "ksl", "cansr", "cajsr", "cacsr", "CaMKt")]

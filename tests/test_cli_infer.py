@@ -12,8 +12,16 @@ from purkinfer import subjects
 from purkinfer.cli import main
 from purkinfer.signals import ECG
 
-SUMMARY_KEYS = {"sampler", "simulations", "iterations", "wall_time_s", "final_tolerance",
-                "best_pcc", "population_pcc_mean", "population_pcc_std"}
+SUMMARY_KEYS = {
+    "sampler",
+    "simulations",
+    "iterations",
+    "wall_time_s",
+    "final_tolerance",
+    "best_pcc",
+    "population_pcc_mean",
+    "population_pcc_std",
+}
 
 
 def edge_pad(a, n):
@@ -38,8 +46,15 @@ def runs(tmp_path_factory, tiny_recipe):
 
 def test_demo_writes_everything(runs, capsys, synthetic_heart):
     _, _, demo = runs
-    for name in ("posterior.csv", "posterior.npz", "summary.json", "best_ecg.png", "roots.png",
-                 "checkpoint.pt", "target_ecg.csv"):
+    for name in (
+        "posterior.csv",
+        "posterior.npz",
+        "summary.json",
+        "best_ecg.png",
+        "roots.png",
+        "checkpoint.pt",
+        "target_ecg.csv",
+    ):
         assert (demo / name).is_file(), name
     s = json.loads((demo / "summary.json").read_text())
     assert SUMMARY_KEYS <= set(s)
@@ -59,12 +74,24 @@ def test_demo_writes_everything(runs, capsys, synthetic_heart):
 def test_infer_cli_with_target_csv_and_resume(runs, monkeypatch, capsys, synthetic_heart):
     root, recipe, demo = runs
     heart = synthetic_heart
-    monkeypatch.setattr(subjects, "load_subject",
-                        lambda spec: subjects.Subject("synthetic", heart, None, "test"))
+    monkeypatch.setattr(subjects, "load_subject", lambda spec: subjects.Subject("synthetic", heart, None, "test"))
     out = root / "infer"
-    args = ["infer", "synthetic", "--recipe", str(recipe), "--target-ecg",
-            str(demo / "target_ecg.csv"), "--conduction", "simultaneous", "--out", str(out),
-            "--progress", "off", "--seed", "3"]
+    args = [
+        "infer",
+        "synthetic",
+        "--recipe",
+        str(recipe),
+        "--target-ecg",
+        str(demo / "target_ecg.csv"),
+        "--conduction",
+        "simultaneous",
+        "--out",
+        str(out),
+        "--progress",
+        "off",
+        "--seed",
+        "3",
+    ]
     assert main(args) == 0
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(printed) == SUMMARY_KEYS
@@ -73,8 +100,7 @@ def test_infer_cli_with_target_csv_and_resume(runs, monkeypatch, capsys, synthet
     with open(out / "posterior.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 8
-    assert list(rows[0]) == ["discrepancy", "sheet", "endo_dense", "endo_sparse", "roots",
-                             "root_times_ms", "weight"]
+    assert list(rows[0]) == ["discrepancy", "sheet", "endo_dense", "endo_sparse", "roots", "root_times_ms", "weight"]
     best = min(rows, key=lambda r: float(r["discrepancy"]))
     nodes = [int(n) for n in best["roots"].split()]
     times = [float(t) for t in best["root_times_ms"].split()]
@@ -86,8 +112,7 @@ def test_infer_cli_with_target_csv_and_resume(runs, monkeypatch, capsys, synthet
 
     target = ECG.from_csv(demo / "target_ecg.csv")
     sim = Simulator(heart, target.leads, target)
-    speeds = torch.tensor([[0.65, float(best["sheet"]), 0.48, float(best["endo_dense"]),
-                            float(best["endo_sparse"])]])
+    speeds = torch.tensor([[0.65, float(best["sheet"]), 0.48, float(best["endo_dense"]), float(best["endo_sparse"])]])
     run = sim.simulate(speeds, torch.tensor([nodes]), torch.zeros(1, len(nodes)))
     n = int(min(round(float(run.qrs_duration_ms[0])) + 1, run.ecg.samples))
     x = run.ecg.data[0, :, :n].double().numpy()

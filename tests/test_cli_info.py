@@ -23,8 +23,7 @@ def test_info_reports_dti004(capsys, spec):
     assert info["nodes"] == 36875
     assert info["lv_endocardium_nodes"] == 3204
     assert info["rv_endocardium_nodes"] == 3458
-    assert info["ecg"] == {"leads": ["I", "II", "V1", "V2", "V3", "V4", "V5", "V6"],
-                           "samples": 89, "sampling_hz": 1000.0}
+    assert info["ecg"] == {"leads": ["I", "II", "V1", "V2", "V3", "V4", "V5", "V6"], "samples": 89, "sampling_hz": 1000.0}
     assert info["electrodes"] == ["LA", "RA", "LL", "RL", "V1", "V2", "V3", "V4", "V5", "V6"]
     assert info["volume_ml"] == pytest.approx(107.0, rel=0.03)  # Camps et al.: 107 cm³
     assert info["tetrahedra"] == info["mesh"]["tetrahedra"] > 0

@@ -40,8 +40,7 @@ def test_simulate_writes_activation_ecg_figure_and_summary(tmp_path, subject):
     # isotropic 0.5 mm/ms from two point sources (shifted so the first fires at 0): analytic
     # times within the graph's metrication error (a few %), and the roots keep their times
     x = subject.heart.nodes
-    exact = np.minimum(np.linalg.norm(x - x[0], axis=1) / 0.5,
-                       5.5 + np.linalg.norm(x - x[far], axis=1) / 0.5)
+    exact = np.minimum(np.linalg.norm(x - x[0], axis=1) / 0.5, 5.5 + np.linalg.norm(x - x[far], axis=1) / 0.5)
     assert lat[0] == 0.0 and lat[far] == pytest.approx(5.5, abs=1e-4)
     assert np.abs(lat - exact).mean() < 0.04 * exact.mean()
     ecg = ECG.from_csv(out / "ecg.csv")
@@ -93,9 +92,11 @@ def test_cli_end_to_end_on_the_synthetic_heart(tmp_path, capsys):
         pytest.skip(f"synthetic heart not available yet ({exc})")
     lv = int(np.flatnonzero(heart.lv_endocardium)[0])
     rv = int(np.flatnonzero(heart.rv_endocardium)[0])
-    params = write_params(tmp_path, speeds={**SPEEDS, "fibre": 0.65, "endo_dense": 1.5,
-                                            "endo_sparse": 1.0},
-                          roots=[{"node": lv, "time": 0.0}, {"node": rv, "time": 5.0}])
+    params = write_params(
+        tmp_path,
+        speeds={**SPEEDS, "fibre": 0.65, "endo_dense": 1.5, "endo_sparse": 1.0},
+        roots=[{"node": lv, "time": 0.0}, {"node": rv, "time": 5.0}],
+    )
     out = tmp_path / "synthetic"
     assert main(["simulate", "synthetic", "--params", str(params), "--out", str(out)]) == 0
     summary = json.loads(capsys.readouterr().out)

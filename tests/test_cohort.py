@@ -21,6 +21,7 @@ for _module in ("distributed", "dask_jobqueue", "pyarrow"):  # the `dist` extra
     pytest.importorskip(_module, reason=f"cohort runs need {_module} (pip install -e '.[dist]')")
 pd = pytest.importorskip("pandas", reason="cohort tables need pandas (pip install -e '.[dist]')")
 
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory, tiny_recipe, synthetic_heart, synthetic_truth):
     """A cohort folder: two tiny recipes, a simulated target and a broken one."""
@@ -47,7 +48,9 @@ def write(path, text):
 
 # ------------------------------------------------------------------------------ the cohort TOML
 def test_product_overrides_and_relative_paths(folder):
-    path = write(folder / "product.toml", """
+    path = write(
+        folder / "product.toml",
+        """
 recipe = "recipes/tiny.toml"
 conductions = ["pk200", "simultaneous"]
 seeds = [1, 2]
@@ -60,10 +63,16 @@ subject = "synthetic:5"
 recipe = "quick"
 conductions = ["pk400"]
 seeds = [7]
-""")
+""",
+    )
     jobs = cohort.load_cohort(path)
-    assert [j.id for j in jobs] == ["syn-pk200-s1", "syn-pk200-s2", "syn-simultaneous-s1",
-                                    "syn-simultaneous-s2", "synthetic-5-pk400-s7"]
+    assert [j.id for j in jobs] == [
+        "syn-pk200-s1",
+        "syn-pk200-s2",
+        "syn-simultaneous-s1",
+        "syn-simultaneous-s2",
+        "synthetic-5-pk400-s7",
+    ]
     first, last = jobs[0], jobs[-1]
     assert first.recipe == str((folder / "recipes" / "tiny.toml").resolve())
     assert first.target == str((folder / "ecg" / "target.csv").resolve())
@@ -93,8 +102,7 @@ target = "ecg/broken.csv"
 def test_explicit_jobs(folder):
     path = write(folder / "explicit.toml", EXPLICIT)
     a, b = cohort.load_cohort(path)
-    assert (a.id, a.subject, a.target) == ("syn-simultaneous-s3", "syn",
-                                           str((folder / "ecg" / "target.csv").resolve()))
+    assert (a.id, a.subject, a.target) == ("syn-simultaneous-s3", "syn", str((folder / "ecg" / "target.csv").resolve()))
     assert (b.id, b.subject_spec, b.seed) == ("other", "synthetic:6", 1)
     assert b.target.endswith("broken.csv")
 
@@ -105,19 +113,14 @@ JOB = '[[jobs]]\nsubject = "dti004"\nconduction = "pk200"\nseed = 1\n'
 
 ERRORS = [
     ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubject = ["x"]\n', "subject"),
-    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "nobody"\n',
-     "subjects[0].subject"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\n[[subjects]]\nsubject = "nobody"\n', "subjects[0].subject"),
     (BASE + '[[subjects]]\nsubject = "dti004"\ntargt = "a.csv"\n', "subjects[0].targt"),
     (BASE + '[[subjects]]\nsubject = "dti004"\ntarget = "missing.csv"\n', "subjects[0].target"),
-    ('recipe = "no-such-recipe"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["dti004"]\n',
-     "recipe"),
-    ('recipe = "quick"\nconductions = ["pk999"]\nseeds = [1]\nsubjects = ["dti004"]\n',
-     "conductions[0]"),
-    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1.5]\nsubjects = ["dti004"]\n',
-     "seeds[0]"),
+    ('recipe = "no-such-recipe"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["dti004"]\n', "recipe"),
+    ('recipe = "quick"\nconductions = ["pk999"]\nseeds = [1]\nsubjects = ["dti004"]\n', "conductions[0]"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1.5]\nsubjects = ["dti004"]\n', "seeds[0]"),
     ('recipe = "quick"\nconductions = ["pk200"]\nsubjects = ["dti004"]\n', "seeds"),
-    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["synthetic:-2"]\n',
-     "subjects[0].subject"),
+    ('recipe = "quick"\nconductions = ["pk200"]\nseeds = [1]\nsubjects = ["synthetic:-2"]\n', "subjects[0].subject"),
     ('recipe = "quick"\nsubjects = ["dti004"]\n' + JOB + JOB, "jobs[1].id"),
     (BASE + 'subjects = ["dti004"]\n[cluster]\ncpus = 4\n', "cluster.cpus"),
 ]
@@ -179,7 +182,9 @@ def dask_run(folder):
     (SIGKILL) as soon as that job has written its first checkpoint."""
     from distributed import Client, LocalCluster
 
-    path = write(folder / "cohort.toml", """
+    path = write(
+        folder / "cohort.toml",
+        """
 subjects = [{subject = "synthetic:4", name = "syn", target = "ecg/target.csv"}]
 [[jobs]]
 subject = "syn"
@@ -199,11 +204,14 @@ seed = 1
 recipe = "recipes/tiny.toml"
 target = "ecg/broken.csv"
 id = "broken"
-""")
+""",
+    )
     jobs = cohort.load_cohort(path)
     out = folder / "runs"
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=50) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50) as cluster,
+        Client(cluster) as client,
+    ):
         pids = client.run(os.getpid)
         result, error = {}, []
 
@@ -234,8 +242,7 @@ def reference(folder, job, tmp):
     """The same inference run alone, in this process, through the public ``infer``."""
     from purkinfer.pipeline import infer
 
-    infer(job.subject_spec, job.recipe, job.conduction, target=job.target, seed=job.seed,
-          out=tmp, progress="off")
+    infer(job.subject_spec, job.recipe, job.conduction, target=job.target, seed=job.seed, out=tmp, progress="off")
     return (tmp / "posterior.csv").read_bytes()
 
 
@@ -282,8 +289,7 @@ def test_results_table(dask_run, synthetic_heart):
     for job in jobs[:2]:
         row = disk.set_index("job").loc[job.id]
         s = json.loads((out / job.id / "summary.json").read_text())
-        for key in ("simulations", "iterations", "best_pcc", "population_pcc_mean",
-                    "population_pcc_std"):
+        for key in ("simulations", "iterations", "best_pcc", "population_pcc_mean", "population_pcc_std"):
             assert row[key] == pytest.approx(s[key], rel=1e-12), key
         post = Posterior.load(out / job.id)
         w = post.weights.numpy()
@@ -310,18 +316,36 @@ def test_table_1_layout_and_figure(tmp_path):
     import statistics
 
     pcc = {("A", "pk200"): [0.81, 0.77, 0.86], ("A", "pk400"): [0.9, 0.88], ("B", "pk200"): [0.7]}
-    rows = [{"job": f"{s}-{c}-{k}", "subject": s, "configuration": c, "seed": k, "status": "done",
-             "population_pcc_mean": v, "best_pcc": v + 0.05, "time_capped": k == 2}
-            for (s, c), vs in pcc.items() for k, v in enumerate(vs, 1)]
-    rows.append({"job": "B-pk400-1", "subject": "B", "configuration": "pk400", "seed": 1,
-                 "status": "failed", "error": "qrs.csv: field 'data': non-numeric value"})
+    rows = [
+        {
+            "job": f"{s}-{c}-{k}",
+            "subject": s,
+            "configuration": c,
+            "seed": k,
+            "status": "done",
+            "population_pcc_mean": v,
+            "best_pcc": v + 0.05,
+            "time_capped": k == 2,
+        }
+        for (s, c), vs in pcc.items()
+        for k, v in enumerate(vs, 1)
+    ]
+    rows.append(
+        {
+            "job": "B-pk400-1",
+            "subject": "B",
+            "configuration": "pk400",
+            "seed": 1,
+            "status": "failed",
+            "error": "qrs.csv: field 'data': non-numeric value",
+        }
+    )
     table = cohort.cohort_table(rows)
     md = cohort.cohort_markdown(table)
     first = md.split("\n\n")[0].splitlines()
     assert first[0].endswith("| A | B |")
     a = pcc[("A", "pk200")]
-    assert first[2] == (f"| pk200 | {statistics.mean(a):.2f} (±{statistics.stdev(a):.2f}) | "
-                        "0.70 (n = 1) |")
+    assert first[2] == (f"| pk200 | {statistics.mean(a):.2f} (±{statistics.stdev(a):.2f}) | 0.70 (n = 1) |")
     assert first[3].startswith("| pk400 | 0.89 (±0.01) | — |")
     assert "`B-pk400-1`: qrs.csv: field 'data'" in md and "`A-pk200-2`" in md
     cohort.plot_cohort(table, tmp_path / "c.png")
@@ -349,8 +373,10 @@ def test_rerun_does_no_work(folder, dask_run, monkeypatch, capsys):
     from purkinfer.cli import main
 
     text = (folder / "cohort.toml").read_text()
-    write(folder / "finished.toml", text[: text.index("[[jobs]]\nsubject = \"syn\"\nconduction = \"pk200\"\n"
-                                                      "seed = 1\nrecipe = \"recipes/tiny.toml\"\ntarget")])
+    write(
+        folder / "finished.toml",
+        text[: text.index('[[jobs]]\nsubject = "syn"\nconduction = "pk200"\nseed = 1\nrecipe = "recipes/tiny.toml"\ntarget')],
+    )
     assert main(["cohort", str(folder / "finished.toml"), "--out", str(out), "--progress", "off"]) == 0
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert printed["jobs"] == 2 and printed["skipped"] == 2 and printed["failed"] == 0
@@ -368,12 +394,10 @@ def test_identity_skip_extend_or_refuse(folder, tmp_path, tiny_recipe):
     from purkinfer.pipeline.cohort import Job
 
     recipe = write(tmp_path / "r.toml", tiny_recipe(30))
-    job = Job("j", "syn", "synthetic:4", "pk200", "pk200", str(recipe), 1,
-              str(folder / "ecg" / "target.csv"))
+    job = Job("j", "syn", "synthetic:4", "pk200", "pk200", str(recipe), 1, str(folder / "ecg" / "target.csv"))
     out = tmp_path / "runs"
     (out / "j").mkdir(parents=True)
-    (out / "j" / "job.json").write_text(json.dumps({"identity": job.identity(), "stop": job.stop(),
-                                                    "status": "done"}))
+    (out / "j" / "job.json").write_text(json.dumps({"identity": job.identity(), "stop": job.stop(), "status": "done"}))
     (out / "j" / "summary.json").write_text("{}")
     (out / "j" / "row.json").write_text(json.dumps({"job": "j", "status": "done"}))
     assert cohort.plan_job(job, out) == ("skip", {"job": "j", "status": "skipped"})
@@ -395,8 +419,9 @@ def test_worker_cache_builds_each_heart_and_system_once(monkeypatch):
     loads, builds = [], []
     real_load, real_build = subjects.load_subject, heart_problem.conduction_system
     monkeypatch.setattr(subjects, "load_subject", lambda spec: loads.append(spec) or real_load(spec))
-    monkeypatch.setattr(heart_problem, "conduction_system",
-                        lambda heart, config: builds.append(config.name) or real_build(heart, config))
+    monkeypatch.setattr(
+        heart_problem, "conduction_system", lambda heart, config: builds.append(config.name) or real_build(heart, config)
+    )
     a = cohort.cached_subject("synthetic:4")
     assert cohort.cached_subject("synthetic:4") is a and loads == ["synthetic:4"]
     pk200, pk400 = load_conduction("pk200"), load_conduction("pk400")
@@ -430,13 +455,25 @@ max_workers = 3
 """
 
 
-@pytest.mark.parametrize("kind, extra, expected", [
-    ("slurm", "--constraint=avx2", ["#SBATCH -p heart", "#SBATCH -A cardio", "#SBATCH -n 1",
-                                    "#SBATCH --cpus-per-task=8", "#SBATCH --mem=23G",
-                                    "#SBATCH -t 05:30:00", "#SBATCH --constraint=avx2"]),
-    ("pbs", "-l mem=24gb", ["#PBS -q heart", "#PBS -A cardio", "ncpus=8",
-                            "#PBS -l walltime=05:30:00", "#PBS -l mem=24gb"]),
-])
+@pytest.mark.parametrize(
+    "kind, extra, expected",
+    [
+        (
+            "slurm",
+            "--constraint=avx2",
+            [
+                "#SBATCH -p heart",
+                "#SBATCH -A cardio",
+                "#SBATCH -n 1",
+                "#SBATCH --cpus-per-task=8",
+                "#SBATCH --mem=23G",
+                "#SBATCH -t 05:30:00",
+                "#SBATCH --constraint=avx2",
+            ],
+        ),
+        ("pbs", "-l mem=24gb", ["#PBS -q heart", "#PBS -A cardio", "ncpus=8", "#PBS -l walltime=05:30:00", "#PBS -l mem=24gb"]),
+    ],
+)
 def test_jobqueue_scripts_from_the_cohort(folder, kind, extra, expected):
     c = cohort.read_cohort(write(folder / f"{kind}.toml", CLUSTER.format(extra=extra)))
     cluster = cohort.jobqueue_cluster(kind, c.cluster, c.source)
@@ -451,12 +488,10 @@ def test_jobqueue_scripts_from_the_cohort(folder, kind, extra, expected):
 
 
 def test_jobqueue_options_checked(folder):
-    c = cohort.read_cohort(write(folder / "nomem.toml", CLUSTER.format(extra="x").replace(
-        'memory = "24GB"\n', "")))
+    c = cohort.read_cohort(write(folder / "nomem.toml", CLUSTER.format(extra="x").replace('memory = "24GB"\n', "")))
     with pytest.raises(ConfigError, match=r"field 'cluster\.memory'"):
         cohort.jobqueue_cluster("slurm", c.cluster, c.source)
-    c = cohort.read_cohort(write(folder / "pbsonly.toml", CLUSTER.format(extra="x") +
-                                 'resource_spec = "select=1:ncpus=8"\n'))
+    c = cohort.read_cohort(write(folder / "pbsonly.toml", CLUSTER.format(extra="x") + 'resource_spec = "select=1:ncpus=8"\n'))
     with pytest.raises(ConfigError, match=r"field 'cluster\.resource_spec'"):
         cohort.jobqueue_cluster("slurm", c.cluster, c.source)
 
@@ -473,8 +508,7 @@ def test_virtual_subjects_are_ordinary_subject_folders(folder, tmp_path):
     from purkinfer.subjects import load_subject
 
     recipe_path = folder / "recipes" / "tiny.toml"
-    toml = make_virtual_cohort(2, tmp_path / "virtual", recipe=str(recipe_path), spacing_mm=4.0,
-                               spread=0.1, seed=3)
+    toml = make_virtual_cohort(2, tmp_path / "virtual", recipe=str(recipe_path), spacing_mm=4.0, spread=0.1, seed=3)
     jobs = cohort.load_cohort(toml)
     assert [j.id for j in jobs] == ["virtual-001-pk200-s1", "virtual-002-pk200-s1"]
     recipe, conduction = load_recipe(recipe_path), load_conduction("pk200")
@@ -492,8 +526,7 @@ def test_virtual_subjects_are_ordinary_subject_folders(folder, tmp_path):
         np.testing.assert_array_equal(subject.heart.lv_endocardium, built.lv_endocardium)
         np.testing.assert_allclose(subject.heart.ab, built.ab, atol=1e-9)
         assert subject.ecg is not None
-        np.testing.assert_allclose(np.asarray(subject.ecg.data),
-                                   np.asarray(ECG.from_csv(sub / "qrs.csv").data))
+        np.testing.assert_allclose(np.asarray(subject.ecg.data), np.asarray(ECG.from_csv(sub / "qrs.csv").data))
         truth = Activation.read(sub / "truth.json")
         for name, value in recipe.speeds.items():  # drawn from the recipe's prior
             if isinstance(value, tuple):
@@ -521,12 +554,25 @@ def test_virtual_cohort_experiment_end_to_end(folder, tmp_path):
     from purkinfer.infer import Posterior
 
     spec = importlib.util.spec_from_file_location(
-        "virtual_cohort_experiment", Path(__file__).resolve().parents[1] / "experiments" / "virtual_cohort.py")
+        "virtual_cohort_experiment", Path(__file__).resolve().parents[1] / "experiments" / "virtual_cohort.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     out = tmp_path / "v"
-    summary = module.main(["--subjects", "2", "--recipe", str(folder / "recipes" / "tiny.toml"),
-                           "--workers", "2", "--progress", "off", "--out", str(out)])
+    summary = module.main(
+        [
+            "--subjects",
+            "2",
+            "--recipe",
+            str(folder / "recipes" / "tiny.toml"),
+            "--workers",
+            "2",
+            "--progress",
+            "off",
+            "--out",
+            str(out),
+        ]
+    )
     assert summary["failed"] == 0 and summary["jobs"] == 2
     rec = pd.read_csv(out / "recovery.csv")
     for r in rec.itertuples():

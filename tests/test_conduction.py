@@ -87,9 +87,21 @@ def cylinder_heart(n_r: int = 3, gap: float = 30.0) -> Heart:
     er /= np.linalg.norm(er, axis=1, keepdims=True)
     ez = np.tile([0.0, 0.0, 1.0], (len(nodes), 1))
     inner = tm > 1 - 1e-9
-    return Heart(nodes=nodes, fibre=ez, sheet=er, normal=np.cross(ez, er), ab=ab, rt=np.clip(rt, 0, 1), tm=tm,
-                 tv=tv, lv_endocardium=inner & (tv == 0), rv_endocardium=inner & (tv == 1),
-                 tetrahedra=np.concatenate(tets), name="cylinders", source="cylinder fixture")
+    return Heart(
+        nodes=nodes,
+        fibre=ez,
+        sheet=er,
+        normal=np.cross(ez, er),
+        ab=ab,
+        rt=np.clip(rt, 0, 1),
+        tm=tm,
+        tv=tv,
+        lv_endocardium=inner & (tv == 0),
+        rv_endocardium=inner & (tv == 1),
+        tetrahedra=np.concatenate(tets),
+        name="cylinders",
+        source="cylinder fixture",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +128,7 @@ def test_bundle_is_the_straight_meridian(system):
     for tree in system.trees.values():
         b = tree.bundle
         assert b.length_mm == pytest.approx(L, abs=1e-9)
-        assert np.ptp(tree.graph.rt[b.path]) == 0.0            # one rt all the way down
+        assert np.ptp(tree.graph.rt[b.path]) == 0.0  # one rt all the way down
         assert tree.graph.ab[b.his] == 1.0 and tree.graph.ab[b.apex] == 0.0
         assert abs(tree.graph.rt[b.his] - 0.85) <= 0.5 / N_PHI
 
@@ -139,13 +151,16 @@ def test_row_reached_nodes_have_exact_lengths(system):
     assert checked > 1000
 
 
-@pytest.mark.parametrize("rule, code, via, bundle_top", [
-    ("lv_apical_septal", 0, None, 0.4),
-    ("rv_septal_paraseptal", 1, None, 0.2),
-    ("lv_paraseptal_anterior", 0, (0.4, 0.6), 0.4),
-    ("lv_paraseptal_posterior", 0, (0.4, 0.1), 0.4),
-    ("lv_freewall", 0, (0.4, 0.35), 0.4),
-])
+@pytest.mark.parametrize(
+    "rule, code, via, bundle_top",
+    [
+        ("lv_apical_septal", 0, None, 0.4),
+        ("rv_septal_paraseptal", 1, None, 0.2),
+        ("lv_paraseptal_anterior", 0, (0.4, 0.6), 0.4),
+        ("lv_paraseptal_posterior", 0, (0.4, 0.1), 0.4),
+        ("lv_freewall", 0, (0.4, 0.35), 0.4),
+    ],
+)
 def test_routed_lengths_match_unrolled_geodesics(system, rule, code, via, bundle_top):
     _check_unrolled_lengths(system.trees[code], rule, via, bundle_top)
 
@@ -159,15 +174,15 @@ def _check_unrolled_lengths(tree, rule, via, bundle_top):
     x, z = _unrolled(tree, sel)
     xb = tree.graph.rt[tree.bundle.his] * 2 * np.pi * R
     ztop = bundle_top * L
-    if via is None:   # straight line from the top of the allowed bundle part
+    if via is None:  # straight line from the top of the allowed bundle part
         offset, eu = L - ztop, np.hypot(_circ(x - xb), z - ztop)
-    else:             # bundle down to ztop, along the row to the waypoint, then straight
+    else:  # bundle down to ztop, along the row to the waypoint, then straight
         w = tree.graph.nearest(*via)
         xw, zw = _unrolled(tree, w)
         offset = (L - zw) + np.rint(_circ(xw - xb) / (2 * np.pi * R / N_PHI)) * CHORD
         eu = np.hypot(_circ(x - xw), z - zw)
     got = tree.distance_mm[sel]
-    assert np.all(got >= offset + eu * np.cos(np.pi / N_PHI) - 1e-9)   # chords are shorter than arcs
+    assert np.all(got >= offset + eu * np.cos(np.pi / N_PHI) - 1e-9)  # chords are shorter than arcs
     assert np.all(got <= offset + eu * METRICATION + 1e-9)
     assert np.median((got - offset) / eu) < 1.10
 
@@ -190,11 +205,11 @@ def test_every_eligible_node_has_a_simple_path(system):
         for local in rng.choice(np.flatnonzero(tree.eligible), 200, replace=False):
             path = tree.path(local)
             assert path[0] == tree.bundle.his and path[-1] == local
-            assert len(set(path.tolist())) == len(path)                   # no node twice: no U-turn
+            assert len(set(path.tolist())) == len(path)  # no node twice: no U-turn
             steps = np.linalg.norm(np.diff(tree.graph.xyz[path], axis=0), axis=1)
             assert tree.distance_mm[local] == pytest.approx(steps.sum(), abs=1e-9)
             adj = tree.graph.csr[path[:-1], path[1:]]
-            assert np.all(np.asarray(adj).ravel() > 0)                    # consecutive = mesh edges
+            assert np.all(np.asarray(adj).ravel() > 0)  # consecutive = mesh edges
             # after leaving the bundle a path never comes back to it
             on_b = np.array([p in bundle for p in path])
             first_off = np.argmin(on_b) if not on_b.all() else len(path)
@@ -211,9 +226,9 @@ def test_candidates_are_a_maximal_poisson_disk_sample(system, heart):
         local = np.searchsorted(tree.graph.nodes, nodes)
         d = csgraph.dijkstra(tree.graph.csr, directed=False, indices=local)
         pair = d[:, local][~np.eye(local.size, dtype=bool)]
-        assert pair.min() >= spacing                                        # disk condition
+        assert pair.min() >= spacing  # disk condition
         cover = d.min(axis=0)[tree.eligible]
-        assert cover.max() < spacing                                        # maximal: nothing left out
+        assert cover.max() < spacing  # maximal: nothing left out
 
 
 def test_candidates_are_deterministic(heart, system):
@@ -224,9 +239,11 @@ def test_candidates_are_deterministic(heart, system):
 
 def test_root_times_for_each_configuration(system):
     d = system.path_length_mm
-    for cfg, want in ((ConductionConfig(purkinje_speed=2.0), d / 2.0),
-                      (ConductionConfig(purkinje_speed=4.0), d / 4.0),
-                      (ConductionConfig(mode="simultaneous"), np.zeros_like(d))):
+    for cfg, want in (
+        (ConductionConfig(purkinje_speed=2.0), d / 2.0),
+        (ConductionConfig(purkinje_speed=4.0), d / 4.0),
+        (ConductionConfig(mode="simultaneous"), np.zeros_like(d)),
+    ):
         np.testing.assert_allclose(system.root_times(cfg), want, rtol=1e-12)
     order = np.argsort(d)
     assert np.all(np.diff(system.root_times(ConductionConfig())[order]) >= 0)
@@ -253,9 +270,9 @@ def _check_network(system, net, roots, config):
     ncomp, _ = csgraph.connected_components(g, directed=False)
     assert ncomp == 1
     order = csgraph.breadth_first_order(g, 0, directed=True, return_predecessors=False)
-    assert order.size == m                                                     # rooted at the junction
+    assert order.size == m  # rooted at the junction
     und = {tuple(sorted(e)) for e in net.edges.tolist()}
-    assert len(und) == m - 1                                                   # no edge twice
+    assert len(und) == m - 1  # no edge twice
     assert net.ventricle[0] == 2 and net.heart_node[0] == -1
     assert set(net.heart_node[net.is_pmj].tolist()) == set(np.asarray(roots).tolist())
     # per root: length along the network / speed equals its time
@@ -276,8 +293,10 @@ def _check_network(system, net, roots, config):
         assert len(seen) == len(set(seen))
 
 
-@pytest.mark.parametrize("config", [ConductionConfig(), ConductionConfig(name="pk400", purkinje_speed=4.0),
-                                    ConductionConfig(name="sim", mode="simultaneous")])
+@pytest.mark.parametrize(
+    "config",
+    [ConductionConfig(), ConductionConfig(name="pk400", purkinje_speed=4.0), ConductionConfig(name="sim", mode="simultaneous")],
+)
 def test_minimal_network_is_a_tree_honouring_root_times(system, config):
     roots = [0, 2, 5, system.n_lv, system.n_candidates - 1]
     net = system.minimal_network(roots, config)
@@ -312,7 +331,7 @@ def test_rule_regions_cover_the_endocardium_without_undeclared_overlaps(system):
     ab, rt = np.meshgrid(np.linspace(0, 0.8, 161), np.linspace(0, 1, 401, endpoint=False))
     ab, rt = ab.ravel(), rt.ravel()
     for v in ("lv", "rv"):
-        DEFAULT_RULES.check_coverage(v, ab, rt)                     # raises on gaps / undeclared overlap
+        DEFAULT_RULES.check_coverage(v, ab, rt)  # raises on gaps / undeclared overlap
         member = DEFAULT_RULES.membership(v, ab, rt)
         assert member.any(axis=0).all()
         assert (DEFAULT_RULES.assign(v, ab, rt) >= 0).all()
@@ -383,13 +402,16 @@ def test_a_cut_endocardium_adapts_each_empty_bundle_part_and_waypoint(cut_system
     assert served.sum() > 100 and np.all(rv.origin[served] == rv.bundle.apex)
 
 
-@pytest.mark.parametrize("rule, code, via", [
-    ("lv_apical_septal", 0, None),
-    ("rv_septal_paraseptal", 1, None),
-    ("lv_paraseptal_anterior", 0, (0.4, 0.6)),
-    ("lv_paraseptal_posterior", 0, (0.4, 0.1)),
-    ("lv_freewall", 0, (0.4, 0.35)),
-])
+@pytest.mark.parametrize(
+    "rule, code, via",
+    [
+        ("lv_apical_septal", 0, None),
+        ("rv_septal_paraseptal", 1, None),
+        ("lv_paraseptal_anterior", 0, (0.4, 0.6)),
+        ("lv_paraseptal_posterior", 0, (0.4, 0.1)),
+        ("lv_freewall", 0, (0.4, 0.35)),
+    ],
+)
 def test_adapted_rules_route_along_unrolled_geodesics(cut_system, rule, code, via):
     """On the cut cylinder the branches leave the bundle at the rim (ab 0.5), the waypoint legs run
     along the rim row: the same closed forms as on the whole cylinder, with the bundle ending at 0.5."""
@@ -397,17 +419,24 @@ def test_adapted_rules_route_along_unrolled_geodesics(cut_system, rule, code, vi
 
 
 def test_an_empty_region_serves_no_node_and_changes_nothing(heart, system):
-    cap = Rule("lv_basal_cap", "lv", (Box(ab=(0.85, 1.0)),), bundle_ab=(0.9, 1.0))   # above max_ab 0.8
+    cap = Rule("lv_basal_cap", "lv", (Box(ab=(0.85, 1.0)),), bundle_ab=(0.9, 1.0))  # above max_ab 0.8
     table = RuleTable(rules=(cap, *DEFAULT_RULES.rules), source="cap.toml")
     s = PurkinjeSystem(heart, rules=table, lv_spacing_mm=15.0, rv_spacing_mm=25.0)
     (a,) = s.adaptations
     assert (a.rule, a.ventricle, a.field, a.requested, a.used) == (
-        "lv_basal_cap", "lv", "region", (((0.85, 1.0), (0.0, 1.0)),), None)
+        "lv_basal_cap",
+        "lv",
+        "region",
+        (((0.85, 1.0), (0.0, 1.0)),),
+        None,
+    )
     np.testing.assert_array_equal(s.candidates, system.candidates)
     np.testing.assert_array_equal(s.node_path_length_mm, system.node_path_length_mm)
     assert json.loads(json.dumps(a.as_dict()))["requested"] == [[[0.85, 1.0], [0.0, 1.0]]]
-    assert str(a).startswith("rule 'lv_basal_cap' (LV): field 'region': requested [[[0.850, 1.000], [0.000, 1.000]]], "
-                             "used nothing: no eligible LV endocardial node")
+    assert str(a).startswith(
+        "rule 'lv_basal_cap' (LV): field 'region': requested [[[0.850, 1.000], [0.000, 1.000]]], "
+        "used nothing: no eligible LV endocardial node"
+    )
 
 
 def test_bundle_part_falls_back_to_the_nearest_bundle_nodes():
@@ -418,14 +447,16 @@ def test_bundle_part_falls_back_to_the_nearest_bundle_nodes():
     assert low.tolist() == [False, False, False, True, True]
     assert (a.field, a.ventricle, a.requested, a.used) == ("bundle_ab", "rv", (0.0, 0.2), (0.3, 0.3))
     gap, b = bundle_part(Rule("a", "lv", (Box(),), bundle_ab=(0.5, 0.6)), bab)
-    assert gap.tolist() == [False, False, True, False, False] and b.used == (0.45, 0.45)   # 0.05 below vs 0.1 above
+    assert gap.tolist() == [False, False, True, False, False] and b.used == (0.45, 0.45)  # 0.05 below vs 0.1 above
 
 
 def test_a_ventricle_without_a_bundle_stops_with_the_file_and_field(heart):
     with pytest.raises(ConfigError, match="t.toml: field 'landmarks': the His point and the apex point coincide"):
-        rules_from_dict({"landmarks": {"his": [0.5, 0.85], "apex": [0.5, 0.85]}, "rules": [
-            {"name": "all", "ventricle": "lv", "region": {}}]}, source="t.toml")
-    ring = heart.ab == 0.5   # one row of nodes: both landmarks snap to the same node
+        rules_from_dict(
+            {"landmarks": {"his": [0.5, 0.85], "apex": [0.5, 0.85]}, "rules": [{"name": "all", "ventricle": "lv", "region": {}}]},
+            source="t.toml",
+        )
+    ring = heart.ab == 0.5  # one row of nodes: both landmarks snap to the same node
     flat = heart.replace(lv_endocardium=heart.lv_endocardium & ring)
     with pytest.raises(GeometryError, match="cylinder fixture: field 'lv_endocardium': the His point .* same node"):
         PurkinjeSystem(flat)
@@ -460,21 +491,23 @@ def test_node_cloud_falls_back_to_knn_graph(heart):
 def test_touching_paths_join_only_within_the_tolerance(system, heart, tol_ms):
     from purkinfer.conduction.network import build_network
 
-    roots = [(int(c), int(np.searchsorted(system.trees[int(c)].graph.nodes, n)))
-             for c, n in zip(system.candidate_ventricle, system.candidates)]
+    roots = [
+        (int(c), int(np.searchsorted(system.trees[int(c)].graph.nodes, n)))
+        for c, n in zip(system.candidate_ventricle, system.candidates)
+    ]
     cfg = ConductionConfig()
     net = build_network(system.trees, heart.nodes, roots, cfg, merge_tolerance_ms=tol_ms, merge_tolerance_rel=1.0)
     _check_network_shape(net)
     err = system.root_time_error_ms(net)
     assert err <= tol_ms + 1e-9
-    for i in net.pmj_nodes:          # node times stay consistent with the cable geometry
+    for i in net.pmj_nodes:  # node times stay consistent with the cable geometry
         assert net.lat[i] == pytest.approx(length_from_his(net, i) / cfg.purkinje_speed, abs=1e-9)
     exact = system.minimal_network(np.arange(system.n_candidates), cfg, merge_tolerance_ms=0.0)
     assert exact.crossings >= net.crossings
     if tol_ms == 0.0:
         assert err < 1e-9
     if tol_ms == 1e9:
-        assert net.crossings == 0 and err > 1.0     # joining everything costs time: the tolerance matters
+        assert net.crossings == 0 and err > 1.0  # joining everything costs time: the tolerance matters
 
 
 def _check_network_shape(net):
@@ -496,8 +529,9 @@ def test_neighbour_matrix_matches_a_brute_force_ranking(system):
     assert nb.shape == (system.n_candidates, k)
     for i in range(system.n_candidates):
         tree = system.trees[int(system.candidate_ventricle[i])]
-        same = np.flatnonzero((system.candidate_ventricle == system.candidate_ventricle[i])
-                              & (np.arange(system.n_candidates) != i))
+        same = np.flatnonzero(
+            (system.candidate_ventricle == system.candidate_ventricle[i]) & (np.arange(system.n_candidates) != i)
+        )
         loc = np.searchsorted(tree.graph.nodes, system.candidates)
         d = csgraph.dijkstra(tree.graph.csr, directed=False, indices=loc[i])[loc[same]]
         want = same[np.argsort(d, kind="stable")][:k]

@@ -67,15 +67,16 @@ def test_partial_block_delays_the_affected_roots_exactly(heart, normal_problem):
     np.testing.assert_array_equal(p.candidates, normal.candidates)
     np.testing.assert_allclose(p.candidate_times - normal.candidate_times, 25.0 * lv, atol=1e-12)
     # the delay as an inferred parameter: each LV root of a particle fires that particle's delay later
-    inferred = Recipe.from_dict({"prior": {"bundle_delay_ms": [0.0, 40.0],
-                                           "roots": {"count_min": 1, "count_max": 3, "count_mean": 2.0}}})
+    inferred = Recipe.from_dict(
+        {"prior": {"bundle_delay_ms": [0.0, 40.0], "roots": {"count_min": 1, "count_max": 3, "count_mean": 2.0}}}
+    )
     q = HeartProblem(heart, target, inferred, load_conduction("lbbb"), system=normal.system)
     assert q.layout.continuous[-1] == "bundle_delay_ms"
     theta = q.prior.sample((6,), generator=torch.Generator().manual_seed(0))
     nodes, times = q.roots(theta)
     d = len(normal.layout.continuous)  # the speeds; the delay follows them
-    base_nodes, base_times = normal.roots(torch.cat([theta[:, :d], theta[:, d + 1:]], 1))
-    delay = theta[:, d:d + 1]
+    base_nodes, base_times = normal.roots(torch.cat([theta[:, :d], theta[:, d + 1 :]], 1))
+    delay = theta[:, d : d + 1]
     is_lv = torch.from_numpy(np.isin(nodes.numpy(), normal.candidates[lv]))
     torch.testing.assert_close(times, base_times + delay * is_lv, rtol=0, atol=1e-9)
     torch.testing.assert_close(nodes, base_nodes)
@@ -84,8 +85,13 @@ def test_partial_block_delays_the_affected_roots_exactly(heart, normal_problem):
 def test_block_errors_name_the_field(heart, normal_problem):
     target, _, normal = normal_problem
     with pytest.raises(ConfigError, match="prior.bundle_delay_ms.*needs a conduction block"):
-        HeartProblem(heart, target, Recipe.from_dict({"prior": {"bundle_delay_ms": [0.0, 30.0]}}, "r.toml"),
-                     load_conduction("pk200"), system=normal.system)
+        HeartProblem(
+            heart,
+            target,
+            Recipe.from_dict({"prior": {"bundle_delay_ms": [0.0, 30.0]}}, "r.toml"),
+            load_conduction("pk200"),
+            system=normal.system,
+        )
     with pytest.raises(ConfigError, match="field 'block'"):
         from purkinfer.conduction import ConductionConfig
 
@@ -112,10 +118,11 @@ LBBB_RECIPE = {
     "seed": 0,
     "sampler": {"name": "smc-abc", "particles": 48, "keep_fraction": 0.75, "max_mcmc_steps": 6},
     "stop": {"max_simulations": 2500},
-    "prior": {"speeds": {"fibre": 0.6, "sheet": [0.25, 0.6], "normal": 0.3, "endo_dense": [1.0, 1.9],
-                         "endo_sparse": [0.7, 1.5]},
-              "orderings": ["endo_dense >= endo_sparse"],
-              "roots": {"count_min": 1, "count_max": 4, "count_mean": 2.0, "count_std": 1.0}},
+    "prior": {
+        "speeds": {"fibre": 0.6, "sheet": [0.25, 0.6], "normal": 0.3, "endo_dense": [1.0, 1.9], "endo_sparse": [0.7, 1.5]},
+        "orderings": ["endo_dense >= endo_sparse"],
+        "roots": {"count_min": 1, "count_max": 4, "count_mean": 2.0, "count_std": 1.0},
+    },
     "discrepancy": {"name": "sum", "terms": [{"name": "pcc"}, {"name": "qrs-duration", "weight": 0.01}]},
     "simulator": {"batch_size": 48},
 }
@@ -138,8 +145,7 @@ def test_lbbb_and_normal_truths_are_told_apart(heart, tmp_path):
     target = simulated_qrs(heart, lbbb_truth)
     assert target.duration_ms >= 120
     recipe = Recipe.from_dict(LBBB_RECIPE, "lbbb-test")
-    result = compare_conduction(heart, ["pk200", "lbbb"], recipe, target=target, seed=0, out=tmp_path / "lbbb",
-                                progress="off")
+    result = compare_conduction(heart, ["pk200", "lbbb"], recipe, target=target, seed=0, out=tmp_path / "lbbb", progress="off")
     assert result["preferred"] == "lbbb", result
     got = result["configurations"]["lbbb"]
     x = np.asarray(heart.nodes)
@@ -152,10 +158,18 @@ def test_lbbb_and_normal_truths_are_told_apart(heart, tmp_path):
     true_lat = Simulator(heart, normalise=False).simulate(*batch([lbbb_truth])).lat
     true_delay = float(activation_statistics(heart, true_lat)["lv_rv_delay_ms"][0])
     assert abs(got["best_lv_rv_delay_ms"] - true_delay) <= 10.0, (got, true_delay)
-    normal_truth = Activation(SPEEDS, system.candidates[[lv[len(lv) // 2], rv[len(rv) // 2]]],
-                              times[[lv[len(lv) // 2], rv[len(rv) // 2]]])
-    result = compare_conduction(heart, ["pk200", "lbbb"], recipe, target=simulated_qrs(heart, normal_truth), seed=0,
-                                out=tmp_path / "normal", progress="off")
+    normal_truth = Activation(
+        SPEEDS, system.candidates[[lv[len(lv) // 2], rv[len(rv) // 2]]], times[[lv[len(lv) // 2], rv[len(rv) // 2]]]
+    )
+    result = compare_conduction(
+        heart,
+        ["pk200", "lbbb"],
+        recipe,
+        target=simulated_qrs(heart, normal_truth),
+        seed=0,
+        out=tmp_path / "normal",
+        progress="off",
+    )
     assert result["preferred"] == "pk200", result
 
 
@@ -166,8 +180,12 @@ def test_a_200_hz_target_gives_the_1_khz_result(heart):
     from purkinfer.pipeline import infer
     from purkinfer.signals import ECG
 
-    target = simulated_qrs(heart, Activation(SPEEDS, [int(np.flatnonzero(heart.lv_endocardium)[7]),
-                                                     int(np.flatnonzero(heart.rv_endocardium)[7])], [0.0, 3.0]))
+    target = simulated_qrs(
+        heart,
+        Activation(
+            SPEEDS, [int(np.flatnonzero(heart.lv_endocardium)[7]), int(np.flatnonzero(heart.rv_endocardium)[7])], [0.0, 3.0]
+        ),
+    )
     x = np.asarray(target.data)
     low = ECG(x[..., ::5], target.leads, 200.0, "200Hz")
     recipe = Recipe.from_dict(LBBB_RECIPE | {"stop": {"max_simulations": 1500}}, "test")
@@ -213,11 +231,11 @@ def test_wide_qrs_lbbb_truth_under_the_shipped_lbbb_recipe(heart):
     x = np.asarray(heart.nodes)
     miss = np.linalg.norm(x[truth.root_nodes][:, None] - x[rows["lbbb"]["best_roots"]][None], axis=-1).min(1)
     assert miss.max() <= 10.0, miss
-    true_delay = float(activation_statistics(heart, Simulator(heart, normalise=False).simulate(
-        *batch([truth])).lat)["lv_rv_delay_ms"][0])
+    true_delay = float(
+        activation_statistics(heart, Simulator(heart, normalise=False).simulate(*batch([truth])).lat)["lv_rv_delay_ms"][0]
+    )
     assert abs(rows["lbbb"]["best_lv_rv_delay_ms"] - true_delay) <= 10.0, (rows["lbbb"], true_delay)
     normal = [lv[len(lv) // 3], lv[2 * len(lv) // 3], rv[len(rv) // 2]]
     normal_target = simulated_qrs(heart, Activation(SPEEDS, system.candidates[normal], times[normal]))
-    result = compare_conduction(heart, ["pk200", "lbbb"], recipe, target=normal_target, seed=0, stop=stop,
-                                progress="off")
+    result = compare_conduction(heart, ["pk200", "lbbb"], recipe, target=normal_target, seed=0, stop=stop, progress="off")
     assert result["preferred"] == "pk200", result

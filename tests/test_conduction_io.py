@@ -62,11 +62,14 @@ def test_text_format_round_trips_exactly(network, tmp_path):
     np.testing.assert_array_equal(back.pmjs, network.pmj_nodes)
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda s: s.replace("# purkinfer purkinje network 1", "# something else"), "header"),
-    (lambda s: s.replace("edges ", "edgez "), "edges"),
-    (lambda s: s.replace("pmjs 4", "pmjs 9"), "expected 9 lines"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda s: s.replace("# purkinfer purkinje network 1", "# something else"), "header"),
+        (lambda s: s.replace("edges ", "edgez "), "edges"),
+        (lambda s: s.replace("pmjs 4", "pmjs 9"), "expected 9 lines"),
+    ],
+)
 def test_text_reader_rejects_malformed_files(network, tmp_path, mutate, match):
     path = write_network_text(network, tmp_path / "net.txt")
     path.write_text(mutate(path.read_text()))
@@ -104,8 +107,13 @@ def test_network_vtp_polylines_cover_every_edge_once(network, tmp_path):
 
 def test_points_vtp_has_the_requested_fields(tmp_path):
     pts = np.arange(12, dtype=float).reshape(4, 3)
-    path = write_points_vtp(pts, tmp_path / "c.vtp", lat=np.array([0.5, 1.0, 2.0, 3.25]),
-                            ventricle=(np.array([0, 0, 1, 1]), "Int8"), node=np.array([5, 6, 7, 8]))
+    path = write_points_vtp(
+        pts,
+        tmp_path / "c.vtp",
+        lat=np.array([0.5, 1.0, 2.0, 3.25]),
+        ventricle=(np.array([0, 0, 1, 1]), "Int8"),
+        node=np.array([5, 6, 7, 8]),
+    )
     piece, arrays = _vtp_arrays(path)
     assert int(piece.get("NumberOfVerts")) == 4
     np.testing.assert_array_equal(arrays["Points"].reshape(-1, 3), pts)
@@ -113,15 +121,16 @@ def test_points_vtp_has_the_requested_fields(tmp_path):
     np.testing.assert_array_equal(arrays["node"], [5, 6, 7, 8])
 
 
-@pytest.mark.parametrize("name, mode, speed", [("pk200", "purkinje", 2.0), ("pk400", "purkinje", 4.0),
-                                               ("simultaneous", "simultaneous", None)])
+@pytest.mark.parametrize(
+    "name, mode, speed", [("pk200", "purkinje", 2.0), ("pk400", "purkinje", 4.0), ("simultaneous", "simultaneous", None)]
+)
 def test_shipped_conduction_tomls_load(name, mode, speed):
     cfg = ConductionConfig.from_toml(shipped_folder("conduction") / f"{name}.toml")
     assert cfg.name == name and cfg.mode == mode
     assert (cfg.lv_spacing_mm, cfg.rv_spacing_mm) == (15.0, 25.0)
     if speed is not None:
         assert cfg.purkinje_speed == speed
-    assert cfg.rules.rules == DEFAULT_RULES.rules     # the shipped table is the paper's table
+    assert cfg.rules.rules == DEFAULT_RULES.rules  # the shipped table is the paper's table
 
 
 @pytest.mark.parametrize("name", ["lbbb", "rbbb", "lafb", "lpfb"])
@@ -136,7 +145,7 @@ def test_block_keys_are_validated(tmp_path):
     path.write_text('[conduction]\npurkinje_speed = 2.0\nblock = "lbbb"\nblock_delay_ms = -3\n')
     with pytest.raises(ConfigError, match=r"b.toml: field 'block_delay_ms': expected a number >= 0.0 \(ms\)"):
         ConductionConfig.from_toml(path)
-    path.write_text('[conduction]\npurkinje_speed = 2.0\nblock_delay_ms = 3\n')
+    path.write_text("[conduction]\npurkinje_speed = 2.0\nblock_delay_ms = 3\n")
     with pytest.raises(ConfigError, match="field 'block_delay_ms': needs a block"):
         ConductionConfig.from_toml(path)
 
@@ -147,13 +156,16 @@ def test_shipped_rule_table_equals_the_default():
     assert (table.his, table.apex, table.max_ab) == (DEFAULT_RULES.his, DEFAULT_RULES.apex, DEFAULT_RULES.max_ab)
 
 
-@pytest.mark.parametrize("body, match", [
-    ("[conduction]\nmode = 'purkinje'\n", "purkinje_speed"),
-    ("[conduction]\nmode = 'fast'\npurkinje_speed = 2.0\n", "mode"),
-    ("[conduction]\npurkinje_speed = -1.0\n", "positive"),
-    ("[conduction]\npurkinje_speed = 2.0\nspeed = 3\n", "unknown key"),
-    ("[conduction]\npurkinje_speed = 2.0\nrules = 'missing.toml'\n", "not found"),
-])
+@pytest.mark.parametrize(
+    "body, match",
+    [
+        ("[conduction]\nmode = 'purkinje'\n", "purkinje_speed"),
+        ("[conduction]\nmode = 'fast'\npurkinje_speed = 2.0\n", "mode"),
+        ("[conduction]\npurkinje_speed = -1.0\n", "positive"),
+        ("[conduction]\npurkinje_speed = 2.0\nspeed = 3\n", "unknown key"),
+        ("[conduction]\npurkinje_speed = 2.0\nrules = 'missing.toml'\n", "not found"),
+    ],
+)
 def test_bad_conduction_toml_is_rejected_with_its_field(tmp_path, body, match):
     path = tmp_path / "c.toml"
     path.write_text(body)
@@ -174,7 +186,7 @@ def test_bullseye_matches_aha_construction():
         if ab[i] < 0.1:
             want = "apex"
         elif ab[i] < 0.4:
-            a = (deg[i] - 255.0) % 360.0          # septal quarter centred on 300 degrees
+            a = (deg[i] - 255.0) % 360.0  # septal quarter centred on 300 degrees
             want = "apical " + ["septal", "inferior", "lateral", "anterior"][int(a // 90)]
         else:
             ring = "mid" if ab[i] < 0.7 else "basal"
@@ -190,8 +202,7 @@ def test_run_purkinje_writes_consistent_files(heart, tmp_path):
     summary = run_purkinje(heart, cfg, tmp_path / "out", tmp_path / "roots.json")
     on_disk = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert on_disk == summary
-    for key in ("lv_candidates", "rv_candidates", "root_times_ms", "network_nodes", "network_length_mm",
-                "max_time_error_ms"):
+    for key in ("lv_candidates", "rv_candidates", "root_times_ms", "network_nodes", "network_length_mm", "max_time_error_ms"):
         assert key in summary
     assert summary["lv_candidates"] == system.n_lv and summary["rv_candidates"] == system.n_rv
     np.testing.assert_allclose(summary["root_times_ms"], system.root_times(cfg)[[1, system.n_candidates - 1]])
@@ -204,10 +215,17 @@ def test_run_purkinje_writes_consistent_files(heart, tmp_path):
     assert set(back.heart_node[back.pmjs].tolist()) == set(roots)
 
 
-@pytest.mark.parametrize("body, match", [
-    ('{"root": [1]}', "expected"), ('{"roots": []}', "at least one"), ('{"roots": [1.5]}', "integer"),
-    ('{"roots": [1, 1]}', "duplicate"), ('{"roots": [99999999]}', "out of range"), ("{roots", "JSON"),
-])
+@pytest.mark.parametrize(
+    "body, match",
+    [
+        ('{"root": [1]}', "expected"),
+        ('{"roots": []}', "at least one"),
+        ('{"roots": [1.5]}', "integer"),
+        ('{"roots": [1, 1]}', "duplicate"),
+        ('{"roots": [99999999]}', "out of range"),
+        ("{roots", "JSON"),
+    ],
+)
 def test_roots_json_is_validated(tmp_path, body, match):
     path = tmp_path / "r.json"
     path.write_text(body)

@@ -60,8 +60,11 @@ def _subject(spec):
     return _heart(spec)
 
 
-CASES = [pytest.param(spec, name, id=f"{spec}-{name}", marks=[pytest.mark.slow] if spec in SLOW else [])
-         for spec in SUBJECTS for name in CONFIGS]
+CASES = [
+    pytest.param(spec, name, id=f"{spec}-{name}", marks=[pytest.mark.slow] if spec in SLOW else [])
+    for spec in SUBJECTS
+    for name in CONFIGS
+]
 
 
 @pytest.mark.parametrize("spec, name", CASES)
@@ -89,7 +92,7 @@ def test_configuration_builds_and_times_every_root(spec, name):
     elif config.block == "rbbb":
         np.testing.assert_array_equal(hit, ~lv)
     elif config.block in ("lafb", "lpfb"):
-        assert 0 < hit.sum() < lv.sum() and not hit[~lv].any()   # a fascicle: part of the LV only
+        assert 0 < hit.sum() < lv.sum() and not hit[~lv].any()  # a fascicle: part of the LV only
     else:
         assert not hit.any()
     assert (~hit).sum() >= 3
@@ -101,7 +104,7 @@ def test_configuration_builds_and_times_every_root(spec, name):
     assert [(a.rule, a.ventricle, a.field, a.requested) for a in system.adaptations] == expected
     if spec == "crtdemo":
         lowest = float(heart.ab[heart.rv_endocardium].min())
-        assert lowest > 0.2                                       # the need, from the Heart itself
+        assert lowest > 0.2  # the need, from the Heart itself
         rv = system.trees[1]
         bottom = float(rv.graph.ab[rv.bundle.path].min())
         assert system.adaptations[0].used == (bottom, bottom) and bottom >= lowest
@@ -123,7 +126,7 @@ def test_adapted_rv_septum_on_crtdemo_is_not_an_outlier():
     t_ribcage = rv.distance_mm[ribcage] / config.purkinje_speed
     assert abs(np.median(t_septal) - np.median(t_ribcage)) < 10.0
     assert t_septal.max() < 1.25 * t_ribcage.max()
-    assert t_septal.min() >= rv.bundle.distance_mm[-1] / config.purkinje_speed   # after the bundle's end
+    assert t_septal.min() >= rv.bundle.distance_mm[-1] / config.purkinje_speed  # after the bundle's end
     t_root = system.root_times(config)[system.candidate_ventricle == 1]
     t_all = rv.distance_mm[rv.eligible] / config.purkinje_speed
     assert t_all.min() <= t_root.min() and t_root.max() <= t_all.max()

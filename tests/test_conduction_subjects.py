@@ -27,7 +27,7 @@ def _load(spec):
     if spec == "dti004" and not DTI004.exists():
         pytest.skip(f"DTI004 data not found at {DTI004}")
     try:
-        if spec == "synthetic-coarse":   # the synthetic biventricle at 2.5 mm (fast)
+        if spec == "synthetic-coarse":  # the synthetic biventricle at 2.5 mm (fast)
             from purkinfer.geometry.synthetic import synthetic_biventricle
 
             return synthetic_biventricle(spacing_mm=2.5)
@@ -36,8 +36,7 @@ def _load(spec):
         pytest.skip(f"subject {spec!r} not loadable: {exc}")
 
 
-@pytest.fixture(scope="module", params=[
-    "synthetic-coarse", "dti004", pytest.param("synthetic", marks=pytest.mark.slow)])
+@pytest.fixture(scope="module", params=["synthetic-coarse", "dti004", pytest.param("synthetic", marks=pytest.mark.slow)])
 def case(request):
     heart = _load(request.param)
     return heart, PurkinjeSystem(heart, lv_spacing_mm=15.0, rv_spacing_mm=25.0)
@@ -76,7 +75,7 @@ def test_paths_are_simple_mesh_paths_and_times_follow_lengths(case):
         local = int(np.searchsorted(tree.graph.nodes, node))
         path = tree.graph.nodes[tree.path(local)]
         assert path[-1] == node and path[0] == tree.graph.nodes[tree.bundle.his]
-        assert len(set(path.tolist())) == path.size                      # no U-turn / loop
+        assert len(set(path.tolist())) == path.size  # no U-turn / loop
         assert all((min(a, b), max(a, b)) in edges for a, b in itertools.pairwise(path))
         length = np.linalg.norm(np.diff(heart.nodes[path], axis=0), axis=1).sum()
         assert system.path_length_mm[i] == pytest.approx(length, rel=1e-12)
@@ -93,7 +92,7 @@ def test_bundle_runs_from_his_to_apex_landmarks(case):
         nodes = np.flatnonzero(mask)
         for landmark, (ab0, rt0) in ((tree.bundle.his, (1.0, 0.85)), (tree.bundle.apex, (0.0, 0.85))):
             drt = np.abs(heart.rt[nodes] - rt0)
-            d2 = (heart.ab[nodes] - ab0) ** 2 + np.minimum(drt, 1 - drt) ** 2   # brute force
+            d2 = (heart.ab[nodes] - ab0) ** 2 + np.minimum(drt, 1 - drt) ** 2  # brute force
             assert tree.graph.nodes[landmark] == nodes[np.argmin(d2)]
         g = tree.graph
         assert g.ab[tree.bundle.his] > 0.9 and g.ab[tree.bundle.apex] < 0.2
@@ -147,5 +146,5 @@ def test_cli_purkinje_on_dti004(tmp_path):
     assert len(summary["root_times_ms"]) == summary["lv_candidates"] + summary["rv_candidates"]
     assert summary["max_time_error_ms"] < 1.0 and summary["purkinje_speed_mm_per_ms"] == 4.0
     bad = tmp_path / "roots.json"
-    bad.write_text('{"roots": [1000000000]}')    # out of range: a clean error, exit code 2
+    bad.write_text('{"roots": [1000000000]}')  # out of range: a clean error, exit code 2
     assert main(["purkinje", "dti004", "--roots", str(bad), "--out", str(out)]) == 2

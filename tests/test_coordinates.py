@@ -31,6 +31,7 @@ R_IN, R_OUT = 10.0, 20.0
 @pytest.fixture(scope="module")
 def shell():
     """Tetrahedral mesh of the shell R_IN <= |x| <= R_OUT (mm), boundary nodes on the spheres."""
+
     def phi(p):
         r = np.linalg.norm(p, axis=1)
         return np.maximum(r - R_OUT, R_IN - r)
@@ -124,8 +125,9 @@ def test_dirichlet_solve_refuses_undetermined_components(shell):
 @pytest.fixture(scope="module")
 def synthetic():
     heart = synthetic_biventricle(2.5)
-    coords = ventricular_coordinates(heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium,
-                                     return_details=True)
+    coords = ventricular_coordinates(
+        heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium, return_details=True
+    )
     return heart, coords
 
 
@@ -197,8 +199,7 @@ def test_bad_inputs_raise_named_errors(synthetic):
     heart, _ = synthetic
     args = (heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium)
     with pytest.raises(GeometryError, match="both endocardia"):
-        ventricular_coordinates(heart.nodes, heart.tetrahedra, heart.lv_endocardium,
-                                heart.rv_endocardium | heart.lv_endocardium)
+        ventricular_coordinates(heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium | heart.lv_endocardium)
     with pytest.raises(GeometryError, match="septum"):
         ventricular_coordinates(*args, septum="rv")
     extra = np.vstack([heart.nodes, [[0.0, 0.0, 0.0]]])
@@ -223,8 +224,9 @@ def dti004():
     from purkinfer.subjects import load_subject
 
     heart = load_subject("dti004").heart
-    coords = ventricular_coordinates(heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium,
-                                     septum="lv", return_details=True)
+    coords = ventricular_coordinates(
+        heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium, septum="lv", return_details=True
+    )
     return heart, coords
 
 

@@ -46,8 +46,7 @@ def reference_paper_dtw(x, y, small_c, band=True, max_slope=1.5, w_max=10.0):
     def c(i, j):
         if not allowed.get((i, j)):
             return math.inf
-        return ((x[i] - y[j]) ** 2 * (1 + w_max * abs(i - j) / max(1, i + j))
-                + 10 * small_c * abs(i - j))
+        return (x[i] - y[j]) ** 2 * (1 + w_max * abs(i - j) / max(1, i + j)) + 10 * small_c * abs(i - j)
 
     acc = {(0, 0): c(0, 0)}
     if not band:
@@ -60,11 +59,13 @@ def reference_paper_dtw(x, y, small_c, band=True, max_slope=1.5, w_max=10.0):
         for j in range(1, m):
             if not allowed.get((i, j)):
                 continue
-            acc[i, j] = min(a(i - 1, j - 3) + 2 * c(i, j - 2) + c(i, j - 1) + c(i, j),
-                            a(i - 1, j - 2) + 2 * c(i, j - 1) + c(i, j),
-                            a(i - 1, j - 1) + 2 * c(i, j),
-                            a(i - 2, j - 1) + 2 * c(i - 1, j) + c(i, j),
-                            a(i - 3, j - 1) + 2 * c(i - 2, j) + c(i - 1, j) + c(i, j))
+            acc[i, j] = min(
+                a(i - 1, j - 3) + 2 * c(i, j - 2) + c(i, j - 1) + c(i, j),
+                a(i - 1, j - 2) + 2 * c(i, j - 1) + c(i, j),
+                a(i - 1, j - 1) + 2 * c(i, j),
+                a(i - 2, j - 1) + 2 * c(i - 1, j) + c(i, j),
+                a(i - 3, j - 1) + 2 * c(i - 2, j) + c(i - 1, j) + c(i, j),
+            )
     return a(n - 1, m - 1) / (n + m)
 
 
@@ -84,8 +85,7 @@ def test_paper_dtw_hand_worked_values():
     assert paper_dtw(x, y, small_c=0.0).item() == pytest.approx(math.sqrt(2 / 7), rel=1e-12)
     # small_c = 0.01 adds 0.1·|i-j| to each cost: diagonal A22 stays 2; c32 = 0.1, c21 = 13/3+0.1
     # A32 = min(13/3 + 0.1 + 0.2, 0 + 2 + 0.1) = 2.1 -> 2.1/7 = 0.3; penalty 0.01·1²/3.
-    assert paper_dtw(x, y, small_c=0.01).item() == pytest.approx(
-        math.sqrt(0.3) + 0.01 / 3, rel=1e-12)
+    assert paper_dtw(x, y, small_c=0.01).item() == pytest.approx(math.sqrt(0.3) + 0.01 / 3, rel=1e-12)
     # mesh volume 171 mL gives the paper's small_c = 0.05
     assert small_c_for(171.0) == pytest.approx(0.05)
 
@@ -119,18 +119,14 @@ def test_paper_dtw_matches_second_implementation_with_lengths():
     y = rng.normal(size=(2, 26))
     lengths = np.array([30, 24, 21, 27])
     for band in (True, False):
-        ours = paper_dtw_leads(torch.from_numpy(x), torch.from_numpy(y), lengths,
-                               small_c=0.04, band=band).numpy()
-        ref = np.array([[reference_paper_dtw(x[b, k, :lengths[b]], y[k], 0.04, band)
-                         for k in range(2)] for b in range(4)])
+        ours = paper_dtw_leads(torch.from_numpy(x), torch.from_numpy(y), lengths, small_c=0.04, band=band).numpy()
+        ref = np.array([[reference_paper_dtw(x[b, k, : lengths[b]], y[k], 0.04, band) for k in range(2)] for b in range(4)])
         np.testing.assert_allclose(ours, ref, rtol=1e-12)
     total = paper_dtw(torch.from_numpy(x), torch.from_numpy(y), lengths, mesh_volume_ml=120.0)
     c = 0.05 * 171 / 120
-    raw = np.array([[reference_paper_dtw(x[b, k, :lengths[b]], y[k], c) for k in range(2)]
-                    for b in range(4)])
+    raw = np.array([[reference_paper_dtw(x[b, k, : lengths[b]], y[k], c) for k in range(2)] for b in range(4)])
     amp = np.abs(y).max(1)
-    expect = np.sqrt(raw / amp * amp.max()).mean(1) + c * (lengths - 26) ** 2 / np.minimum(
-        lengths, 26)
+    expect = np.sqrt(raw / amp * amp.max()).mean(1) + c * (lengths - 26) ** 2 / np.minimum(lengths, 26)
     np.testing.assert_allclose(total.numpy(), expect, rtol=1e-12)
 
 
@@ -164,8 +160,7 @@ def test_pcc_equals_numpy_corrcoef_per_lead():
     ours = pcc_per_lead(torch.from_numpy(x), torch.from_numpy(y)).numpy()
     ref = np.array([[np.corrcoef(x[b, k], y[k])[0, 1] for k in range(8)] for b in range(5)])
     np.testing.assert_allclose(ours, ref, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(mean_pcc(torch.from_numpy(x), torch.from_numpy(y)).numpy(),
-                               ref.mean(1), rtol=1e-12)
+    np.testing.assert_allclose(mean_pcc(torch.from_numpy(x), torch.from_numpy(y)).numpy(), ref.mean(1), rtol=1e-12)
 
 
 def test_pcc_padding_rules_with_unequal_lengths():
@@ -183,8 +178,7 @@ def test_pcc_padding_rules_with_unequal_lengths():
             ye = np.pad(y[k], (0, w - 25), mode="edge")
             assert edge[b, k] == pytest.approx(np.corrcoef(xe, ye)[0, 1], rel=1e-12)
             c = min(n, 25)
-            assert trunc[b, k].item() == pytest.approx(
-                np.corrcoef(x[b, k, :c], y[k, :c])[0, 1], rel=1e-12)
+            assert trunc[b, k].item() == pytest.approx(np.corrcoef(x[b, k, :c], y[k, :c])[0, 1], rel=1e-12)
 
 
 def test_constant_lead_scores_zero_correlation_not_nan():
@@ -205,8 +199,7 @@ def test_rmse_and_qrs_duration():
         c = min(lengths[b], 25)
         ref = np.sqrt(((x[b, :, :c] - y[:, :c]) ** 2).mean(1))
         np.testing.assert_allclose(ours[b], ref, rtol=1e-12)
-    np.testing.assert_allclose(rmse(torch.from_numpy(x), torch.from_numpy(y), lengths).numpy(),
-                               ours.mean(1), rtol=1e-12)
+    np.testing.assert_allclose(rmse(torch.from_numpy(x), torch.from_numpy(y), lengths).numpy(), ours.mean(1), rtol=1e-12)
     # 120 vs 100 samples at 500 Hz: +40 ms
     assert qrs_duration_difference([120, 90], 100, 500.0).tolist() == [40.0, -20.0]
 
@@ -221,8 +214,7 @@ def _target_and_sim(rng, batch=4, t_sim=35, t_target=30):
 
 def test_registry_names_and_errors():
     names = set(available_discrepancies())
-    assert {"soft-dtw", "soft-dtw-divergence", "paper-dtw", "pcc", "rmse", "rmse-pcc",
-            "qrs-duration", "sum"} <= names
+    assert {"soft-dtw", "soft-dtw-divergence", "paper-dtw", "pcc", "rmse", "rmse-pcc", "qrs-duration", "sum"} <= names
     rng = np.random.default_rng(16)
     target, _ = _target_and_sim(rng)
     with pytest.raises(ConfigError, match="unknown"):
@@ -237,28 +229,28 @@ def test_registry_names_and_errors():
 def test_terms_equal_independent_computation_and_weighted_sums():
     rng = np.random.default_rng(17)
     target, sim = _target_and_sim(rng)
-    sim8 = sim.select(EIGHT).data                                 # (B, 8, T) in target order
+    sim8 = sim.select(EIGHT).data  # (B, 8, T) in target order
     y = target.data[0]
-    pcc_ref = np.array([np.mean([np.corrcoef(
-        np.pad(sim8[b, k], (0, 0)), np.pad(y[k], (0, 5), mode="edge"))[0, 1]
-        for k in range(8)]) for b in range(4)])
+    pcc_ref = np.array(
+        [
+            np.mean([np.corrcoef(np.pad(sim8[b, k], (0, 0)), np.pad(y[k], (0, 5), mode="edge"))[0, 1] for k in range(8)])
+            for b in range(4)
+        ]
+    )
     rmse_ref = np.array([np.mean(np.sqrt(((sim8[b, :, :30] - y) ** 2).mean(1))) for b in range(4)])
     pcc = make_discrepancy("pcc", target)
     rm = make_discrepancy("rmse", target)
     np.testing.assert_allclose(pcc(sim).numpy(), 1 - pcc_ref, rtol=1e-12)
     np.testing.assert_allclose(rm(sim).numpy(), rmse_ref, rtol=1e-12)
     combo = 2.0 * pcc + 0.5 * rm
-    np.testing.assert_allclose(combo(sim).numpy(), 2 * (1 - pcc_ref) + 0.5 * rmse_ref,
-                               rtol=1e-12)
+    np.testing.assert_allclose(combo(sim).numpy(), 2 * (1 - pcc_ref) + 0.5 * rmse_ref, rtol=1e-12)
     from_recipe = make_discrepancy(
-        {"name": "sum", "terms": [{"name": "pcc", "weight": 2.0},
-                                  {"name": "rmse", "weight": 0.5}]}, target)
+        {"name": "sum", "terms": [{"name": "pcc", "weight": 2.0}, {"name": "rmse", "weight": 0.5}]}, target
+    )
     np.testing.assert_allclose(from_recipe(sim).numpy(), combo(sim).numpy(), rtol=1e-15)
-    per_lead = np.array([[np.corrcoef(sim8[b, k], np.pad(y[k], (0, 5), mode="edge"))[0, 1]
-                          for k in range(8)] for b in range(4)])
+    per_lead = np.array([[np.corrcoef(sim8[b, k], np.pad(y[k], (0, 5), mode="edge"))[0, 1] for k in range(8)] for b in range(4)])
     rp = make_discrepancy("rmse-pcc", target)(sim).numpy()
-    np.testing.assert_allclose(rp, 100 * ((1 - per_lead) ** 2).mean(1)
-                               + 2 * rmse_ref / abs(y.max()), rtol=1e-12)
+    np.testing.assert_allclose(rp, 100 * ((1 - per_lead) ** 2).mean(1) + 2 * rmse_ref / abs(y.max()), rtol=1e-12)
     qd = make_discrepancy("qrs-duration", target)(sim)
     assert qd.tolist() == [5.0] * 4
 
@@ -268,7 +260,7 @@ def test_lead_matching_and_padding_inference():
     target, sim = _target_and_sim(rng)
     d = make_discrepancy("soft-dtw", target, gamma=0.5)
     sim8 = torch.from_numpy(sim.select(EIGHT).data)
-    torch.testing.assert_close(d(sim), d(sim8))          # by-name matching == same tensor
+    torch.testing.assert_close(d(sim), d(sim8))  # by-name matching == same tensor
     with pytest.raises(ECGError, match="missing"):
         d(ECG(sim.data[:, :3], ("I", "II", "III")))
     with pytest.raises(ECGError, match="8 leads"):
@@ -284,8 +276,7 @@ def test_lead_matching_and_padding_inference():
     by_len = d(sim8, lengths=lengths)
     torch.testing.assert_close(by_nan, by_len)
     y = torch.from_numpy(target.data)
-    direct = torch.stack([soft_dtw(sim8[b:b + 1, :, :n], y, 0.5).mean()
-                          for b, n in enumerate(lengths.tolist())])
+    direct = torch.stack([soft_dtw(sim8[b : b + 1, :, :n], y, 0.5).mean() for b, n in enumerate(lengths.tolist())])
     torch.testing.assert_close(by_len, direct)
     nan_inside = sim8.clone()
     nan_inside[0, 0, 3] = float("nan")

@@ -31,8 +31,11 @@ def distance(x):
 
 def toy(**kw):
     layout = ParameterLayout(("a", "b"), 4)
-    prior = JointPrior(layout, BoxPrior([-2.0, -2.0], [2.0, 2.0], names=layout.continuous),
-                       RootSetPrior(4, count_min=1, count_max=3, count_mean=2.0, count_std=1.0))
+    prior = JointPrior(
+        layout,
+        BoxPrior([-2.0, -2.0], [2.0, 2.0], names=layout.continuous),
+        RootSetPrior(4, count_min=1, count_max=3, count_mean=2.0, count_std=1.0),
+    )
     return Problem(prior, simulate, distance, batch_size=5, name="toy", **kw)
 
 
@@ -49,8 +52,7 @@ class Elsewhere:
         return [remote(c) for c in chunks[::-1]][::-1]
 
 
-SMC = {"particles": 24, "keep_fraction": 0.5, "max_mcmc_steps": 3,
-       "stop": {"max_simulations": 300}}
+SMC = {"particles": 24, "keep_fraction": 0.5, "max_mcmc_steps": 3, "stop": {"max_simulations": 300}}
 
 
 def test_mapped_batches_give_the_in_process_posterior():
@@ -99,8 +101,7 @@ def test_a_heart_pickles_as_the_same_immutable_heart(synthetic_heart):
         assert np.array_equal(getattr(copy, name), getattr(heart, name))
         assert not getattr(copy, name).flags.writeable
     assert isinstance(copy.electrodes, MappingProxyType)
-    assert {k: v.tolist() for k, v in copy.electrodes.items()} == \
-        {k: v.tolist() for k, v in heart.electrodes.items()}
+    assert {k: v.tolist() for k, v in copy.electrodes.items()} == {k: v.tolist() for k, v in heart.electrodes.items()}
     with pytest.raises(AttributeError):
         copy.name = "other"
 
@@ -111,8 +112,10 @@ def client():
     pytest.importorskip("distributed", reason="Dask batches need distributed (pip install -e '.[dist]')")
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=50) as cluster, Client(cluster) as c:
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50) as cluster,
+        Client(cluster) as c,
+    ):
         yield c
 
 
@@ -166,9 +169,16 @@ def test_infer_to_folder_on_a_scheduler_address(client, case, tmp_path):
     from purkinfer.pipeline.inference import infer_to_folder
 
     _, _, root, _, here = case
-    summary = infer_to_folder("synthetic:4", tmp_path / "run", target_ecg=str(root / "target.csv"),
-                              recipe=str(root / "tiny.toml"), conduction="pk200", seed=1, progress="off",
-                              scheduler=client.scheduler.address)
+    summary = infer_to_folder(
+        "synthetic:4",
+        tmp_path / "run",
+        target_ecg=str(root / "target.csv"),
+        recipe=str(root / "tiny.toml"),
+        conduction="pk200",
+        seed=1,
+        progress="off",
+        scheduler=client.scheduler.address,
+    )
     assert_same_posterior(here.posterior, Posterior.load(tmp_path / "run"))
     assert summary["best_roots"] == here.summary["best_roots"]
 
@@ -186,8 +196,11 @@ def test_a_worker_error_surfaces_clearly(client, monkeypatch):
     problem = toy(map_batches=dask_batches(client))
     problem._simulate = fails_on_workers
     theta = problem.prior.sample((6,), generator=torch.Generator().manual_seed(0))
-    with pytest.raises(SimulationError, match=r"toy.*map_batches.*Dask worker.*ValueError: simulator "
-                                              r"exploded on the worker"):
+    with pytest.raises(
+        SimulationError,
+        match=r"toy.*map_batches.*Dask worker.*ValueError: simulator "
+        r"exploded on the worker",
+    ):
         problem.discrepancies(theta)
     assert problem.simulations == 0
 

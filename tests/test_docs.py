@@ -20,7 +20,7 @@ from purkinfer.resources import data_root
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
-FILES = [*sorted(DOCS.rglob("*.md")), README]   # a block shared with the README runs under its page's name
+FILES = [*sorted(DOCS.rglob("*.md")), README]  # a block shared with the README runs under its page's name
 #: Data sets a block may name; it is skipped (with the reason) when one is absent.
 DATA = {"dti004": "camps-dti004-biv-clinical-ecg", "crtdemo": "purkinje-learning-crtdemo-biv"}
 #: A block preceded by this comment runs only with ``-m slow``.
@@ -33,11 +33,17 @@ def python_blocks(path: Path) -> list[dict]:
     text = path.read_text()
     blocks = []
     for match in FENCE.finditer(text):
-        before = text[:match.start()]
+        before = text[: match.start()]
         heads = re.findall(r"^#+ (.+)$", before, flags=re.MULTILINE)
         heading = re.sub(r"\W+", "-", heads[-1]).strip("-").lower()[:40] if heads else "top"
-        blocks.append({"code": match.group(1), "line": before.count("\n") + 2, "heading": heading,
-                       "slow": before.rstrip().endswith(SLOW_MARK)})
+        blocks.append(
+            {
+                "code": match.group(1),
+                "line": before.count("\n") + 2,
+                "heading": heading,
+                "slow": before.rstrip().endswith(SLOW_MARK),
+            }
+        )
     return blocks
 
 
@@ -105,7 +111,8 @@ def test_the_reference_extension_checks_grouped_parameters_and_links_roles(tmp_p
     (package / "__init__.py").write_text(
         'def f(a, b):\n    """Calls :func:`g` and :func:`~planted.g`, as in::\n\n        g()\n\n    Args:\n'
         '        a, b: both in the signature.\n        c, a: c is not.\n    """\n\n\n'
-        'def g():\n    """A helper."""\n')
+        'def g():\n    """A helper."""\n'
+    )
     extensions = griffe.load_extensions(str(DOCS / "griffe_purkinfer.py"))
     with caplog.at_level("WARNING"):
         module = griffe.load("planted", search_paths=[str(tmp_path)], extensions=extensions)

@@ -28,8 +28,7 @@ def test_p1_lead_field_equals_direct_tet_integral_on_random_field():
     el = np.array([[40.0, 3, 2], [-30, 20, 10], [3, -25, 50]])
     lf = p1_lead_field(h.nodes, h.tetrahedra, el)
     for e in range(3):
-        assert lf[e] @ vm == pytest.approx(direct_tet_integral(h.nodes, h.tetrahedra, vm, el[e]),
-                                           rel=1e-10)
+        assert lf[e] @ vm == pytest.approx(direct_tet_integral(h.nodes, h.tetrahedra, vm, el[e]), rel=1e-10)
     # constant Vm has no gradient
     assert np.abs(lf.sum(axis=1)).max() < 1e-12 * np.abs(lf).sum()
 
@@ -44,8 +43,7 @@ def test_linear_vm_in_a_cube_matches_the_analytic_dipole_potential(method):
     rng = np.random.default_rng(2)
     dirs = rng.normal(size=(8, 3))
     el = 70.0 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-    lf = (p1_lead_field(h.nodes, h.tetrahedra, el) if method == "p1"
-          else lsq_lead_field(h.nodes, el, h.node_volumes))
+    lf = p1_lead_field(h.nodes, h.tetrahedra, el) if method == "p1" else lsq_lead_field(h.nodes, el, h.node_volumes)
     exact = -1000.0 * (el @ a) / np.linalg.norm(el, axis=1) ** 3
     np.testing.assert_allclose(lf @ vm, exact, rtol=0, atol=1e-3 * np.abs(exact).max())
 
@@ -57,9 +55,12 @@ def plane_wave(h, speed=0.5):
 def test_plane_wave_is_positive_ahead_and_negative_behind_with_dipole_amplitude():
     h = box_heart((20, 10, 10))
     ahead, behind = np.array([210.0, 5, 5]), np.array([-190.0, 5, 5])
-    op = PseudoECG(h.replace(electrodes={**standard_electrodes((10, 5, 5)), "V1": ahead,
-                                         "V2": behind}),
-                   leads=("V1", "V2"), duration_ms=60, dtype=torch.float64)
+    op = PseudoECG(
+        h.replace(electrodes={**standard_electrodes((10, 5, 5)), "V1": ahead, "V2": behind}),
+        leads=("V1", "V2"),
+        duration_ms=60,
+        dtype=torch.float64,
+    )
     phi = lead_field(h.replace(electrodes={"A": ahead, "B": behind}), ["A", "B"])
     lat = torch.as_tensor(plane_wave(h))
     sig = ecg_from_lat(torch.as_tensor(phi), lat, 60).numpy()[0]
@@ -91,8 +92,7 @@ def test_lsq_on_a_node_cloud_tracks_p1():
 def test_node_cloud_heart_uses_lsq_and_p1_needs_tetrahedra():
     h = box_heart((4, 4, 4), electrodes={"V1": [30.0, 0, 0]})
     cloud = h.replace(tetrahedra=None)
-    np.testing.assert_allclose(lead_field(cloud, ["V1"]),
-                               lsq_lead_field(cloud.nodes, [[30.0, 0, 0]]))
+    np.testing.assert_allclose(lead_field(cloud, ["V1"]), lsq_lead_field(cloud.nodes, [[30.0, 0, 0]]))
     with pytest.raises(GeometryError, match="tetrahedra"):
         lead_field(cloud, ["V1"], method="p1")
 
@@ -138,8 +138,14 @@ def test_invariant_to_node_and_tetrahedron_order():
     inv = np.argsort(perm)
     tets = inv[h.tetrahedra][rng.permutation(h.n_tetrahedra)]
     tets = np.take_along_axis(tets, rng.permuted(np.tile(np.arange(4), (len(tets), 1)), axis=1), 1)
-    h2 = h.replace(nodes=h.nodes[perm], tetrahedra=tets, tm=h.tm[perm], ab=h.ab[perm],
-                   lv_endocardium=h.lv_endocardium[perm], rv_endocardium=h.rv_endocardium[perm])
+    h2 = h.replace(
+        nodes=h.nodes[perm],
+        tetrahedra=tets,
+        tm=h.tm[perm],
+        ab=h.ab[perm],
+        lv_endocardium=h.lv_endocardium[perm],
+        rv_endocardium=h.rv_endocardium[perm],
+    )
     lat = rng.uniform(0, 50, size=(2, h.n_nodes))
     a = PseudoECG(h, duration_ms=60, dtype=torch.float64).from_lat(lat).data
     b = PseudoECG(h2, duration_ms=60, dtype=torch.float64).from_lat(lat[:, perm]).data
@@ -188,10 +194,10 @@ def test_lat_gradient_matches_finite_differences_and_torch_path_matches_numba():
     lat = lat.requires_grad_(True)
     assert torch.autograd.gradcheck(lambda x: ecg_from_lat(w, x, 30), (lat,), eps=1e-4)
     expand = torch.as_tensor(rng.normal(size=(5, 3)))
-    assert torch.autograd.gradcheck(lambda x: ecg_from_lat(w, x, 30, expand=expand), (lat,),
-                                    eps=1e-4)
-    torch.testing.assert_close(ecg_from_lat(w, lat, 30, expand=expand),
-                               torch.einsum("lk,bkt->blt", expand, ecg_from_lat(w, lat, 30)))
+    assert torch.autograd.gradcheck(lambda x: ecg_from_lat(w, x, 30, expand=expand), (lat,), eps=1e-4)
+    torch.testing.assert_close(
+        ecg_from_lat(w, lat, 30, expand=expand), torch.einsum("lk,bkt->blt", expand, ecg_from_lat(w, lat, 30))
+    )
     wt = w.t().contiguous()
     lat2 = torch.cat([lat.detach(), torch.tensor([[-2.0] * 40, [31.0] * 40], dtype=torch.float64)])
     from purkinfer.forward.ecg_kernels import _BinLAT
@@ -210,8 +216,7 @@ def test_templated_upstroke_equals_dense_template_sum():
     lat = rng.integers(2, 50, size=(3, 150)).astype(float)
     template = np.array([-85.0, -84.0, -70.0, -20.0, 15.0, 22.0, 20.0, 18.0])
     onset = 3  # template[3] is the sample at LAT
-    got = ecg_from_lat(torch.as_tensor(w), torch.as_tensor(lat), 60, template=template,
-                       template_onset=onset).numpy()
+    got = ecg_from_lat(torch.as_tensor(w), torch.as_tensor(lat), 60, template=template, template_onset=onset).numpy()
     t = np.arange(60)
     lag = t[None, :, None] - lat[:, None, :] + onset  # template index of each (t, node)
     vm = np.where(lag < 0, template[0], template[np.clip(lag, 0, len(template) - 1).astype(int)])

@@ -38,11 +38,18 @@ def box_heart(nodes, tets, frame, lv=None, rv=None, ab=None, rt=None):
         rv = np.zeros(n, bool)
         rv[-1] = True
     return Heart(
-        nodes=nodes, tetrahedra=tets, fibre=np.tile(frame[0], (n, 1)), sheet=np.tile(frame[1], (n, 1)),
+        nodes=nodes,
+        tetrahedra=tets,
+        fibre=np.tile(frame[0], (n, 1)),
+        sheet=np.tile(frame[1], (n, 1)),
         normal=np.tile(frame[2], (n, 1)),
         ab=(nodes[:, 2] - lo[2]) / span[2] if ab is None else ab,
         rt=(nodes[:, 1] - lo[1]) / span[1] * 0.999 if rt is None else rt,
-        tm=np.zeros(n), tv=np.zeros(n), lv_endocardium=lv, rv_endocardium=rv, source="test-box",
+        tm=np.zeros(n),
+        tv=np.zeros(n),
+        lv_endocardium=lv,
+        rv_endocardium=rv,
+        source="test-box",
     )
 
 
@@ -61,9 +68,20 @@ def small():
     rv = nodes[:, 0] > 12 - 1e-9
     ab = np.clip(nodes[:, 2] / 12.0, 0, 1)
     rt = np.clip(nodes[:, 1] / 12.0 * 0.999, 0, 1)
-    heart = Heart(nodes=nodes, tetrahedra=tets, fibre=f, sheet=s, normal=nn, ab=ab, rt=rt,
-                  tm=np.zeros(len(nodes)), tv=rv.astype(float), lv_endocardium=lv, rv_endocardium=rv,
-                  source="small-box")
+    heart = Heart(
+        nodes=nodes,
+        tetrahedra=tets,
+        fibre=f,
+        sheet=s,
+        normal=nn,
+        ab=ab,
+        rt=rt,
+        tm=np.zeros(len(nodes)),
+        tv=rv.astype(float),
+        lv_endocardium=lv,
+        rv_endocardium=rv,
+        source="small-box",
+    )
     return heart
 
 
@@ -129,7 +147,7 @@ def test_point_source_matches_analytic_anisotropic_solution(mesh):
     heart = box_heart(nodes, tets, frame)
     src = int(np.argmin(np.linalg.norm(nodes - nodes.mean(0), axis=1)))
     d = nodes - nodes[src]
-    exact = np.sqrt(sum((d @ a) ** 2 / v ** 2 for a, v in zip(frame, ANISO)))
+    exact = np.sqrt(sum((d @ a) ** 2 / v**2 for a, v in zip(frame, ANISO)))
     far = np.linalg.norm(d, axis=1) > 5 * h
     speeds = torch.tensor([*ANISO, 1.0, 1.0])
     errs = {}
@@ -160,7 +178,7 @@ def test_ellipsoid_stencil_is_the_lattice_inside_the_ellipsoid():
     for i in centre:  # ellipsoid semi-axes 6.0 and 2.4 mm: inside the 14 mm grid
         d = nodes - nodes[i]
         along = d @ f
-        q = (d * d).sum(1) - along ** 2 + (along / stretch) ** 2
+        q = (d * d).sum(1) - along**2 + (along / stretch) ** 2
         want = set(np.flatnonzero(q <= (radius * h) ** 2)) - {i}
         assert got[i] == want, (i, len(got[i]), len(want))
     assert len(centre) >= 8
@@ -202,8 +220,9 @@ def test_fim_reference():
     eik = Eikonal(graph_from_arrays(nodes, unique_edges(tets), *frames), backend="numba")
     means = []
     for seed, ref, far in cases:
-        lat = eik(torch.tensor([3.0, 1.0, 1.0, 1.0, 1.0]), torch.tensor(seed)[None],
-                  torch.zeros(1, len(seed)))[0].double().numpy()
+        lat = (
+            eik(torch.tensor([3.0, 1.0, 1.0, 1.0, 1.0]), torch.tensor(seed)[None], torch.zeros(1, len(seed)))[0].double().numpy()
+        )
         means.append(((lat[far] - ref[far]) / ref[far]).mean())
     assert len(cases) == 4 and all(len(c[0]) > 1 for c in cases[:3]) and len(cases[3][0]) == 1
     assert 0.0 < np.mean(means[:3]) <= 0.03, means
@@ -219,8 +238,7 @@ def test_numba_matches_scipy_super_source_reference(small):
     speeds, roots, times = random_batch(small.n_nodes, 5, 4, rng)
     lat = eik(torch.tensor(speeds, dtype=torch.float32), torch.tensor(roots), torch.tensor(times))
     for b in range(5):
-        ref = scipy_lat(small, eik.graph, speeds[b].astype(np.float32).astype(np.float64), roots[b],
-                        times[b].astype(np.float32))
+        ref = scipy_lat(small, eik.graph, speeds[b].astype(np.float32).astype(np.float64), roots[b], times[b].astype(np.float32))
         np.testing.assert_allclose(lat[b].numpy(), ref, rtol=2e-5, atol=2e-5)
 
 
@@ -229,8 +247,10 @@ def test_backends_and_queues_give_identical_lat(small):
     speeds, roots, times = random_batch(small.n_nodes, 6, 5, rng)
     args = (torch.tensor(speeds, dtype=torch.float32), torch.tensor(roots), torch.tensor(times))
     g = build_graph(small)
-    res = {name: Eikonal(g, backend=be, queue=q).solve(*args)
-           for name, be, q in [("bucket", "numba", "bucket"), ("heap", "numba", "heap"), ("torch", "torch", "bucket")]}
+    res = {
+        name: Eikonal(g, backend=be, queue=q).solve(*args)
+        for name, be, q in [("bucket", "numba", "bucket"), ("heap", "numba", "heap"), ("torch", "torch", "bucket")]
+    }
     for name in ("heap", "torch"):
         np.testing.assert_allclose(res[name].lat.numpy(), res["bucket"].lat.numpy(), rtol=1e-5, atol=1e-5)
         assert torch.equal(res[name].active, res["bucket"].active)
@@ -311,7 +331,7 @@ def test_broadcast_speeds_and_grad_through_shared_speeds(small):
         ([0.6, 0.4, -0.3, 1.5, 1.0], [0], [0.0], "speeds"),
         ([0.6, 0.4, float("nan"), 1.5, 1.0], [0], [0.0], "speeds"),
         ([0.6, 0.4, 0.3, 1.5], [0], [0.0], "speeds"),
-        ([0.6, 0.4, 0.3, 1.5, 1.0], [10 ** 7], [0.0], "root_nodes"),
+        ([0.6, 0.4, 0.3, 1.5, 1.0], [10**7], [0.0], "root_nodes"),
         ([0.6, 0.4, 0.3, 1.5, 1.0], [-1, -1], [0.0, 0.0], "root_nodes"),
         ([0.6, 0.4, 0.3, 1.5, 1.0], [0.5], [0.0], "root_nodes"),
         ([0.6, 0.4, 0.3, 1.5, 1.0], [0], [float("inf")], "root_times"),

@@ -94,7 +94,7 @@ def test_point_source_within_3_percent(kind):
     frame = frame_from([1.0, 0.6, 0.3])
     src = int(np.argmin(np.linalg.norm(nodes - nodes.mean(0), axis=1)))
     d = nodes - nodes[src]
-    exact = np.sqrt(sum((d @ a) ** 2 / v ** 2 for a, v in zip(frame, SPEEDS)))
+    exact = np.sqrt(sum((d @ a) ** 2 / v**2 for a, v in zip(frame, SPEEDS)))
     mask = np.linalg.norm(d, axis=1) > 5 * h
     t = solve(tetra_mesh_from_arrays(nodes, tets, *tiled(frame, len(nodes))), SPEEDS, [src])
     rel = (t[mask] - exact[mask]) / exact[mask]

@@ -90,7 +90,7 @@ def test_binned_rows_compiled_and_torch_agree_with_the_fixed_builder(heart):
     nominal = lead_field(heart, MOVABLE_ELECTRODES)
     for b in range(3):
         delta = lead_field(moved_heart(heart, offsets[b].numpy()), MOVABLE_ELECTRODES) - nominal
-        ref = ecg_from_lat(torch.from_numpy(delta), lat[b:b + 1].double(), 100, 1.0)[0]  # (E, T)
+        ref = ecg_from_lat(torch.from_numpy(delta), lat[b : b + 1].double(), 100, 1.0)[0]  # (E, T)
         got = torch.cumsum(compiled[b, :100], 0).T
         scale = max(float(ref.abs().max()), 1e-300)
         assert float((got - ref).abs().max()) <= 1e-9 * scale
@@ -108,8 +108,13 @@ def test_offsets_follow_scipy_rotations(heart):
     jitter = np.random.default_rng(0).uniform(-2, 2, (6, 3))
     values = dict(zip(("electrode_dx_mm", "electrode_dy_mm", "electrode_dz_mm"), shift))
     values.update(zip(("electrode_rx_deg", "electrode_ry_deg", "electrode_rz_deg"), rot))
-    values.update({f"electrode_{e}_{a}_mm": jitter[i, k] for i, e in enumerate(MOVABLE_ELECTRODES)
-                   for k, a in enumerate(("dx", "dy", "dz"))})
+    values.update(
+        {
+            f"electrode_{e}_{a}_mm": jitter[i, k]
+            for i, e in enumerate(MOVABLE_ELECTRODES)
+            for k, a in enumerate(("dx", "dy", "dz"))
+        }
+    )
     got = electrode_offsets(params(**values), base, centre, MOVABLE_ELECTRODES)[0].numpy()
     ref = Rotation.from_rotvec(np.deg2rad(rot)).apply(base - centre) + centre + shift + jitter - base
     assert np.abs(got - ref).max() < 1e-10
@@ -126,8 +131,12 @@ def test_displaced_simulation_equals_a_simulator_built_on_the_moved_heart(heart)
     sim = Simulator(heart, normalise=False)
     moved = sim.simulate(*inputs, params(electrode_dx_mm=12.0, electrode_dz_mm=-10.0, electrode_ry_deg=4.0))
     centre = heart.nodes.mean(axis=0)
-    offsets = electrode_offsets(params(electrode_dx_mm=12.0, electrode_dz_mm=-10.0, electrode_ry_deg=4.0),
-                                heart.electrode_positions(MOVABLE_ELECTRODES), centre, MOVABLE_ELECTRODES)
+    offsets = electrode_offsets(
+        params(electrode_dx_mm=12.0, electrode_dz_mm=-10.0, electrode_ry_deg=4.0),
+        heart.electrode_positions(MOVABLE_ELECTRODES),
+        centre,
+        MOVABLE_ELECTRODES,
+    )
     rebuilt = Simulator(moved_heart(heart, offsets[0].numpy()), normalise=False).simulate(*inputs)
     a, b = moved.ecg.data.double(), rebuilt.ecg.data.double()
     assert float((a - b).abs().max()) <= 1e-5 * float(b.abs().max())  # float32 weights
@@ -165,7 +174,8 @@ def test_jitter_is_inferred_only_for_electrodes_the_target_uses(heart):
     problem = HeartProblem(heart, target, recipe, load_conduction("pk200", recipe))
     names = problem.layout.continuous[3:]
     assert names == ("electrode_dx_mm", "electrode_dy_mm", "electrode_dz_mm") + tuple(
-        f"electrode_{e}_{a}_mm" for e in ("V1", "V2") for a in ("dx", "dy", "dz"))
+        f"electrode_{e}_{a}_mm" for e in ("V1", "V2") for a in ("dx", "dy", "dz")
+    )
     assert problem.simulator.ecg_operator.movable == ("V1", "V2")
 
 
@@ -206,15 +216,18 @@ def quick_recipe(**electrodes):
     return Recipe.from_dict(data, "r.toml")
 
 
-@pytest.mark.parametrize("table, message", [
-    ({"shift": 20}, r"r\.toml: field 'prior\.electrodes\.shift': unknown key"),
-    ({"shift_mm": -5}, r"field 'prior\.electrodes\.shift_mm': expected a number >= 0.0 \(mm\)"),
-    ({"shift_mm": [20, 20]}, r"field 'prior\.electrodes\.shift_mm': expected a number or \[x, y, z\]"),
-    ({"shift_mm": 0}, r"field 'prior\.electrodes': no electrode parameter is inferred"),
-    ({"shift_mm": 10, "rotation_deg": 90}, r"prior\.electrodes\.rotation_deg': expected a number >= 0.0 and <= 45"),
-    ({"jitter_mm": 0}, r"prior\.electrodes\.jitter_mm': expected a positive number \(mm\)"),
-    ({}, r"prior\.electrodes': no electrode parameter"),
-])
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ({"shift": 20}, r"r\.toml: field 'prior\.electrodes\.shift': unknown key"),
+        ({"shift_mm": -5}, r"field 'prior\.electrodes\.shift_mm': expected a number >= 0.0 \(mm\)"),
+        ({"shift_mm": [20, 20]}, r"field 'prior\.electrodes\.shift_mm': expected a number or \[x, y, z\]"),
+        ({"shift_mm": 0}, r"field 'prior\.electrodes': no electrode parameter is inferred"),
+        ({"shift_mm": 10, "rotation_deg": 90}, r"prior\.electrodes\.rotation_deg': expected a number >= 0.0 and <= 45"),
+        ({"jitter_mm": 0}, r"prior\.electrodes\.jitter_mm': expected a positive number \(mm\)"),
+        ({}, r"prior\.electrodes': no electrode parameter"),
+    ],
+)
 def test_bad_electrode_prior_names_file_and_field(table, message):
     with pytest.raises(ConfigError, match=message):
         quick_recipe(**table)
@@ -231,9 +244,13 @@ def test_electrode_prior_not_a_table():
 
 def test_recipe_electrode_prior_boxes():
     r = quick_recipe(shift_mm=[20, 10, 0], rotation_deg=5)
-    assert r.electrodes == {"electrode_dx_mm": (-20.0, 20.0), "electrode_dy_mm": (-10.0, 10.0),
-                            "electrode_rx_deg": (-5.0, 5.0), "electrode_ry_deg": (-5.0, 5.0),
-                            "electrode_rz_deg": (-5.0, 5.0)}
+    assert r.electrodes == {
+        "electrode_dx_mm": (-20.0, 20.0),
+        "electrode_dy_mm": (-10.0, 10.0),
+        "electrode_rx_deg": (-5.0, 5.0),
+        "electrode_ry_deg": (-5.0, 5.0),
+        "electrode_rz_deg": (-5.0, 5.0),
+    }
     assert len(quick_recipe(jitter_mm=2).electrodes) == 18
 
 
@@ -294,8 +311,11 @@ def test_discrepancy_is_smallest_at_the_true_displacement(displaced_problem):
     rows = []
     for dx in grid:
         for dz in grid:
-            rows.append(problem.theta_from({**truth.speeds, "electrode_dx_mm": dx, "electrode_dy_mm": 0.0,
-                                            "electrode_dz_mm": dz}, truth.root_nodes))
+            rows.append(
+                problem.theta_from(
+                    {**truth.speeds, "electrode_dx_mm": dx, "electrode_dy_mm": 0.0, "electrode_dz_mm": dz}, truth.root_nodes
+                )
+            )
     theta = torch.cat(rows)
     d = problem.discrepancies(theta).numpy().reshape(len(grid), len(grid))
     i, k = np.unravel_index(np.argmin(d), d.shape)
@@ -337,10 +357,12 @@ def test_inference_recovers_the_electrode_shift_and_roots_better_than_fixed_elec
     shift, err_moving, s_moving = electrode_inference(heart, moving, truth, system, conduction, target)
     _, err_fixed, s_fixed = electrode_inference(heart, fixed, truth, system, conduction, target)
     true_shift = np.array([SHIFT.get(n, 0.0) for n in ELECTRODE_PARAMS[:3]])
-    print(f"\nshift: true {true_shift}, posterior mean {np.round(shift, 2)}, error "
-          f"{np.linalg.norm(shift - true_shift):.2f} mm; root error (true->found, best particle): "
-          f"moving {err_moving:.2f} mm, fixed {err_fixed:.2f} mm; best PCC moving {s_moving['best_pcc']:.3f}, "
-          f"fixed {s_fixed['best_pcc']:.3f}; simulations {s_moving['simulations']} / {s_fixed['simulations']}")
+    print(
+        f"\nshift: true {true_shift}, posterior mean {np.round(shift, 2)}, error "
+        f"{np.linalg.norm(shift - true_shift):.2f} mm; root error (true->found, best particle): "
+        f"moving {err_moving:.2f} mm, fixed {err_fixed:.2f} mm; best PCC moving {s_moving['best_pcc']:.3f}, "
+        f"fixed {s_fixed['best_pcc']:.3f}; simulations {s_moving['simulations']} / {s_fixed['simulations']}"
+    )
     assert np.linalg.norm(shift - true_shift) < 5.0
     assert err_moving < err_fixed
 
@@ -355,8 +377,9 @@ def test_simulate_params_json_moves_the_electrodes(tmp_path):
     subject = load_subject("synthetic:4")
     act = truth_activation(subject.heart, SHIFT)
     simulate_to_folder(subject, act.write(tmp_path / "moved.json"), tmp_path / "moved", normalise=False)
-    simulate_to_folder(subject, truth_activation(subject.heart).write(tmp_path / "fixed.json"), tmp_path / "fixed",
-                       normalise=False)
+    simulate_to_folder(
+        subject, truth_activation(subject.heart).write(tmp_path / "fixed.json"), tmp_path / "fixed", normalise=False
+    )
     moved = ECG.from_csv(tmp_path / "moved" / "ecg.csv").data
     fixed = ECG.from_csv(tmp_path / "fixed" / "ecg.csv").data
     sim = Simulator(subject.heart, duration_ms=200.0, normalise=False)

@@ -154,9 +154,7 @@ def plane_wave_error(heart, frame, size, h):
     exact, mask = plane_wave_exact(heart.nodes, frame, ANISO, size, h)
     src = np.flatnonzero(heart.nodes[:, 0] < 1e-9)
     lat = (
-        Eikonal(heart, backend="numba")(
-            torch.tensor([*ANISO, 1.0, 1.0]), torch.tensor(src)[None], torch.zeros(1, len(src))
-        )[0]
+        Eikonal(heart, backend="numba")(torch.tensor([*ANISO, 1.0, 1.0]), torch.tensor(src)[None], torch.zeros(1, len(src)))[0]
         .double()
         .numpy()
     )

@@ -40,8 +40,7 @@ def camps_folder(root, subject="TOY"):
     rv = np.flatnonzero((x[:, 1] < 0.05) & (u[:, 0] > 0.5)) + 1.0
     np.savetxt(f"{stem}_boundarynodefield_lvendo.csv", lv)
     np.savetxt(f"{stem}_boundarynodefield_rvendo.csv", rv)
-    np.savetxt(root / "geometric_data" / subject / f"{subject}_electrode_xyz.csv",
-               rng.normal(size=(10, 3)) * 10, delimiter=",")
+    np.savetxt(root / "geometric_data" / subject / f"{subject}_electrode_xyz.csv", rng.normal(size=(10, 3)) * 10, delimiter=",")
     (root / "clinical_data").mkdir()
     np.savetxt(root / "clinical_data" / f"{subject}_clinical_qrs_ecg.csv", rng.normal(size=(8, 30)), delimiter=",")
     return root, stem
@@ -216,20 +215,29 @@ def vtk_folder(root):
     root.mkdir()
     nodes = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10], [10, 10, 10]], float)
     tets = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
-    point_data = {"ab": nodes[:, 2] / 10, "rt": nodes[:, 0] / 20, "tm": nodes[:, 1] / 10, "tv": nodes[:, 0] / 10,
-                  "sheet": np.tile([0.0, 1, 0], (5, 1))}
+    point_data = {
+        "ab": nodes[:, 2] / 10,
+        "rt": nodes[:, 0] / 20,
+        "tm": nodes[:, 1] / 10,
+        "tv": nodes[:, 0] / 10,
+        "sheet": np.tile([0.0, 1, 0], (5, 1)),
+    }
     meshio.write(root / "mesh.vtu", meshio.Mesh(nodes, [("tetra", tets)], point_data=point_data))
     perm = np.array([3, 0, 4, 1, 2])
     fibre = np.tile([2.0, 0, 0], (5, 1))
-    meshio.write(root / "fibres.vtu", meshio.Mesh(nodes[perm], [("vertex", np.arange(5)[:, None])],
-                                                  point_data={"fiber": fibre}))
+    meshio.write(root / "fibres.vtu", meshio.Mesh(nodes[perm], [("vertex", np.arange(5)[:, None])], point_data={"fiber": fibre}))
     for name, idx in (("lv", [0, 1, 2]), ("rv", [3, 4, 1])):
         lines = [f"v {p[0]} {p[1]} {p[2]}" for p in nodes[idx]] + ["f 1 2 3"]
         (root / f"{name}.obj").write_text("\n".join(lines) + "\n")
     electrodes = {name: [float(k), 0.0, 50.0] for k, name in enumerate(ORDER)}
     (root / "electrodes.json").write_text(json.dumps(electrodes))
-    return {"mesh": "mesh.vtu", "fibres": "fibres.vtu", "lv_endocardium": "lv.obj",
-            "rv_endocardium": "rv.obj", "electrodes": "electrodes.json"}
+    return {
+        "mesh": "mesh.vtu",
+        "fibres": "fibres.vtu",
+        "lv_endocardium": "lv.obj",
+        "rv_endocardium": "rv.obj",
+        "electrodes": "electrodes.json",
+    }
 
 
 @pytest.fixture

@@ -52,10 +52,7 @@ def test_per_element_fibres_are_recovered_at_nodes_within_two_degrees():
         return_report=True,
     )
     angle = angle_between_deg(heart.fibre, analytic_fibre(nodes, n * h))
-    print(
-        f"per-element -> node fibres: median {np.median(angle):.3f}°, "
-        f"p99 {np.percentile(angle, 99):.3f}°"
-    )
+    print(f"per-element -> node fibres: median {np.median(angle):.3f}°, p99 {np.percentile(angle, 99):.3f}°")
     assert np.median(angle) < 2.0 and np.percentile(angle, 99) < 6.0
     # the frame is orthonormal and right-handed
     np.testing.assert_allclose(np.einsum("ij,ij->i", heart.fibre, heart.sheet), 0, atol=1e-9)
@@ -85,9 +82,7 @@ def test_separate_grids_joined_behave_as_one_box_and_unjoined_fail_clearly():
     }
     with pytest.raises(GeometryError, match=r"2 node-disconnected parts.*join_tolerance_mm"):
         heart_from_arrays(nodes, cells, **args)
-    joined, report = heart_from_arrays(
-        nodes, cells, join_tolerance_mm=1e-6, return_report=True, **args
-    )
+    joined, report = heart_from_arrays(nodes, cells, join_tolerance_mm=1e-6, return_report=True, **args)
     assert report["joined"]["merged_nodes"] == (n + 1) ** 2 and report["joined"]["parts_after"] == 1
     assert report["joined"]["parts_before"] == 2
     # one box built as one grid from the start
@@ -127,13 +122,7 @@ def test_separate_grids_joined_behave_as_one_box_and_unjoined_fail_clearly():
 
     def lat(heart):
         src = np.flatnonzero(heart.nodes[:, 0] < 1e-9)
-        return (
-            Eikonal(heart, backend="numba")(
-                speeds, torch.tensor(src)[None], torch.zeros(1, len(src))
-            )[0]
-            .double()
-            .numpy()
-        )
+        return Eikonal(heart, backend="numba")(speeds, torch.tensor(src)[None], torch.zeros(1, len(src)))[0].double().numpy()
 
     t_joined, t_one = lat(joined), lat(one)
     dist, match = cKDTree(one.nodes).query(joined.nodes)
@@ -171,9 +160,7 @@ def test_five_lines_from_bare_arrays_compute_coordinates_and_fibres(biv):
     # against the synthetic heart's analytic coordinates (independent construction)
     assert np.median(np.abs(heart.ab - biv.ab)) < 0.06
     assert (heart.tv == biv.tv).mean() > 0.97
-    assert report["landmarks"]["base"] == "detected" and "rule-based" in " ".join(
-        report["computed"]
-    )
+    assert report["landmarks"]["base"] == "detected" and "rule-based" in " ".join(report["computed"])
     # given per-node fibres: kept, and their agreement with the rule-based ones is reported
     _, rep2 = heart_from_arrays(
         biv.nodes,

@@ -78,9 +78,15 @@ def test_pk_infer_stays_the_job_whichever_is_imported_first(first):
     """``pk.infer`` (the job) shares its name with the engine package ``purkinfer.infer``."""
     steps = {"engine": "from purkinfer.infer import SMCABC", "job": "job = pk.infer"}
     order = [steps[first], steps["job" if first == "engine" else "engine"]]
-    code = "\n".join(["import purkinfer as pk", *order, "import purkinfer.pipeline",
-                      "assert pk.infer.__module__ == 'purkinfer.pipeline.inference', pk.infer",
-                      "import sys; assert sys.modules['purkinfer.infer'].SMCABC is SMCABC"])
+    code = "\n".join(
+        [
+            "import purkinfer as pk",
+            *order,
+            "import purkinfer.pipeline",
+            "assert pk.infer.__module__ == 'purkinfer.pipeline.inference', pk.infer",
+            "import sys; assert sys.modules['purkinfer.infer'].SMCABC is SMCABC",
+        ]
+    )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
@@ -99,8 +105,11 @@ def _resolve(path: str):
 
 
 def test_the_api_reference_lists_every_name_with_its_home():
-    rows = re.findall(r"^\| `(\w+)` \| \[`([\w.]+)`\]\[([\w.]+)\] \|$",
-                      (ROOT / "docs" / "reference" / "index.md").read_text(), flags=re.MULTILINE)
+    rows = re.findall(
+        r"^\| `(\w+)` \| \[`([\w.]+)`\]\[([\w.]+)\] \|$",
+        (ROOT / "docs" / "reference" / "index.md").read_text(),
+        flags=re.MULTILINE,
+    )
     assert sorted(name for name, _, _ in rows) == sorted(NAMES)
     for name, shown, target in rows:
         assert shown == target

@@ -84,9 +84,7 @@ def grown(synth):
     """Networks grown on the synthetic heart: LAT-guided scaffold, the paper's CF_i, angle limit."""
     _, system, minimal, _, target = synth
     return {
-        "lat": grow_full_network(
-            system, minimal, target, FullNetworkConfig(intermediate_cost="lat")
-        ),
+        "lat": grow_full_network(system, minimal, target, FullNetworkConfig(intermediate_cost="lat")),
         "length": grow_full_network(system, minimal, target, FullNetworkConfig()),
         "angle": grow_full_network(
             system,
@@ -95,9 +93,7 @@ def grown(synth):
             FullNetworkConfig(intermediate_cost="lat", min_bifurcation_angle_deg=45.0),
         ),
         "unpruned": grow_full_network(system, minimal, target, FullNetworkConfig(prune=False)),
-        "reach": grow_full_network(
-            system, minimal, target, FullNetworkConfig(active_branch_length_mm=24.0)
-        ),
+        "reach": grow_full_network(system, minimal, target, FullNetworkConfig(active_branch_length_mm=24.0)),
     }
 
 
@@ -175,9 +171,7 @@ def test_dense_known_tree_target_is_regrown_within_tolerance(synth, grown):
     known = grown["lat"]
     assert known.pmj_heart_nodes.size >= 100
     target = _fire(eikonal, known.pmj_heart_nodes, known.pmj_times)
-    again = grow_full_network(
-        system, minimal, target, FullNetworkConfig(intermediate_cost="lat", seed=5)
-    )
+    again = grow_full_network(system, minimal, target, FullNetworkConfig(intermediate_cost="lat", seed=5))
     assert again.stats["pmj_within_threshold_fraction"] >= 0.9
     assert not np.array_equal(again.network.heart_node, known.network.heart_node)  # another tree
     lat = _fire(eikonal, again.pmj_heart_nodes, again.pmj_times)
@@ -211,9 +205,7 @@ def test_longer_active_branches_reach_more_pmjs(grown):
 
 def test_lat_offset_is_estimated_at_the_roots(synth, grown):
     _, system, minimal, _, target = synth
-    shifted = grow_full_network(
-        system, minimal, target + 7.0, FullNetworkConfig(intermediate_cost="lat")
-    )
+    shifted = grow_full_network(system, minimal, target + 7.0, FullNetworkConfig(intermediate_cost="lat"))
     assert shifted.stats["target_lat_offset_ms"] == pytest.approx(7.0, abs=1e-4)
     np.testing.assert_array_equal(shifted.network.heart_node, grown["lat"].network.heart_node)
 
@@ -228,9 +220,7 @@ def test_tree_invariants(synth, grown, which):
     e = net.edges
     assert e.shape == (m - 1, 2)
     assert np.unique(np.sort(e, axis=1), axis=0).shape[0] == m - 1  # no edge twice
-    adj = __import__("scipy.sparse", fromlist=["coo_matrix"]).coo_matrix(
-        (np.ones(m - 1), (e[:, 0], e[:, 1])), shape=(m, m)
-    )
+    adj = __import__("scipy.sparse", fromlist=["coo_matrix"]).coo_matrix((np.ones(m - 1), (e[:, 0], e[:, 1])), shape=(m, m))
     ncomp, _ = csgraph.connected_components(adj, directed=False)
     assert ncomp == 1  # connected + M-1 edges: a tree
     for code in (0, 1):  # each ventricle is one subtree hanging from the His junction (node 0)
@@ -266,10 +256,7 @@ def test_tree_invariants(synth, grown, which):
     n_child = np.bincount(e[:, 0], minlength=m)
     pmj = full.candidates.network_node[full.candidates.connected]
     assert (n_child[pmj] == 0).all()
-    assert (
-        np.isnan(full.target_lat[~net.is_pmj]).all()
-        and np.isfinite(full.target_lat[net.is_pmj]).all()
-    )
+    assert np.isnan(full.target_lat[~net.is_pmj]).all() and np.isfinite(full.target_lat[net.is_pmj]).all()
 
 
 def test_pruning_keeps_only_paths_to_pmjs_and_changes_no_time(grown):
@@ -310,11 +297,7 @@ def test_min_bifurcation_angle_is_enforced(grown):
         worst = 180.0
         for node in range(1, net.n_nodes):
             for x, y in itertools.combinations(nbrs[node], 2):
-                if (
-                    full.branch_kind[x] == 0
-                    and full.branch_kind[y] == 0
-                    and full.branch_kind[node] == 0
-                ):
+                if full.branch_kind[x] == 0 and full.branch_kind[y] == 0 and full.branch_kind[node] == 0:
                     continue  # minimal-network junctions are not grown
                 u, w = net.points[x] - net.points[node], net.points[y] - net.points[node]
                 c = u @ w / np.linalg.norm(u) / np.linalg.norm(w)
@@ -332,9 +315,7 @@ def test_same_seed_same_network_other_seed_other_network(synth, grown):
     np.testing.assert_array_equal(again.network.heart_node, ref.heart_node)
     np.testing.assert_array_equal(again.network.parent, ref.parent)
     other = grow_full_network(system, minimal, target, FullNetworkConfig(seed=3))
-    assert (
-        other.network.n_nodes != ref.n_nodes or (other.network.heart_node != ref.heart_node).any()
-    )
+    assert other.network.n_nodes != ref.n_nodes or (other.network.heart_node != ref.heart_node).any()
 
 
 def test_candidates_without_a_target_are_left_out(synth):
@@ -347,9 +328,7 @@ def test_candidates_without_a_target_are_left_out(synth):
     assert np.isfinite(cand.target_lat).all() and (heart.rt[cand.heart_node] <= 0.5).all()
     assert np.isfinite(full.lat_error[cand.network_node[cand.connected]]).all()
     roots = minimal.pmj_nodes  # a root without a target keeps its time, its error is unknown
-    np.testing.assert_array_equal(
-        np.isnan(full.lat_error[roots]), np.isnan(holey[minimal.heart_node[roots]])
-    )
+    np.testing.assert_array_equal(np.isnan(full.lat_error[roots]), np.isnan(holey[minimal.heart_node[roots]]))
 
 
 def test_bad_inputs_raise_config_errors(synth):
@@ -404,9 +383,7 @@ def test_config_errors_name_file_and_field(tmp_path, body, field):
 
 def test_table_inside_a_larger_file(tmp_path):
     path = tmp_path / "both.toml"
-    path.write_text(
-        "[conduction]\nname = 'pk200'\n\n[full_network]\nseed = 4\nlat_error_ms = 1.5\n"
-    )
+    path.write_text("[conduction]\nname = 'pk200'\n\n[full_network]\nseed = 4\nlat_error_ms = 1.5\n")
     cfg = FullNetworkConfig.from_toml(path)
     assert cfg.seed == 4 and cfg.lat_error_ms == 1.5 and cfg.source == str(path)
 
@@ -435,10 +412,7 @@ def test_full_network_vtp_has_the_fields_and_every_edge_once(grown, tmp_path):
     net = full.network
     root = ET.parse(write_full_network_vtp(full, tmp_path / "full_network.vtp")).getroot()
     piece = root.find("PolyData/Piece")
-    arrays = {
-        a.get("Name"): np.array([float(x) for x in (a.text or "").split()])
-        for a in piece.iter("DataArray")
-    }
+    arrays = {a.get("Name"): np.array([float(x) for x in (a.text or "").split()]) for a in piece.iter("DataArray")}
     assert int(piece.get("NumberOfPoints")) == net.n_nodes
     for name in ("lat", "ventricle", "is_pmj", "target_lat", "lat_error", "generation"):
         assert arrays[name].size == net.n_nodes, name
@@ -520,9 +494,7 @@ def test_dti004_full_network_reproduces_the_root_set_qrs():
     sim = Simulator(heart, normalise=False, align_onset=False)
 
     def run(nodes, times):
-        s = sim.simulate(
-            SPEEDS, torch.as_tensor(nodes)[None], torch.as_tensor(times, dtype=torch.float32)[None]
-        )
+        s = sim.simulate(SPEEDS, torch.as_tensor(nodes)[None], torch.as_tensor(times, dtype=torch.float32)[None])
         return s.lat[0].numpy().astype(np.float64), s.ecg.data[0].numpy().astype(np.float64)
 
     target, ecg_roots = run(minimal.heart_node[minimal.is_pmj], minimal.lat[minimal.is_pmj])

@@ -9,16 +9,24 @@ from purkinfer.errors import GeometryError, PurkinferError
 
 def cube_heart(**overrides):
     """A unit cube (mm) split into 5 tetrahedra (total volume 1 mm³)."""
-    nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0],
-                      [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
+    nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
     tets = np.array([[0, 1, 2, 4], [1, 3, 2, 7], [1, 4, 5, 7], [2, 4, 7, 6], [1, 2, 4, 7]])
     n = len(nodes)
     e = np.tile([1.0, 0, 0], (n, 1))
     fields = {
-        "nodes": nodes, "tetrahedra": tets, "fibre": e, "sheet": np.tile([0, 1.0, 0], (n, 1)),
-        "normal": np.tile([0, 0, 1.0], (n, 1)), "ab": nodes[:, 2], "rt": np.zeros(n),
-        "tm": nodes[:, 0], "tv": np.zeros(n), "lv_endocardium": nodes[:, 0] == 1,
-        "rv_endocardium": nodes[:, 0] == 0, "electrodes": {"V1": [5, 0, 0]}, "source": "cube.vtu",
+        "nodes": nodes,
+        "tetrahedra": tets,
+        "fibre": e,
+        "sheet": np.tile([0, 1.0, 0], (n, 1)),
+        "normal": np.tile([0, 0, 1.0], (n, 1)),
+        "ab": nodes[:, 2],
+        "rt": np.zeros(n),
+        "tm": nodes[:, 0],
+        "tv": np.zeros(n),
+        "lv_endocardium": nodes[:, 0] == 1,
+        "rv_endocardium": nodes[:, 0] == 0,
+        "electrodes": {"V1": [5, 0, 0]},
+        "source": "cube.vtu",
     }
     fields.update(overrides)
     return Heart(**fields)

@@ -28,8 +28,7 @@ SENSORS = torch.linspace(-2, 30, 33, dtype=torch.float64)
 def line_problem():
     """1-D "heart": activation at sensors = min over active roots of |x - root| / speed."""
     layout = ParameterLayout(("speed",), n_roots=15)
-    prior = JointPrior(layout, BoxPrior([0.5], [2.0], names=("speed",)),
-                       RootSetPrior(15, 2, 6, 3.0, 1.0))
+    prior = JointPrior(layout, BoxPrior([0.5], [2.0], names=("speed",)), RootSetPrior(15, 2, 6, 3.0, 1.0))
 
     def simulate(theta):
         speed, roots = theta[:, :1], theta[:, 1:] > 0.5
@@ -42,19 +41,21 @@ def line_problem():
     true[0, 1 + torch.tensor([2, 7, 11])] = 1.0
     target = simulate(true)
     neighbours = [[j for j in (i - 1, i + 1) if 0 <= j < 15] for i in range(15)]
-    return Problem(prior, simulate, lambda t: ((t - target) ** 2).mean(1).sqrt(),
-                   root_neighbours=neighbours, name="line"), true
+    return Problem(prior, simulate, lambda t: ((t - target) ** 2).mean(1).sqrt(), root_neighbours=neighbours, name="line"), true
 
 
 class Interrupt(Exception):
     pass
 
 
-@pytest.mark.parametrize("name,options", [
-    ("smc-abc", {"particles": 120, "keep_fraction": 0.5, "max_mcmc_steps": 10}),
-    ("abc-pmc", {"particles": 120}),
-    ("rejection", {"particles": 50, "batch_size": 100}),
-])
+@pytest.mark.parametrize(
+    "name,options",
+    [
+        ("smc-abc", {"particles": 120, "keep_fraction": 0.5, "max_mcmc_steps": 10}),
+        ("abc-pmc", {"particles": 120}),
+        ("rejection", {"particles": 50, "batch_size": 100}),
+    ],
+)
 def test_resume_gives_exactly_the_uninterrupted_result(tmp_path, name, options):
     stop = {"max_iterations": 6}
     problem, _ = line_problem()
@@ -66,10 +67,17 @@ def test_resume_gives_exactly_the_uninterrupted_result(tmp_path, name, options):
 
     ckpt = tmp_path / "state.pt"
     with pytest.raises(Interrupt):
-        run(line_problem()[0], make_sampler(name, {**options, "stop": stop}), seed=4,
-            checkpoint=ckpt, progress="off", callback=bomb)
-    resumed = run(line_problem()[0], make_sampler(name, {**options, "stop": stop}), seed=4,
-                  checkpoint=ckpt, resume=True, progress="off")
+        run(
+            line_problem()[0],
+            make_sampler(name, {**options, "stop": stop}),
+            seed=4,
+            checkpoint=ckpt,
+            progress="off",
+            callback=bomb,
+        )
+    resumed = run(
+        line_problem()[0], make_sampler(name, {**options, "stop": stop}), seed=4, checkpoint=ckpt, resume=True, progress="off"
+    )
     assert torch.equal(full.theta, resumed.theta)
     assert torch.equal(full.discrepancy, resumed.discrepancy)
     assert torch.equal(full.weights, resumed.weights)
@@ -83,7 +91,7 @@ def test_resume_after_process_is_killed(tmp_path):
     ckpt = tmp_path / "state.pt"
     script = textwrap.dedent(f"""
         import os, signal, sys
-        sys.path.insert(0, {str(__file__.rsplit('/', 1)[0])!r})
+        sys.path.insert(0, {str(__file__.rsplit("/", 1)[0])!r})
         from test_infer_checkpoint import line_problem
         from purkinfer.infer import make_sampler, run
         def die(state):
@@ -96,8 +104,7 @@ def test_resume_after_process_is_killed(tmp_path):
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, check=False)
     assert proc.returncode == -9, proc.stderr.decode()
     sampler = {"particles": 80, "max_mcmc_steps": 5, "stop": {"max_iterations": 5}}
-    resumed = run(line_problem()[0], make_sampler("smc-abc", sampler), seed=9, checkpoint=ckpt,
-                  resume=True, progress="off")
+    resumed = run(line_problem()[0], make_sampler("smc-abc", sampler), seed=9, checkpoint=ckpt, resume=True, progress="off")
     full = run(line_problem()[0], make_sampler("smc-abc", sampler), seed=9, progress="off")
     assert torch.equal(full.theta, resumed.theta)
     assert torch.equal(full.discrepancy, resumed.discrepancy)
@@ -105,17 +112,34 @@ def test_resume_after_process_is_killed(tmp_path):
 
 def test_resume_refuses_other_settings(tmp_path):
     ckpt = tmp_path / "state.pt"
-    run(line_problem()[0], make_sampler("smc-abc", {"particles": 40, "stop": {
-        "max_iterations": 1}}), seed=1, checkpoint=ckpt, progress="off")
+    run(
+        line_problem()[0],
+        make_sampler("smc-abc", {"particles": 40, "stop": {"max_iterations": 1}}),
+        seed=1,
+        checkpoint=ckpt,
+        progress="off",
+    )
     with pytest.raises(ConfigError, match="seed"):
-        run(line_problem()[0], make_sampler("smc-abc", {"particles": 40, "stop": {
-            "max_iterations": 1}}), seed=2, checkpoint=ckpt, resume=True, progress="off")
+        run(
+            line_problem()[0],
+            make_sampler("smc-abc", {"particles": 40, "stop": {"max_iterations": 1}}),
+            seed=2,
+            checkpoint=ckpt,
+            resume=True,
+            progress="off",
+        )
 
 
 def test_smc_abc_recovers_roots_on_line_problem_and_posterior_round_trips(tmp_path):
     problem, _ = line_problem()
-    post = run(problem, make_sampler("smc-abc", {"particles": 200, "max_mcmc_steps": 20, "stop": {
-        "target_discrepancy": 1e-9, "max_iterations": 40}}), seed=3, progress="off")
+    post = run(
+        problem,
+        make_sampler(
+            "smc-abc", {"particles": 200, "max_mcmc_steps": 20, "stop": {"target_discrepancy": 1e-9, "max_iterations": 40}}
+        ),
+        seed=3,
+        progress="off",
+    )
     best = post.best_index()
     assert post.discrepancy[best] < 0.05
     assert set(post.root_nodes_of(best).tolist()) == {2, 7, 11}
@@ -137,8 +161,12 @@ def test_smc_abc_recovers_roots_on_line_problem_and_posterior_round_trips(tmp_pa
 def test_to_arviz(tmp_path):
     az = pytest.importorskip("arviz")
     problem, _ = line_problem()
-    post = run(problem, make_sampler("rejection", {"particles": 20, "batch_size": 40, "stop": {
-        "max_iterations": 1}}), seed=0, progress="off")
+    post = run(
+        problem,
+        make_sampler("rejection", {"particles": 20, "batch_size": 40, "stop": {"max_iterations": 1}}),
+        seed=0,
+        progress="off",
+    )
     idata = post.to_arviz()
     assert isinstance(idata, az.InferenceData)
     assert idata.posterior["speed"].shape == (1, 20)

@@ -27,8 +27,7 @@ def toy_problem():
     def simulate(theta, generator=None):
         return theta + S * torch.randn(theta.shape, dtype=torch.float64, generator=generator)
 
-    return Problem(prior, simulate, lambda x: (x - Y).norm(dim=1), differentiable=True,
-                   name="toy")
+    return Problem(prior, simulate, lambda x: (x - Y).norm(dim=1), differentiable=True, name="toy")
 
 
 def exact_abc_sample(eps, n, seed=123):
@@ -42,20 +41,21 @@ def exact_abc_sample(eps, n, seed=123):
 def w1(post, reference):
     """Mean over the two coordinates of the weighted 1-Wasserstein distance."""
     x, w = post.continuous.numpy(), post.weights.numpy()
-    return float(np.mean([wasserstein_distance(x[:, j], reference[:, j], u_weights=w)
-                          for j in range(2)]))
+    return float(np.mean([wasserstein_distance(x[:, j], reference[:, j], u_weights=w) for j in range(2)]))
 
 
-@pytest.mark.parametrize("name,options", [
-    ("smc-abc", {"particles": 1000, "keep_fraction": 0.5}),
-    ("abc-pmc", {"particles": 1000}),
-    ("smc-mala", {"particles": 400, "keep_fraction": 0.5}),
-    ("rejection", {"particles": 1000, "batch_size": 5000}),
-])
+@pytest.mark.parametrize(
+    "name,options",
+    [
+        ("smc-abc", {"particles": 1000, "keep_fraction": 0.5}),
+        ("abc-pmc", {"particles": 1000}),
+        ("smc-mala", {"particles": 400, "keep_fraction": 0.5}),
+        ("rejection", {"particles": 1000, "batch_size": 5000}),
+    ],
+)
 def test_abc_posterior_matches_exact_abc_posterior_at_its_tolerance(name, options):
     budget = 15000 if name == "smc-mala" else 40000
-    post = run(toy_problem(), make_sampler(name, {**options, "stop": {"max_simulations": budget}}),
-               seed=0, progress="off")
+    post = run(toy_problem(), make_sampler(name, {**options, "stop": {"max_simulations": budget}}), seed=0, progress="off")
     eps = post.tolerance
     assert 0 < eps < 1.0
     assert (post.discrepancy <= eps + 1e-12).all()
@@ -69,16 +69,19 @@ def test_smc_abc_approaches_analytic_posterior_as_tolerance_shrinks():
     analytic = Y.numpy() + S * np.random.default_rng(5).standard_normal((200000, 2))
     distances, tolerances = [], []
     for iterations in (1, 3, 12):
-        post = run(toy_problem(), make_sampler("smc-abc", {
-            "particles": 1000, "stop": {"max_iterations": iterations}}), seed=2, progress="off")
+        post = run(
+            toy_problem(),
+            make_sampler("smc-abc", {"particles": 1000, "stop": {"max_iterations": iterations}}),
+            seed=2,
+            progress="off",
+        )
         tolerances.append(post.tolerance)
         distances.append(w1(post, analytic))
     assert tolerances[0] > tolerances[1] > tolerances[2]
     assert distances[0] > distances[1] > distances[2]
     assert distances[-1] < 0.03
     sd = post.continuous.std(0)
-    assert torch.allclose(sd, torch.full_like(sd, math.sqrt(S**2 + tolerances[-1]**2 / 4)),
-                          rtol=0.08)
+    assert torch.allclose(sd, torch.full_like(sd, math.sqrt(S**2 + tolerances[-1] ** 2 / 4)), rtol=0.08)
 
 
 def test_same_seed_same_result_and_different_seed_differs():
@@ -114,10 +117,8 @@ def test_proposals_outside_the_prior_are_never_simulated(name):
         seen.append(theta.clone())
         return theta + S * torch.randn(theta.shape, dtype=torch.float64, generator=generator)
 
-    problem = Problem(JointPrior(layout, prior), simulate, lambda x: (x - Y).norm(dim=1),
-                      differentiable=True)
-    post = run(problem, make_sampler(name, {"particles": 100, "stop": {"max_simulations": 3000}}),
-               seed=0, progress="off")
+    problem = Problem(JointPrior(layout, prior), simulate, lambda x: (x - Y).norm(dim=1), differentiable=True)
+    post = run(problem, make_sampler(name, {"particles": 100, "stop": {"max_simulations": 3000}}), seed=0, progress="off")
     allx = torch.cat(seen)
     assert bool(prior.inside(allx).all())
     assert bool(prior.inside(post.continuous).all())

@@ -29,8 +29,11 @@ def installed(tmp_path_factory):
     # without setuptools here (Python >= 3.12 virtual environments) pip builds in isolation
     isolation = [] if importlib.util.find_spec("setuptools") is None else ["--no-build-isolation"]
     build = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", *isolation, "-q",
-         "-w", str(base / "dist"), str(ROOT)], check=False, capture_output=True, text=True)
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", *isolation, "-q", "-w", str(base / "dist"), str(ROOT)],
+        check=False,
+        capture_output=True,
+        text=True,
+    )
     if build.returncode != 0:
         pytest.fail(f"building the wheel failed:\n{build.stderr[-2000:]}")
     wheel = next((base / "dist").glob("purkinfer-*.whl"))
@@ -39,8 +42,11 @@ def installed(tmp_path_factory):
     python = env_dir / "bin" / "python"
     # the dependencies come from this interpreter's site-packages; purkinfer only from the wheel
     _see_site_packages(python, running_site_packages())
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps",
-                    "-q", str(wheel)], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "-q", str(wheel)],
+        check=True,
+        capture_output=True,
+    )
     work = base / "elsewhere"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -59,16 +65,19 @@ def running_site_packages() -> list[str]:
 def _see_site_packages(python: Path, folders: list[str]) -> None:
     """Add ``folders`` to the environment of ``python`` after its own site-packages, as site
     folders (their ``.pth`` files are processed, as in the interpreter they come from)."""
-    own = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                         check=True, capture_output=True, text=True).stdout.strip()
+    own = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
     lines = "".join(f"import site; site.addsitedir({folder!r})\n" for folder in folders)
     (Path(own) / "_purkinfer_test_dependencies.pth").write_text(lines)
 
 
 def _run(installed, *args):
     python, work, env = installed
-    return subprocess.run([str(python), *args], check=False, cwd=work, env=env,
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run([str(python), *args], check=False, cwd=work, env=env, capture_output=True, text=True, timeout=600)
 
 
 def test_the_wheel_is_what_runs(installed):
@@ -86,17 +95,25 @@ def test_the_dependencies_are_the_running_interpreters(installed):
 
 def test_installed_cli_and_shipped_files_from_another_folder(installed):
     python = installed[0]
-    res = subprocess.run([str(python.parent / "purkinfer"), "info", "synthetic:4", "--json"],
-                         check=False, cwd=installed[1], env=installed[2], capture_output=True, text=True,
-                         timeout=600)
+    res = subprocess.run(
+        [str(python.parent / "purkinfer"), "info", "synthetic:4", "--json"],
+        check=False,
+        cwd=installed[1],
+        env=installed[2],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr
     info = json.loads(res.stdout)
     assert info["nodes"] > 1000 and info["tetrahedra"] > 1000
-    code = ("from purkinfer.pipeline import load_recipe, load_conduction; "
-            "from purkinfer.subjects import subject_tomls; "
-            "r = load_recipe('smc-abc'); c = load_conduction('pk400'); "
-            "print(r.sampler, r.sampler_options['particles'], c.purkinje_speed, "
-            "sorted(subject_tomls()))")
+    code = (
+        "from purkinfer.pipeline import load_recipe, load_conduction; "
+        "from purkinfer.subjects import subject_tomls; "
+        "r = load_recipe('smc-abc'); c = load_conduction('pk400'); "
+        "print(r.sampler, r.sampler_options['particles'], c.purkinje_speed, "
+        "sorted(subject_tomls()))"
+    )
     res = _run(installed, "-c", code)
     assert res.returncode == 0, res.stderr
     assert res.stdout.split()[:3] == ["smc-abc", "512", "4.0"]

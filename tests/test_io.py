@@ -12,15 +12,23 @@ from purkinfer.subjects import data_root
 
 
 def cube_heart():
-    nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0],
-                      [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
+    nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
     tets = np.array([[0, 1, 2, 4], [1, 3, 2, 7], [1, 4, 5, 7], [2, 4, 7, 6], [1, 2, 4, 7]])
     n = len(nodes)
     return Heart(
-        nodes=nodes, tetrahedra=tets, fibre=np.tile([1.0, 0, 0], (n, 1)), sheet=np.tile([0, 1.0, 0], (n, 1)),
-        normal=np.tile([0, 0, 1.0], (n, 1)), ab=nodes[:, 2], rt=np.linspace(0, 0.9, n), tm=nodes[:, 0],
-        tv=nodes[:, 1], lv_endocardium=nodes[:, 0] == 1, rv_endocardium=nodes[:, 0] == 0,
-        electrodes={"V1": [5, 0, 0]}, source="cube",
+        nodes=nodes,
+        tetrahedra=tets,
+        fibre=np.tile([1.0, 0, 0], (n, 1)),
+        sheet=np.tile([0, 1.0, 0], (n, 1)),
+        normal=np.tile([0, 0, 1.0], (n, 1)),
+        ab=nodes[:, 2],
+        rt=np.linspace(0, 0.9, n),
+        tm=nodes[:, 0],
+        tv=nodes[:, 1],
+        lv_endocardium=nodes[:, 0] == 1,
+        rv_endocardium=nodes[:, 0] == 0,
+        electrodes={"V1": [5, 0, 0]},
+        source="cube",
     )
 
 

@@ -63,24 +63,30 @@ units = "cm"
 """
 
 
-@pytest.mark.parametrize("text, key, error", [
-    (GOOD.replace('format = "camps-csv"', 'format = "stl"'), "format", ConfigError),
-    (GOOD.replace('name = "x"\n', ""), "name", ConfigError),
-    (GOOD + "colour = 1\n", "colour", ConfigError),
-    (GOOD.replace('units = "cm"', "units = 10"), "units", ConfigError),
-    (GOOD.replace('units = "cm"', 'units = "furlong"'), "units", UnitError),
-    (GOOD + "[files]\nindex_base = true\n", "files.index_base", ConfigError),
-    (GOOD + "[files]\nsurface = 'a.vtp'\n", "files.surface", ConfigError),
-    (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'columns'\n", "ecg.layout", ConfigError),
-    (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'rows'\nleads = ['I']\n", "ecg.sampling_hz", ConfigError),
-    (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'table'\n", "ecg.time_column", ConfigError),
-    (GOOD + "[mesh]\nradius_factor = 'big'\n", "mesh.radius_factor", ConfigError),
-    (GOOD + "[mesh]\nmax_size = 2.0\n", "mesh.max_size", ConfigError),
-    (GOOD + "[files]\nelectrode_order = ['LA', 2]\n", "files.electrode_order", ConfigError),
-    (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'rows'\nleads = [1]\nsampling_hz = 1000\n", "ecg.leads", ConfigError),
-    (GOOD.replace("camps-csv", "surfaces") + "[files]\nsurface = 's.vtp'\nlabels = { lv_endocardium = 'three' }\n",
-     "files.labels", ConfigError),
-])
+@pytest.mark.parametrize(
+    "text, key, error",
+    [
+        (GOOD.replace('format = "camps-csv"', 'format = "stl"'), "format", ConfigError),
+        (GOOD.replace('name = "x"\n', ""), "name", ConfigError),
+        (GOOD + "colour = 1\n", "colour", ConfigError),
+        (GOOD.replace('units = "cm"', "units = 10"), "units", ConfigError),
+        (GOOD.replace('units = "cm"', 'units = "furlong"'), "units", UnitError),
+        (GOOD + "[files]\nindex_base = true\n", "files.index_base", ConfigError),
+        (GOOD + "[files]\nsurface = 'a.vtp'\n", "files.surface", ConfigError),
+        (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'columns'\n", "ecg.layout", ConfigError),
+        (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'rows'\nleads = ['I']\n", "ecg.sampling_hz", ConfigError),
+        (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'table'\n", "ecg.time_column", ConfigError),
+        (GOOD + "[mesh]\nradius_factor = 'big'\n", "mesh.radius_factor", ConfigError),
+        (GOOD + "[mesh]\nmax_size = 2.0\n", "mesh.max_size", ConfigError),
+        (GOOD + "[files]\nelectrode_order = ['LA', 2]\n", "files.electrode_order", ConfigError),
+        (GOOD + "[ecg]\nfile = 'e.csv'\nlayout = 'rows'\nleads = [1]\nsampling_hz = 1000\n", "ecg.leads", ConfigError),
+        (
+            GOOD.replace("camps-csv", "surfaces") + "[files]\nsurface = 's.vtp'\nlabels = { lv_endocardium = 'three' }\n",
+            "files.labels",
+            ConfigError,
+        ),
+    ],
+)
 def test_schema_errors_name_the_toml_and_key(tmp_path, text, key, error):
     path = tmp_path / "bad.toml"
     path.write_text(text)

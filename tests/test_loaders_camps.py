@@ -131,8 +131,7 @@ def test_mesh_boundary_is_the_wall_surface(dti004):
     unique, count = np.unique(faces, axis=0, return_counts=True)
     assert count.max() == 2  # no face shared by three elements
     boundary = unique[count == 1]
-    edges, edge_count = np.unique(np.sort(boundary[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1),
-                                  axis=0, return_counts=True)
+    edges, edge_count = np.unique(np.sort(boundary[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0, return_counts=True)
     assert np.all(edge_count == 2)  # closed, no boundary of the boundary
     vertices = np.unique(boundary)
     assert len(vertices) - len(edges) + len(boundary) == 2

@@ -28,19 +28,24 @@ def require_gmsh():
 
 
 def vtp_text(encode):
-    arrays = [("PointData", "UInt8", "class", 1, LABEL),
-              ("Points", "Float32", "Points", 3, POINTS.astype(np.float32)),
-              ("Polys", "Int64", "connectivity", 1, TRIS.ravel()),
-              ("Polys", "Int64", "offsets", 1, np.arange(1, 5) * 3)]
+    arrays = [
+        ("PointData", "UInt8", "class", 1, LABEL),
+        ("Points", "Float32", "Points", 3, POINTS.astype(np.float32)),
+        ("Polys", "Int64", "connectivity", 1, TRIS.ravel()),
+        ("Polys", "Int64", "offsets", 1, np.arange(1, 5) * 3),
+    ]
     sections = {}
     for section, kind, name, comps, data in arrays:
         fmt, text = encode(np.ascontiguousarray(data))
         sections.setdefault(section, []).append(
-            f'<DataArray type="{kind}" Name="{name}" NumberOfComponents="{comps}" format="{fmt}">{text}</DataArray>')
+            f'<DataArray type="{kind}" Name="{name}" NumberOfComponents="{comps}" format="{fmt}">{text}</DataArray>'
+        )
     body = "".join(f"<{k}>{''.join(v)}</{k}>" for k, v in sections.items())
-    return ('<?xml version="1.0"?><VTKFile type="PolyData" version="0.1" byte_order="LittleEndian" '
-            f'header_type="UInt32" {{compressor}}><PolyData><Piece NumberOfPoints="4" NumberOfPolys="4">'
-            f"{body}</Piece></PolyData></VTKFile>")
+    return (
+        '<?xml version="1.0"?><VTKFile type="PolyData" version="0.1" byte_order="LittleEndian" '
+        f'header_type="UInt32" {{compressor}}><PolyData><Piece NumberOfPoints="4" NumberOfPolys="4">'
+        f"{body}</Piece></PolyData></VTKFile>"
+    )
 
 
 def ascii_array(data):
@@ -54,9 +59,13 @@ def binary_zlib_array(data):
     return "binary", base64.b64encode(header + comp).decode()
 
 
-@pytest.mark.parametrize("encode, compressor", [
-    (ascii_array, ""), (binary_zlib_array, 'compressor="vtkZLibDataCompressor"'),
-])
+@pytest.mark.parametrize(
+    "encode, compressor",
+    [
+        (ascii_array, ""),
+        (binary_zlib_array, 'compressor="vtkZLibDataCompressor"'),
+    ],
+)
 def test_hand_made_vtp(tmp_path, encode, compressor):
     path = tmp_path / "t.vtp"
     path.write_text(vtp_text(encode).replace("{compressor}", compressor))
@@ -113,8 +122,12 @@ def test_geo2_ply_surfaces_read_with_source_counts():
     folder = FOLDER / "examples" / "geo2"
     if not folder.is_dir():
         pytest.skip(f"Cobiveco surfaces not found at {FOLDER}")
-    for name, (nv, nf) in {"heart_epi": (11321, 22388), "heart_endo_lv": (6309, 12479),
-                           "heart_endo_rv": (5859, 11533), "heart_base": (1349, 2125)}.items():
+    for name, (nv, nf) in {
+        "heart_epi": (11321, 22388),
+        "heart_endo_lv": (6309, 12479),
+        "heart_endo_rv": (5859, 11533),
+        "heart_base": (1349, 2125),
+    }.items():
         points, tris, _ = read_surface(folder / f"{name}.ply")
         assert points.shape == (nv, 3) and tris.shape == (nf, 3), name
 
@@ -126,8 +139,7 @@ def test_surface_geometry_needs_its_labels(tmp_path):
     with pytest.raises(GeometryError, match="t.vtp: field 'colour'"):
         read_surface_geometry(tmp_path, surface="t.vtp", label_field="colour")
     with pytest.raises(GeometryError, match="t.vtp: field 'class': no vertex has label 9"):
-        read_surface_geometry(tmp_path, surface="t.vtp",
-                              labels={"lv_endocardium": 3, "rv_endocardium": 9})
+        read_surface_geometry(tmp_path, surface="t.vtp", labels={"lv_endocardium": 3, "rv_endocardium": 9})
 
 
 @pytest.mark.slow

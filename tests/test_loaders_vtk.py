@@ -39,8 +39,11 @@ def legacy_file(path, points, scalars, vectors, binary):
     body += f"POINT_DATA {len(points)}\nSCALARS angle double 1\nLOOKUP_TABLE default\n".encode()
     body += struct.pack(f">{scalars.size}d", *scalars) if binary else " ".join(repr(float(v)) for v in scalars).encode()
     body += b"\nVECTORS fiber float\n"
-    body += (struct.pack(f">{vectors.size}f", *vectors.ravel()) if binary
-             else " ".join(repr(float(v)) for v in vectors.ravel()).encode())
+    body += (
+        struct.pack(f">{vectors.size}f", *vectors.ravel())
+        if binary
+        else " ".join(repr(float(v)) for v in vectors.ravel()).encode()
+    )
     path.write_bytes(head + body + b"\n")
 
 
@@ -168,10 +171,9 @@ def hex_biventricle(h=3.0):
     idx = np.arange(len(nodes)).reshape(nx + 1, ny + 1, nz + 1)
 
     def c(i, j, k):
-        return idx[i:nx + i, j:ny + j, k:nz + k].ravel()
+        return idx[i : nx + i, j : ny + j, k : nz + k].ravel()
 
-    hexes = np.stack([c(0, 0, 0), c(1, 0, 0), c(1, 1, 0), c(0, 1, 0),
-                      c(0, 0, 1), c(1, 0, 1), c(1, 1, 1), c(0, 1, 1)], 1)
+    hexes = np.stack([c(0, 0, 0), c(1, 0, 0), c(1, 1, 0), c(0, 1, 0), c(0, 0, 1), c(1, 0, 1), c(1, 1, 1), c(0, 1, 1)], 1)
     centre = nodes[hexes].mean(1)
     inside = shape.phi(centre) < 0
     hexes, centre = hexes[inside], centre[inside]
@@ -179,8 +181,7 @@ def hex_biventricle(h=3.0):
     new = np.full(len(nodes), -1)
     new[used] = np.arange(len(used))
     nodes, hexes = nodes[used], new[hexes]
-    faces = hexes[:, [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6],
-                      [3, 0, 4, 7]]].reshape(-1, 4)
+    faces = hexes[:, [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]].reshape(-1, 4)
     _, inv, cnt = np.unique(np.sort(faces, 1), axis=0, return_inverse=True, return_counts=True)
     boundary = np.unique(faces[cnt[inv.ravel()] == 1])
     t = shape.terms(nodes[boundary])
@@ -216,17 +217,21 @@ def hex_subject(tmp_path_factory):
     remap[shared] = len(nodes) + np.arange(len(shared))
     file_nodes = np.concatenate([nodes, nodes[shared]])
     fib = helix_field(centre) * np.where(np.arange(len(centre)) % 3, 1.0, -1.0)[:, None]
-    mesh = meshio.Mesh(file_nodes, [("hexahedron", lv_cells), ("hexahedron", remap[rv_cells])],
-                       cell_data={"fiber": [fib[~rv_cell], fib[rv_cell]]})
+    mesh = meshio.Mesh(
+        file_nodes,
+        [("hexahedron", lv_cells), ("hexahedron", remap[rv_cells])],
+        cell_data={"fiber": [fib[~rv_cell], fib[rv_cell]]},
+    )
     mesh.write(folder / "heart.vtu")
     write_vtx(folder / "lv.vtx", np.flatnonzero(np.concatenate([lv, lv[shared]])))
     write_vtx(folder / "rv.vtx", np.flatnonzero(np.concatenate([rv, rv[shared]])))
-    electrodes = {name: [0.0, 0.0, 100.0 + k] for k, name in enumerate(
-        ["RA", "LA", "LL", "V1", "V2", "V3", "V4", "V5", "V6"])}
+    electrodes = {name: [0.0, 0.0, 100.0 + k] for k, name in enumerate(["RA", "LA", "LL", "V1", "V2", "V3", "V4", "V5", "V6"])}
     (folder / "electrodes.json").write_text(__import__("json").dumps(electrodes))
-    body = (f'name = "hexbiv"\nformat = "vtk"\ndata = "{folder}"\nunits = "mm"\n[files]\n'
-            'mesh = "heart.vtu"\nlv_endocardium = "lv.vtx"\nrv_endocardium = "rv.vtx"\n'
-            'electrodes = "electrodes.json"\n')
+    body = (
+        f'name = "hexbiv"\nformat = "vtk"\ndata = "{folder}"\nunits = "mm"\n[files]\n'
+        'mesh = "heart.vtu"\nlv_endocardium = "lv.vtx"\nrv_endocardium = "rv.vtx"\n'
+        'electrodes = "electrodes.json"\n'
+    )
     (folder / "unjoined.toml").write_text(body)
     (folder / "joined.toml").write_text(body + "[mesh]\njoin_tolerance_mm = 0.001\n")
     return folder, nodes, lv, rv, rv_cell, hexes
@@ -244,7 +249,7 @@ def test_hex_biventricle_with_cell_fibres_and_separate_grids_loads_when_joined(h
     np.testing.assert_allclose(heart.nodes, nodes)  # duplicates merged into the originals
     assert np.array_equal(heart.lv_endocardium, lv) and np.array_equal(heart.rv_endocardium, rv)
     # exact volume of the voxels
-    assert heart.volume_ml == pytest.approx(len(hexes) * 3.5 ** 3 / 1000.0, rel=1e-9)
+    assert heart.volume_ml == pytest.approx(len(hexes) * 3.5**3 / 1000.0, rel=1e-9)
     # per-cell fibres (random signs) recovered at the nodes
     angle = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", heart.fibre, helix_field(nodes))), 0, 1)))
     assert np.median(angle) < 2.0, np.median(angle)
@@ -257,5 +262,4 @@ def test_hex_biventricle_with_cell_fibres_and_separate_grids_loads_when_joined(h
     base = (np.abs(nodes[:, 2]) < 1e-9) & ~lv & ~rv
     assert (heart.ab[base] == 1).all() and (heart.tv[base] == 1).any() and (heart.tv[base] == 0).any()
     assert np.corrcoef(heart.ab, nodes[:, 2])[0, 1] > 0.95
-    print("hex biventricle:", info["elements"]["split"], info["joined"],
-          info.get("fibre_agreement_with_rule_based_deg"))
+    print("hex biventricle:", info["elements"]["split"], info["joined"], info.get("fibre_agreement_with_rule_based_deg"))

@@ -102,8 +102,7 @@ def test_tetrahedron_geometry_of_the_corner_tetrahedron():
 
 
 def test_mesh_quality_of_a_cube_split_in_five():
-    nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0],
-                      [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
+    nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
     tets = np.array([[0, 1, 2, 4], [1, 3, 2, 7], [1, 4, 5, 7], [2, 4, 7, 6], [1, 2, 4, 7]])
     q = mesh_quality(nodes, tets)
     assert q["volume"] == pytest.approx(1.0)
@@ -131,8 +130,7 @@ def test_mesh_quality_of_any_heart_flags_overlapping_elements():
     tets = np.array([[0, 1, 2, 3], [0, 1, 2, 4], [0, 1, 2, 5]])  # three tets on one triangle
     assert mesh_quality(nodes, tets)["overshared_faces"] == 1
     cloud = heart.replace(tetrahedra=None)
-    assert mesh_quality(cloud) == {"nodes": heart.n_nodes, "tetrahedra": 0,
-                                   "note": "node cloud: no elements, no mesh quality"}
+    assert mesh_quality(cloud) == {"nodes": heart.n_nodes, "tetrahedra": 0, "note": "node cloud: no elements, no mesh quality"}
 
 
 def test_bad_node_clouds_are_refused():

@@ -32,8 +32,7 @@ def toy(name):
     k, loc, scale = MODELS[name]
     layout = ParameterLayout(tuple(f"u{i}" for i in range(k)))
     prior = JointPrior(layout, BoxPrior([0.0] * k, [1.0] * k, names=layout.continuous))
-    return Problem(prior, lambda theta: loc + scale * torch.special.ndtri(theta).sum(1),
-                   lambda y: (y - Y0).abs(), name=name)
+    return Problem(prior, lambda theta: loc + scale * torch.special.ndtri(theta).sum(1), lambda y: (y - Y0).abs(), name=name)
 
 
 def exact_evidence(name, eps):
@@ -43,8 +42,7 @@ def exact_evidence(name, eps):
 
 
 def toy_run(name, seed, stop=None):
-    sampler = SMCABC(stop=stop or {"target_discrepancy": 0.05}, particles=500, keep_fraction=0.5,
-                     max_mcmc_steps=20)
+    sampler = SMCABC(stop=stop or {"target_discrepancy": 0.05}, particles=500, keep_fraction=0.5, max_mcmc_steps=20)
     return run(toy(name), sampler, seed=seed, progress="off")
 
 
@@ -114,8 +112,9 @@ def test_bad_inputs_are_named(runs):
         model_probabilities(runs, epsilon=-1.0)
     with pytest.raises(ConfigError, match="'epsilon'.*no run"):
         model_probabilities(runs, epsilon=1e-9)
-    rejection = run(toy("one"), make_sampler("rejection", {"particles": 20, "stop": {"max_simulations": 40}}),
-                    seed=0, progress="off")
+    rejection = run(
+        toy("one"), make_sampler("rejection", {"particles": 20, "stop": {"max_simulations": 40}}), seed=0, progress="off"
+    )
     with pytest.raises(ConfigError, match="'sampler'"):
         model_probabilities({"one": rejection, "two": runs["two"]})
     old = replace(post, history=[{k: v for k, v in e.items() if k != "survivors"} for e in post.history])
@@ -176,9 +175,15 @@ def test_compare_models_on_the_synthetic_heart(tmp_path, seeds, tiny, synthetic_
     from purkinfer.pipeline.simulate import simulated_qrs
 
     out = tmp_path / "models"
-    summary = compare_models(synthetic_subject, ["pk200", "simultaneous"], Recipe.from_dict(tiny, "tiny"),
-                             target=simulated_qrs(synthetic_subject.heart, synthetic_truth), seeds=seeds, out=out,
-                             progress="off")
+    summary = compare_models(
+        synthetic_subject,
+        ["pk200", "simultaneous"],
+        Recipe.from_dict(tiny, "tiny"),
+        target=simulated_qrs(synthetic_subject.heart, synthetic_truth),
+        seeds=seeds,
+        out=out,
+        progress="off",
+    )
     saved = json.loads((out / "summary.json").read_text())
     assert saved == json.loads(json.dumps(summary))
     assert (out / "probabilities.png").stat().st_size > 0
@@ -190,7 +195,8 @@ def test_compare_models_on_the_synthetic_heart(tmp_path, seeds, tiny, synthetic_
         assert saved["final_tolerances"][name] == [r["final_tolerance"] for r in runs]
         assert saved["best_pcc"][name] == max(r["best_pcc"] for r in runs)
         assert saved["lv_rv_delay_ms"][name]["best"] == pytest.approx(
-            np.mean([r["activation"]["best"]["lv_rv_delay_ms"] for r in runs]))
+            np.mean([r["activation"]["best"]["lv_rv_delay_ms"] for r in runs])
+        )
         assert len(saved["evidence"][name]["log_evidence_per_seed"]) == len(seeds)
     assert saved["epsilon"] == max(t for v in saved["final_tolerances"].values() for t in v)
     assert saved["seeds"] == {"pk200": seeds, "simultaneous": seeds}
@@ -211,8 +217,17 @@ def test_compare_models_on_the_synthetic_heart(tmp_path, seeds, tiny, synthetic_
 def test_job_inputs_are_checked_before_any_work(tmp_path):
     from purkinfer.pipeline.model_choice import compare_models_to_folder
 
-    args = {"subject": "no-such-subject", "configurations": ["pk200", "pk400"], "recipe": "quick", "seeds": None,
-            "target_ecg": None, "epsilon": None, "model_prior": None, "out": str(tmp_path / "o"), "progress": "off"}
+    args = {
+        "subject": "no-such-subject",
+        "configurations": ["pk200", "pk400"],
+        "recipe": "quick",
+        "seeds": None,
+        "target_ecg": None,
+        "epsilon": None,
+        "model_prior": None,
+        "out": str(tmp_path / "o"),
+        "progress": "off",
+    }
     with pytest.raises(ConfigError, match="'--epsilon'.*'max'"):
         compare_models_to_folder(**{**args, "epsilon": "large"})
     with pytest.raises(ConfigError, match="'--model-prior'.*NAME=PROBABILITY"):

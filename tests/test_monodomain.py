@@ -51,12 +51,10 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-
-
 def _neumann_1d(n, h):
     main = np.full(n, 2.0)
     main[0] = main[-1] = 1.0
-    return sp.diags([main, -np.ones(n - 1), -np.ones(n - 1)], [0, -1, 1]) / h ** 2
+    return sp.diags([main, -np.ones(n - 1), -np.ones(n - 1)], [0, -1, 1]) / h**2
 
 
 # ------------------------------------------------------------------ operator
@@ -66,8 +64,11 @@ def test_axis_aligned_operator_equals_kronecker_laplacian():
     a = build_operator(g, sig).matrix.to_dense().numpy()
     nx, ny, nz = g.shape
     ix, iy, iz = sp.identity(nx), sp.identity(ny), sp.identity(nz)
-    k = (0.3 * sp.kron(sp.kron(_neumann_1d(nx, 0.5), iy), iz) + 0.1 * sp.kron(sp.kron(ix, _neumann_1d(ny, 0.5)), iz)
-         + 0.05 * sp.kron(sp.kron(ix, iy), _neumann_1d(nz, 0.5)))
+    k = (
+        0.3 * sp.kron(sp.kron(_neumann_1d(nx, 0.5), iy), iz)
+        + 0.1 * sp.kron(sp.kron(ix, _neumann_1d(ny, 0.5)), iz)
+        + 0.05 * sp.kron(sp.kron(ix, iy), _neumann_1d(nz, 0.5))
+    )
     np.testing.assert_allclose(a, k.toarray() / (CHI * CM), atol=1e-12)
 
 
@@ -79,8 +80,11 @@ def test_rotated_tensor_is_exact_on_quadratics_and_conservative():
     k = stiffness_matrix(g, sig)
     assert abs(k - k.T).max() < 1e-12
     np.testing.assert_allclose(np.asarray(k.sum(axis=1)).ravel(), 0.0, atol=1e-12)
-    tensor = 0.4 * np.outer(g.fibre[0], g.fibre[0]) + 0.15 * np.outer(g.sheet[0], g.sheet[0]) \
+    tensor = (
+        0.4 * np.outer(g.fibre[0], g.fibre[0])
+        + 0.15 * np.outer(g.sheet[0], g.sheet[0])
         + 0.05 * np.outer(g.normal[0], g.normal[0])
+    )
     b = rng.normal(size=(3, 3))
     b = b + b.T
     x = g.centres
@@ -95,11 +99,10 @@ def test_rotated_tensor_is_exact_on_quadratics_and_conservative():
 def test_cosine_mode_decays_as_the_exact_discrete_solution(diffusion):
     n, h, sigma, dt, steps, mode = 40, 0.25, 0.2, 0.01, 300, 3
     g = VoxelGrid.cable(n * h, h)
-    solver = MonodomainSolver(g, Passive(), Conductivity.isotropic(sigma), dt=dt, diffusion=diffusion,
-                              cg_rtol=1e-12)
+    solver = MonodomainSolver(g, Passive(), Conductivity.isotropic(sigma), dt=dt, diffusion=diffusion, cg_rtol=1e-12)
     v0 = np.cos(np.pi * mode * (np.arange(n) + 0.5) / n)
     res = solver.run(steps * dt, state=torch.from_numpy(v0)[None])
-    lam = 4 * sigma / (CHI * CM) / h ** 2 * math.sin(math.pi * mode / (2 * n)) ** 2
+    lam = 4 * sigma / (CHI * CM) / h**2 * math.sin(math.pi * mode / (2 * n)) ** 2
     factor = (1 / (1 + dt * lam)) ** steps if diffusion == "implicit" else (1 - dt * lam) ** steps
     np.testing.assert_allclose(res.state[0].numpy(), v0 * factor, atol=1e-9)
 
@@ -118,14 +121,15 @@ def test_sphere_and_schedule():
         sphere(g, (3, 3, 3), 1.0, duration=0.0)
 
 
-
 def test_schedule_current_matches_brute_force_at_any_time_order():
     """The schedule reuses its last field while the set of active pulses is unchanged; it must still
     equal a from-scratch sum at every time, queried forwards, backwards and at the pulse edges."""
     g = VoxelGrid.box((4.0, 4.0, 2.0), 0.5)
     rng = np.random.default_rng(3)
-    stims = [Stimulus(np.sort(rng.choice(g.n_cells, 20, replace=False)), float(s), float(d), float(a), f"s{i}")
-             for i, (s, d, a) in enumerate([(0.0, 2.0, 10.0), (1.0, 0.5, 53.0), (1.5, 3.0, 7.0), (1.0, 0.5, 2.0)])]
+    stims = [
+        Stimulus(np.sort(rng.choice(g.n_cells, 20, replace=False)), float(s), float(d), float(a), f"s{i}")
+        for i, (s, d, a) in enumerate([(0.0, 2.0, 10.0), (1.0, 0.5, 53.0), (1.5, 3.0, 7.0), (1.0, 0.5, 2.0)])
+    ]
     sched = StimulusSchedule(stims, g.n_cells)
     times = np.concatenate([np.arange(0.0, 5.0, 0.01), [1.0, 1.5, 2.0, 4.5, 0.0, 1.49, 4.49], np.arange(5.0, -0.1, -0.07)])
     for t in times:
@@ -135,13 +139,24 @@ def test_schedule_current_matches_brute_force_at_any_time_order():
                 np.add.at(want, s.cells, s.amplitude)
         np.testing.assert_array_equal(sched.current(float(t)).numpy(), want, err_msg=f"t={t}")
 
+
 # ------------------------------------------------------------------ cable CV (Bueno-Orovio)
 BO_SIGMA = 0.1171 * CHI * CM  # D = 0.1171 mm²/ms
 
 
 def _bo_cv(dx, scale=1.0, length=20.0, segment=10.0):
-    return cable_speed(get_cell_model("bo:epi"), BO_SIGMA * scale, dx, 0.01, length=length, stim_length=1.5,
-                       stim_amplitude=0.5 * 85.7, segment=segment, threshold=-40.0, diffusion="explicit")
+    return cable_speed(
+        get_cell_model("bo:epi"),
+        BO_SIGMA * scale,
+        dx,
+        0.01,
+        length=length,
+        stim_length=1.5,
+        stim_amplitude=0.5 * 85.7,
+        segment=segment,
+        threshold=-40.0,
+        diffusion="explicit",
+    )
 
 
 def test_cable_cv_matches_independent_reference_at_fine_dx():
@@ -222,8 +237,9 @@ def test_tor_ord_at_the_papers_conductivities_gives_the_papers_speeds():
 
 def test_calibration_toml_errors(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[calibration]\ncell_model = "tt06"\ndx_mm = 0.5\ndt_ms = 0.01\n[conductivity]\n'
-                   "fibre = -0.1\nsheet = 0.1\nnormal = 0.1\n")
+    bad.write_text(
+        '[calibration]\ncell_model = "tt06"\ndx_mm = 0.5\ndt_ms = 0.01\n[conductivity]\nfibre = -0.1\nsheet = 0.1\nnormal = 0.1\n'
+    )
     with pytest.raises(ConfigError, match="fibre"):
         load_calibration(bad)
 
@@ -232,8 +248,7 @@ def test_cli_calibrate_purkinje_cable(tmp_path, capsys):
     from purkinfer.cli import main
 
     out = tmp_path / "pk.toml"
-    assert main(["calibrate", "--cell-model", "ms", "--speeds", "purkinje=0.4", "--purkinje-dx", "0.5",
-                 "--out", str(out)]) == 0
+    assert main(["calibrate", "--cell-model", "ms", "--speeds", "purkinje=0.4", "--purkinje-dx", "0.5", "--out", str(out)]) == 0
     cal = load_calibration(out)
     assert abs(cal["measured"]["purkinje"] - 0.4) <= 0.001 and cal["purkinje"] > 0
     assert main(["calibrate", "--speeds", "fibre=abc"]) == 2
@@ -254,8 +269,9 @@ def test_niederer_corner_activation_coarse():
     mod = _niederer()
     g = VoxelGrid.box((20, 7, 3), 0.5)
     stim = box(g, (0, 0, 0), (1.5, 1.5, 1.5), 0.0, 2.0, 50 / 1.4)
-    res = MonodomainSolver(g, get_cell_model("tt06:epi"), Conductivity(mod.SIGMA_L, mod.SIGMA_T, mod.SIGMA_T),
-                           [stim], threshold=0.0).run(5.0)
+    res = MonodomainSolver(
+        g, get_cell_model("tt06:epi"), Conductivity(mod.SIGMA_L, mod.SIGMA_T, mod.SIGMA_T), [stim], threshold=0.0
+    ).run(5.0)
     at = res.activation_times[g.nearest_cell([mod.POINTS["P1"], mod.POINTS["P2"], mod.POINTS["P3"]])]
     assert 1.1 < at[0] < 1.4
     assert np.isinf(at[1:]).all()
@@ -354,8 +370,8 @@ def test_voxelisation_is_exact_rasterisation_with_one_element_endocardium():
     tinv = np.linalg.inv(np.transpose(x[:, 1:] - x[:, :1], (0, 2, 1)))
     inside = np.zeros(len(centres), bool)
     for i in range(0, len(centres), 50):
-        lam = np.einsum("mij,pmj->pmi", tinv, centres[i:i + 50, None, :] - x[None, :, 0])
-        inside[i:i + 50] = ((lam >= -1e-9).all(2) & (lam.sum(2) <= 1 + 1e-9)).any(1)
+        lam = np.einsum("mij,pmj->pmi", tinv, centres[i : i + 50, None, :] - x[None, :, 0])
+        inside[i : i + 50] = ((lam >= -1e-9).all(2) & (lam.sum(2) <= 1 + 1e-9)).any(1)
     active = g.lattice_index[tuple(lattice.T)] >= 0
     assert inside.sum() > 100 and np.array_equal(active, inside)
     endo = np.flatnonzero(g.endocardium)
@@ -427,15 +443,18 @@ def test_fast_endocardial_factor_reaches_target():
     model = get_cell_model("bo:epi")
     k, cv, _ = calibrate_endo_factor(model, 0.15, 1.2, 0.5, tol=0.01)
     assert k > 1.0 and abs(cv - 1.2) <= 0.01
-    assert cable_speed(model, 0.15 * k, 0.5, length=30.0) \
-        == pytest.approx(1.2, abs=0.02)
+    assert cable_speed(model, 0.15 * k, 0.5, length=30.0) == pytest.approx(1.2, abs=0.02)
 
 
 def test_ionic_chunks_give_the_unchunked_run_exactly():
     grid = VoxelGrid.box((4.0, 2.0, 1.0), 0.5)  # 64 cells: chunks of 24 (the last one overlaps)
     stim = box(grid, (0, 0, 0), (1.0, 2.0, 1.0), 0.0, 2.0, 50.0)
-    runs = [MonodomainSolver(grid, get_cell_model("tt06:epi"), Conductivity(0.13, 0.017, 0.017), [stim], dt=0.02,
-                             ionic_chunk=chunk).run(4.0) for chunk in (None, 24)]
+    runs = [
+        MonodomainSolver(
+            grid, get_cell_model("tt06:epi"), Conductivity(0.13, 0.017, 0.017), [stim], dt=0.02, ionic_chunk=chunk
+        ).run(4.0)
+        for chunk in (None, 24)
+    ]
     assert torch.equal(runs[0].state, runs[1].state)
     assert np.array_equal(runs[0].activation_times, runs[1].activation_times)
     assert np.isfinite(runs[0].activation_times).any()
@@ -493,8 +512,9 @@ def test_a_run_sets_its_threads_only_while_it_runs():
     assert set(seen) == {1} and torch.get_num_threads() == 2
     cable = PurkinjeDomain.cable((0.5, 0.5, 3.0), (0.5, 0.5, 1.1), dx=0.1, sigma=1.0)
     seen = []
-    CoupledSolver(grid, Counting(), Conductivity.isotropic(0.2), cable, Counting(), r_pmj=500.0, n_pmj=2,
-                  dt=0.01).run(0.03, threads=1)
+    CoupledSolver(grid, Counting(), Conductivity.isotropic(0.2), cable, Counting(), r_pmj=500.0, n_pmj=2, dt=0.01).run(
+        0.03, threads=1
+    )
     assert set(seen) == {1} and torch.get_num_threads() == 2
     with pytest.raises(ConfigError, match="threads"):
         MonodomainSolver(grid, Counting(), Conductivity(0.2, 0.1, 0.1), threads=0)

@@ -77,10 +77,18 @@ def _coupled(dt=0.02):
 
     grid = VoxelGrid.box((3.0, 3.0, 1.5), 0.5)
     dom = PurkinjeDomain.cable((1.5, 1.5, 5.0), (1.5, 1.5, 1.6), dx=0.1, sigma=1.0)
-    return CoupledSolver(grid, get_cell_model("bueno_orovio:endo"), Conductivity.isotropic(0.2), dom,
-                         get_cell_model("bueno_orovio:endo"), r_pmj=50.0, n_pmj=4, dt=dt,
-                         stimuli=[box(grid, (0, 0, 0), (1.0, 1.0, 1.5), 0.0, 2.0, 50.0)],
-                         purkinje_stimuli=[Stimulus(np.arange(10), 0.0, 2.0, 100.0)])
+    return CoupledSolver(
+        grid,
+        get_cell_model("bueno_orovio:endo"),
+        Conductivity.isotropic(0.2),
+        dom,
+        get_cell_model("bueno_orovio:endo"),
+        r_pmj=50.0,
+        n_pmj=4,
+        dt=dt,
+        stimuli=[box(grid, (0, 0, 0), (1.0, 1.0, 1.5), 0.0, 2.0, 50.0)],
+        purkinje_stimuli=[Stimulus(np.arange(10), 0.0, 2.0, 100.0)],
+    )
 
 
 def test_an_interrupted_coupled_run_continues_bit_identically(tmp_path, monkeypatch):

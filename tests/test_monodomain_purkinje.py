@@ -46,9 +46,15 @@ def one_thread():
 
 def y_tree(length=10.0, angle_deg=30.0):
     a = np.deg2rad(angle_deg)
-    pts = np.array([[0, 0, 0], [length, 0, 0],
-                    [length * (1 + np.cos(a)), length * np.sin(a), 0],
-                    [length * (1 + np.cos(a)), -length * np.sin(a), 0]], dtype=float)
+    pts = np.array(
+        [
+            [0, 0, 0],
+            [length, 0, 0],
+            [length * (1 + np.cos(a)), length * np.sin(a), 0],
+            [length * (1 + np.cos(a)), -length * np.sin(a), 0],
+        ],
+        dtype=float,
+    )
     return pts, np.array([-1, 0, 1, 1])
 
 
@@ -58,7 +64,7 @@ def test_straight_cable_is_the_voxel_cable():
     sigma, dx = 1.5, 0.1
     dom = PurkinjeDomain.cable((0, 0, 0), (2.0, 0, 0), dx=dx, sigma=sigma)
     assert dom.n_elements == 21
-    a_graph = (dom.stiffness().toarray() / (CHI * CM * dom.volume[:, None]))
+    a_graph = dom.stiffness().toarray() / (CHI * CM * dom.volume[:, None])
     op = build_operator(VoxelGrid.cable(2.1, dx), Conductivity.isotropic(sigma))
     a_vox = op.matrix.to_dense().numpy()
     np.testing.assert_allclose(a_graph, a_vox, rtol=1e-12, atol=1e-9)
@@ -119,8 +125,7 @@ def _one_pmj(mode, n=3, r=500.0):
     dom = PurkinjeDomain.cable((1.0, 1.0, 3.0), (1.0, 1.0, 1.1), dx=0.1, sigma=1e-12)
     tiny = Conductivity.isotropic(1e-12)
     links = link_pmjs(dom, grid, r_pmj=r, n_pmj=n)
-    return grid, dom, CoupledSolver(grid, Passive(), tiny, dom, Passive(), links=links, dt=0.01,
-                                    pmj_current=mode, cg_rtol=1e-14)
+    return grid, dom, CoupledSolver(grid, Passive(), tiny, dom, Passive(), links=links, dt=0.01, pmj_current=mode, cg_rtol=1e-14)
 
 
 @pytest.mark.parametrize("mode", ["conservative", "monoalg3d"])
@@ -138,16 +143,15 @@ def test_pmj_current_scaling_by_hand(mode):
     sp_[0, term] = 100.0
     res = solver.run(dt, state=(st, sp_))
     i_link = 100.0 / r  # µA
-    c_term = 140.0 * 0.01 * 0.1 ** 3  # µF
-    c_cube = 140.0 * 0.01 * 0.5 ** 3
+    c_term = 140.0 * 0.01 * 0.1**3  # µF
+    c_cube = 140.0 * 0.01 * 0.5**3
     gain = i_link * (n if mode == "monoalg3d" else 1)
     tv = res.tissue_state[0].numpy()
     np.testing.assert_allclose(tv[links.cell], dt * gain / c_cube, rtol=1e-9)
     others = np.setdiff1d(np.arange(grid.n_cells), links.cell)
     assert np.abs(tv[others]).max() < 1e-9
-    np.testing.assert_allclose(res.purkinje_state[0, term].item(), 100.0 - dt * n * i_link / c_term,
-                               rtol=1e-9)
-    charge = c_cube * tv.sum() + (solver.capacitance[grid.n_cells:] * res.purkinje_state[0].numpy()).sum()
+    np.testing.assert_allclose(res.purkinje_state[0, term].item(), 100.0 - dt * n * i_link / c_term, rtol=1e-9)
+    charge = c_cube * tv.sum() + (solver.capacitance[grid.n_cells :] * res.purkinje_state[0].numpy()).sum()
     if mode == "conservative":
         np.testing.assert_allclose(charge, c_term * 100.0, rtol=1e-9)
     else:  # every linked cube receives the terminal's whole outflow: N - 1 extra copies of it
@@ -165,19 +169,19 @@ def test_semi_implicit_step_by_hand(mode):
     tiny = Conductivity.isotropic(1e-12)
     with pytest.raises(SimulationError, match="unstable"):
         CoupledSolver(grid, Passive(), tiny, dom, Passive(), r_pmj=r, n_pmj=n, pmj_current=mode)
-    s = CoupledSolver(grid, Passive(), tiny, dom, Passive(), r_pmj=r, n_pmj=n, pmj_current=mode,
-                      coupling="semi-implicit", cg_rtol=1e-14)
+    s = CoupledSolver(
+        grid, Passive(), tiny, dom, Passive(), r_pmj=r, n_pmj=n, pmj_current=mode, coupling="semi-implicit", cg_rtol=1e-14
+    )
     assert s.explicit_amplification <= 1.0 + 1e-9
     st = torch.zeros(1, grid.n_cells, dtype=torch.float64)
     sp_ = torch.zeros(1, dom.n_elements, dtype=torch.float64)
     term = int(s.links.terminal[0])
     sp_[0, term] = 100.0
     res = s.run(dt, state=(st, sp_))
-    g, c_p, c_t = 1.0 / r, 140.0 * 0.01 * 0.1 ** 3, 140.0 * 0.01 * 0.5 ** 3
+    g, c_p, c_t = 1.0 / r, 140.0 * 0.01 * 0.1**3, 140.0 * 0.01 * 0.5**3
     np.testing.assert_allclose(res.purkinje_state[0, term].item(), c_p * 100.0 / (c_p + dt * n * g), rtol=1e-9)
     gain = g * (n if mode == "monoalg3d" else 1)
-    np.testing.assert_allclose(res.tissue_state[0].numpy()[s.links.cell], dt * gain * 100.0 / (c_t + dt * g),
-                               rtol=1e-9)
+    np.testing.assert_allclose(res.tissue_state[0].numpy()[s.links.cell], dt * gain * 100.0 / (c_t + dt * g), rtol=1e-9)
 
 
 def test_implicit_coupling_conserves_charge_and_is_stable():
@@ -189,13 +193,23 @@ def test_implicit_coupling_conserves_charge_and_is_stable():
     with pytest.raises(SimulationError, match="coupling='semi-implicit'"):
         CoupledSolver(grid, Passive(), sig, dom, Passive(), r_pmj=5.0, n_pmj=20)
     stim = Stimulus(np.arange(5), 0.0, 1.0, 30.0)
-    s = CoupledSolver(grid, Passive(), sig, dom, Passive(), r_pmj=5.0, n_pmj=20, coupling="implicit",
-                      pmj_current="conservative", purkinje_stimuli=[stim], cg_rtol=1e-12)
+    s = CoupledSolver(
+        grid,
+        Passive(),
+        sig,
+        dom,
+        Passive(),
+        r_pmj=5.0,
+        n_pmj=20,
+        coupling="implicit",
+        pmj_current="conservative",
+        purkinje_stimuli=[stim],
+        cg_rtol=1e-12,
+    )
     res = s.run(4.0)
     v = np.concatenate([res.tissue_state[0].numpy(), res.purkinje_state[0].numpy()])
     assert np.all(np.abs(v) < 30.0)
-    np.testing.assert_allclose((s.capacitance * v).sum(), 30.0 * s.capacitance[grid.n_cells:][:5].sum(),
-                               rtol=1e-9)
+    np.testing.assert_allclose((s.capacitance * v).sum(), 30.0 * s.capacitance[grid.n_cells :][:5].sum(), rtol=1e-9)
     assert res.tissue_state[0].numpy()[s.links.cell].min() > 0
 
 
@@ -216,18 +230,19 @@ def test_link_pmjs_nearest_untaken_cells_and_per_pmj_values():
     with pytest.raises(ConfigError, match="r_pmj"):
         link_pmjs(dom, grid, r_pmj=-1.0)
     with pytest.raises(ConfigError, match="implicit coupling"):
-        CoupledSolver(grid, Passive(), Conductivity.isotropic(0.1), dom, Passive(), coupling="implicit",
-                      pmj_current="monoalg3d")
+        CoupledSolver(grid, Passive(), Conductivity.isotropic(0.1), dom, Passive(), coupling="implicit", pmj_current="monoalg3d")
 
 
 @pytest.mark.parametrize("where_", ["purkinje", "tissue"])
 def test_divergence_names_window_and_element(where_):
     grid = VoxelGrid.box((2.0, 2.0, 1.0), 0.5)
     dom = PurkinjeDomain.cable((1.0, 1.0, 3.0), (1.0, 1.0, 1.1), dx=0.1, sigma=1e-9)
-    kw = {"purkinje_stimuli": [Stimulus(np.array([7]), 0.0, 5.0, 100.0)]} if where_ == "purkinje" else \
-        {"stimuli": [Stimulus(np.array([5]), 0.0, 5.0, 100.0)]}
-    s = CoupledSolver(grid, Exploding(), Conductivity.isotropic(1e-9), dom, Exploding(), n_pmj=2,
-                      **kw)
+    kw = (
+        {"purkinje_stimuli": [Stimulus(np.array([7]), 0.0, 5.0, 100.0)]}
+        if where_ == "purkinje"
+        else {"stimuli": [Stimulus(np.array([5]), 0.0, 5.0, 100.0)]}
+    )
+    s = CoupledSolver(grid, Exploding(), Conductivity.isotropic(1e-9), dom, Exploding(), n_pmj=2, **kw)
     with pytest.raises(SimulationError) as err:
         s.run(2.0)
     msg = str(err.value)
@@ -243,8 +258,7 @@ def test_y_branches_arrive_together_at_the_cable_cv():
     model, sigma = get_cell_model("bo:epi"), 1.8268376
     pts, parent = y_tree(10.0)
     dom = PurkinjeDomain.from_tree(pts, parent, dx=0.1, sigma=sigma)
-    s = CoupledSolver(None, None, None, dom, model, purkinje_stimuli=[Stimulus(np.arange(25), 0, 2.0, 50.0)],
-                      threshold=-50.0)
+    s = CoupledSolver(None, None, None, dom, model, purkinje_stimuli=[Stimulus(np.arange(25), 0, 2.0, 50.0)], threshold=-50.0)
     at = s.run(25.0, stop_when_activated=True).purkinje_activation
     e = dom.element_of_node
     assert np.all(np.isfinite(at))
@@ -269,8 +283,16 @@ def test_trovato_y_branch_cv_matches_calibration():
     """Trovato 2020 at the shipped σ: 2.0 m/s on each daughter of a Y within 3 %."""
     pts, parent = y_tree(8.0)
     dom = PurkinjeDomain.from_tree(pts, parent, dx=0.1)
-    s = CoupledSolver(None, None, None, dom, get_cell_model("trovato"), compile=True, threshold=-50.0,
-                      purkinje_stimuli=[Stimulus(np.arange(25), 0, 2.0, 50.0)])
+    s = CoupledSolver(
+        None,
+        None,
+        None,
+        dom,
+        get_cell_model("trovato"),
+        compile=True,
+        threshold=-50.0,
+        purkinje_stimuli=[Stimulus(np.arange(25), 0, 2.0, 50.0)],
+    )
     at = s.run(15.0, stop_when_activated=True).purkinje_activation
     e, d = dom.element_of_node, dom.path_mm
     assert abs(at[e[2]] - at[e[3]]) < 1e-9
@@ -328,6 +350,7 @@ def _junction(sink_below=100.0, block_above=1000.0, unstable_below=None):
         if r > block_above:
             return PMJDelayResult(None, True, "anterograde", 5.0, 4.9, math.nan, r, n)
         return PMJDelayResult(1.0 + 2.0 * r / 1000.0, False, "anterograde", 5.0, 4.9, 7.0, r, n)
+
     return fake
 
 
@@ -362,8 +385,15 @@ def test_fast_layer_under_the_junction_blocks_what_plain_tissue_conducts():
     """The layer's extra load (the twin's set-up: a fast endocardial layer two cubes thick at
     factor 3.3, isotropic) turns an R that crosses into plain tissue into block."""
     sigma = Conductivity(0.197, 0.059, 0.135, 3.33, endo_isotropic=True)
-    kw = {"tissue_model": "bueno_orovio:endo", "conductivity": sigma, "purkinje_sigma": 2.05, "slab": (6.0, 6.0, 3.0),
-          "coupling": "semi-implicit", "dt": 0.05, "t_end": 40.0}
+    kw = {
+        "tissue_model": "bueno_orovio:endo",
+        "conductivity": sigma,
+        "purkinje_sigma": 2.05,
+        "slab": (6.0, 6.0, 3.0),
+        "coupling": "semi-implicit",
+        "dt": 0.05,
+        "t_end": 40.0,
+    }
     plain = pmj_delay(1500.0, 60, **kw)
     layer = pmj_delay(1500.0, 60, endo_layer=2, **kw)
     assert not plain.blocked and plain.delay_ms is not None
@@ -375,8 +405,9 @@ def test_fast_layer_under_the_junction_blocks_what_plain_tissue_conducts():
 def test_weak_purkinje_source_is_reported_as_block():
     """A Bueno-Orovio cable (weak upstroke) cannot drive 60 cells through 1000 kΩ: the branch fires,
     the junction blocks, and the result says so (no delay number)."""
-    res = pmj_delay(1000.0, 20, tissue_model="bo:endo", purkinje_model="bo:epi", slab=(4.0, 4.0, 2.0),
-                    cable_length=6.0, t_end=15.0)
+    res = pmj_delay(
+        1000.0, 20, tissue_model="bo:endo", purkinje_model="bo:epi", slab=(4.0, 4.0, 2.0), cable_length=6.0, t_end=15.0
+    )
     assert res.blocked and res.delay_ms is None
     assert np.isfinite(res.upstream_lat) and math.isnan(res.tissue_lat)
 
@@ -411,8 +442,9 @@ def test_pmj_stimuli_at_given_times_drive_the_tree_from_its_ends():
     term = dom.pmj_elements[0]
     assert term in stims[0].cells and stims[0].cells.size == 11
     assert np.all(dom.distance_from([term])[stims[0].cells] <= 1.0 + 1e-9)
-    res = CoupledSolver(None, None, None, dom, get_cell_model("bo:epi"), purkinje_stimuli=stims,
-                        threshold=-50.0).run(14.0, stop_when_activated=True)
+    res = CoupledSolver(None, None, None, dom, get_cell_model("bo:epi"), purkinje_stimuli=stims, threshold=-50.0).run(
+        14.0, stop_when_activated=True
+    )
     at = res.purkinje_activation
     assert 5.0 < at[term] < 7.0
     # retrograde along the tree from the stimulated PMJ: times grow with the distance from it
@@ -478,9 +510,19 @@ def test_minimal_network_on_the_synthetic_heart_his_stimulated():
     grid = VoxelGrid.from_heart(heart, 1.0)
     dom = PurkinjeDomain.from_network(net, dx=0.1, area=0.08)
     sigma = load_calibration(TISSUE_CALIBRATION)["conductivity"]
-    solver = CoupledSolver(grid, get_cell_model("bo:endo"), sigma, dom, get_cell_model("trovato"),
-                           r_pmj=20.0, n_pmj=30, coupling="semi-implicit", purkinje_stimuli=[his_stimulus(dom)],
-                           dt=0.02, compile=True)
+    solver = CoupledSolver(
+        grid,
+        get_cell_model("bo:endo"),
+        sigma,
+        dom,
+        get_cell_model("trovato"),
+        r_pmj=20.0,
+        n_pmj=30,
+        coupling="semi-implicit",
+        purkinje_stimuli=[his_stimulus(dom)],
+        dt=0.02,
+        compile=True,
+    )
     res = solver.run(160.0, stop_when_activated=True)
     d = res.pmj_delays()
     pmj_nodes = net.pmj_nodes
@@ -505,6 +547,8 @@ def test_minimal_network_on_the_synthetic_heart_his_stimulated():
     endo = np.asarray(heart.endocardium) & np.isfinite(lat_mono)
     assert endo.mean() > 0.9 * np.asarray(heart.endocardium).mean()
     r = np.corrcoef(lat_mono[endo], lat_eik[endo])[0, 1]
-    print(f"PMJ delays {np.round(d['delay'], 3)} ms, His offset {np.round(offset, 3)} ms, speeds "
-          f"{np.round(speeds.numpy(), 3)} m/s, Pearson {r:.4f}")
+    print(
+        f"PMJ delays {np.round(d['delay'], 3)} ms, His offset {np.round(offset, 3)} ms, speeds "
+        f"{np.round(speeds.numpy(), 3)} m/s, Pearson {r:.4f}"
+    )
     assert r >= 0.75

@@ -23,16 +23,12 @@ from purkinfer.subjects import load_subject
 
 
 def write_pts(path, nodes_um):
-    path.write_text(
-        f"{len(nodes_um)}\n" + "".join(f"{x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in nodes_um)
-    )
+    path.write_text(f"{len(nodes_um)}\n" + "".join(f"{x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in nodes_um))
 
 
 def write_elem(path, rows):
     """rows: (type code, node list, tag)."""
-    path.write_text(
-        f"{len(rows)}\n" + "".join(f"{t} {' '.join(map(str, ids))} {tag}\n" for t, ids, tag in rows)
-    )
+    path.write_text(f"{len(rows)}\n" + "".join(f"{t} {' '.join(map(str, ids))} {tag}\n" for t, ids, tag in rows))
 
 
 def write_vtx(path, ids):
@@ -51,9 +47,7 @@ def test_hex_and_prism_box_in_micrometres(tmp_path):
     write_elem(tmp_path / "box.elem", rows)
     f = np.tile([1.0, 0.0, 0.0], (len(rows), 1)) * 3.0  # not unit length on purpose
     s = np.tile([0.0, 1.0, 0.0], (len(rows), 1))
-    (tmp_path / "box.lon").write_text(
-        "2\n" + "".join(f"{a} {b} {c} {d} {e} {g}\n" for (a, b, c), (d, e, g) in zip(f, s))
-    )
+    (tmp_path / "box.lon").write_text("2\n" + "".join(f"{a} {b} {c} {d} {e} {g}\n" for (a, b, c), (d, e, g) in zip(f, s)))
     pts = read_pts(tmp_path / "box.pts")
     np.testing.assert_allclose(pts, nodes, atol=1e-6)
     blocks, tags, file_row = read_elem(tmp_path / "box.elem")
@@ -96,14 +90,10 @@ def test_synthetic_biventricle_as_opencarp(tmp_path, biv):
     write_elem(tmp_path / "heart.elem", rows)
     fibre_cells = biv.fibre[tets[:, 0]] * np.where(np.arange(len(tets)) % 2, 1.0, -1.0)[:, None]
     lon = np.concatenate([fibre_cells, np.tile([1.0, 0.0, 0.0], (len(bath), 1))])
-    (tmp_path / "heart.lon").write_text(
-        "1\n" + "".join(f"{a:.6f} {b:.6f} {c:.6f}\n" for a, b, c in lon)
-    )
+    (tmp_path / "heart.lon").write_text("1\n" + "".join(f"{a:.6f} {b:.6f} {c:.6f}\n" for a, b, c in lon))
     write_vtx(tmp_path / "lv.vtx", np.flatnonzero(biv.lv_endocardium))
     write_vtx(tmp_path / "rv.vtx", np.flatnonzero(biv.rv_endocardium))
-    (tmp_path / "electrodes.json").write_text(
-        json.dumps({k: (v * 1000.0).tolist() for k, v in biv.electrodes.items()})
-    )
+    (tmp_path / "electrodes.json").write_text(json.dumps({k: (v * 1000.0).tolist() for k, v in biv.electrodes.items()}))
     toml = tmp_path / "heart.toml"
     toml.write_text(
         f'name = "carp"\nformat = "opencarp"\ndata = "{tmp_path}"\nunits = "um"\n[files]\n'
@@ -123,10 +113,7 @@ def test_synthetic_biventricle_as_opencarp(tmp_path, biv):
     np.testing.assert_allclose(heart.electrodes["V1"], biv.electrodes["V1"], atol=1e-9)
     assert report["regions"]["elements_dropped"] == 40 and "um -> mm" in report["converted"]
     angle = angle_between_deg(heart.fibre, biv.fibre)
-    print(
-        "openCARP per-element fibres -> nodes vs the synthetic node fibres: "
-        f"median {np.median(angle):.2f}°"
-    )
+    print(f"openCARP per-element fibres -> nodes vs the synthetic node fibres: median {np.median(angle):.2f}°")
     assert np.median(angle) < 10.0
     assert np.median(np.abs(heart.ab - biv.ab)) < 0.06  # coordinates computed on the way in
     assert "fibre_agreement_with_rule_based_deg" in report

@@ -39,9 +39,14 @@ def _posterior(scales, root):
     layout = ParameterLayout(("fibre", "sheet", "normal", "endo_dense", "endo_sparse"), 1)
     theta = torch.tensor([[*(v * s for v in BASE), 1.0] for s in scales], dtype=torch.float64)
     n = len(scales)
-    return Posterior(layout=layout, theta=theta, discrepancy=torch.zeros(n, dtype=torch.float64),
-                     weights=torch.full((n,), 1.0 / n, dtype=torch.float64),
-                     candidate_nodes=np.array([root]), candidate_times=np.array([0.0]))
+    return Posterior(
+        layout=layout,
+        theta=theta,
+        discrepancy=torch.zeros(n, dtype=torch.float64),
+        weights=torch.full((n,), 1.0 / n, dtype=torch.float64),
+        candidate_nodes=np.array([root]),
+        candidate_times=np.array([0.0]),
+    )
 
 
 def test_lat_std_is_zero_where_particles_agree_and_grows_away_from_the_root(heart):
@@ -67,8 +72,16 @@ def test_predict_writes_its_files(tmp_path, heart):
     post = _posterior(np.linspace(0.9, 1.1, 5), root)
     post.save(tmp_path / "run")
     s = run_predict(Subject("synthetic:4", heart), tmp_path / "run", tmp_path / "pred", particles=16, seed=1)
-    for name in ("ecg_band.csv", "ecg_band.png", "lat_uncertainty.vtu", "lat_std.png", "root_probability.vtp",
-                 "roots.png", "speeds.png", "summary.json"):
+    for name in (
+        "ecg_band.csv",
+        "ecg_band.png",
+        "lat_uncertainty.vtu",
+        "lat_std.png",
+        "root_probability.vtp",
+        "roots.png",
+        "speeds.png",
+        "summary.json",
+    ):
         assert (tmp_path / "pred" / name).is_file(), name
     with open(tmp_path / "pred" / "ecg_band.csv") as fh:
         header = next(csv.reader(fh))

@@ -39,13 +39,7 @@ def ludb():
     for lead in ("i", "ii", "iii", "avr", "avl", "avf", "v1", "v2", "v3", "v4", "v5", "v6"):
         ann = wfdb.rdann(str(LUDB / "ludb-ecg"), lead)
         s, k = ann.symbol, ann.sample
-        marks.append(
-            [
-                (k[j], k[j + 2])
-                for j in range(len(s) - 2)
-                if (s[j], s[j + 1], s[j + 2]) == ("(", "N", ")")
-            ]
-        )
+        marks.append([(k[j], k[j + 2]) for j in range(len(s) - 2) if (s[j], s[j + 1], s[j + 2]) == ("(", "N", ")")])
     # global marks per beat: the median over the 12 leads, in ms (500 Hz)
     return np.median(np.array(marks, dtype=float), axis=0) * 2.0
 
@@ -58,12 +52,7 @@ def test_ludb_qrs_window_within_cse_tolerances(ludb, tmp_path):
     # the marks relative to each beat's R peak (the median beat's time axis)
     clean = resample_ecg(remove_baseline(read_wfdb(LUDB / "ludb-ecg")), 1000.0)
     peaks = detect_r_peaks(clean)
-    rel = np.array(
-        [
-            (on - peaks[np.argmin(np.abs(peaks - on))], off - peaks[np.argmin(np.abs(peaks - on))])
-            for on, off in ludb
-        ]
-    )
+    rel = np.array([(on - peaks[np.argmin(np.abs(peaks - on))], off - peaks[np.argmin(np.abs(peaks - on))]) for on, off in ludb])
     truth_on, truth_off = np.median(rel, axis=0)
     err_on, err_off = rep["qrs_onset_ms"] - truth_on, rep["qrs_offset_ms"] - truth_off
     print(
@@ -105,10 +94,7 @@ def test_ptb_beats_match_xqrs_and_500_hz_gives_the_same_target_within_one_percen
     summary = prepare_ecg_to_file(PTB / "s0010_re.hea", tmp_path / "ptb" / "qrs.csv")
     back = ECG.from_csv(tmp_path / "ptb" / "qrs.csv")
     assert back.sampling_hz == pytest.approx(1000.0) and back.leads == full.leads
-    assert (
-        json.loads((tmp_path / "ptb" / "qrs_report.json").read_text())["beats_averaged"]
-        == summary["beats_averaged"]
-    )
+    assert json.loads((tmp_path / "ptb" / "qrs_report.json").read_text())["beats_averaged"] == summary["beats_averaged"]
     assert (tmp_path / "ptb" / "qrs_median_beat.png").is_file()
     # beats: wfdb's XQRS on V2 (it finds none on the low-amplitude limb leads of this record)
     xqrs = processing.XQRS(sig=np.ascontiguousarray(full.data[0, 7]), fs=1000.0)
@@ -118,9 +104,7 @@ def test_ptb_beats_match_xqrs_and_500_hz_gives_the_same_target_within_one_percen
         len(xqrs.qrs_inds),
     )
     assert summary["beats_averaged"] >= summary["beats_found"] - 2
-    assert (
-        90.0 <= summary["qrs_duration_ms"] <= 160.0
-    )  # wide QRS (late R' in V1) of this MI patient
+    assert 90.0 <= summary["qrs_duration_ms"] <= 160.0  # wide QRS (late R' in V1) of this MI patient
     # the same 10 s at 1 kHz and at 500 Hz (scipy's FIR decimation, zero phase)
     ten = ECG(full.data[:, :, :10_000], full.leads, 1000.0, "ptb-10s")
     half = ECG(

@@ -25,8 +25,7 @@ def ludb_qrs_marks(lead):
     wfdb = pytest.importorskip("wfdb", reason="reading LUDB's annotations needs the wfdb package")
     ann = wfdb.rdann(str(LUDB / "ludb-ecg"), lead)
     sym, smp = ann.symbol, ann.sample
-    return np.array([(smp[k], smp[k + 2]) for k in range(len(sym) - 2)
-                     if (sym[k], sym[k + 1], sym[k + 2]) == ("(", "N", ")")])
+    return np.array([(smp[k], smp[k + 2]) for k in range(len(sym) - 2) if (sym[k], sym[k + 1], sym[k + 2]) == ("(", "N", ")")])
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +66,10 @@ def test_qrs_detection_matches_cardiologist_marks(ludb):
     inside = detected[(detected[:, 0] > truth[0, 0] - 50) & (detected[:, 0] < truth[-1, 1] + 50)]
     assert len(inside) == len(truth) == 6
     mae_on, mae_off = np.abs(errors).mean(axis=0)
-    print(f"LUDB record 1: onset MAE {mae_on:.1f} ms, offset MAE {mae_off:.1f} ms; "
-          f"errors (ms) onset {errors[:, 0].tolist()} offset {errors[:, 1].tolist()}")
+    print(
+        f"LUDB record 1: onset MAE {mae_on:.1f} ms, offset MAE {mae_off:.1f} ms; "
+        f"errors (ms) onset {errors[:, 0].tolist()} offset {errors[:, 1].tolist()}"
+    )
     # measured: onset 7.0 ms (late), offset 2.2 ms, against the median of 12 leads' marks; the
     # marks themselves spread by up to 13 samples (26 ms) across leads for one beat
     assert mae_on < 10.0 and mae_off < 5.0
@@ -92,8 +93,7 @@ def test_normalisation_scales_limb_and_precordial_groups_by_their_mean_amplitude
     ref = np.array([[0, 2.0, -1.0, 0], [0, -1.0, -3.0, 0], [0, 1.0, -4.0, 0], [0, 5.0, 1.0, 0]])
     positive = lead_polarity(ref)
     assert positive.tolist() == [True, False, False, True]
-    sim = np.array([[[1.0, 3.0, -2.0, 1.0], [1.0, 2.0, -1.0, 1.0], [0.5, 2.5, -0.5, 0.5],
-                     [0.0, 4.0, 1.0, 0.0]]])
+    sim = np.array([[[1.0, 3.0, -2.0, 1.0], [1.0, 2.0, -1.0, 1.0], [0.5, 2.5, -0.5, 0.5], [0.0, 4.0, 1.0, 0.0]]])
     got = normalise_qrs(sim, leads, positive)
     z = sim - sim[..., :1]  # zero-aligned at onset
     # amplitudes by reference polarity: I max 2, II |min| 2, V1 |min| 1, V2 max 4
@@ -119,8 +119,7 @@ def test_normaliser_matches_between_torch_and_numpy_and_is_scale_invariant():
     assert np.all(flat == 0)
     camps = QRSNormaliser(ref, zero_align_mode="camps")
     offset = (sim[..., :1] + sim[..., -2:-1]) / 2
-    np.testing.assert_allclose(camps(sim), normalise_qrs(sim - offset, STANDARD_LEADS,
-                                                         camps.positive, zero_align_mode=None))
+    np.testing.assert_allclose(camps(sim), normalise_qrs(sim - offset, STANDARD_LEADS, camps.positive, zero_align_mode=None))
 
 
 def test_qrs_duration_uses_the_earliest_valid_root():
@@ -135,8 +134,9 @@ def test_qrs_duration_uses_the_earliest_valid_root():
 
 def test_qrs_duration_ignores_unreached_nodes():
     lat = torch.tensor([[0.0, 40.0, torch.inf], [1.0, 2.0, 5.0]])
-    torch.testing.assert_close(qrs_duration(lat, torch.tensor([[0], [0]]), torch.tensor([[0.0], [1.0]])),
-                               torch.tensor([40.0, 4.0]))
+    torch.testing.assert_close(
+        qrs_duration(lat, torch.tensor([[0], [0]]), torch.tensor([[0.0], [1.0]])), torch.tensor([40.0, 4.0])
+    )
     with pytest.raises(ECGError, match="no finite"):
         qrs_duration(torch.full((1, 3), torch.inf))
 
@@ -148,8 +148,7 @@ def test_qrs_detection_on_dti004_full_beat_matches_the_authors_qrs_window():
     path = folder / "DTI004_clinical_full_ecg.csv"
     if not path.is_file():
         pytest.skip(f"DTI004 clinical ECG not found at {path}")
-    full = ECG(np.loadtxt(path, delimiter=","), ("I", "II", "V1", "V2", "V3", "V4", "V5", "V6"),
-               1000.0, str(path))
+    full = ECG(np.loadtxt(path, delimiter=","), ("I", "II", "V1", "V2", "V3", "V4", "V5", "V6"), 1000.0, str(path))
     marks = detect_qrs(full)
     assert len(marks) == 1
     onset, offset = marks[0]

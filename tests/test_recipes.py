@@ -26,8 +26,7 @@ def test_recipe_validates_and_builds(path):
     sampler = recipe.make_sampler()
     assert sampler.name == recipe.sampler
     t = np.linspace(0, 1, 60)
-    target = ECG(np.stack([np.sin(6 * t + k) for k in range(8)]),
-                 ("I", "II", "V1", "V2", "V3", "V4", "V5", "V6"))
+    target = ECG(np.stack([np.sin(6 * t + k) for k in range(8)]), ("I", "II", "V1", "V2", "V3", "V4", "V5", "V6"))
     make_discrepancy(dict(recipe.discrepancy), target)
     conduction = load_conduction(None, recipe)
     assert conduction.name == recipe.conduction
@@ -54,18 +53,21 @@ def test_paper_recipe_settings():
     assert recipe.stop["min_unique_fraction"] == 0.5
 
 
-@pytest.mark.parametrize("text,field", [
-    ('[sampler]\nname = "smc-abc"\nparticls = 10\n[stop]\nmax_iterations = 1\n', "sampler"),
-    ('[sampler]\nname = "nope"\n', "sampler.name"),
-    ('[prior.speeds]\nsheet = [0.6, 0.2]\n[stop]\nmax_iterations = 1\n', "prior.speeds.sheet"),
-    ('[prior.speeds]\nfiber = 0.6\n[stop]\nmax_iterations = 1\n', "prior.speeds.fiber"),
-    ('[prior]\norderings = ["dense >= sparse"]\n[stop]\nmax_iterations = 1\n', "ordering"),
-    ('[prior.roots]\ncount_min = 5\ncount_max = 2\n[stop]\nmax_iterations = 1\n', "prior.roots"),
-    ('[simulator]\nbatchsize = 3\n[stop]\nmax_iterations = 1\n', "simulator.batchsize"),
-    ('[stop]\nmax_iterations = -1\n', "max_iterations"),
-    ('[stop]\nmax_iteration = 1\n', "stop"),
-    ('[samplr]\n', "samplr"),
-])
+@pytest.mark.parametrize(
+    "text,field",
+    [
+        ('[sampler]\nname = "smc-abc"\nparticls = 10\n[stop]\nmax_iterations = 1\n', "sampler"),
+        ('[sampler]\nname = "nope"\n', "sampler.name"),
+        ("[prior.speeds]\nsheet = [0.6, 0.2]\n[stop]\nmax_iterations = 1\n", "prior.speeds.sheet"),
+        ("[prior.speeds]\nfiber = 0.6\n[stop]\nmax_iterations = 1\n", "prior.speeds.fiber"),
+        ('[prior]\norderings = ["dense >= sparse"]\n[stop]\nmax_iterations = 1\n', "ordering"),
+        ("[prior.roots]\ncount_min = 5\ncount_max = 2\n[stop]\nmax_iterations = 1\n", "prior.roots"),
+        ("[simulator]\nbatchsize = 3\n[stop]\nmax_iterations = 1\n", "simulator.batchsize"),
+        ("[stop]\nmax_iterations = -1\n", "max_iterations"),
+        ("[stop]\nmax_iteration = 1\n", "stop"),
+        ("[samplr]\n", "samplr"),
+    ],
+)
 def test_bad_recipes_name_file_and_field(tmp_path, text, field):
     path = tmp_path / "bad.toml"
     path.write_text(text)

@@ -36,8 +36,7 @@ batch_size = 32
 
 def cli(*args):
     """Run the installed CLI in a subprocess: (exit code, stdout, stderr)."""
-    res = subprocess.run([sys.executable, "-m", "purkinfer.cli", *args], check=False,
-                         capture_output=True, text=True, timeout=900)
+    res = subprocess.run([sys.executable, "-m", "purkinfer.cli", *args], check=False, capture_output=True, text=True, timeout=900)
     return res.returncode, res.stdout, res.stderr
 
 
@@ -64,18 +63,26 @@ def round_trip(tmp_path_factory):
     rv = np.flatnonzero(system.candidate_ventricle == 1)
     pick = [lv[len(lv) // 3], lv[2 * len(lv) // 3], rv[len(rv) // 2]]
     times = system.root_times(pk200)
-    truth = {"speeds": {"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55,
-                        "endo_sparse": 1.05},
-             "roots": [{"node": int(system.candidates[k]), "time": float(times[k])}
-                       for k in pick]}
+    truth = {
+        "speeds": {"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55, "endo_sparse": 1.05},
+        "roots": [{"node": int(system.candidates[k]), "time": float(times[k])} for k in pick],
+    }
     (root / "truth.json").write_text(json.dumps(truth))
-    code, _, err = cli("simulate", HEART, "--params", str(root / "truth.json"),
-                       "--out", str(root / "sim"))
+    code, _, err = cli("simulate", HEART, "--params", str(root / "truth.json"), "--out", str(root / "sim"))
     assert code == 0, err
     (root / "recipe.toml").write_text(RECIPE.format(budget=1500))
-    code, _, err = cli("infer", HEART, "--recipe", str(root / "recipe.toml"), "--target-ecg",
-                       str(root / "sim" / "ecg.csv"), "--out", str(root / "run"),
-                       "--progress", "off")
+    code, _, err = cli(
+        "infer",
+        HEART,
+        "--recipe",
+        str(root / "recipe.toml"),
+        "--target-ecg",
+        str(root / "sim" / "ecg.csv"),
+        "--out",
+        str(root / "run"),
+        "--progress",
+        "off",
+    )
     assert code == 0, err
     return root, truth, heart, err
 
@@ -87,7 +94,7 @@ def test_simulate_says_where_the_qrs_ends(round_trip):
     qrs = np.loadtxt(root / "sim" / "qrs.csv", delimiter=",", skiprows=1)
     assert s["window_ms"] == 200.0 and len(full) == 200
     assert len(qrs) == s["qrs_end_sample"] == round(s["qrs_duration_ms"]) + 1 < len(full)
-    np.testing.assert_array_equal(qrs, full[:len(qrs)])
+    np.testing.assert_array_equal(qrs, full[: len(qrs)])
 
 
 def test_round_trip_crops_the_flat_tail_and_recovers_the_truth(round_trip):
@@ -109,8 +116,18 @@ def test_round_trip_crops_the_flat_tail_and_recovers_the_truth(round_trip):
 
 def test_a_rerun_into_a_finished_folder_is_refused_unless_asked(round_trip):
     root = round_trip[0]
-    args = ["infer", HEART, "--recipe", str(root / "recipe.toml"), "--target-ecg",
-            str(root / "sim" / "ecg.csv"), "--out", str(root / "run"), "--progress", "off"]
+    args = [
+        "infer",
+        HEART,
+        "--recipe",
+        str(root / "recipe.toml"),
+        "--target-ecg",
+        str(root / "sim" / "ecg.csv"),
+        "--out",
+        str(root / "run"),
+        "--progress",
+        "off",
+    ]
     before = (root / "run" / "posterior.csv").read_bytes()
     code, _, err = cli(*args)
     one_line_error(code, err, str(root / "run"), "--overwrite", "--resume")
@@ -122,9 +139,19 @@ def test_a_rerun_into_a_finished_folder_is_refused_unless_asked(round_trip):
 
 def test_resume_with_nothing_to_resume_says_so(tmp_path, round_trip):
     root = round_trip[0]
-    code, _, err = cli("infer", HEART, "--recipe", str(root / "recipe.toml"), "--target-ecg",
-                       str(root / "sim" / "qrs.csv"), "--out", str(tmp_path / "new"),
-                       "--progress", "off", "--resume")
+    code, _, err = cli(
+        "infer",
+        HEART,
+        "--recipe",
+        str(root / "recipe.toml"),
+        "--target-ecg",
+        str(root / "sim" / "qrs.csv"),
+        "--out",
+        str(tmp_path / "new"),
+        "--progress",
+        "off",
+        "--resume",
+    )
     assert code == 0, err
     assert "nothing to resume" in err and "starting a fresh run" in err
     # qrs.csv (cut by simulate) and ecg.csv (cut here at its flat tail) are the same QRS
@@ -139,11 +166,20 @@ def test_an_out_that_is_a_file_is_one_clear_line(tmp_path, command):
     blocker = tmp_path / "taken"
     blocker.write_text("x")
     params = tmp_path / "p.json"
-    params.write_text(json.dumps({"speeds": {"fibre": 0.6, "sheet": 0.4, "normal": 0.4,
-                                             "endo_dense": 1.5, "endo_sparse": 1.0},
-                                  "roots": [{"node": 0, "time": 0.0}]}))
-    extra = {"purkinje": ["synthetic:4"], "simulate": ["synthetic:4", "--params", str(params)],
-             "infer": ["synthetic:4"], "demo": []}[command]
+    params.write_text(
+        json.dumps(
+            {
+                "speeds": {"fibre": 0.6, "sheet": 0.4, "normal": 0.4, "endo_dense": 1.5, "endo_sparse": 1.0},
+                "roots": [{"node": 0, "time": 0.0}],
+            }
+        )
+    )
+    extra = {
+        "purkinje": ["synthetic:4"],
+        "simulate": ["synthetic:4", "--params", str(params)],
+        "infer": ["synthetic:4"],
+        "demo": [],
+    }[command]
     code, _, err = cli(command, *extra, "--out", str(blocker))
     one_line_error(code, err, str(blocker), "is a file")
 
@@ -183,13 +219,11 @@ def test_an_unmatchable_target_stops_within_one_iteration():
         return theta
 
     layout = ParameterLayout(("a",))
-    problem = Problem(JointPrior(layout, BoxPrior([0.0], [1.0])), simulate,
-                      lambda x: torch.full((x.shape[0],), torch.inf))
+    problem = Problem(JointPrior(layout, BoxPrior([0.0], [1.0])), simulate, lambda x: torch.full((x.shape[0],), torch.inf))
     with pytest.raises(SimulationError, match="non-finite discrepancy"):
         run(problem, SMCABC(particles=16, stop={"max_simulations": 10**6}), seed=0)
     assert sum(calls) == 16  # the initial population only
-    flat = Problem(JointPrior(layout, BoxPrior([0.0], [1.0])), simulate,
-                   lambda x: torch.zeros(x.shape[0]))
+    flat = Problem(JointPrior(layout, BoxPrior([0.0], [1.0])), simulate, lambda x: torch.zeros(x.shape[0]))
     with pytest.raises(SimulationError, match="same discrepancy"):
         run(flat, SMCABC(particles=16, stop={"max_simulations": 10**6}), seed=0)
 
@@ -233,10 +267,11 @@ def small_subject(synthetic_subject):
 
     subject = synthetic_subject
     heart = subject.heart
-    truth = Activation({"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55,
-                        "endo_sparse": 1.05},
-                       [np.flatnonzero(heart.lv_endocardium)[5],
-                        np.flatnonzero(heart.rv_endocardium)[5]], [0.0, 4.0])
+    truth = Activation(
+        {"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55, "endo_sparse": 1.05},
+        [np.flatnonzero(heart.lv_endocardium)[5], np.flatnonzero(heart.rv_endocardium)[5]],
+        [0.0, 4.0],
+    )
     return subject, simulated_qrs(heart, truth)
 
 
@@ -250,8 +285,7 @@ def test_each_shipped_recipe_is_byte_reproducible(tmp_path, small_subject, recip
     stop = {"max_simulations": n + 1}  # the initial population and one iteration
     for name in ("a", "b"):
         infer(subject, r, target=target, seed=5, out=tmp_path / name, stop=stop, progress="off")
-    assert (tmp_path / "a" / "posterior.csv").read_bytes() == \
-        (tmp_path / "b" / "posterior.csv").read_bytes()
+    assert (tmp_path / "a" / "posterior.csv").read_bytes() == (tmp_path / "b" / "posterior.csv").read_bytes()
 
 
 def test_a_wide_qrs_is_never_truncated(small_subject):
@@ -265,8 +299,7 @@ def test_a_wide_qrs_is_never_truncated(small_subject):
 
     subject, _ = small_subject
     t = np.arange(170.0)
-    data = np.stack([np.sin(2 * np.pi * (k + 1) * t / 170.0) * np.hanning(170)
-                     for k in range(8)])[None]
+    data = np.stack([np.sin(2 * np.pi * (k + 1) * t / 170.0) * np.hanning(170) for k in range(8)])[None]
     data[..., -1] += 0.05  # not flat at its end
     wide = ECG(data, ("I", "II", "V1", "V2", "V3", "V4", "V5", "V6"), 1000.0, "wide.csv")
     target, report = prepare_target(wide)
@@ -304,9 +337,21 @@ def test_kill_9_then_resume_gives_the_uninterrupted_result(tmp_path, round_trip)
 
     root = round_trip[0]
     out = tmp_path / "killed"
-    args = [sys.executable, "-m", "purkinfer.cli", "infer", HEART, "--recipe",
-            str(root / "recipe.toml"), "--target-ecg", str(root / "sim" / "ecg.csv"), "--out",
-            str(out), "--progress", "off"]
+    args = [
+        sys.executable,
+        "-m",
+        "purkinfer.cli",
+        "infer",
+        HEART,
+        "--recipe",
+        str(root / "recipe.toml"),
+        "--target-ecg",
+        str(root / "sim" / "ecg.csv"),
+        "--out",
+        str(out),
+        "--progress",
+        "off",
+    ]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     ckpt = out / "checkpoint.pt"
     deadline = time.time() + 600
@@ -337,18 +382,32 @@ def test_purkinje_full_from_a_lat_map_or_an_inference(tmp_path, round_trip, sour
     root, truth = round_trip[:2]
     roots = tmp_path / "roots.json"
     roots.write_text(json.dumps({"roots": truth["roots"]}))
-    extra = (["--roots", str(roots), "--lat", str(root / "sim" / "activation.vtu")] if source == "lat"
-             else ["--posterior", str(root / "run")])
+    extra = (
+        ["--roots", str(roots), "--lat", str(root / "sim" / "activation.vtu")]
+        if source == "lat"
+        else ["--posterior", str(root / "run")]
+    )
     code, _, err = cli("purkinje", HEART, "--config", "pk200", "--full", *extra, "--out", str(tmp_path / "net"))
     assert code == 0, err
     s = json.loads((tmp_path / "net" / "summary.json").read_text())
-    for key in ("pmj_candidates", "pmj_connected", "pmj_within_threshold_fraction", "pmj_lat_error_ms",
-                "pmj_density_per_mm2", "full_length_mm", "branches", "wall_time_s"):
+    for key in (
+        "pmj_candidates",
+        "pmj_connected",
+        "pmj_within_threshold_fraction",
+        "pmj_lat_error_ms",
+        "pmj_density_per_mm2",
+        "full_length_mm",
+        "branches",
+        "wall_time_s",
+    ):
         assert key in s, key
     assert set(s["pmj_density_per_mm2"]) == {"lv_dense", "lv_sparse", "rv_dense", "rv_sparse"}
     assert 0 < s["pmj_connected"] <= s["pmj_candidates"] and s["full_length_mm"] > s["network_length_mm"]
-    expected_roots = ([r["node"] for r in truth["roots"]] if source == "lat"
-                      else json.loads((root / "run" / "summary.json").read_text())["best_roots"])
+    expected_roots = (
+        [r["node"] for r in truth["roots"]]
+        if source == "lat"
+        else json.loads((root / "run" / "summary.json").read_text())["best_roots"]
+    )
     assert sorted(s["roots"]) == sorted(expected_roots)
     pmj = read_legacy_polydata(tmp_path / "net" / "monoalg3d_pmjs.vtk")
     assert len(pmj.vertices) >= s["pmj_connected"]  # PMJs, in µm

@@ -37,9 +37,11 @@ def joint_pmf(specs, total_min, total_max):
 
 
 GROUPS = torch.tensor([0, 1, 0, 1, 1, 0, 1, 2])  # sizes 3, 4, 1
-COUNTS = [{"count_min": 0, "count_max": 2, "count_mean": 0.5, "count_std": 1.0},
-          {"count_min": 1, "count_max": 3},  # uniform
-          {"count_min": 0, "count_max": 1, "count_mean": 1.0, "count_std": 0.7}]
+COUNTS = [
+    {"count_min": 0, "count_max": 2, "count_mean": 0.5, "count_std": 1.0},
+    {"count_min": 1, "count_max": 3},  # uniform
+    {"count_min": 0, "count_max": 1, "count_mean": 1.0, "count_std": 0.7},
+]
 
 
 def independent_specs():
@@ -83,8 +85,7 @@ def test_sampled_group_counts_follow_the_pmf():
 
 
 def test_a_group_can_be_forced_empty_or_full():
-    prior = RootSetPrior.per_group([0, 0, 1, 1, 1], [{"count_min": 0, "count_max": 0},
-                                                     {"count_min": 3, "count_max": 3}])
+    prior = RootSetPrior.per_group([0, 0, 1, 1, 1], [{"count_min": 0, "count_max": 0}, {"count_min": 3, "count_max": 3}])
     x = prior.sample((50,), generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(x, torch.tensor([[0.0, 0, 1, 1, 1]], dtype=torch.float64).expand(50, 5))
     assert float(prior.log_prob(torch.tensor([0.0, 0, 1, 1, 1]))) == pytest.approx(0.0, abs=1e-12)
@@ -119,8 +120,10 @@ def test_root_kernel_leaves_per_group_counts_invariant_under_a_flat_likelihood()
     fixed start must reach the per-group count distribution of the prior, never leave its support,
     and keep every candidate's inclusion frequency at its prior value."""
     groups = torch.tensor([0] * 7 + [1] * 9)
-    counts = [{"count_min": 0, "count_max": 3, "count_mean": 1.0, "count_std": 1.0},
-              {"count_min": 1, "count_max": 5, "count_mean": 3.0, "count_std": 1.5}]
+    counts = [
+        {"count_min": 0, "count_max": 3, "count_mean": 1.0, "count_std": 1.0},
+        {"count_min": 1, "count_max": 5, "count_mean": 3.0, "count_std": 1.5},
+    ]
     prior = RootSetPrior.per_group(groups, counts, total_min=2, total_max=6)
     gen = torch.Generator().manual_seed(11)
     weights = 0.5 + torch.rand(len(groups), dtype=torch.float64, generator=gen)  # non-uniform proposals
@@ -152,8 +155,7 @@ def test_root_kernel_leaves_per_group_counts_invariant_under_a_flat_likelihood()
 def test_out_of_support_proposals_are_rejected_before_simulation():
     """A proposal that breaks a group's range has ratio exactly 0 (log -inf): the samplers'
     MH pre-screen then never simulates it."""
-    prior = RootSetPrior.per_group([0, 0, 0, 1, 1, 1], [{"count_min": 1, "count_max": 1},
-                                                        {"count_min": 0, "count_max": 3}])
+    prior = RootSetPrior.per_group([0, 0, 0, 1, 1, 1], [{"count_min": 1, "count_max": 1}, {"count_min": 0, "count_max": 3}])
     kernel = RootKernel(prior, None, probabilities={"add": 0.5, "remove": 0.5, "move": 0, "swap": 0})
     start = torch.tensor([[True, False, False, False, False, False]]).expand(4000, 6)
     new, log_ratio, valid = kernel.propose(start, torch.Generator().manual_seed(2))
@@ -169,17 +171,21 @@ def recipe(roots, source="r.toml"):
 
 
 def test_recipe_per_ventricle_tables_build_the_prior():
-    r = recipe({"count_max": 5, "lv": {"count_min": 0, "count_max": 3, "count_mean": 1.0, "count_std": 1.0},
-                "rv": {"count_min": 1, "count_max": 4}})
+    r = recipe(
+        {
+            "count_max": 5,
+            "lv": {"count_min": 0, "count_max": 3, "count_mean": 1.0, "count_std": 1.0},
+            "rv": {"count_min": 1, "count_max": 4},
+        }
+    )
     ventricle = np.array([0] * 6 + [1] * 2)  # only 2 RV candidates: its max is capped at 2
     prior = root_set_prior(r.roots, ventricle, r.source)
     truth = joint_pmf([(0, 3, normal_pmf(0, 3, 1.0, 1.0)), (1, 2, np.full(2, 0.5))], 1, 5)
     for (a, b), p in truth.items():
         s = torch.zeros(8)
         s[:a] = 1
-        s[6:6 + b] = 1
-        assert float(prior.log_prob(s)) == pytest.approx(math.log(p) - math.log(math.comb(6, a) * math.comb(2, b)),
-                                                           abs=1e-10)
+        s[6 : 6 + b] = 1
+        assert float(prior.log_prob(s)) == pytest.approx(math.log(p) - math.log(math.comb(6, a) * math.comb(2, b)), abs=1e-10)
     one = root_set_prior(recipe({"count_min": 2, "count_max": 4}).roots, ventricle, "r.toml")
     assert one.n_groups == 1 and (one.count_min, one.count_max) == (2, 4)
 
@@ -201,25 +207,39 @@ def test_shipped_lbbb_recipe_has_no_lv_roots_under_lbbb_and_both_under_pk200():
     assert torch.isfinite(normal.log_prob(both))
 
 
-@pytest.mark.parametrize("roots,match", [
-    ({"lv": {"count_min": 0, "count_max": 2}}, r"r.toml: field 'prior.roots.rv': missing"),
-    ({"lv": {"count_min": 0, "count_max": 2}, "rv": {"count_max": 2}},
-     r"field 'prior.roots.rv.count_min': required"),
-    ({"lv": {"count_min": 0, "count_max": 2, "mean": 1}, "rv": {"count_min": 0, "count_max": 2}},
-     r"field 'prior.roots.lv.mean': unknown"),
-    ({"lv": {"count_min": -1, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
-     r"field 'prior.roots.lv.count_min': expected an integer >= 0"),
-    ({"lv": {"count_min": 3, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
-     r"field 'prior.roots.lv': count_min 3 > count_max 2"),
-    ({"lv": {"count_min": 0, "count_max": 2, "count_mean": 1.0}, "rv": {"count_min": 0, "count_max": 2}},
-     r"field 'prior.roots.lv.count_std': give count_mean and count_std together"),
-    ({"count_mean": 3.0, "lv": {"count_min": 0, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
-     r"field 'prior.roots.count_mean': with per-ventricle counts"),
-    ({"count_min": 5, "lv": {"count_min": 0, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
-     r"field 'prior.roots.count_min': 5 is above"),
-    ({"lv": 3, "rv": {"count_min": 0, "count_max": 2}}, r"field 'prior.roots.lv': expected a table"),
-    ({"la": {"count_min": 0, "count_max": 2}}, r"field 'prior.roots.la': unknown"),
-])
+@pytest.mark.parametrize(
+    "roots,match",
+    [
+        ({"lv": {"count_min": 0, "count_max": 2}}, r"r.toml: field 'prior.roots.rv': missing"),
+        ({"lv": {"count_min": 0, "count_max": 2}, "rv": {"count_max": 2}}, r"field 'prior.roots.rv.count_min': required"),
+        (
+            {"lv": {"count_min": 0, "count_max": 2, "mean": 1}, "rv": {"count_min": 0, "count_max": 2}},
+            r"field 'prior.roots.lv.mean': unknown",
+        ),
+        (
+            {"lv": {"count_min": -1, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
+            r"field 'prior.roots.lv.count_min': expected an integer >= 0",
+        ),
+        (
+            {"lv": {"count_min": 3, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
+            r"field 'prior.roots.lv': count_min 3 > count_max 2",
+        ),
+        (
+            {"lv": {"count_min": 0, "count_max": 2, "count_mean": 1.0}, "rv": {"count_min": 0, "count_max": 2}},
+            r"field 'prior.roots.lv.count_std': give count_mean and count_std together",
+        ),
+        (
+            {"count_mean": 3.0, "lv": {"count_min": 0, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
+            r"field 'prior.roots.count_mean': with per-ventricle counts",
+        ),
+        (
+            {"count_min": 5, "lv": {"count_min": 0, "count_max": 2}, "rv": {"count_min": 0, "count_max": 2}},
+            r"field 'prior.roots.count_min': 5 is above",
+        ),
+        ({"lv": 3, "rv": {"count_min": 0, "count_max": 2}}, r"field 'prior.roots.lv': expected a table"),
+        ({"la": {"count_min": 0, "count_max": 2}}, r"field 'prior.roots.la': unknown"),
+    ],
+)
 def test_recipe_root_errors_name_file_and_field(roots, match):
     with pytest.raises(ConfigError, match=match):
         recipe(roots)

@@ -67,8 +67,7 @@ def test_box_prior_with_ordering_has_exact_volume():
     dense, sparse = 1.0 + 0.9 * u[:, 0], 0.7 + 0.8 * u[:, 1]
     p_mc = float((dense >= sparse).double().mean())
     volume = 0.35 * 0.9 * 0.8 * p_mc
-    assert math.exp(-float(prior.log_prob(torch.tensor([0.4, 1.5, 1.0])))) == pytest.approx(
-        volume, rel=5e-3)
+    assert math.exp(-float(prior.log_prob(torch.tensor([0.4, 1.5, 1.0])))) == pytest.approx(volume, rel=5e-3)
     assert torch.isinf(prior.log_prob(torch.tensor([0.4, 1.1, 1.2])))
     s = prior.sample((5000,), generator=g)
     assert bool(prior.inside(s).all())
@@ -83,8 +82,7 @@ def test_transition_density_sums_to_one_and_matches_sampling(p_stay):
     weights = torch.linspace(0.5, 2.0, k, dtype=torch.float64)
     kernel = RootKernel(prior, ring(k), weights=weights)
     subsets = all_subsets(k)
-    old = torch.tensor([[1, 1, 0, 0, 1, 0, 0, 0], [1] * 8, [0, 0, 0, 1, 0, 0, 0, 0]],
-                       dtype=torch.bool)
+    old = torch.tensor([[1, 1, 0, 0, 1, 0, 0, 0], [1] * 8, [0, 0, 0, 1, 0, 0, 0, 0]], dtype=torch.bool)
     logk = kernel.log_transition(subsets, old, p_stay)
     assert torch.allclose(logk.exp().sum(0), torch.ones(3, dtype=torch.float64), atol=1e-12)
     g = torch.Generator().manual_seed(3)
@@ -94,7 +92,7 @@ def test_transition_density_sums_to_one_and_matches_sampling(p_stay):
     stay = torch.rand(n, generator=g) < p_stay
     new = torch.where(stay[:, None], start, new)
     codes = (new.long() * (2 ** torch.arange(k - 1, -1, -1))).sum(1)
-    freq = np.bincount(codes.numpy(), minlength=2 ** k)
+    freq = np.bincount(codes.numpy(), minlength=2**k)
     expected = logk[:, 0].exp().numpy() * n
     mask = expected > 0
     assert freq[~mask].sum() == 0
@@ -111,12 +109,14 @@ def _run_flat_chain(kernel, start, steps, generator):
     return x
 
 
-@pytest.mark.parametrize("k,cmin,cmax,mean,sd,from_prior,steps", [
-    (12, 3, 9, 6.0, 1.0, False, 100),   # convergence from one fixed set
-    (40, 10, 30, 18.0, 4.0, True, 80),  # stationarity with up to 30 roots (no k! cap)
-])
-def test_moves_leave_set_prior_invariant_under_flat_likelihood(k, cmin, cmax, mean, sd,
-                                                                from_prior, steps):
+@pytest.mark.parametrize(
+    "k,cmin,cmax,mean,sd,from_prior,steps",
+    [
+        (12, 3, 9, 6.0, 1.0, False, 100),  # convergence from one fixed set
+        (40, 10, 30, 18.0, 4.0, True, 80),  # stationarity with up to 30 roots (no k! cap)
+    ],
+)
+def test_moves_leave_set_prior_invariant_under_flat_likelihood(k, cmin, cmax, mean, sd, from_prior, steps):
     """After many flat-likelihood MH steps the count and the location frequencies must be those
     of the prior."""
     prior = RootSetPrior(k, cmin, cmax, mean, sd)
@@ -131,11 +131,12 @@ def test_moves_leave_set_prior_invariant_under_flat_likelihood(k, cmin, cmax, me
         start[:, :cmin] = True
     x = _run_flat_chain(kernel, start, steps, g)
     counts = np.bincount(x.sum(1).numpy(), minlength=k + 1)
-    assert counts[:cmin].sum() == 0 and counts[cmax + 1:].sum() == 0
+    assert counts[:cmin].sum() == 0 and counts[cmax + 1 :].sum() == 0
     expected = chains * prior.pmf.numpy()
     keep = expected >= 5
-    chi = stats.chisquare(counts[cmin:cmax + 1][keep],
-                          expected[keep] * counts[cmin:cmax + 1][keep].sum() / expected[keep].sum())
+    chi = stats.chisquare(
+        counts[cmin : cmax + 1][keep], expected[keep] * counts[cmin : cmax + 1][keep].sum() / expected[keep].sum()
+    )
     assert chi.pvalue > 1e-3, (counts, expected)
     incl = x.double().mean(0).numpy()
     p = float((prior.pmf * torch.arange(cmin, cmax + 1)).sum()) / k
@@ -148,8 +149,7 @@ def test_missing_hastings_correction_would_be_detected():
     visibly wrong count distribution, so the invariance test has power."""
     k = 12
     prior = RootSetPrior(k, 3, 9, 6.0, 1.0)
-    kernel = RootKernel(prior, ring(k), probabilities={"add": 0.5, "remove": 0.5, "move": 0,
-                                                       "swap": 0})
+    kernel = RootKernel(prior, ring(k), probabilities={"add": 0.5, "remove": 0.5, "move": 0, "swap": 0})
     g = torch.Generator().manual_seed(7)
     x = prior.sample((4000,), generator=g).bool()
     for _ in range(150):

@@ -35,10 +35,12 @@ def dense_reference(heart, lat, leads, n_samples, target):
     t = np.arange(n_samples)
     out = []
     for item in lat:
-        phi = {name: np.array([direct_tet_integral(heart.nodes, heart.tetrahedra,
-                                                   (k >= item).astype(float),
-                                                   heart.electrodes[name]) for k in t])
-               for name in STANDARD_ELECTRODES}
+        phi = {
+            name: np.array(
+                [direct_tet_integral(heart.nodes, heart.tetrahedra, (k >= item).astype(float), heart.electrodes[name]) for k in t]
+            )
+            for name in STANDARD_ELECTRODES
+        }
         lead = textbook_leads(phi)
         out.append(np.stack([lead[name] for name in leads]))
     x = np.stack(out)
@@ -56,15 +58,13 @@ def dense_reference(heart, lat, leads, n_samples, target):
 
 @pytest.fixture(scope="module")
 def heart():
-    return box_heart((8, 6, 5), spacing=1.5, jitter=0.2,
-                     electrodes=standard_electrodes((6.0, 4.5, 3.75), radius=60.0))
+    return box_heart((8, 6, 5), spacing=1.5, jitter=0.2, electrodes=standard_electrodes((6.0, 4.5, 3.75), radius=60.0))
 
 
 def test_simulator_equals_dense_independent_pipeline(heart):
     rng = np.random.default_rng(0)
     target = ECG(rng.normal(size=(12, 40)).cumsum(-1), STANDARD_LEADS, 1000.0, "target.csv")
-    sim = Simulator(heart, STANDARD_LEADS, target, duration_ms=40,
-                    eikonal=PointSourceEikonal(heart), dtype=torch.float64)
+    sim = Simulator(heart, STANDARD_LEADS, target, duration_ms=40, eikonal=PointSourceEikonal(heart), dtype=torch.float64)
     speeds = torch.tensor([[0.6, 0.4, 0.3, 1.5, 1.0], [0.4, 0.4, 0.3, 1.5, 1.0]])
     roots = torch.tensor([[0, 300, -1], [150, -1, -1]])
     times = torch.tensor([[5.0, 9.0, -1.0], [2.0, -1.0, -1.0]])
@@ -90,8 +90,7 @@ def test_simulator_defaults_and_validation(heart):
     assert available_leads(heart) == STANDARD_LEADS
     limb_only = heart.replace(electrodes={k: heart.electrodes[k] for k in ("RA", "LA", "LL")})
     assert available_leads(limb_only) == STANDARD_LEADS[:6]
-    sim = Simulator(heart, ("I", "V2"), eikonal=PointSourceEikonal(heart), duration_ms=30,
-                    lowpass_hz=150.0)
+    sim = Simulator(heart, ("I", "V2"), eikonal=PointSourceEikonal(heart), duration_ms=30, lowpass_hz=150.0)
     out = sim(torch.tensor([0.5, 0.4, 0.3, 1.0, 1.0]), torch.tensor([0]), torch.tensor([0.0]))
     assert out.data.shape == (1, 2, 30) and sim.target is None
     with pytest.raises(SimulationError, match="'speeds'"):
@@ -101,8 +100,7 @@ def test_simulator_defaults_and_validation(heart):
     with pytest.raises(SimulationError, match="no root"):
         sim(torch.ones(1, 5), torch.full((1, 2), -1), torch.zeros(1, 2))
     with pytest.raises(ECGError, match="sampling_hz"):
-        Simulator(heart, target=ECG(np.ones((12, 40)), STANDARD_LEADS, 500.0),
-                  eikonal=PointSourceEikonal(heart))
+        Simulator(heart, target=ECG(np.ones((12, 40)), STANDARD_LEADS, 500.0), eikonal=PointSourceEikonal(heart))
 
 
 def test_simulator_with_the_project_eikonal_matches_it():

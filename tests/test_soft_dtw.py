@@ -62,11 +62,11 @@ def test_values_equal_tslearn(backend, shape):
     y = rng.normal(size=(b, leads, t2))
     for gamma in (1.0, 0.1):
         ours = soft_dtw(torch.from_numpy(x), torch.from_numpy(y), gamma, backend=backend)
-        ref = np.array([[tslearn_metrics.soft_dtw(x[i, k][:, None], y[i, k][:, None], gamma=gamma)
-                         for k in range(leads)] for i in range(b)])
+        ref = np.array(
+            [[tslearn_metrics.soft_dtw(x[i, k][:, None], y[i, k][:, None], gamma=gamma) for k in range(leads)] for i in range(b)]
+        )
         np.testing.assert_allclose(ours.numpy(), ref, rtol=1e-10, atol=1e-12)
-        ours32 = soft_dtw(torch.from_numpy(x).float(), torch.from_numpy(y).float(), gamma,
-                          backend=backend)
+        ours32 = soft_dtw(torch.from_numpy(x).float(), torch.from_numpy(y).float(), gamma, backend=backend)
         assert ours32.dtype == torch.float32
         np.testing.assert_allclose(ours32.double().numpy(), ref, rtol=1e-5, atol=1e-5)
 
@@ -81,8 +81,7 @@ def test_broadcast_target_and_ecg_inputs(backend):
     assert ours.shape == (4, 3)
     for i in range(4):
         for k in range(3):
-            assert ours[i, k].item() == pytest.approx(
-                reference_soft_dtw(x.data[i, k], y.data[0, k], 0.5), rel=1e-10)
+            assert ours[i, k].item() == pytest.approx(reference_soft_dtw(x.data[i, k], y.data[0, k], 0.5), rel=1e-10)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -134,23 +133,27 @@ def test_band_matches_masked_reference_and_tslearn_dtw(backend):
     y = rng.normal(size=(2, 2, 7))
     for radius in (0, 1, 3):
         mask = band_mask(10, 7, radius)
-        v = soft_dtw(torch.from_numpy(x), torch.from_numpy(y), 0.5, band=radius,
-                     backend=backend).numpy()
-        ref = np.array([[reference_soft_dtw(x[i, k], y[i, k], 0.5, mask) for k in range(2)]
-                        for i in range(2)])
+        v = soft_dtw(torch.from_numpy(x), torch.from_numpy(y), 0.5, band=radius, backend=backend).numpy()
+        ref = np.array([[reference_soft_dtw(x[i, k], y[i, k], 0.5, mask) for k in range(2)] for i in range(2)])
         np.testing.assert_allclose(v, ref, rtol=1e-10)
         full = soft_dtw(torch.from_numpy(x), torch.from_numpy(y), 0.5, backend=backend).numpy()
-        assert np.all(v >= full - 1e-12)      # soft-min over fewer paths is larger
+        assert np.all(v >= full - 1e-12)  # soft-min over fewer paths is larger
     wide = soft_dtw(torch.from_numpy(x), torch.from_numpy(y), 0.5, band=10, backend=backend)
     np.testing.assert_allclose(wide.numpy(), full, rtol=1e-12)
 
     tslearn_metrics = pytest.importorskip("tslearn.metrics")
     np.testing.assert_array_equal(band_mask(10, 7, 2), tslearn_metrics.sakoe_chiba_mask(10, 7, 2))
     hard = soft_dtw(torch.from_numpy(x), torch.from_numpy(y), 1e-4, band=2, backend=backend)
-    ref = np.array([[tslearn_metrics.dtw(x[i, k][:, None], y[i, k][:, None],
-                                         global_constraint="sakoe_chiba",
-                                         sakoe_chiba_radius=2) ** 2 for k in range(2)]
-                    for i in range(2)])
+    ref = np.array(
+        [
+            [
+                tslearn_metrics.dtw(x[i, k][:, None], y[i, k][:, None], global_constraint="sakoe_chiba", sakoe_chiba_radius=2)
+                ** 2
+                for k in range(2)
+            ]
+            for i in range(2)
+        ]
+    )
     np.testing.assert_allclose(hard.numpy(), ref, atol=1e-4 * math.log(3) * 16)
 
 
@@ -167,14 +170,14 @@ def test_lengths_equal_trimmed_inputs(backend, band):
     v = soft_dtw(xg, yg, 0.4, band, backend, lengths=n1, y_lengths=n2)
     v.sum().backward()
     for b in range(5):
-        xb = x[b:b + 1, :, :n1[b]].clone().requires_grad_()
-        yb = y[b:b + 1, :, :n2[b]].clone().requires_grad_()
+        xb = x[b : b + 1, :, : n1[b]].clone().requires_grad_()
+        yb = y[b : b + 1, :, : n2[b]].clone().requires_grad_()
         ref = soft_dtw(xb, yb, 0.4, band, backend)
         ref.sum().backward()
-        torch.testing.assert_close(v[b:b + 1].detach(), ref.detach(), rtol=1e-12, atol=1e-12)
-        torch.testing.assert_close(xg.grad[b, :, :n1[b]], xb.grad[0], rtol=1e-10, atol=1e-12)
-        torch.testing.assert_close(yg.grad[b, :, :n2[b]], yb.grad[0], rtol=1e-10, atol=1e-12)
-        assert (xg.grad[b, :, n1[b]:] == 0).all() and (yg.grad[b, :, n2[b]:] == 0).all()
+        torch.testing.assert_close(v[b : b + 1].detach(), ref.detach(), rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(xg.grad[b, :, : n1[b]], xb.grad[0], rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(yg.grad[b, :, : n2[b]], yb.grad[0], rtol=1e-10, atol=1e-12)
+        assert (xg.grad[b, :, n1[b] :] == 0).all() and (yg.grad[b, :, n2[b] :] == 0).all()
     with pytest.raises(ECGError, match="lengths"):
         soft_dtw(x, y, lengths=torch.tensor([15, 1, 1, 1, 1]))
 
@@ -190,9 +193,10 @@ def test_divergence_zero_on_identical_and_nonnegative():
         assert (d > 0).all()
         # against the definition, term by term, with the reference recursion
         i, k = 3, 1
-        ref = (reference_soft_dtw(x[i, k].numpy(), y[i, k].numpy(), gamma)
-               - 0.5 * (reference_soft_dtw(x[i, k].numpy(), x[i, k].numpy(), gamma)
-                        + reference_soft_dtw(y[i, k].numpy(), y[i, k].numpy(), gamma)))
+        ref = reference_soft_dtw(x[i, k].numpy(), y[i, k].numpy(), gamma) - 0.5 * (
+            reference_soft_dtw(x[i, k].numpy(), x[i, k].numpy(), gamma)
+            + reference_soft_dtw(y[i, k].numpy(), y[i, k].numpy(), gamma)
+        )
         assert d[i, k].item() == pytest.approx(ref, rel=1e-10)
 
 

@@ -50,8 +50,7 @@ def inside_myocardium(x):
 
 def boundary_nodes(tets):
     """Nodes of faces that belong to one tetrahedron only."""
-    faces = np.sort(np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]],
-                                    tets[:, [1, 2, 3]]]), axis=1)
+    faces = np.sort(np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]], tets[:, [1, 2, 3]]]), axis=1)
     n = tets.max() + 1
     key = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]
     _, first, count = np.unique(key, return_index=True, return_counts=True)
@@ -89,8 +88,10 @@ def surface(heart, local):
 
 def test_is_a_valid_heart_of_adult_size(heart):
     assert isinstance(heart, Heart) and heart.name == "synthetic"
-    print(f"\nsynthetic default: {heart.n_nodes} nodes, {heart.n_tetrahedra} tetrahedra, "
-          f"{heart.volume_ml:.1f} ml, LV endo {heart.lv_endocardium.sum()}, RV endo {heart.rv_endocardium.sum()}")
+    print(
+        f"\nsynthetic default: {heart.n_nodes} nodes, {heart.n_tetrahedra} tetrahedra, "
+        f"{heart.volume_ml:.1f} ml, LV endo {heart.lv_endocardium.sum()}, RV endo {heart.rv_endocardium.sum()}"
+    )
     assert 100 < heart.volume_ml < 200
     # mean edge length is the requested spacing
     assert heart.edge_lengths.mean() == pytest.approx(1.2, rel=0.05)
@@ -109,10 +110,12 @@ def test_volume_matches_analytic_shell():
     analytic_ml = count * h**3 / 1000.0
     mesh = synthetic_biventricle()
     assert mesh.volume_ml == pytest.approx(analytic_ml, rel=0.02)
+
     # the LV shell alone has a closed form: pi r^2 (H - (H^3 - d^3) / (3 L^2)) per spheroid cut at
     # height d above its centre, H = L + d
     def cut_spheroid(r, length, d):
         return np.pi * r**2 * ((length + d) - (length**3 + d**3) / (3 * length**2))
+
     lv_shell = cut_spheroid(32, 72, 10) - cut_spheroid(22, 64, 10)
     assert 0.6 * mesh.volume_ml * 1000 < lv_shell < mesh.volume_ml * 1000
 
@@ -128,8 +131,9 @@ def test_mesh_is_connected_and_well_shaped(heart):
     assert (vol > 0).all()
     # volume relative to the cube of the longest edge: 1/12 for the BCC lattice's tetrahedra
     # (cube side a, volume a^3 / 12, longest edge a), 0.118 for a regular one
-    longest = np.max([np.linalg.norm(x[:, i] - x[:, j], axis=1)
-                      for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))], axis=0)
+    longest = np.max(
+        [np.linalg.norm(x[:, i] - x[:, j], axis=1) for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))], axis=0
+    )
     quality = vol / longest**3
     assert np.median(quality) == pytest.approx(1 / 12, rel=1e-6)
     assert np.quantile(quality, 0.001) > 0.004
@@ -254,8 +258,10 @@ def test_fibre_helix_angles(heart, local, surface):
     assert np.median(h_sept) == pytest.approx(60, abs=1)
     epi_lv = surface["epi"] & on["lv_epi"] & keep
     epi_rv = surface["epi"] & on["rv_epi"] & keep
-    h_epi = np.r_[_helix(f[b[epi_lv]], normal(x[epi_lv], C, LV_EPI), e_l[b[epi_lv]]),
-                  _helix(f[b[epi_rv]], normal(x[epi_rv], RV_C, RV_EPI), e_l[b[epi_rv]])]
+    h_epi = np.r_[
+        _helix(f[b[epi_lv]], normal(x[epi_lv], C, LV_EPI), e_l[b[epi_lv]]),
+        _helix(f[b[epi_rv]], normal(x[epi_rv], RV_C, RV_EPI), e_l[b[epi_rv]]),
+    ]
     assert np.median(h_epi) == pytest.approx(-60, abs=1)
     assert np.quantile(np.abs(h_epi + 60), 0.9) < 5
     # frame orthonormal and the sheet is transmural
@@ -294,8 +300,7 @@ def test_deterministic_and_memoised():
 
     a = synthetic._build.__wrapped__(2.5, BiventricleShape(), Torso())
     b = synthetic._build.__wrapped__(2.5, BiventricleShape(), Torso())
-    for name in ("nodes", "tetrahedra", "fibre", "sheet", "normal", "ab", "rt", "tm", "tv",
-                 "lv_endocardium", "rv_endocardium"):
+    for name in ("nodes", "tetrahedra", "fibre", "sheet", "normal", "ab", "rt", "tm", "tv", "lv_endocardium", "rv_endocardium"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert synthetic_biventricle(2.5) is synthetic_biventricle(2.5)
     assert a.edge_lengths.mean() == pytest.approx(2.5, rel=0.06)

@@ -36,8 +36,7 @@ def test_endo_factor_search_reaches_the_requested_duration(target):
 
 
 def test_endo_factor_search_stops_at_an_unreachable_target():
-    runs, best = endo_factor_search(lambda k: {"qrs_duration_ms": _qrs(k), "factor": k}, 40.0, 3.0, (1.0, 60.0),
-                                    1.0, 8)
+    runs, best = endo_factor_search(lambda k: {"qrs_duration_ms": _qrs(k), "factor": k}, 40.0, 3.0, (1.0, 60.0), 1.0, 8)
     assert best["factor"] == pytest.approx(60.0)  # the upper bound: as short as this wall allows
     assert best["qrs_duration_ms"] > 40.0 + 1.0
     assert len(runs) < 8  # gave up at the bound instead of burning runs
@@ -68,8 +67,9 @@ def _analytic_heart(balance: bool, k_lv: float = 3.0, k_rv: float = 6.0, grip: f
         return {"factor": k, "rv_ratio": r, "qrs_duration_ms": _qrs(k), "lags": {"lv": lv - 30, "rv": rv - 30, "rv_lat": rv}}
 
     def search():
-        return balanced_factor_search(simulate, 100.0, 2.0, (1.0, 60.0), 2.0, 8,
-                                      lags=(lambda run: run["lags"]) if balance else None)
+        return balanced_factor_search(
+            simulate, 100.0, 2.0, (1.0, 60.0), 2.0, 8, lags=(lambda run: run["lags"]) if balance else None
+        )
 
     return search, calls
 
@@ -155,9 +155,17 @@ def test_largest_component_drops_islands():
     g = VoxelGrid.box((4.0, 2.0, 2.0), 1.0)
     ijk = np.concatenate([g.ijk, [[9, 9, 9]]])
     n = len(ijk)
-    grid = VoxelGrid(shape=(10, 10, 10), dx=1.0, origin=np.zeros(3), ijk=ijk, fibre=np.tile([1.0, 0, 0], (n, 1)),
-                     sheet=np.tile([0, 1.0, 0], (n, 1)), normal=np.tile([0, 0, 1.0], (n, 1)),
-                     endocardium=np.zeros(n, bool), coords={"tm": np.arange(n, dtype=float)})
+    grid = VoxelGrid(
+        shape=(10, 10, 10),
+        dx=1.0,
+        origin=np.zeros(3),
+        ijk=ijk,
+        fibre=np.tile([1.0, 0, 0], (n, 1)),
+        sheet=np.tile([0, 1.0, 0], (n, 1)),
+        normal=np.tile([0, 0, 1.0], (n, 1)),
+        endocardium=np.zeros(n, bool),
+        coords={"tm": np.arange(n, dtype=float)},
+    )
     clean = largest_component(grid)
     assert clean.n_cells == g.n_cells
     assert np.array_equal(clean.coords["tm"], np.arange(g.n_cells, dtype=float))
@@ -172,8 +180,9 @@ def test_select_cells_cuts_every_per_cell_field_alike():
 
     g = VoxelGrid.box((3.0, 2.0, 1.0), 1.0)
     n = g.n_cells
-    g = dataclasses.replace(g, endocardium=np.arange(n) % 2 == 0, endo_scale=1.0 + np.arange(n),
-                            coords={"tm": np.linspace(0, 1, n)})
+    g = dataclasses.replace(
+        g, endocardium=np.arange(n) % 2 == 0, endo_scale=1.0 + np.arange(n), coords={"tm": np.linspace(0, 1, n)}
+    )
     keep = np.array([0, 2, 5])
     for sel in (keep, np.isin(np.arange(n), keep)):
         sub = select_cells(g, sel)
@@ -225,14 +234,24 @@ def synthetic_twin(tmp_path_factory):
     times = ps.root_times(cond)
     lv = np.flatnonzero(ps.candidate_ventricle == 0)
     rv = np.flatnonzero(ps.candidate_ventricle == 1)
-    pick = np.concatenate([lv[np.linspace(0, len(lv) - 1, 4).round().astype(int)],
-                           rv[np.linspace(0, len(rv) - 1, 2).round().astype(int)]])
-    act = Activation({"fibre": 0.65, "sheet": 0.4, "normal": 0.3, "endo_dense": 1.5, "endo_sparse": 1.0},
-                     ps.candidates[pick], times[pick])
+    pick = np.concatenate(
+        [lv[np.linspace(0, len(lv) - 1, 4).round().astype(int)], rv[np.linspace(0, len(rv) - 1, 2).round().astype(int)]]
+    )
+    act = Activation(
+        {"fibre": 0.65, "sheet": 0.4, "normal": 0.3, "endo_dense": 1.5, "endo_sparse": 1.0}, ps.candidates[pick], times[pick]
+    )
     target = simulated_qrs(heart, act)
     out = tmp_path_factory.mktemp("twin")
-    options = TwinOptions(cell_model="ms", purkinje_model="ms", dx=2.0, dt=0.05, purkinje_dx=0.2,
-                          endo_layer_cubes=1, qrs_tolerance_ms=2.0, max_runs=6)
+    options = TwinOptions(
+        cell_model="ms",
+        purkinje_model="ms",
+        dx=2.0,
+        dt=0.05,
+        purkinje_dx=0.2,
+        endo_layer_cubes=1,
+        qrs_tolerance_ms=2.0,
+        max_runs=6,
+    )
     cache = out / "cache"
     twin = Twin(heart, act, target, cond, options, out=out / "run", cache=cache, system=ps)
     summary = twin.run_all(("roots", "minimal", "full"))
@@ -283,14 +302,35 @@ def test_outputs_resume_and_cache(synthetic_twin, monkeypatch):
 
     _, _, (heart, act, target, cond, options, out, cache, ps) = synthetic_twin
     run = out / "run"
-    for name in ("summary.json", "ecg_overlay.png", "lat_maps.png", "pcc_qrs.png", "ecg_clinical.csv",
-                 "ecg_eikonal.csv", "activation_roots.vtu", "network_minimal.vtp", "network_full.vtp",
-                 "roots/ecg.csv", "minimal/lat.npz", "full/result.json"):
+    for name in (
+        "summary.json",
+        "ecg_overlay.png",
+        "lat_maps.png",
+        "pcc_qrs.png",
+        "ecg_clinical.csv",
+        "ecg_eikonal.csv",
+        "activation_roots.vtu",
+        "network_minimal.vtp",
+        "network_full.vtp",
+        "roots/ecg.csv",
+        "minimal/lat.npz",
+        "full/result.json",
+    ):
         assert (run / name).is_file(), name
     written = json.loads((run / "summary.json").read_text())
-    for field in ("pcc_clinical", "pcc_clinical_per_lead", "qrs_duration_ms", "qrs_duration_clinical_ms",
-                  "pcc_eikonal", "lat_mae_ms", "lat_pearson", "endo_scaling_factor", "monodomain_runs",
-                  "wall_time_s", "conductivities"):
+    for field in (
+        "pcc_clinical",
+        "pcc_clinical_per_lead",
+        "qrs_duration_ms",
+        "qrs_duration_clinical_ms",
+        "pcc_eikonal",
+        "lat_mae_ms",
+        "lat_pearson",
+        "endo_scaling_factor",
+        "monodomain_runs",
+        "wall_time_s",
+        "conductivities",
+    ):
         assert field in written["configurations"]["minimal"], field
     # resume: nothing is simulated again, the results are those written
     again = Twin(heart, act, target, cond, options, out=run, cache=cache, system=ps, resume=True)
@@ -345,8 +385,22 @@ def test_cli_inputs_are_checked(tmp_path, capsys):
 
     target = tmp_path / "qrs.csv"
     simulated_qrs(load_subject("synthetic:4").heart, Activation.read(params)).to_csv(target)
-    code = main(["twin", "synthetic:4", "--params", str(params), "--conduction", "simultaneous", "--target-ecg",
-                 str(target), "--conduction-system", "minimal", "--out", str(tmp_path / "b")])
+    code = main(
+        [
+            "twin",
+            "synthetic:4",
+            "--params",
+            str(params),
+            "--conduction",
+            "simultaneous",
+            "--target-ecg",
+            str(target),
+            "--conduction-system",
+            "minimal",
+            "--out",
+            str(tmp_path / "b"),
+        ]
+    )
     assert code == 2
     assert "simultaneous" in capsys.readouterr().err
     code = main(["twin", "synthetic:4", "--params", str(params), "--dx", "-1", "--out", str(tmp_path / "c")])

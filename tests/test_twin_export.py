@@ -63,13 +63,35 @@ def _legacy_vtk(path):
 # ------------------------------------------------------------------------------------------ MonoAlg3D
 def test_monoalg3d_input_set_parses_back_in_micrometres(twin, tmp_path):
     grid, network, stimuli, his = twin
-    paths = write_monoalg3d(tmp_path / "ma3d", grid, SIGMA, network=network, purkinje_sigma=SIGMA_PK, r_pmj=500.0,
-                            n_pmj=20, stimuli=stimuli, his=his, tissue_model="bueno_orovio",
-                            purkinje_model="trovato2020", dt=0.02, t_end=150.0)
+    paths = write_monoalg3d(
+        tmp_path / "ma3d",
+        grid,
+        SIGMA,
+        network=network,
+        purkinje_sigma=SIGMA_PK,
+        r_pmj=500.0,
+        n_pmj=20,
+        stimuli=stimuli,
+        his=his,
+        tissue_model="bueno_orovio",
+        purkinje_model="trovato2020",
+        dt=0.02,
+        t_end=150.0,
+    )
     ini = configparser.ConfigParser(interpolation=None)
     ini.read(paths["ini"])
-    for section in ("main", "save_result", "update_monodomain", "assembly_matrix", "linear_system_solver", "domain",
-                    "ode_solver", "purkinje", "purkinje_ode_solver", "purkinje_stim_his"):
+    for section in (
+        "main",
+        "save_result",
+        "update_monodomain",
+        "assembly_matrix",
+        "linear_system_solver",
+        "domain",
+        "ode_solver",
+        "purkinje",
+        "purkinje_ode_solver",
+        "purkinje_stim_his",
+    ):
         assert ini.has_section(section), section
     # every file the .ini names exists
     named = [ini[s][k] for s in ini.sections() for k in ini[s] if k.endswith("_file") and k != "library_file"]
@@ -105,7 +127,7 @@ def test_monoalg3d_input_set_parses_back_in_micrometres(twin, tmp_path):
     fib = np.loadtxt(paths["fibres"])
     assert fib.shape == (grid.n_cells, 9)
     for k in range(3):
-        np.testing.assert_allclose(np.linalg.norm(fib[:, 3 * k:3 * k + 3], axis=1), 1.0, atol=1e-7)
+        np.testing.assert_allclose(np.linalg.norm(fib[:, 3 * k : 3 * k + 3], axis=1), 1.0, atol=1e-7)
     np.testing.assert_allclose(fib[:, :3], grid.fibre, atol=1e-8)
     # stimuli: count + exact cell centres, current negated
     for k, st in enumerate(stimuli):
@@ -143,8 +165,7 @@ def test_monoalg3d_roots_only_and_transmural_tor_ord(twin, tmp_path):
 def test_monoalg3d_centres_are_exact_on_its_lattice(tmp_path):
     """0.35 mm x 1000 is not 350 in floating point; MonoAlg3D matches centres exactly."""
     grid = VoxelGrid.box((1.4, 0.7, 0.35), 0.35, origin=(-3.0, 2.0, 1.0))
-    paths = write_monoalg3d(tmp_path, grid, SIGMA, stimuli=[Stimulus(np.array([0]), 0.0, 2.0, 50.0)],
-                            tissue_model="ms")
+    paths = write_monoalg3d(tmp_path, grid, SIGMA, stimuli=[Stimulus(np.array([0]), 0.0, 2.0, 50.0)], tissue_model="ms")
     first = paths["mesh"].read_text().splitlines()[0].split(",")
     assert first[:6] == ["175", "175", "175", "175", "175", "175"]
     c = np.array([[float(v) for v in ln.split(",")[:3]] for ln in paths["mesh"].read_text().splitlines()])
@@ -154,23 +175,25 @@ def test_monoalg3d_centres_are_exact_on_its_lattice(tmp_path):
 # ------------------------------------------------------------------------------------------ openCARP
 def test_opencarp_files_parse_back(twin, tmp_path):
     grid, _, stimuli, _ = twin
-    paths = write_opencarp(tmp_path / "carp", grid, SIGMA, stimuli=stimuli, tissue_model="tt06:endo", dt=0.01,
-                           t_end=120.0, stem="biv")
+    paths = write_opencarp(
+        tmp_path / "carp", grid, SIGMA, stimuli=stimuli, tissue_model="tt06:endo", dt=0.01, t_end=120.0, stem="biv"
+    )
     pts = read_pts(paths["pts"])
     blocks, tags, order = read_elem(paths["elem"])
     assert [b[0] for b in blocks] == ["hexahedron"] and np.array_equal(order, np.arange(grid.n_cells))
     hexes = blocks[0][1]
     assert hexes.shape == (grid.n_cells, 8)
-    corners = {tuple(c) for c in (grid.ijk[:, None, :] + np.array(np.meshgrid([0, 1], [0, 1], [0, 1])).reshape(3, -1).T)
-               .reshape(-1, 3).tolist()}
+    corners = {
+        tuple(c)
+        for c in (grid.ijk[:, None, :] + np.array(np.meshgrid([0, 1], [0, 1], [0, 1])).reshape(3, -1).T).reshape(-1, 3).tolist()
+    }
     assert len(pts) == len(corners)
     # um = 1000 x mm; node 0 is the cube's lower corner, 1/3/4 step +x/+y/+z (VTK hexahedron order)
     lower = 1000.0 * (grid.origin + grid.ijk * grid.dx)
     np.testing.assert_allclose(pts[hexes[:, 0]], lower, atol=1e-4)
     h = 1000.0 * grid.dx
     for node, step in ((1, (h, 0, 0)), (2, (h, h, 0)), (3, (0, h, 0)), (4, (0, 0, h)), (6, (h, h, h)), (7, (0, h, h))):
-        np.testing.assert_allclose(pts[hexes[:, node]] - pts[hexes[:, 0]], np.broadcast_to(step, (grid.n_cells, 3)),
-                                   atol=1e-4)
+        np.testing.assert_allclose(pts[hexes[:, node]] - pts[hexes[:, 0]], np.broadcast_to(step, (grid.n_cells, 3)), atol=1e-4)
     assert np.array_equal(tags == 2, grid.endocardium) and set(np.unique(tags)) == {1, 2}
     f, s = read_lon(paths["lon"], grid.n_cells)
     assert paths["lon"].read_text().splitlines()[0] == "2"
@@ -192,9 +215,12 @@ def test_opencarp_files_parse_back(twin, tmp_path):
     for k, st in enumerate(stimuli):
         vtx = read_vtx(par[f"stimulus[{k}].vtx_file"] + ".vtx", len(pts))
         assert paths[f"vtx_{k}"].read_text().splitlines()[1] == "intra"
-        cube_nodes = {tuple(c) for c in (grid.ijk[np.unique(st.cells)][:, None, :]
-                                          + np.array(np.meshgrid([0, 1], [0, 1], [0, 1])).reshape(3, -1).T)
-                      .reshape(-1, 3).tolist()}
+        cube_nodes = {
+            tuple(c)
+            for c in (grid.ijk[np.unique(st.cells)][:, None, :] + np.array(np.meshgrid([0, 1], [0, 1], [0, 1])).reshape(3, -1).T)
+            .reshape(-1, 3)
+            .tolist()
+        }
         assert vtx.size == len(cube_nodes) == np.unique(vtx).size
         got = {tuple(v) for v in np.round((pts[vtx] / 1000.0 - grid.origin) / grid.dx).astype(int).tolist()}
         assert got == cube_nodes

@@ -52,19 +52,23 @@ def make_cohort(root: Path, args) -> Path:
     from purkinfer.pipeline import simulated_qrs
     from purkinfer.subjects import load_subject
 
-    (root / "recipe.toml").write_text(RECIPE.format(particles=args.particles,
-                                                    simulations=args.simulations))
+    (root / "recipe.toml").write_text(RECIPE.format(particles=args.particles, simulations=args.simulations))
     heart = load_subject(f"synthetic:{args.spacing:g}").heart
-    truth = Activation({"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55,
-                        "endo_sparse": 1.05},
-                       root_nodes=[np.flatnonzero(heart.lv_endocardium)[0],
-                                   np.flatnonzero(heart.rv_endocardium)[0]], root_times=[0.0, 5.0])
+    truth = Activation(
+        {"fibre": 0.65, "sheet": 0.42, "normal": 0.48, "endo_dense": 1.55, "endo_sparse": 1.05},
+        root_nodes=[np.flatnonzero(heart.lv_endocardium)[0], np.flatnonzero(heart.rv_endocardium)[0]],
+        root_times=[0.0, 5.0],
+    )
     simulated_qrs(heart, truth).to_csv(root / "target.csv")
-    jobs = "".join(f'[[jobs]]\nsubject = "syn"\nconduction = "{("pk200", "simultaneous")[k % 2]}"\n'
-                   f"seed = {k // 2 + 1}\n" for k in range(args.jobs))
+    jobs = "".join(
+        f'[[jobs]]\nsubject = "syn"\nconduction = "{("pk200", "simultaneous")[k % 2]}"\nseed = {k // 2 + 1}\n'
+        for k in range(args.jobs)
+    )
     path = root / "cohort.toml"
-    path.write_text(f'recipe = "recipe.toml"\n[[subjects]]\nsubject = "synthetic:{args.spacing:g}"\n'
-                    f'name = "syn"\ntarget = "target.csv"\n{jobs}')
+    path.write_text(
+        f'recipe = "recipe.toml"\n[[subjects]]\nsubject = "synthetic:{args.spacing:g}"\n'
+        f'name = "syn"\ntarget = "target.csv"\n{jobs}'
+    )
     return path
 
 
@@ -76,8 +80,7 @@ def plain_loop(jobs, out: Path) -> float:
     set_threads(1, 1)
     t0 = time.perf_counter()
     for job in jobs:
-        infer(job.subject_spec, job.recipe, job.conduction, target=job.target, seed=job.seed,
-              out=out / job.id, progress="off")
+        infer(job.subject_spec, job.recipe, job.conduction, target=job.target, seed=job.seed, out=out / job.id, progress="off")
     return time.perf_counter() - t0
 
 
@@ -111,36 +114,49 @@ def main():
         t_loop = plain_loop(jobs, root / "loop")
         t_one, job_one = dask_run(jobs, root / "dask1", 1)
         t_two, job_two = dask_run(jobs, root / "dask2", 2)
-        identical = all((root / "loop" / j.id / "posterior.csv").read_bytes()
-                        == (root / d / j.id / "posterior.csv").read_bytes()
-                        for j in jobs for d in ("dask1", "dask2"))
-    per_hour = {name: 3600.0 * len(jobs) / t for name, t in
-                (("dask-2-workers", t_two), ("dask-1-worker", t_one), ("plain-loop", t_loop))}
+        identical = all(
+            (root / "loop" / j.id / "posterior.csv").read_bytes() == (root / d / j.id / "posterior.csv").read_bytes()
+            for j in jobs
+            for d in ("dask1", "dask2")
+        )
+    per_hour = {
+        name: 3600.0 * len(jobs) / t for name, t in (("dask-2-workers", t_two), ("dask-1-worker", t_one), ("plain-loop", t_loop))
+    }
     rows = [("plain loop (1 thread)", t_loop), ("dask, 1 worker", t_one), ("dask, 2 workers", t_two)]
     for name, t in rows:
-        print(f"{name:>24}: {t:7.1f} s for {len(jobs)} jobs = {3600 * len(jobs) / t:7.1f} jobs/hour",
-              file=sys.stderr)
-    print(f"Dask overhead (1 worker vs loop): {t_one - t_loop:+.1f} s in all, "
-          f"{(t_one - t_loop) / len(jobs):+.2f} s per job; 2 workers speed-up {t_one / t_two:.2f}x; "
-          f"posteriors identical across the three: {identical}", file=sys.stderr)
+        print(f"{name:>24}: {t:7.1f} s for {len(jobs)} jobs = {3600 * len(jobs) / t:7.1f} jobs/hour", file=sys.stderr)
+    print(
+        f"Dask overhead (1 worker vs loop): {t_one - t_loop:+.1f} s in all, "
+        f"{(t_one - t_loop) / len(jobs):+.2f} s per job; 2 workers speed-up {t_one / t_two:.2f}x; "
+        f"posteriors identical across the three: {identical}",
+        file=sys.stderr,
+    )
     if args.json:
         ours = per_hour["dask-2-workers"]
         base = {k: v for k, v in per_hour.items() if k != "dask-2-workers"}
-        print(json.dumps({
-            "metric": "cohort throughput (quick synthetic inferences)",
-            "unit": "jobs/hour (higher is better)",
-            "ours": ours, "baselines": base, "ratios": {k: ours / v for k, v in base.items()},
-            "config": {"jobs": len(jobs), "simulations_per_job": args.simulations,
-                       "particles": args.particles, "spacing_mm": args.spacing,
-                       "cpu_count": os.cpu_count(), "wall_s": {"plain-loop": t_loop,
-                                                               "dask-1-worker": t_one,
-                                                               "dask-2-workers": t_two},
-                       "dask_overhead_s_per_job": (t_one - t_loop) / len(jobs),
-                       "mean_job_time_s": {"dask-1-worker": float(np.mean(job_one)),
-                                           "dask-2-workers": float(np.mean(job_two))},
-                       "posteriors_identical": identical,
-                       "loadavg_1min": os.getloadavg()[0]},
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": "cohort throughput (quick synthetic inferences)",
+                    "unit": "jobs/hour (higher is better)",
+                    "ours": ours,
+                    "baselines": base,
+                    "ratios": {k: ours / v for k, v in base.items()},
+                    "config": {
+                        "jobs": len(jobs),
+                        "simulations_per_job": args.simulations,
+                        "particles": args.particles,
+                        "spacing_mm": args.spacing,
+                        "cpu_count": os.cpu_count(),
+                        "wall_s": {"plain-loop": t_loop, "dask-1-worker": t_one, "dask-2-workers": t_two},
+                        "dask_overhead_s_per_job": (t_one - t_loop) / len(jobs),
+                        "mean_job_time_s": {"dask-1-worker": float(np.mean(job_one)), "dask-2-workers": float(np.mean(job_two))},
+                        "posteriors_identical": identical,
+                        "loadavg_1min": os.getloadavg()[0],
+                    },
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

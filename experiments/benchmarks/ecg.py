@@ -67,6 +67,7 @@ def main(argv=None):
 
     from purkinfer.forward import PseudoECG
     from purkinfer.signals import STANDARD_LEADS
+
     t0 = time.perf_counter()
     op = PseudoECG(heart, STANDARD_LEADS, duration_ms=args.duration_ms)
     t_lead = time.perf_counter() - t0
@@ -95,7 +96,7 @@ def main(argv=None):
     lat_int = lat[:nb].round()
     dense(lat_int[:2])
     t0 = time.perf_counter()
-    ref = torch.cat([dense(lat_int[i:i + 16]) for i in range(0, nb, 16)])
+    ref = torch.cat([dense(lat_int[i : i + 16]) for i in range(0, nb, 16)])
     t_base = time.perf_counter() - t0
     baseline = nb / t_base
     check = op.signals_from_lat(lat_int)
@@ -103,28 +104,44 @@ def main(argv=None):
 
     load = os.getloadavg()
     config = {
-        "subject": args.subject, "nodes": heart.n_nodes, "electrodes": list(op.electrodes),
-        "leads_out": len(op.leads), "leads_binned": len(op.basis), "samples": t,
-        "sampling_hz": op.sampling_hz, "batch": b, "unique_eikonal_maps": args.unique,
-        "threads": args.threads, "baseline_sims": nb, "lead_field_s": round(t_lead, 3),
-        "max_rel_diff_integer_lat": rel, "loadavg_1_5_15": [round(x, 2) for x in load],
+        "subject": args.subject,
+        "nodes": heart.n_nodes,
+        "electrodes": list(op.electrodes),
+        "leads_out": len(op.leads),
+        "leads_binned": len(op.basis),
+        "samples": t,
+        "sampling_hz": op.sampling_hz,
+        "batch": b,
+        "unique_eikonal_maps": args.unique,
+        "threads": args.threads,
+        "baseline_sims": nb,
+        "lead_field_s": round(t_lead, 3),
+        "max_rel_diff_integer_lat": rel,
+        "loadavg_1_5_15": [round(x, 2) for x in load],
     }
-    print(f"heart {args.subject}: {heart.n_nodes} nodes; lead field for {len(op.electrodes)} "
-          f"electrodes in {t_lead:.2f} s; {len(op.leads)} leads x {t} samples")
-    print(f"ours (binned cumsum, {args.threads} threads, batch {b}): {ours:.0f} sims/s "
-          f"({best / b * 1e3:.3f} ms/sim), output {tuple(ours_out.shape)}")
+    print(
+        f"heart {args.subject}: {heart.n_nodes} nodes; lead field for {len(op.electrodes)} "
+        f"electrodes in {t_lead:.2f} s; {len(op.leads)} leads x {t} samples"
+    )
+    print(
+        f"ours (binned cumsum, {args.threads} threads, batch {b}): {ours:.0f} sims/s "
+        f"({best / b * 1e3:.3f} ms/sim), output {tuple(ours_out.shape)}"
+    )
     print(f"dense-step-matmul ({nb} sims): {baseline:.1f} sims/s ({t_base / nb * 1e3:.2f} ms/sim)")
-    print(f"ratio {ours / baseline:.1f}x; max relative difference on integer LAT {rel:.1e}; "
-          f"load average {load}")
+    print(f"ratio {ours / baseline:.1f}x; max relative difference on integer LAT {rel:.1e}; load average {load}")
     if args.json:
-        print(json.dumps({
-            "metric": "pseudo-ECG from LAT, simulations per second (DTI004, 12 leads, 150 ms)",
-            "unit": "simulations/s (higher is better)",
-            "ours": ours,
-            "baselines": {"dense-step-matmul": baseline},
-            "ratios": {"dense-step-matmul": ours / baseline},
-            "config": config,
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": "pseudo-ECG from LAT, simulations per second (DTI004, 12 leads, 150 ms)",
+                    "unit": "simulations/s (higher is better)",
+                    "ours": ours,
+                    "baselines": {"dense-step-matmul": baseline},
+                    "ratios": {"dense-step-matmul": ours / baseline},
+                    "config": config,
+                }
+            )
+        )
     return 0
 
 

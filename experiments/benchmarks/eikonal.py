@@ -39,8 +39,12 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--baseline-sims", type=int, default=64, help="simulations timed for the baseline")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats of our batch (best is kept)")
-    ap.add_argument("--stencil", default="ellipsoid", choices=("ellipsoid", "rings", "mesh"),
-                    help="graph stencil (default: the default graph's)")
+    ap.add_argument(
+        "--stencil",
+        default="ellipsoid",
+        choices=("ellipsoid", "rings", "mesh"),
+        help="graph stencil (default: the default graph's)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -122,34 +126,52 @@ def main(argv=None):
 
     load = os.getloadavg()
     config = {
-        "subject": args.subject, "nodes": n, "undirected_edges": g.n_edges,
-        "edges_per_node": round(g.edges_per_node, 2), "stencil": args.stencil,
-        "batch": b, "threads": args.threads, "roots": "4-9 endocardial, times 0-30 ms",
-        "baseline_sims": nb, "graph_build_s": round(t_graph, 3),
-        "max_abs_diff_ms": diff, "loadavg_1_5_15": [round(x, 2) for x in load],
+        "subject": args.subject,
+        "nodes": n,
+        "undirected_edges": g.n_edges,
+        "edges_per_node": round(g.edges_per_node, 2),
+        "stencil": args.stencil,
+        "batch": b,
+        "threads": args.threads,
+        "roots": "4-9 endocardial, times 0-30 ms",
+        "baseline_sims": nb,
+        "graph_build_s": round(t_graph, 3),
+        "max_abs_diff_ms": diff,
+        "loadavg_1_5_15": [round(x, 2) for x in load],
         # CPU seconds are less sensitive to other processes sharing the cores than wall time.
         "ours_cpu_ms_per_sim": round(1e3 * cpu_best / b, 3),
         "scipy_cpu_ms_per_sim": round(1e3 * cpu_base / nb, 3),
     }
-    print(f"heart {args.subject}: {n} nodes, {g.n_edges} undirected edges ({g.edges_per_node:.1f} per node), "
-          f"graph built in {t_graph:.2f} s")
-    print(f"ours (numba, {args.threads} threads, batch {b}): {ours:.1f} sims/s ({best / b * 1e3:.2f} ms/sim wall, "
-          f"{cpu_best / b * 1e3:.2f} CPU-ms/sim)")
-    print(f"scipy-dijkstra (super-source, 1 call/sim, {nb} sims): {baseline:.1f} sims/s "
-          f"({t_base / nb * 1e3:.2f} ms/sim wall, {cpu_base / nb * 1e3:.2f} CPU-ms/sim)")
+    print(
+        f"heart {args.subject}: {n} nodes, {g.n_edges} undirected edges ({g.edges_per_node:.1f} per node), "
+        f"graph built in {t_graph:.2f} s"
+    )
+    print(
+        f"ours (numba, {args.threads} threads, batch {b}): {ours:.1f} sims/s ({best / b * 1e3:.2f} ms/sim wall, "
+        f"{cpu_best / b * 1e3:.2f} CPU-ms/sim)"
+    )
+    print(
+        f"scipy-dijkstra (super-source, 1 call/sim, {nb} sims): {baseline:.1f} sims/s "
+        f"({t_base / nb * 1e3:.2f} ms/sim wall, {cpu_base / nb * 1e3:.2f} CPU-ms/sim)"
+    )
     print(f"scipy-dijkstra in a {args.threads}-thread pool: {baseline_pool:.1f} sims/s")
-    print(f"ratio {ours / baseline:.2f}x (vs thread pool {ours / baseline_pool:.2f}x); "
-          f"max |LAT difference| {diff:.2e} ms; load average {load}")
+    print(
+        f"ratio {ours / baseline:.2f}x (vs thread pool {ours / baseline_pool:.2f}x); "
+        f"max |LAT difference| {diff:.2e} ms; load average {load}"
+    )
     if args.json:
-        print(json.dumps({
-            "metric": "eikonal simulations per second (DTI004, default graph)",
-            "unit": "simulations/s (higher is better)",
-            "ours": ours,
-            "baselines": {"scipy-dijkstra": baseline, f"scipy-dijkstra-{args.threads}-threads": baseline_pool},
-            "ratios": {"scipy-dijkstra": ours / baseline,
-                       f"scipy-dijkstra-{args.threads}-threads": ours / baseline_pool},
-            "config": config,
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": "eikonal simulations per second (DTI004, default graph)",
+                    "unit": "simulations/s (higher is better)",
+                    "ours": ours,
+                    "baselines": {"scipy-dijkstra": baseline, f"scipy-dijkstra-{args.threads}-threads": baseline_pool},
+                    "ratios": {"scipy-dijkstra": ours / baseline, f"scipy-dijkstra-{args.threads}-threads": ours / baseline_pool},
+                    "config": config,
+                }
+            )
+        )
     return 0
 
 

@@ -56,6 +56,7 @@ def main(argv=None):
 
     from purkinfer.forward import Simulator
     from purkinfer.forward.activation import ELECTRODE_PARAMS, MOVABLE_ELECTRODES
+
     rng = np.random.default_rng(args.seed)
     b = args.batch
     speeds, roots, times = (torch.from_numpy(x) for x in random_parameters(heart, b, rng, max_time_ms=20.0))
@@ -98,46 +99,65 @@ def main(argv=None):
 
     # accuracy: the raw ECG against a simulator rebuilt on the moved heart (the fixed builder)
     raw = Simulator(heart, normalise=False)
-    offsets = raw.electrode_offsets(el[:args.check]).numpy()
+    offsets = raw.electrode_offsets(el[: args.check]).numpy()
     worst = 0.0
     for i in range(min(args.check, b)):
         moved = dict(heart.electrodes)
         for name, d in zip(raw.ecg_operator.movable, offsets[i]):
             moved[name] = np.asarray(moved[name]) + d
         ref = Simulator(dataclasses.replace(heart, electrodes=moved), normalise=False)
-        a = raw.simulate(speeds[i:i + 1], roots[i:i + 1], times[i:i + 1], el[i:i + 1]).ecg.data.double()
-        r = ref.simulate(speeds[i:i + 1], roots[i:i + 1], times[i:i + 1]).ecg.data.double()
+        a = raw.simulate(speeds[i : i + 1], roots[i : i + 1], times[i : i + 1], el[i : i + 1]).ecg.data.double()
+        r = ref.simulate(speeds[i : i + 1], roots[i : i + 1], times[i : i + 1]).ecg.data.double()
         worst = max(worst, float((a - r).abs().max() / r.abs().max()))
     change = float((moving.ecg.data - fixed.ecg.data).abs().max())
 
     ours, base = b / moving_t, b / fixed_t
     load = os.getloadavg()
-    config = {"subject": args.subject, "nodes": heart.n_nodes,
-              "tetrahedra": 0 if heart.tetrahedra is None else len(heart.tetrahedra),
-              "moved_electrodes": list(sim.ecg_operator.movable), "leads": list(sim.leads),
-              "batch": b, "threads": args.threads, "shift_mm": args.shift_mm, "rotation_deg": args.rotation_deg,
-              "setup_s": round(t_setup, 3), "eikonal_share_fixed": round(eik_share, 3),
-              "inference_step_ms_per_sim": {"fixed": fixed_inf / b * 1e3, "moving": moving_inf / b * 1e3},
-              "inference_step_slowdown": moving_inf / fixed_inf,
-              "max_rel_diff_vs_rebuilt": worst, "loadavg_1_5_15": [round(x, 2) for x in load]}
-    print(f"heart {args.subject}: {heart.n_nodes} nodes, {config['tetrahedra']} tetrahedra; moved "
-          f"{'/'.join(sim.ecg_operator.movable)} of {len(MOVABLE_ELECTRODES)}; setup {t_setup:.2f} s")
+    config = {
+        "subject": args.subject,
+        "nodes": heart.n_nodes,
+        "tetrahedra": 0 if heart.tetrahedra is None else len(heart.tetrahedra),
+        "moved_electrodes": list(sim.ecg_operator.movable),
+        "leads": list(sim.leads),
+        "batch": b,
+        "threads": args.threads,
+        "shift_mm": args.shift_mm,
+        "rotation_deg": args.rotation_deg,
+        "setup_s": round(t_setup, 3),
+        "eikonal_share_fixed": round(eik_share, 3),
+        "inference_step_ms_per_sim": {"fixed": fixed_inf / b * 1e3, "moving": moving_inf / b * 1e3},
+        "inference_step_slowdown": moving_inf / fixed_inf,
+        "max_rel_diff_vs_rebuilt": worst,
+        "loadavg_1_5_15": [round(x, 2) for x in load],
+    }
+    print(
+        f"heart {args.subject}: {heart.n_nodes} nodes, {config['tetrahedra']} tetrahedra; moved "
+        f"{'/'.join(sim.ecg_operator.movable)} of {len(MOVABLE_ELECTRODES)}; setup {t_setup:.2f} s"
+    )
     print(f"fixed electrodes : {fixed_t / b * 1e3:.2f} ms/sim ({base:.0f} sims/s; Eikonal {100 * eik_share:.0f} %)")
     print(f"moving electrodes: {moving_t / b * 1e3:.2f} ms/sim ({ours:.0f} sims/s)")
-    print(f"slowdown per simulation {moving_t / fixed_t:.2f}x (target <= 1.5x); max relative difference vs "
-          f"a simulator rebuilt at the moved positions {worst:.1e} (normalised ECG change "
-          f"{change:.2f}); load average {load}")
-    print(f"with the discrepancy (one inference step): {fixed_inf / b * 1e3:.2f} against {moving_inf / b * 1e3:.2f} "
-          f"ms/sim, slowdown {moving_inf / fixed_inf:.2f}x")
+    print(
+        f"slowdown per simulation {moving_t / fixed_t:.2f}x (target <= 1.5x); max relative difference vs "
+        f"a simulator rebuilt at the moved positions {worst:.1e} (normalised ECG change "
+        f"{change:.2f}); load average {load}"
+    )
+    print(
+        f"with the discrepancy (one inference step): {fixed_inf / b * 1e3:.2f} against {moving_inf / b * 1e3:.2f} "
+        f"ms/sim, slowdown {moving_inf / fixed_inf:.2f}x"
+    )
     if args.json:
-        print(json.dumps({
-            "metric": f"simulations per second with per-particle electrode placement ({args.subject})",
-            "unit": "simulations/s (higher is better)",
-            "ours": ours,
-            "baselines": {"fixed-electrodes": base},
-            "ratios": {"fixed-electrodes": ours / base},
-            "config": config,
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": f"simulations per second with per-particle electrode placement ({args.subject})",
+                    "unit": "simulations/s (higher is better)",
+                    "ours": ours,
+                    "baselines": {"fixed-electrodes": base},
+                    "ratios": {"fixed-electrodes": ours / base},
+                    "config": config,
+                }
+            )
+        )
     return 0
 
 

@@ -121,28 +121,44 @@ def main(argv=None):
 
     load = os.getloadavg()
     config = {
-        "subject": args.subject, "nodes": heart.n_nodes, "edges_per_node": round(g.edges_per_node, 2),
-        "leads": len(sim.leads), "samples": sim.n_samples, "batch": b, "threads": args.threads,
-        "roots": "4-9 endocardial, times 0-30 ms", "baseline_sims": nb,
-        "setup_s": round(t_setup, 3), "eikonal_share": round(best_eik / best, 3),
-        "max_abs_diff_vs_scipy_binned": diff, "loadavg_1_5_15": [round(x, 2) for x in load],
+        "subject": args.subject,
+        "nodes": heart.n_nodes,
+        "edges_per_node": round(g.edges_per_node, 2),
+        "leads": len(sim.leads),
+        "samples": sim.n_samples,
+        "batch": b,
+        "threads": args.threads,
+        "roots": "4-9 endocardial, times 0-30 ms",
+        "baseline_sims": nb,
+        "setup_s": round(t_setup, 3),
+        "eikonal_share": round(best_eik / best, 3),
+        "max_abs_diff_vs_scipy_binned": diff,
+        "loadavg_1_5_15": [round(x, 2) for x in load],
     }
-    print(f"heart {args.subject}: {heart.n_nodes} nodes, {len(sim.leads)} leads x {sim.n_samples} "
-          f"samples; simulator set up in {t_setup:.2f} s")
-    print(f"ours (Simulator, {args.threads} threads, batch {b}): {ours:.1f} sims/s "
-          f"({best / b * 1e3:.2f} ms/sim, Eikonal {100 * best_eik / best:.0f} %)")
+    print(
+        f"heart {args.subject}: {heart.n_nodes} nodes, {len(sim.leads)} leads x {sim.n_samples} "
+        f"samples; simulator set up in {t_setup:.2f} s"
+    )
+    print(
+        f"ours (Simulator, {args.threads} threads, batch {b}): {ours:.1f} sims/s "
+        f"({best / b * 1e3:.2f} ms/sim, Eikonal {100 * best_eik / best:.0f} %)"
+    )
     for name, value in baselines.items():
         print(f"{name} ({nb} sims): {value:.1f} sims/s; ratio {ours / value:.1f}x")
     print(f"max |normalised ECG difference| vs scipy+binned: {diff:.2e}; load average {load}")
     if args.json:
-        print(json.dumps({
-            "metric": "forward simulations per second (LAT + 12-lead ECG + normalisation, DTI004)",
-            "unit": "simulations/s (higher is better)",
-            "ours": ours,
-            "baselines": baselines,
-            "ratios": {k: ours / v for k, v in baselines.items()},
-            "config": config,
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": "forward simulations per second (LAT + 12-lead ECG + normalisation, DTI004)",
+                    "unit": "simulations/s (higher is better)",
+                    "ours": ours,
+                    "baselines": baselines,
+                    "ratios": {k: ours / v for k, v in baselines.items()},
+                    "config": config,
+                }
+            )
+        )
     return 0
 
 

@@ -62,14 +62,18 @@ def torchcor_tt06(grid: VoxelGrid, stim_cells: np.ndarray, dt: float, t_end: flo
         folder = Path(tmp)
         write_carp(folder, grid, stim_cells, stem="heart")
         tc.set_device(device) if hasattr(tc, "set_device") else None
-        sim = Monodomain([TenTusscherPanfilov(cell_type="ENDO", dt=dt, dtype=torch.float64)], T=t_end, dt=dt,
-                         dtype=torch.float64, device=torch.device(device))
+        sim = Monodomain(
+            [TenTusscherPanfilov(cell_type="ENDO", dt=dt, dtype=torch.float64)],
+            T=t_end,
+            dt=dt,
+            dtype=torch.float64,
+            device=torch.device(device),
+        )
         sim.load_mesh(str(folder), unit_conversion=1000)
         sim.add_stimulus(str(folder / "stim.vtx"), start=0.0, duration=4.0, intensity=53.0)
         sim.add_conductivity(None, il=0.17, it=0.019, el=0.62, et=0.24)
         t0 = time.perf_counter()
-        sim.solve(a_tol=1e-5, r_tol=1e-5, max_iter=100, snapshot_interval=t_end, verbose=False,
-                  result_path=str(folder / "out"))
+        sim.solve(a_tol=1e-5, r_tol=1e-5, max_iter=100, snapshot_interval=t_end, verbose=False, result_path=str(folder / "out"))
         wall = time.perf_counter() - t0
     steps = round(t_end / dt)
     return {"nodes": grid.n_cells, "wall_s": wall, "cell_steps_per_s": grid.n_cells * steps / wall}
@@ -101,15 +105,20 @@ def main(argv=None) -> int:
     stims = spheres(grid, centres, times)
     sigma = load_calibration(TISSUE_CALIBRATION)["conductivity"]
     model = get_cell_model(args.cell_model)
-    solver = MonodomainSolver(grid, model, sigma, stims, dt=args.dt, threshold=-40.0,
-                              compile=not args.no_compile, device=args.device)
+    solver = MonodomainSolver(
+        grid, model, sigma, stims, dt=args.dt, threshold=-40.0, compile=not args.no_compile, device=args.device
+    )
     solver.run(10 * args.dt)  # warm-up (compilation)
     res = solver.run(args.t_end)
     act = res.activation_times
-    ours = {"cell_steps_per_s": res.cell_steps_per_s, "wall_time_s": res.wall_s, "steps": res.steps,
-            "activated_fraction": float(np.isfinite(act).mean()),
-            "last_activation_ms": float(act[np.isfinite(act)].max()) if np.isfinite(act).any() else None,
-            **{k: round(v, 3) for k, v in res.timings.items()}}
+    ours = {
+        "cell_steps_per_s": res.cell_steps_per_s,
+        "wall_time_s": res.wall_s,
+        "steps": res.steps,
+        "activated_fraction": float(np.isfinite(act).mean()),
+        "last_activation_ms": float(act[np.isfinite(act)].max()) if np.isfinite(act).any() else None,
+        **{k: round(v, 3) for k, v in res.timings.items()},
+    }
     baselines, ratios, notes = {}, {}, {}
     if args.no_torchcor:
         notes["torchcor"] = "skipped (--no-torchcor)"
@@ -124,27 +133,47 @@ def main(argv=None) -> int:
         except Exception as exc:  # noqa: BLE001 - report, do not hide, a baseline that fails to run
             notes["torchcor"] = f"failed to run: {type(exc).__name__}: {exc}"
     name = "synthetic" if args.synthetic else "DTI004"
-    print(f"{name} at dx {args.dx} mm: {grid.n_cells} cells ({grid.endocardium.sum()} fast endocardial), "
-          f"grid built in {build_s:.1f} s; {args.cell_model}, dt {args.dt} ms, {args.t_end} ms, "
-          f"device {args.device}, {torch.get_num_threads()} threads, load {load[0]:.2f}")
-    print(f"  purkinfer: {ours['cell_steps_per_s']:.3g} cell-steps/s, wall {ours['wall_time_s']:.1f} s "
-          f"(ionic {ours['ionic_s']} s, diffusion {ours['diffusion_s']} s), activated "
-          f"{100 * ours['activated_fraction']:.1f} %")
+    print(
+        f"{name} at dx {args.dx} mm: {grid.n_cells} cells ({grid.endocardium.sum()} fast endocardial), "
+        f"grid built in {build_s:.1f} s; {args.cell_model}, dt {args.dt} ms, {args.t_end} ms, "
+        f"device {args.device}, {torch.get_num_threads()} threads, load {load[0]:.2f}"
+    )
+    print(
+        f"  purkinfer: {ours['cell_steps_per_s']:.3g} cell-steps/s, wall {ours['wall_time_s']:.1f} s "
+        f"(ionic {ours['ionic_s']} s, diffusion {ours['diffusion_s']} s), activated "
+        f"{100 * ours['activated_fraction']:.1f} %"
+    )
     for k, v in baselines.items():
         print(f"  {k}: {v:.3g} node-steps/s -> ratio {ratios[k]:.2f}")
     for k, v in notes.items():
         print(f"  {k}: {v}")
     if args.json:
-        print(json.dumps({
-            "metric": f"monodomain cell-steps per second ({name} {args.dx} mm, {args.cell_model})",
-            "unit": "cell-steps/s (higher is better)", "ours": ours["cell_steps_per_s"],
-            "baselines": baselines, "ratios": ratios,
-            "config": {"heart": name, "dx_mm": args.dx, "dt_ms": args.dt, "t_end_ms": args.t_end,
-                       "cells": grid.n_cells, "cell_model": args.cell_model, "roots": args.roots,
-                       "device": args.device, "threads": torch.get_num_threads(), "grid_build_s": build_s,
-                       "load_avg_1min": load[0], **{k: v for k, v in ours.items() if k != "cell_steps_per_s"},
-                       **notes},
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": f"monodomain cell-steps per second ({name} {args.dx} mm, {args.cell_model})",
+                    "unit": "cell-steps/s (higher is better)",
+                    "ours": ours["cell_steps_per_s"],
+                    "baselines": baselines,
+                    "ratios": ratios,
+                    "config": {
+                        "heart": name,
+                        "dx_mm": args.dx,
+                        "dt_ms": args.dt,
+                        "t_end_ms": args.t_end,
+                        "cells": grid.n_cells,
+                        "cell_model": args.cell_model,
+                        "roots": args.roots,
+                        "device": args.device,
+                        "threads": torch.get_num_threads(),
+                        "grid_build_s": build_s,
+                        "load_avg_1min": load[0],
+                        **{k: v for k, v in ours.items() if k != "cell_steps_per_s"},
+                        **notes,
+                    },
+                }
+            )
+        )
     return 0
 
 

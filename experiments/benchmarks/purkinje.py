@@ -155,32 +155,53 @@ def main(argv=None):
         rel.append((ours_d[ok] - base_d[ok]) / base_d[ok])
     rel = np.concatenate(rel)
     load = os.getloadavg()
-    print(f"subject {args.subject}: {heart.n_nodes} nodes; LV/RV endocardium "
-          f"{system.trees[0].graph.n}/{system.trees[1].graph.n} nodes; heart.edges {t_edges:.2f} s (cached, excluded"
-          f"{'' if not args.cold else ' -> included'})")
+    print(
+        f"subject {args.subject}: {heart.n_nodes} nodes; LV/RV endocardium "
+        f"{system.trees[0].graph.n}/{system.trees[1].graph.n} nodes; heart.edges {t_edges:.2f} s (cached, excluded"
+        f"{'' if not args.cold else ' -> included'})"
+    )
     print(f"candidates LV {system.n_lv}, RV {system.n_rv}; root times {times.min():.1f}-{times.max():.1f} ms at 2 m/s")
-    print(f"network ({len(net.pmj_nodes)} roots): {net.n_nodes} nodes, {net.length_mm:.1f} mm, max time error {err:.2e} ms;"
-          f" all candidates: {full.n_nodes} nodes, {full.length_mm:.1f} mm, {full.crossings} crossings, "
-          f"max error {system.root_time_error_ms(full):.2e} ms")
+    print(
+        f"network ({len(net.pmj_nodes)} roots): {net.n_nodes} nodes, {net.length_mm:.1f} mm, max time error {err:.2e} ms;"
+        f" all candidates: {full.n_nodes} nodes, {full.length_mm:.1f} mm, {full.crossings} crossings, "
+        f"max error {system.root_time_error_ms(full):.2e} ms"
+    )
     print(f"ours (best of {args.repeats}): {best_ours * 1e3:.1f} ms")
-    print(f"per-source-dijkstra baseline: {best_base * 1e3:.1f} ms "
-          f"(candidates LV {len(base_cands[0][1])}, RV {len(base_cands[1][1])})")
+    print(
+        f"per-source-dijkstra baseline: {best_base * 1e3:.1f} ms "
+        f"(candidates LV {len(base_cands[0][1])}, RV {len(base_cands[1][1])})"
+    )
     print(f"speed-up: {best_base / best_ours:.1f}x; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    print(f"rule path lengths ours vs authors-style (no-U-turn effect): median {np.median(rel) * 100:+.2f} %, "
-          f"95th pct {np.percentile(rel, 95) * 100:+.2f} %, max {rel.max() * 100:+.2f} %, "
-          f"nodes changed by > 1 %: {np.mean(np.abs(rel) > 0.01) * 100:.1f} %")
+    print(
+        f"rule path lengths ours vs authors-style (no-U-turn effect): median {np.median(rel) * 100:+.2f} %, "
+        f"95th pct {np.percentile(rel, 95) * 100:+.2f} %, max {rel.max() * 100:+.2f} %, "
+        f"nodes changed by > 1 %: {np.mean(np.abs(rel) > 0.01) * 100:.1f} %"
+    )
     if args.json:
-        print(json.dumps({
-            "metric": "purkinje_system_builds_per_s",
-            "unit": "candidates + root times + minimal network per second (higher is better)",
-            "ours": 1.0 / best_ours,
-            "baselines": {"per-source-dijkstra": 1.0 / best_base},
-            "ratios": {"per-source-dijkstra": best_base / best_ours},
-            "config": {"subject": args.subject, "roots": args.roots, "repeats": args.repeats, "cold": args.cold,
-                       "ours_s": best_ours, "baseline_s": best_base, "heart_edges_s": t_edges,
-                       "lv_candidates": system.n_lv, "rv_candidates": system.n_rv,
-                       "max_time_error_ms": err, "loadavg_1min": load[0]},
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": "purkinje_system_builds_per_s",
+                    "unit": "candidates + root times + minimal network per second (higher is better)",
+                    "ours": 1.0 / best_ours,
+                    "baselines": {"per-source-dijkstra": 1.0 / best_base},
+                    "ratios": {"per-source-dijkstra": best_base / best_ours},
+                    "config": {
+                        "subject": args.subject,
+                        "roots": args.roots,
+                        "repeats": args.repeats,
+                        "cold": args.cold,
+                        "ours_s": best_ours,
+                        "baseline_s": best_base,
+                        "heart_edges_s": t_edges,
+                        "lv_candidates": system.n_lv,
+                        "rv_candidates": system.n_rv,
+                        "max_time_error_ms": err,
+                        "loadavg_1min": load[0],
+                    },
+                }
+            )
+        )
     return 0
 
 

@@ -281,8 +281,7 @@ def main(argv=None):
             json.dumps(
                 {
                     "metric": "full_network_growths_per_s",
-                    "unit": f"one-ventricle ({args.ventricle}) Algorithm A1 growths per second "
-                    "(higher is better)",
+                    "unit": f"one-ventricle ({args.ventricle}) Algorithm A1 growths per second (higher is better)",
                     "ours": 1.0 / t_ours,
                     "baselines": {"shocker-style": 1.0 / t_ref},
                     "ratios": {"shocker-style": t_ref / t_ours},

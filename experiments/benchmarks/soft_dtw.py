@@ -85,9 +85,10 @@ def main(argv=None):
     xd, yd = x.to(dev), y.to(dev)
     ours_fwd(xd[:2], yd)
     ours_fwd_bwd(xd[:2], yd)
-    seconds = {"ours_fwd": _timeit(lambda: ours_fwd(xd, yd), args.repeats, "ours_fwd"),
-               "ours_fwd_bwd": _timeit(lambda: ours_fwd_bwd(xd, yd), args.repeats,
-                                       "ours_fwd_bwd")}
+    seconds = {
+        "ours_fwd": _timeit(lambda: ours_fwd(xd, yd), args.repeats, "ours_fwd"),
+        "ours_fwd_bwd": _timeit(lambda: ours_fwd_bwd(xd, yd), args.repeats, "ours_fwd_bwd"),
+    }
     with torch.no_grad():
         ours_val = soft_dtw(xd, yd, args.gamma).cpu().reshape(-1)
 
@@ -101,8 +102,10 @@ def main(argv=None):
             import pysdtw
 
             use_cuda = bool(args.gpu_baselines and torch.cuda.is_available())
-            candidates["pysdtw"] = (pysdtw.SoftDTW(gamma=args.gamma, use_cuda=use_cuda),
-                                    torch.device("cuda" if use_cuda else "cpu"))
+            candidates["pysdtw"] = (
+                pysdtw.SoftDTW(gamma=args.gamma, use_cuda=use_cuda),
+                torch.device("cuda" if use_cuda else "cpu"),
+            )
         except ImportError:
             print("pysdtw not installed; skipped")
         try:
@@ -132,41 +135,57 @@ def main(argv=None):
             seconds[f"{name}_fwd"] = _timeit(fwd, args.repeats, f"{name}_fwd")
             seconds[f"{name}_fwd_bwd"] = _timeit(fwd_bwd, args.repeats, f"{name}_fwd_bwd")
             ref = fwd().detach().cpu().reshape(-1).to(torch.float64)
-            agreement[name] = float(((ours_val.double() - ref).abs() / ref.abs().clamp_min(1e-12)
-                                     ).max())
+            agreement[name] = float(((ours_val.double() - ref).abs() / ref.abs().clamp_min(1e-12)).max())
             baselines[name] = cells / seconds[f"{name}_fwd_bwd"]
 
     ours = cells / seconds["ours_fwd_bwd"]
     load = os.getloadavg()
-    print(f"soft-DTW {b} x {leads} leads x {t}x{t}, gamma {args.gamma}, {args.dtype}, "
-          f"device {dev}, {args.threads} threads, load average {load[0]:.2f}")
-    print(f"{'':>10} {'forward s':>10} {'fwd+bwd s':>10} {'fwd x':>7} {'fwd+bwd x':>9} "
-          f"{'fwd cpu-s':>10} {'f+b cpu-s':>10} {'max rel diff':>13}")
+    print(
+        f"soft-DTW {b} x {leads} leads x {t}x{t}, gamma {args.gamma}, {args.dtype}, "
+        f"device {dev}, {args.threads} threads, load average {load[0]:.2f}"
+    )
+    print(
+        f"{'':>10} {'forward s':>10} {'fwd+bwd s':>10} {'fwd x':>7} {'fwd+bwd x':>9} "
+        f"{'fwd cpu-s':>10} {'f+b cpu-s':>10} {'max rel diff':>13}"
+    )
     for name in ["ours", *baselines]:
         f, fb = seconds[f"{name}_fwd"], seconds[f"{name}_fwd_bwd"]
         rf = f / seconds["ours_fwd"]
         rfb = fb / seconds["ours_fwd_bwd"]
         diff = agreement.get(name, 0.0)
-        print(f"{name:>10} {f:10.3f} {fb:10.3f} {rf:7.2f} {rfb:9.2f} "
-              f"{CPU_SECONDS[name + '_fwd']:10.3f} {CPU_SECONDS[name + '_fwd_bwd']:10.3f} "
-              f"{diff:13.2e}")
-    print("(x = baseline wall time / ours; cpu-s = process CPU time over all threads; "
-          "max rel diff = values vs ours)")
+        print(
+            f"{name:>10} {f:10.3f} {fb:10.3f} {rf:7.2f} {rfb:9.2f} "
+            f"{CPU_SECONDS[name + '_fwd']:10.3f} {CPU_SECONDS[name + '_fwd_bwd']:10.3f} "
+            f"{diff:13.2e}"
+        )
+    print("(x = baseline wall time / ours; cpu-s = process CPU time over all threads; max rel diff = values vs ours)")
     if args.json:
-        print(json.dumps({
-            "metric": "soft-DTW forward+backward throughput",
-            "unit": "DP cells per second (higher is better)",
-            "ours": ours,
-            "baselines": baselines,
-            "ratios": {k: ours / v for k, v in baselines.items()},
-            "config": {"batch": b, "leads": leads, "length": t, "gamma": args.gamma,
-                       "dtype": args.dtype, "device": str(dev), "threads": args.threads,
-                       "repeats": args.repeats, "seconds": seconds,
-                       "cpu_seconds": dict(CPU_SECONDS),
-                       "forward_ratios": {k: seconds[f"{k}_fwd"] / seconds["ours_fwd"]
-                                          for k in baselines},
-                       "max_rel_value_diff": agreement, "load_average_1min": load[0]},
-        }))
+        print(
+            json.dumps(
+                {
+                    "metric": "soft-DTW forward+backward throughput",
+                    "unit": "DP cells per second (higher is better)",
+                    "ours": ours,
+                    "baselines": baselines,
+                    "ratios": {k: ours / v for k, v in baselines.items()},
+                    "config": {
+                        "batch": b,
+                        "leads": leads,
+                        "length": t,
+                        "gamma": args.gamma,
+                        "dtype": args.dtype,
+                        "device": str(dev),
+                        "threads": args.threads,
+                        "repeats": args.repeats,
+                        "seconds": seconds,
+                        "cpu_seconds": dict(CPU_SECONDS),
+                        "forward_ratios": {k: seconds[f"{k}_fwd"] / seconds["ours_fwd"] for k in baselines},
+                        "max_rel_value_diff": agreement,
+                        "load_average_1min": load[0],
+                    },
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -24,16 +24,28 @@ import numpy as np
 
 #: Segment number -> AHA name.
 BULLSEYE_SEGMENTS = {
-    1: "basal anterior", 2: "basal anteroseptal", 3: "basal inferoseptal", 4: "basal inferior",
-    5: "basal inferolateral", 6: "basal anterolateral",
-    7: "mid anterior", 8: "mid anteroseptal", 9: "mid inferoseptal", 10: "mid inferior",
-    11: "mid inferolateral", 12: "mid anterolateral",
-    13: "apical anterior", 14: "apical septal", 15: "apical inferior", 16: "apical lateral", 17: "apex",
+    1: "basal anterior",
+    2: "basal anteroseptal",
+    3: "basal inferoseptal",
+    4: "basal inferior",
+    5: "basal inferolateral",
+    6: "basal anterolateral",
+    7: "mid anterior",
+    8: "mid anteroseptal",
+    9: "mid inferoseptal",
+    10: "mid inferior",
+    11: "mid inferolateral",
+    12: "mid anterolateral",
+    13: "apical anterior",
+    14: "apical septal",
+    15: "apical inferior",
+    16: "apical lateral",
+    17: "apex",
 }
 #: ab ring boundaries: apex cap < RING_AB[0] <= apical < RING_AB[1] <= mid < RING_AB[2] <= basal.
 RING_AB = (0.1, 0.4, 0.7)
 # sector k = floor(6 rt) -> AHA position within a 6-sector ring (0 = anterior ... 5 = anterolateral)
-_SIX = np.array([3, 4, 5, 0, 1, 2])   # inferior, inferolateral, anterolateral, anterior, anteroseptal, inferoseptal
+_SIX = np.array([3, 4, 5, 0, 1, 2])  # inferior, inferolateral, anterolateral, anterior, anteroseptal, inferoseptal
 # apical: quarter k of (rt - (5/6 - 1/8)) mod 1 -> septal, inferior, lateral, anterior
 _FOUR = np.array([14, 15, 16, 13])
 
@@ -46,7 +58,7 @@ def bullseye_segments(ab, rt) -> np.ndarray:
     ab = np.asarray(ab, dtype=np.float64)
     rt = np.asarray(rt, dtype=np.float64) % 1.0
     six = np.minimum((rt * 6.0).astype(np.int64), 5)
-    pos = _SIX[six]                       # 0 anterior, 1 anteroseptal, ..., 5 anterolateral
+    pos = _SIX[six]  # 0 anterior, 1 anteroseptal, ..., 5 anterolateral
     quarter = np.minimum((((rt - (5.0 / 6.0 - 0.125)) % 1.0) * 4.0).astype(np.int64), 3)
     seg = np.where(ab >= RING_AB[2], 1 + pos, np.where(ab >= RING_AB[1], 7 + pos, _FOUR[quarter]))
     seg = np.where(ab < RING_AB[0], 17, seg)

@@ -19,8 +19,7 @@ from .surface_graph import VentricleGraph
 METRICS = ("geodesic", "euclidean")
 
 
-def sample_candidates(graph: VentricleGraph, eligible: np.ndarray, spacing_mm: float,
-                      metric: str = "geodesic") -> np.ndarray:
+def sample_candidates(graph: VentricleGraph, eligible: np.ndarray, spacing_mm: float, metric: str = "geodesic") -> np.ndarray:
     """(k,) local indices of the candidates, in sampling order.
 
     Args:

@@ -71,17 +71,14 @@ class ConductionConfig:
         src = self.source
         if self.mode not in MODES:
             raise ConfigError(f"{src}: field 'mode': expected one of {MODES}, got {self.mode!r}")
-        for key, unit in (("purkinje_speed", "mm/ms"), ("lv_spacing_mm", "mm"),
-                          ("rv_spacing_mm", "mm")):
-            object.__setattr__(self, key, number(getattr(self, key), src, key, positive=True,
-                                                 unit=unit))
+        for key, unit in (("purkinje_speed", "mm/ms"), ("lv_spacing_mm", "mm"), ("rv_spacing_mm", "mm")):
+            object.__setattr__(self, key, number(getattr(self, key), src, key, positive=True, unit=unit))
         if self.block not in BLOCKS:
             raise ConfigError(f"{src}: field 'block': expected one of {list(BLOCKS)}, got {self.block!r}")
         if self.block_delay_ms is not None:
             if self.block == "none":
                 raise ConfigError(f"{src}: field 'block_delay_ms': needs a block (lbbb, rbbb, lafb, lpfb)")
-            object.__setattr__(self, "block_delay_ms", number(self.block_delay_ms, src, "block_delay_ms",
-                                                              low=0.0, unit="ms"))
+            object.__setattr__(self, "block_delay_ms", number(self.block_delay_ms, src, "block_delay_ms", low=0.0, unit="ms"))
         if not isinstance(self.rules, RuleTable):
             raise ConfigError(f"{src}: field 'rules': expected a RuleTable, got {type(self.rules).__name__}")
 
@@ -101,8 +98,10 @@ class ConductionConfig:
         if rules:
             unknown = sorted(set(rules) - set(self.rules.names))
             if unknown:
-                raise ConfigError(f"{self.source}: field 'block': {self.block} needs the rule regions "
-                                  f"{unknown}, which the rule table {self.rules.source} lacks")
+                raise ConfigError(
+                    f"{self.source}: field 'block': {self.block} needs the rule regions "
+                    f"{unknown}, which the rule table {self.rules.source} lacks"
+                )
             assigned = self.rules.assign(side, np.asarray(ab, float), np.asarray(rt, float))
             wanted = [self.rules.names.index(r) for r in rules]
             hit &= np.isin(assigned, wanted)
@@ -116,8 +115,11 @@ class ConductionConfig:
         section = data.get("conduction")
         if not isinstance(section, dict) or set(data) != {"conduction"}:
             raise ConfigError(f"{path}: field 'conduction': expected exactly one [conduction] table")
-        check_keys(section, ("name", "mode", "purkinje_speed", "lv_spacing_mm", "rv_spacing_mm",
-                             "rules", "block", "block_delay_ms"), str(path))
+        check_keys(
+            section,
+            ("name", "mode", "purkinje_speed", "lv_spacing_mm", "rv_spacing_mm", "rules", "block", "block_delay_ms"),
+            str(path),
+        )
         mode = section.get("mode", "purkinje")
         if mode == "purkinje" and "purkinje_speed" not in section:
             raise ConfigError(f"{path}: field 'purkinje_speed': required when mode = 'purkinje' (mm/ms)")
@@ -129,5 +131,12 @@ class ConductionConfig:
         else:
             raise ConfigError(f"{path}: field 'rules': expected 'default' or a TOML path, got {rules_spec!r}")
         kwargs = {k: section[k] for k in ("purkinje_speed", "lv_spacing_mm", "rv_spacing_mm") if k in section}
-        return cls(name=str(section.get("name", path.stem)), mode=str(mode), rules=rules, source=str(path),
-                   block=str(section.get("block", "none")), block_delay_ms=section.get("block_delay_ms"), **kwargs)
+        return cls(
+            name=str(section.get("name", path.stem)),
+            mode=str(mode),
+            rules=rules,
+            source=str(path),
+            block=str(section.get("block", "none")),
+            block_delay_ms=section.get("block_delay_ms"),
+            **kwargs,
+        )

@@ -75,12 +75,16 @@ def network_chains(network: PurkinjeNetwork) -> list[np.ndarray]:
 def write_network_vtp(network: PurkinjeNetwork, path: str | Path) -> Path:
     """Write ``network`` as polylines (see module docstring); returns the path."""
     path = Path(path)
-    xml = polydata_xml(network.points, {
-        "lat": (network.lat, "Float64"),
-        "ventricle": (network.ventricle, "Int8"),
-        "is_pmj": (network.is_pmj.astype(np.uint8), "UInt8"),
-        "heart_node": (network.heart_node, "Int64"),
-    }, lines=network_chains(network))
+    xml = polydata_xml(
+        network.points,
+        {
+            "lat": (network.lat, "Float64"),
+            "ventricle": (network.ventricle, "Int8"),
+            "is_pmj": (network.is_pmj.astype(np.uint8), "UInt8"),
+            "heart_node": (network.heart_node, "Int64"),
+        },
+        lines=network_chains(network),
+    )
     path.write_text(xml)
     return path
 
@@ -119,12 +123,12 @@ def write_network_text(network: PurkinjeNetwork, path: str | Path) -> Path:
 class NetworkFile:
     """A network read back from the text format (arrays as in :class:`PurkinjeNetwork`)."""
 
-    points: np.ndarray       # (M, 3) mm
-    lat: np.ndarray          # (M,) ms
-    ventricle: np.ndarray    # (M,) int8
-    heart_node: np.ndarray   # (M,) int64
-    edges: np.ndarray        # (E, 2) int64 (parent, child)
-    pmjs: np.ndarray         # (P,) int64
+    points: np.ndarray  # (M, 3) mm
+    lat: np.ndarray  # (M,) ms
+    ventricle: np.ndarray  # (M,) int8
+    heart_node: np.ndarray  # (M,) int64
+    edges: np.ndarray  # (E, 2) int64 (parent, child)
+    pmjs: np.ndarray  # (P,) int64
 
 
 def read_network_text(path: str | Path) -> NetworkFile:
@@ -147,7 +151,7 @@ def read_network_text(path: str | Path) -> NetworkFile:
         if len(head) != 2 or head[0] != name or not head[1].isdigit():
             raise InputFileError(f"{path}: field '{name}': expected '{name} <count>', got {rows[pos]!r}")
         count = int(head[1])
-        body = rows[pos + 1: pos + 1 + count]
+        body = rows[pos + 1 : pos + 1 + count]
         if len(body) != count:
             raise InputFileError(f"{path}: field '{name}': expected {count} lines, got {len(body)}")
         try:
@@ -166,8 +170,14 @@ def read_network_text(path: str | Path) -> NetworkFile:
     for name, idx in (("edges", edges), ("pmjs", pmjs)):
         if idx.size and (idx.min() < 0 or idx.max() >= m):
             raise InputFileError(f"{path}: field '{name}': node index out of range [0, {m})")
-    return NetworkFile(points=nodes[:, :3].copy(), lat=nodes[:, 3].copy(), ventricle=nodes[:, 4].astype(np.int8),
-                       heart_node=nodes[:, 5].astype(np.int64), edges=edges, pmjs=pmjs)
+    return NetworkFile(
+        points=nodes[:, :3].copy(),
+        lat=nodes[:, 3].copy(),
+        ventricle=nodes[:, 4].astype(np.int8),
+        heart_node=nodes[:, 5].astype(np.int64),
+        edges=edges,
+        pmjs=pmjs,
+    )
 
 
 UM_PER_MM = 1000.0  #: MonoAlg3D lengths are micrometres
@@ -177,16 +187,20 @@ def write_full_network_vtp(full, path: str | Path) -> Path:
     """Write a :class:`~purkinfer.conduction.full_network.FullNetwork` as polylines (module docstring)."""
     path = Path(path)
     net = full.network
-    xml = polydata_xml(net.points, {
-        "lat": (net.lat, "Float64"),
-        "ventricle": (net.ventricle, "Int8"),
-        "is_pmj": (net.is_pmj.astype(np.uint8), "UInt8"),
-        "target_lat": (full.target_lat, "Float64"),
-        "lat_error": (full.lat_error, "Float64"),
-        "generation": (full.generation, "Int64"),
-        "branch_kind": (full.branch_kind, "Int8"),
-        "heart_node": (net.heart_node, "Int64"),
-    }, lines=network_chains(net))
+    xml = polydata_xml(
+        net.points,
+        {
+            "lat": (net.lat, "Float64"),
+            "ventricle": (net.ventricle, "Int8"),
+            "is_pmj": (net.is_pmj.astype(np.uint8), "UInt8"),
+            "target_lat": (full.target_lat, "Float64"),
+            "lat_error": (full.lat_error, "Float64"),
+            "generation": (full.generation, "Int64"),
+            "branch_kind": (full.branch_kind, "Int8"),
+            "heart_node": (net.heart_node, "Int64"),
+        },
+        lines=network_chains(net),
+    )
     path.write_text(xml)
     return path
 
@@ -203,8 +217,7 @@ def write_monoalg3d_network(network: PurkinjeNetwork, path: str | Path) -> Path:
     line is one (parent, child) edge.
     """
     path = Path(path)
-    lines = ["# vtk DataFile Version 3.0", "purkinfer Purkinje network (units: um)", "ASCII",
-             "DATASET POLYDATA"]
+    lines = ["# vtk DataFile Version 3.0", "purkinfer Purkinje network (units: um)", "ASCII", "DATASET POLYDATA"]
     lines += _legacy_points(network.points)
     lines.append(f"LINES {len(network.edges)} {3 * len(network.edges)}")
     lines += [f"2 {int(a)} {int(b)}" for a, b in network.edges]
@@ -212,8 +225,7 @@ def write_monoalg3d_network(network: PurkinjeNetwork, path: str | Path) -> Path:
     return path
 
 
-def write_monoalg3d_pmjs(network: PurkinjeNetwork, path: str | Path, rpmj_kohm=1000.0,
-                         nmin_pmj=10) -> Path:
+def write_monoalg3d_pmjs(network: PurkinjeNetwork, path: str | Path, rpmj_kohm=1000.0, nmin_pmj=10) -> Path:
     """MonoAlg3D ``pmj_location_file``: the network's PMJs as VERTICES (um) with ``Rpmj`` (kOhm)
     and ``Nmin_pmj`` point data (scalars or (P,) arrays; MonoAlg3D defaults 1000 and 10)."""
     path = Path(path)
@@ -225,8 +237,7 @@ def write_monoalg3d_pmjs(network: PurkinjeNetwork, path: str | Path, rpmj_kohm=1
         raise InputFileError(f"{path}: field 'Rpmj': expected positive resistances (kOhm)")
     if not (np.asarray(nmin) >= 1).all() or not np.all(np.mod(nmin, 1) == 0):
         raise InputFileError(f"{path}: field 'Nmin_pmj': expected positive integers")
-    lines = ["# vtk DataFile Version 3.0", "purkinfer PMJ locations (units: um)", "ASCII",
-             "DATASET POLYDATA"]
+    lines = ["# vtk DataFile Version 3.0", "purkinfer PMJ locations (units: um)", "ASCII", "DATASET POLYDATA"]
     lines += _legacy_points(network.points[pmj])
     lines.append(f"VERTICES {p} {2 * p}")
     lines += [f"1 {i}" for i in range(p)]
@@ -236,5 +247,3 @@ def write_monoalg3d_pmjs(network: PurkinjeNetwork, path: str | Path, rpmj_kohm=1
     lines += [str(int(n)) for n in nmin]
     path.write_text("\n".join(lines) + "\n")
     return path
-
-

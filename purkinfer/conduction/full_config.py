@@ -101,29 +101,21 @@ class FullNetworkConfig:
             ok = math.isfinite(value) and (value >= lo if lo_incl else value > lo) and value <= hi
             if not ok:
                 lb = "[" if lo_incl else "("
-                raise ConfigError(
-                    f"{src}: field '{key}': expected a value in {lb}{lo}, {hi}], got {value!r}"
-                )
+                raise ConfigError(f"{src}: field '{key}': expected a value in {lb}{lo}, {hi}], got {value!r}")
             object.__setattr__(self, key, value)
         reach = self.active_branch_length_mm
         if reach is not None:
             if isinstance(reach, bool) or not isinstance(reach, (int, float)):
-                raise ConfigError(
-                    f"{src}: field 'active_branch_length_mm': expected a number, got {reach!r}"
-                )
+                raise ConfigError(f"{src}: field 'active_branch_length_mm': expected a number, got {reach!r}")
             if not (math.isfinite(reach) and reach > 0):
                 raise ConfigError(
-                    f"{src}: field 'active_branch_length_mm': expected a positive finite length (mm), "
-                    f"got {reach!r}"
+                    f"{src}: field 'active_branch_length_mm': expected a positive finite length (mm), got {reach!r}"
                 )
             object.__setattr__(self, "active_branch_length_mm", float(reach))
         if not isinstance(self.prune, bool):
             raise ConfigError(f"{src}: field 'prune': expected true or false, got {self.prune!r}")
         if self.intermediate_cost not in COSTS:
-            raise ConfigError(
-                f"{src}: field 'intermediate_cost': expected one of {COSTS}, got "
-                f"{self.intermediate_cost!r}"
-            )
+            raise ConfigError(f"{src}: field 'intermediate_cost': expected one of {COSTS}, got {self.intermediate_cost!r}")
         if not isinstance(self.name, str):
             raise ConfigError(f"{src}: field 'name': expected a string, got {self.name!r}")
 
@@ -131,9 +123,7 @@ class FullNetworkConfig:
     def from_dict(cls, table: dict, source: str = "<in memory>") -> FullNetworkConfig:
         """Configuration from a ``[full_network]`` table; unknown keys raise ConfigError."""
         if not isinstance(table, dict):
-            raise ConfigError(
-                f"{source}: field 'full_network': expected a table, got {type(table).__name__}"
-            )
+            raise ConfigError(f"{source}: field 'full_network': expected a table, got {type(table).__name__}")
         check_keys(table, {f.name for f in fields(cls)} - {"source"}, source)
         return cls(**table, source=source)
 

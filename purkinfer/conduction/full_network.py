@@ -171,9 +171,7 @@ def growth_inputs(system, minimal: PurkinjeNetwork, target: np.ndarray, config: 
         dense = graph_dense(g)
         eligible = g.main & (g.ab <= config.max_ab)
         mine = np.isin(g.nodes, minimal.heart_node[minimal.ventricle == code])
-        local, is_dense = sample_pmj_candidates(
-            g, eligible, dense, config.dense_spacing_mm, config.sparse_spacing_mm
-        )
+        local, is_dense = sample_pmj_candidates(g, eligible, dense, config.dense_spacing_mm, config.sparse_spacing_mm)
         keep = ~mine[local]
         on_minimal = int((~keep).sum())
         local, is_dense = local[keep], is_dense[keep]
@@ -187,34 +185,23 @@ def growth_inputs(system, minimal: PurkinjeNetwork, target: np.ndarray, config: 
             cloud = sample_candidates(g, free & region, config.intermediate_spacing_mm)
             order = visiting_order(g, tree.bundle.apex, cloud, config.intermediate_spacing_mm, rng)
             phases.append((order, mask))
-        out.append(
-            VentricleInputs(
-                code, tree, t_local, local, is_dense, phases, on_minimal, int((~finite).sum())
-            )
-        )
+        out.append(VentricleInputs(code, tree, t_local, local, is_dense, phases, on_minimal, int((~finite).sum())))
     return out
 
 
 def _offset(minimal: PurkinjeNetwork, target: np.ndarray, lat_offset_ms) -> float:
     if isinstance(lat_offset_ms, str):
         if lat_offset_ms != "roots":
-            raise ConfigError(
-                f"{where(_SRC, 'lat_offset_ms')}: expected 'roots' or a number, "
-                f"got {lat_offset_ms!r}"
-            )
+            raise ConfigError(f"{where(_SRC, 'lat_offset_ms')}: expected 'roots' or a number, got {lat_offset_ms!r}")
         roots = minimal.pmj_nodes
         diff = target[minimal.heart_node[roots]] - minimal.lat[roots]
         diff = diff[np.isfinite(diff)]
         if diff.size == 0:
-            raise ConfigError(
-                f"{where(_SRC, 'target_lat')}: no finite target LAT at the minimal network's roots"
-            )
+            raise ConfigError(f"{where(_SRC, 'target_lat')}: no finite target LAT at the minimal network's roots")
         return float(np.median(diff))
     value = float(lat_offset_ms)
     if not np.isfinite(value):
-        raise ConfigError(
-            f"{where(_SRC, 'lat_offset_ms')}: expected a finite number, got {lat_offset_ms!r}"
-        )
+        raise ConfigError(f"{where(_SRC, 'lat_offset_ms')}: expected a finite number, got {lat_offset_ms!r}")
     return value
 
 
@@ -249,9 +236,7 @@ def grow_full_network(
     start = time.perf_counter()
     config = config or FullNetworkConfig()
     if not isinstance(config, FullNetworkConfig):
-        raise ConfigError(
-            f"{where(_SRC, 'config')}: expected a FullNetworkConfig, got {type(config).__name__}"
-        )
+        raise ConfigError(f"{where(_SRC, 'config')}: expected a FullNetworkConfig, got {type(config).__name__}")
     if minimal.config.simultaneous:
         raise ConfigError(
             f"{where(minimal.config.source, 'mode')}: a full network needs Purkinje conduction "
@@ -260,9 +245,7 @@ def grow_full_network(
     heart = system.heart
     target = np.asarray(target_lat, dtype=np.float64)
     if target.shape != (heart.n_nodes,):
-        raise ConfigError(
-            f"{where(_SRC, 'target_lat')}: expected shape ({heart.n_nodes},) ms, got {target.shape}"
-        )
+        raise ConfigError(f"{where(_SRC, 'target_lat')}: expected shape ({heart.n_nodes},) ms, got {target.shape}")
     offset = _offset(minimal, target, lat_offset_ms)
     target = target - offset
     speed = float(minimal.config.purkinje_speed)
@@ -272,9 +255,7 @@ def grow_full_network(
     searches = 0
     for vin in inputs:
         g = vin.tree.graph
-        grower = VentricleGrower(
-            builder, vin.code, vin.tree, vin.target, vin.pmj_local, vin.pmj_dense, speed, config
-        )
+        grower = VentricleGrower(builder, vin.code, vin.tree, vin.target, vin.pmj_local, vin.pmj_dense, speed, config)
         grower.grow(vin.phases)
         searches += grower.search.calls
         cand_node.append(g.nodes[vin.pmj_local])
@@ -308,9 +289,7 @@ def grow_full_network(
     edges = np.stack([par[1:], np.arange(1, old.size)], axis=1).astype(np.int64)
     lat = times_from_distance(dist, minimal.config)
     lat[: minimal.n_nodes] = minimal.lat  # the minimal network's times, bit for bit
-    network = PurkinjeNetwork(
-        points, heart_node, par, edges, ventricle, is_pmj, dist, lat, minimal.config
-    )
+    network = PurkinjeNetwork(points, heart_node, par, edges, ventricle, is_pmj, dist, lat, minimal.config)
 
     cand_net = np.concatenate(cand_net)
     cand_net = np.where(cand_net >= 0, new_id[np.maximum(cand_net, 0)], -1)

@@ -77,9 +77,7 @@ def _pop(hd, hn, size):
 
 
 @njit(cache=True)
-def limited_dijkstra(
-    indptr, indices, weights, state, source, limit, dist, pred, done, touched, sinks, sink_d, hd, hn
-):
+def limited_dijkstra(indptr, indices, weights, state, source, limit, dist, pred, done, touched, sinks, sink_d, hd, hn):
     """Dijkstra from ``source`` up to ``limit`` (mm) on a CSR graph with node states.
 
     ``TREE`` nodes are settled but not expanded (sinks), ``BLOCK`` nodes are never entered; the
@@ -205,9 +203,7 @@ class NetworkBuilder:
         self.heart_node.append(int(heart_node))
         self.parent.append(int(parent))
         self.ventricle.append(int(ventricle))
-        self.distance.append(
-            self.distance[parent] + float(np.linalg.norm(self.points[i] - self.points[parent]))
-        )
+        self.distance.append(self.distance[parent] + float(np.linalg.norm(self.points[i] - self.points[parent])))
         self.is_pmj.append(False)
         self.kind.append(int(kind))
         self.generation.append(int(generation))
@@ -229,9 +225,7 @@ class VentricleGrower:
         speed: Purkinje speed, mm/ms. config: :class:`FullNetworkConfig`.
     """
 
-    def __init__(
-        self, builder: NetworkBuilder, code: int, tree, target, pmj_local, pmj_dense, speed, config
-    ):
+    def __init__(self, builder: NetworkBuilder, code: int, tree, target, pmj_local, pmj_dense, speed, config):
         self.b = builder
         self.code = int(code)
         self.graph = g = tree.graph

@@ -81,9 +81,17 @@ class PurkinjeNetwork:
 
     def with_config(self, config: ConductionConfig) -> PurkinjeNetwork:
         """The same network with times for another configuration."""
-        return PurkinjeNetwork(self.points, self.heart_node, self.parent, self.edges, self.ventricle,
-                               self.is_pmj, self.distance_mm, times_from_distance(self.distance_mm, config),
-                               config)
+        return PurkinjeNetwork(
+            self.points,
+            self.heart_node,
+            self.parent,
+            self.edges,
+            self.ventricle,
+            self.is_pmj,
+            self.distance_mm,
+            times_from_distance(self.distance_mm, config),
+            config,
+        )
 
 
 def times_from_distance(distance_mm: np.ndarray, config: ConductionConfig) -> np.ndarray:
@@ -94,8 +102,14 @@ def times_from_distance(distance_mm: np.ndarray, config: ConductionConfig) -> np
     return distance_mm / config.purkinje_speed
 
 
-def build_network(trees, heart_xyz: np.ndarray, roots, config: ConductionConfig,
-                  merge_tolerance_ms: float = 0.5, merge_tolerance_rel: float = 0.005) -> PurkinjeNetwork:
+def build_network(
+    trees,
+    heart_xyz: np.ndarray,
+    roots,
+    config: ConductionConfig,
+    merge_tolerance_ms: float = 0.5,
+    merge_tolerance_rel: float = 0.005,
+) -> PurkinjeNetwork:
     """Prefix-tree union of the paths to ``roots`` (processed shortest first).
 
     Where a path reaches a Heart node that the network already holds through another prefix, it
@@ -131,8 +145,11 @@ def build_network(trees, heart_xyz: np.ndarray, roots, config: ConductionConfig,
             nxt = index.get((code, at, node))
             if nxt is None:
                 other = first.get((code, node))
-                if other is not None and abs(dist[other] - seg[k]) <= tol and _can_join(
-                        other, path[k + 1:], parent, heart_node, tree.graph.nodes):
+                if (
+                    other is not None
+                    and abs(dist[other] - seg[k]) <= tol
+                    and _can_join(other, path[k + 1 :], parent, heart_node, tree.graph.nodes)
+                ):
                     nxt, offset = other, dist[other] - seg[k]
                 else:
                     nxt = len(heart_node)
@@ -153,8 +170,17 @@ def build_network(trees, heart_xyz: np.ndarray, roots, config: ConductionConfig,
     is_pmj[list(pmj)] = True
     distance = np.asarray(dist)
     edges = np.stack([parent[1:], np.arange(1, len(parent))], axis=1)
-    return PurkinjeNetwork(points, heart_node, parent, edges, np.asarray(vent, dtype=np.int8), is_pmj,
-                           distance, times_from_distance(distance, config), config)
+    return PurkinjeNetwork(
+        points,
+        heart_node,
+        parent,
+        edges,
+        np.asarray(vent, dtype=np.int8),
+        is_pmj,
+        distance,
+        times_from_distance(distance, config),
+        config,
+    )
 
 
 def _can_join(node: int, rest: np.ndarray, parent: list, heart_node: list, local_to_heart: np.ndarray) -> bool:

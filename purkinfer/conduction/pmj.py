@@ -60,9 +60,7 @@ def sample_pmj_candidates(
     d_pts = sample_candidates(graph, eligible & dense, dense_spacing_mm)
     start = np.full(graph.n, np.inf)
     if d_pts.size:
-        near = csgraph.dijkstra(
-            graph.csr, directed=False, indices=d_pts, min_only=True, limit=float(sparse_spacing_mm)
-        )
+        near = csgraph.dijkstra(graph.csr, directed=False, indices=d_pts, min_only=True, limit=float(sparse_spacing_mm))
         start = near + (float(sparse_spacing_mm) - float(dense_spacing_mm))
     s_pts = seeded_farthest_points(graph, eligible & ~dense, sparse_spacing_mm, start)
     local = np.concatenate([d_pts, s_pts]).astype(np.int64)
@@ -73,9 +71,7 @@ def sample_pmj_candidates(
     return local, is_dense
 
 
-def seeded_farthest_points(
-    graph: VentricleGraph, eligible: np.ndarray, spacing_mm: float, start: np.ndarray
-) -> np.ndarray:
+def seeded_farthest_points(graph: VentricleGraph, eligible: np.ndarray, spacing_mm: float, start: np.ndarray) -> np.ndarray:
     """(k,) local nodes: farthest-point sampling of ``eligible`` whose running distance starts at
     ``start`` (n,) mm instead of infinity; a node is taken while its distance is >= ``spacing_mm``
     (first pick: the farthest, ties by lowest ``ab`` then index). Geodesic on ``graph``."""

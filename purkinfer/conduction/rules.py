@@ -140,8 +140,10 @@ class RuleTable:
         for key in ("his", "apex"):
             _interval(getattr(self, key), src, key, periodic=True)
         if tuple(self.his) == tuple(self.apex):
-            raise ConfigError(f"{src}: field 'landmarks': the His point and the apex point coincide at {tuple(self.his)}, "
-                              "so no ventricle has a bundle between them")
+            raise ConfigError(
+                f"{src}: field 'landmarks': the His point and the apex point coincide at {tuple(self.his)}, "
+                "so no ventricle has a bundle between them"
+            )
         for i, rule in enumerate(self.rules):
             where_ = f"rules[{i}] ({rule.name})"
             if rule.ventricle not in VENTRICLES:
@@ -235,16 +237,25 @@ class Adaptation:
 
     def as_dict(self) -> dict:
         """JSON-ready form (tuples as lists)."""
+
         def plain(x):
             return [plain(v) for v in x] if isinstance(x, tuple) else x
 
-        return {"rule": self.rule, "ventricle": self.ventricle, "field": self.field,
-                "requested": plain(self.requested), "used": plain(self.used), "reason": self.reason}
+        return {
+            "rule": self.rule,
+            "ventricle": self.ventricle,
+            "field": self.field,
+            "requested": plain(self.requested),
+            "used": plain(self.used),
+            "reason": self.reason,
+        }
 
     def __str__(self) -> str:
         used = "nothing" if self.used is None else _fmt(self.used)
-        return (f"rule {self.rule!r} ({self.ventricle.upper()}): field {self.field!r}: requested "
-                f"{_fmt(self.requested)}, used {used}: {self.reason}")
+        return (
+            f"rule {self.rule!r} ({self.ventricle.upper()}): field {self.field!r}: requested "
+            f"{_fmt(self.requested)}, used {used}: {self.reason}"
+        )
 
 
 def _fmt(x) -> str:
@@ -272,8 +283,10 @@ def bundle_part(rule: Rule, bundle_ab: np.ndarray) -> tuple[np.ndarray, Adaptati
     gap = np.maximum(lo - bab, bab - hi)
     nearest = gap == gap.min()
     used = (float(bab[nearest].min()), float(bab[nearest].max()))
-    reason = (f"no {rule.ventricle.upper()} bundle node has ab in [{lo}, {hi}] (the bundle spans ab "
-              f"[{bab.min():.3f}, {bab.max():.3f}]); the branches leave from the bundle node(s) nearest to it")
+    reason = (
+        f"no {rule.ventricle.upper()} bundle node has ab in [{lo}, {hi}] (the bundle spans ab "
+        f"[{bab.min():.3f}, {bab.max():.3f}]); the branches leave from the bundle node(s) nearest to it"
+    )
     return nearest, Adaptation(rule.name, rule.ventricle, "bundle_ab", (float(lo), float(hi)), used, reason)
 
 
@@ -310,15 +323,17 @@ def rules_from_dict(data: dict, source: str = "<in memory>") -> RuleTable:
         via = []
         for k, point in enumerate(spec.get("via", [])):
             via.append(_interval(point, source, f"{name}.via[{k}]", periodic=True))
-        rules.append(Rule(
-            name=str(spec["name"]),
-            ventricle=str(spec["ventricle"]).lower(),
-            region=tuple(_box(b, source, f"{name}.region[{k}]") for k, b in enumerate(region)),
-            bundle_ab=_interval(spec.get("bundle_ab", (0.0, 1.0)), source, f"{name}.bundle_ab", periodic=False),
-            attach=str(spec.get("attach", "nearest")),
-            via=tuple(via),
-            yields_to=tuple(str(y) for y in spec.get("yields_to", ())),
-        ))
+        rules.append(
+            Rule(
+                name=str(spec["name"]),
+                ventricle=str(spec["ventricle"]).lower(),
+                region=tuple(_box(b, source, f"{name}.region[{k}]") for k, b in enumerate(region)),
+                bundle_ab=_interval(spec.get("bundle_ab", (0.0, 1.0)), source, f"{name}.bundle_ab", periodic=False),
+                attach=str(spec.get("attach", "nearest")),
+                via=tuple(via),
+                yields_to=tuple(str(y) for y in spec.get("yields_to", ())),
+            )
+        )
     kwargs = {}
     if "his" in marks:
         kwargs["his"] = _interval(marks["his"], source, "landmarks.his", periodic=True)
@@ -337,18 +352,30 @@ def load_rules(path: str | Path) -> RuleTable:
 #: The paper's rules (Camps, Arantes Berg et al. 2024, section 2.3), in the authors' order.
 DEFAULT_RULES = RuleTable(
     rules=(
-        Rule("rv_ribcage", "rv", (Box(ab=(0.0, 0.2)), Box(rt=(0.2, 0.5))),
-             bundle_ab=(0.0, 0.8), attach="same_ab"),
-        Rule("lv_apical_septal", "lv", (Box(ab=(0.0, 0.4)), Box(rt=(0.7, 1.0))),
-             bundle_ab=(0.0, 0.4), attach="nearest"),
-        Rule("rv_septal_paraseptal", "rv", (Box(rt=(0.5, 0.2)),),
-             bundle_ab=(0.0, 0.2), attach="nearest", yields_to=("rv_ribcage",)),
-        Rule("lv_paraseptal_anterior", "lv", (Box(ab=(0.4, 1.0), rt=(0.5, 0.7)),),
-             bundle_ab=(0.0, 0.4), attach="nearest", via=((0.4, 0.6),)),
-        Rule("lv_paraseptal_posterior", "lv", (Box(ab=(0.4, 1.0), rt=(0.0, 0.2)),),
-             bundle_ab=(0.0, 0.4), attach="nearest", via=((0.4, 0.1),)),
-        Rule("lv_freewall", "lv", (Box(ab=(0.4, 1.0), rt=(0.2, 0.5)),),
-             bundle_ab=(0.0, 0.4), attach="nearest", via=((0.4, 0.35),)),
+        Rule("rv_ribcage", "rv", (Box(ab=(0.0, 0.2)), Box(rt=(0.2, 0.5))), bundle_ab=(0.0, 0.8), attach="same_ab"),
+        Rule("lv_apical_septal", "lv", (Box(ab=(0.0, 0.4)), Box(rt=(0.7, 1.0))), bundle_ab=(0.0, 0.4), attach="nearest"),
+        Rule(
+            "rv_septal_paraseptal", "rv", (Box(rt=(0.5, 0.2)),), bundle_ab=(0.0, 0.2), attach="nearest", yields_to=("rv_ribcage",)
+        ),
+        Rule(
+            "lv_paraseptal_anterior",
+            "lv",
+            (Box(ab=(0.4, 1.0), rt=(0.5, 0.7)),),
+            bundle_ab=(0.0, 0.4),
+            attach="nearest",
+            via=((0.4, 0.6),),
+        ),
+        Rule(
+            "lv_paraseptal_posterior",
+            "lv",
+            (Box(ab=(0.4, 1.0), rt=(0.0, 0.2)),),
+            bundle_ab=(0.0, 0.4),
+            attach="nearest",
+            via=((0.4, 0.1),),
+        ),
+        Rule(
+            "lv_freewall", "lv", (Box(ab=(0.4, 1.0), rt=(0.2, 0.5)),), bundle_ab=(0.0, 0.4), attach="nearest", via=((0.4, 0.35),)
+        ),
     ),
     source="purkinfer.conduction.rules.DEFAULT_RULES",
 )

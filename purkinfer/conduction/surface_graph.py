@@ -91,9 +91,7 @@ def ventricle_graph(heart, ventricle: str) -> VentricleGraph:
         from_mesh = False
     if rows.size == 0:
         raise GeometryError(f"{where(heart.source, ventricle + '_endocardium')}: no edges between its nodes")
-    ncomp, labels = csgraph.connected_components(
-        sp.csr_matrix((w, (rows, cols)), shape=(n, n)), directed=False
-    )
+    ncomp, labels = csgraph.connected_components(sp.csr_matrix((w, (rows, cols)), shape=(n, n)), directed=False)
     sizes = np.bincount(labels, minlength=ncomp)
     main = labels == int(np.argmax(sizes))
     if main.sum() < 0.5 * n:
@@ -102,8 +100,16 @@ def ventricle_graph(heart, ventricle: str) -> VentricleGraph:
             f"{ncomp} pieces and the largest holds only {int(main.sum())} of {n} nodes (expected >= half)"
         )
     return VentricleGraph(
-        ventricle=ventricle, nodes=nodes, xyz=xyz, ab=np.asarray(heart.ab)[nodes],
-        rt=np.asarray(heart.rt)[nodes] % 1.0, rows=rows, cols=cols, weights=w, main=main, from_mesh=from_mesh,
+        ventricle=ventricle,
+        nodes=nodes,
+        xyz=xyz,
+        ab=np.asarray(heart.ab)[nodes],
+        rt=np.asarray(heart.rt)[nodes] % 1.0,
+        rows=rows,
+        cols=cols,
+        weights=w,
+        main=main,
+        from_mesh=from_mesh,
     )
 
 
@@ -117,8 +123,11 @@ def _knn_edges(xyz: np.ndarray, k: int = KNN_NEIGHBOURS):
     i, j, d = i[ok], j[ok], d[ok]
     pairs = np.unique(np.sort(np.stack([i, j], axis=1), axis=1), axis=0)
     lengths = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1)
-    return (np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]]),
-            np.concatenate([lengths, lengths]))
+    return (
+        np.concatenate([pairs[:, 0], pairs[:, 1]]),
+        np.concatenate([pairs[:, 1], pairs[:, 0]]),
+        np.concatenate([lengths, lengths]),
+    )
 
 
 def shortest_paths(graph: sp.csr_matrix, sources, *, min_only: bool = True):

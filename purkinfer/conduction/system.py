@@ -58,8 +58,15 @@ class PurkinjeSystem:
             warning. Empty when every rule applies as written.
     """
 
-    def __init__(self, heart, rules: RuleTable = DEFAULT_RULES, lv_spacing_mm: float = 15.0,
-                 rv_spacing_mm: float = 25.0, metric: str = "geodesic", neighbour_factor: float = 2.0):
+    def __init__(
+        self,
+        heart,
+        rules: RuleTable = DEFAULT_RULES,
+        lv_spacing_mm: float = 15.0,
+        rv_spacing_mm: float = 25.0,
+        metric: str = "geodesic",
+        neighbour_factor: float = 2.0,
+    ):
         if not isinstance(rules, RuleTable):
             raise ConfigError(f"{where(heart.source, 'rules')}: expected a RuleTable, got {type(rules).__name__}")
         self.heart = heart
@@ -88,13 +95,12 @@ class PurkinjeSystem:
         self._local = local
         self.candidates = np.concatenate(cands).astype(np.int64)
         self.candidate_ventricle = np.concatenate(vents)
-        self.path_length_mm = np.concatenate(
-            [self.trees[c].distance_mm[loc] for c, loc in enumerate(local)]
-        )
+        self.path_length_mm = np.concatenate([self.trees[c].distance_mm[loc] for c, loc in enumerate(local)])
         names = rules.names
         self.candidate_rule = tuple(
             names[r] if (r := int(self.trees[c].rule[i])) >= 0 and self.trees[c].kind[i] == 2 else "trunk"
-            for c, loc in enumerate(local) for i in loc
+            for c, loc in enumerate(local)
+            for i in loc
         )
         self.node_path_length_mm = node_len
         self.unreachable = {name: int(self.trees[code].unreachable.sum()) for name, code in VENTRICLE_CODES.items()}
@@ -107,8 +113,7 @@ class PurkinjeSystem:
     @classmethod
     def from_config(cls, heart, config: ConductionConfig, **kwargs) -> PurkinjeSystem:
         """System with the rules and candidate spacings of ``config``."""
-        return cls(heart, rules=config.rules, lv_spacing_mm=config.lv_spacing_mm,
-                   rv_spacing_mm=config.rv_spacing_mm, **kwargs)
+        return cls(heart, rules=config.rules, lv_spacing_mm=config.lv_spacing_mm, rv_spacing_mm=config.rv_spacing_mm, **kwargs)
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -145,9 +150,8 @@ class PurkinjeSystem:
         offset = 0
         for code, name in ((0, "lv"), (1, "rv")):
             loc = self._local[code]
-            d = csgraph.dijkstra(self.trees[code].graph.csr, directed=False, indices=loc,
-                                 limit=3.0 * self.spacing_mm[name])
-            out[offset:offset + loc.size, offset:offset + loc.size] = d[:, loc]
+            d = csgraph.dijkstra(self.trees[code].graph.csr, directed=False, indices=loc, limit=3.0 * self.spacing_mm[name])
+            out[offset : offset + loc.size, offset : offset + loc.size] = d[:, loc]
             offset += loc.size
         return out
 
@@ -188,8 +192,9 @@ class PurkinjeSystem:
         return out
 
     # ----------------------------------------------------------------- networks
-    def minimal_network(self, root_indices, config: ConductionConfig | None = None,
-                        merge_tolerance_ms: float = 0.5) -> PurkinjeNetwork:
+    def minimal_network(
+        self, root_indices, config: ConductionConfig | None = None, merge_tolerance_ms: float = 0.5
+    ) -> PurkinjeNetwork:
         """Network for candidate indices ``root_indices`` (into :attr:`candidates`).
 
         ``config`` sets the node times (default: 2 m/s). Paths that touch join the network where
@@ -203,13 +208,13 @@ class PurkinjeSystem:
         bad = idx[(idx < 0) | (idx >= self.n_candidates)]
         if bad.size:
             raise ConfigError(
-                f"{where('minimal_network', 'root_indices')}: candidate index {int(bad[0])} out of range "
-                f"[0, {self.n_candidates})"
+                f"{where('minimal_network', 'root_indices')}: candidate index {int(bad[0])} out of range [0, {self.n_candidates})"
             )
         return self.network_for_nodes(self.candidates[idx], config, merge_tolerance_ms)
 
-    def network_for_nodes(self, heart_nodes, config: ConductionConfig | None = None,
-                          merge_tolerance_ms: float = 0.5) -> PurkinjeNetwork:
+    def network_for_nodes(
+        self, heart_nodes, config: ConductionConfig | None = None, merge_tolerance_ms: float = 0.5
+    ) -> PurkinjeNetwork:
         """Network for arbitrary Heart node indices that have a Purkinje path (as :meth:`minimal_network`)."""
         nodes = np.asarray(heart_nodes).ravel()
         if nodes.size == 0 or not np.issubdtype(nodes.dtype, np.integer):
@@ -229,8 +234,14 @@ class PurkinjeSystem:
             roots.append(found)
         if not (np.isfinite(merge_tolerance_ms) and merge_tolerance_ms >= 0):
             raise ConfigError(f"{where('network', 'merge_tolerance_ms')}: expected a number >= 0, got {merge_tolerance_ms!r}")
-        return build_network(self.trees, np.asarray(self.heart.nodes), roots, config or ConductionConfig(),
-                             merge_tolerance_ms=merge_tolerance_ms, merge_tolerance_rel=0.005 if merge_tolerance_ms else 0.0)
+        return build_network(
+            self.trees,
+            np.asarray(self.heart.nodes),
+            roots,
+            config or ConductionConfig(),
+            merge_tolerance_ms=merge_tolerance_ms,
+            merge_tolerance_rel=0.005 if merge_tolerance_ms else 0.0,
+        )
 
     def _local_index(self, code: int, node: int):
         nodes = self.trees[code].graph.nodes
@@ -249,4 +260,3 @@ class PurkinjeSystem:
             have = length_from_his(network, i) / config.purkinje_speed
             errs.append(abs(have - want))
         return float(max(errs))
-

@@ -56,12 +56,12 @@ class VentricleTree:
     unreachable: np.ndarray
     adaptations: list[Adaptation] = field(default_factory=list)
     # path encoding
-    trunks: list = field(default_factory=list)          # list of (m,) local paths from the His point
-    trunk_of: np.ndarray | None = None                   # (n,) trunk id or -1
-    trunk_pos: np.ndarray | None = None                  # (n,) position on that trunk
-    preds: list = field(default_factory=list)            # list of (n,) predecessor arrays
-    pred_id: np.ndarray | None = None                    # (n,) which predecessor array (BRANCH nodes)
-    origin: np.ndarray | None = None                     # (n,) trunk node the branch leaves from
+    trunks: list = field(default_factory=list)  # list of (m,) local paths from the His point
+    trunk_of: np.ndarray | None = None  # (n,) trunk id or -1
+    trunk_pos: np.ndarray | None = None  # (n,) position on that trunk
+    preds: list = field(default_factory=list)  # list of (n,) predecessor arrays
+    pred_id: np.ndarray | None = None  # (n,) which predecessor array (BRANCH nodes)
+    origin: np.ndarray | None = None  # (n,) trunk node the branch leaves from
 
     def path(self, local: int) -> np.ndarray:
         """(m,) local nodes from the His point to ``local`` (inclusive)."""
@@ -89,10 +89,17 @@ def build_tree(graph: VentricleGraph, table: RuleTable, source: str | None = Non
     rule_of[~eligible] = -1
 
     tree = VentricleTree(
-        graph=graph, bundle=bundle, eligible=eligible, rule=rule_of,
-        distance_mm=np.full(n, np.inf), kind=np.zeros(n, np.int8), unreachable=np.zeros(n, bool),
-        trunk_of=np.full(n, -1, np.int64), trunk_pos=np.full(n, -1, np.int64),
-        pred_id=np.full(n, -1, np.int64), origin=np.full(n, -1, np.int64),
+        graph=graph,
+        bundle=bundle,
+        eligible=eligible,
+        rule=rule_of,
+        distance_mm=np.full(n, np.inf),
+        kind=np.zeros(n, np.int8),
+        unreachable=np.zeros(n, bool),
+        trunk_of=np.full(n, -1, np.int64),
+        trunk_pos=np.full(n, -1, np.int64),
+        pred_id=np.full(n, -1, np.int64),
+        origin=np.full(n, -1, np.int64),
     )
     trunk_dist = np.full(n, np.inf)
     _add_trunk(tree, bundle.path, bundle.distance_mm, trunk_dist)
@@ -103,10 +110,17 @@ def build_tree(graph: VentricleGraph, table: RuleTable, source: str | None = Non
         name = f"{table.source}: rule {rule.name!r}"
         targets = np.flatnonzero(rule_of == index)
         if targets.size == 0:
-            tree.adaptations.append(Adaptation(
-                rule.name, v, "region", tuple((box.ab, box.rt) for box in rule.region), None,
-                f"no eligible {v.upper()} endocardial node (ab <= {table.max_ab}, main component) lies in the "
-                "region and not in an earlier rule's; the rule serves no node"))
+            tree.adaptations.append(
+                Adaptation(
+                    rule.name,
+                    v,
+                    "region",
+                    tuple((box.ab, box.rt) for box in rule.region),
+                    None,
+                    f"no eligible {v.upper()} endocardial node (ab <= {table.max_ab}, main component) lies in the "
+                    "region and not in an earlier rule's; the rule serves no node",
+                )
+            )
             continue
         part, adapted = bundle_part(rule, graph.ab[bundle.path])
         if adapted is not None:
@@ -168,11 +182,17 @@ def _waypoint_node(graph: VentricleGraph, rule: Rule, k: int, adaptations: list)
     neighbours = graph.cols[graph.rows == w]
     reach = float(coordinate_distance(graph.ab[neighbours], graph.rt[neighbours], (graph.ab[w], graph.rt[w])).max())
     if gap > reach:
-        adaptations.append(Adaptation(
-            rule.name, graph.ventricle, f"via[{k}]", tuple(float(c) for c in point),
-            (float(graph.ab[w]), float(graph.rt[w])),
-            f"no {graph.ventricle.upper()} endocardial node lies within one edge of the waypoint (the nearest is "
-            f"{gap:.3f} away in (ab, rt), its edges reach {reach:.3f}); the leg runs to that nearest node"))
+        adaptations.append(
+            Adaptation(
+                rule.name,
+                graph.ventricle,
+                f"via[{k}]",
+                tuple(float(c) for c in point),
+                (float(graph.ab[w]), float(graph.rt[w])),
+                f"no {graph.ventricle.upper()} endocardial node lies within one edge of the waypoint (the nearest is "
+                f"{gap:.3f} away in (ab, rt), its edges reach {reach:.3f}); the leg runs to that nearest node",
+            )
+        )
     return w
 
 

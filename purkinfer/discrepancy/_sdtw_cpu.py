@@ -224,8 +224,7 @@ def forward(xc, yc, n1c, n2c, gamma, radius):
                     b = prev[j + 1, w]
                     e = cur[j, w]
                     m = min(a, min(b, e))
-                    s = (exp_fn((m - a) * inv_g) + exp_fn((m - b) * inv_g)
-                         + exp_fn((m - e) * inv_g))
+                    s = exp_fn((m - a) * inv_g) + exp_fn((m - b) * inv_g) + exp_fn((m - e) * inv_g)
                     val = diff * diff + m - gamma * log_fn(s)
                     ok = (j - i >= lo[w]) and (j - i <= hi[w])
                     cur[j + 1, w] = val if ok else big
@@ -279,8 +278,7 @@ def forward_backward(xc, yc, n1c, n2c, gamma, radius):
                     b = r[i, j + 1, w]
                     e = r[i + 1, j, w]
                     m = min(a, min(b, e))
-                    s = (exp_fn((m - a) * inv_g) + exp_fn((m - b) * inv_g)
-                         + exp_fn((m - e) * inv_g))
+                    s = exp_fn((m - a) * inv_g) + exp_fn((m - b) * inv_g) + exp_fn((m - e) * inv_g)
                     val = diff * diff + m - gamma * log_fn(s)
                     ok = (j - i >= lo[w]) and (j - i <= hi[w])
                     r[i + 1, j + 1, w] = val if ok else big
@@ -305,15 +303,11 @@ def forward_backward(xc, yc, n1c, n2c, gamma, radius):
                     d_down = x[i + 1, w] - y[j, w]
                     d_right = x[i, w] - y[j + 1, w]
                     d_diag = x[i + 1, w] - y[j + 1, w]
-                    w_down = exp_fn(min(zero, (r[i + 2, j + 1, w] - d_down * d_down - rv)
-                                        * inv_g))
-                    w_right = exp_fn(min(zero, (r[i + 1, j + 2, w] - d_right * d_right - rv)
-                                         * inv_g))
-                    w_diag = exp_fn(min(zero, (r[i + 2, j + 2, w] - d_diag * d_diag - rv)
-                                        * inv_g))
+                    w_down = exp_fn(min(zero, (r[i + 2, j + 1, w] - d_down * d_down - rv) * inv_g))
+                    w_right = exp_fn(min(zero, (r[i + 1, j + 2, w] - d_right * d_right - rv) * inv_g))
+                    w_diag = exp_fn(min(zero, (r[i + 2, j + 2, w] - d_diag * d_diag - rv) * inv_g))
                     seed = one if (n1[w] == i + 1 and n2[w] == j + 1) else zero
-                    ev = (e_next[j, w] * w_down + e_cur[j + 1, w] * w_right
-                          + e_next[j + 1, w] * w_diag + seed)
+                    ev = e_next[j, w] * w_down + e_cur[j + 1, w] * w_right + e_next[j + 1, w] * w_diag + seed
                     e_cur[j, w] = ev
                     g = dt(2.0) * (x[i, w] - y[j, w]) * ev
                     acc[w] += g
@@ -344,9 +338,15 @@ def _unpack(a: np.ndarray, p: int) -> np.ndarray:
     return a.transpose(0, 2, 1).reshape(c * w, t)[:p]
 
 
-def soft_dtw_pairs(x: np.ndarray, y: np.ndarray, gamma: float, radius: int,
-                   with_grad: bool, n1: np.ndarray | None = None,
-                   n2: np.ndarray | None = None):
+def soft_dtw_pairs(
+    x: np.ndarray,
+    y: np.ndarray,
+    gamma: float,
+    radius: int,
+    with_grad: bool,
+    n1: np.ndarray | None = None,
+    n2: np.ndarray | None = None,
+):
     """Soft-DTW of P univariate pairs: x (P, T1), y (P, T2) contiguous float32/float64.
 
     ``n1``/``n2`` (P,) are the valid lengths of each pair (default T1/T2); ``radius`` is the

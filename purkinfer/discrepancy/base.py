@@ -38,8 +38,9 @@ def register(name: str) -> Callable[[type], type]:
 
     def deco(cls):
         if name in _REGISTRY and _REGISTRY[name] is not cls:
-            raise ConfigError(f"{where('discrepancy registry', 'name')}: {name!r} is already "
-                              f"registered to {_REGISTRY[name].__name__}")
+            raise ConfigError(
+                f"{where('discrepancy registry', 'name')}: {name!r} is already registered to {_REGISTRY[name].__name__}"
+            )
         _REGISTRY[name] = cls
         cls.name = name
         return cls
@@ -62,14 +63,14 @@ def make_discrepancy(name, target=None, **options) -> Discrepancy:
         spec = dict(name)
         spec.update(options)
         if "name" not in spec:
-            raise ConfigError(f"{where('discrepancy', 'name')}: a discrepancy table needs a "
-                              f"'name' (one of {list(available_discrepancies())})")
+            raise ConfigError(
+                f"{where('discrepancy', 'name')}: a discrepancy table needs a 'name' (one of {list(available_discrepancies())})"
+            )
         name = spec.pop("name")
         options = spec
-    options.pop("weight", None)            # a term's weight belongs to the enclosing sum
+    options.pop("weight", None)  # a term's weight belongs to the enclosing sum
     if name not in _REGISTRY:
-        raise ConfigError(f"{where('discrepancy', 'name')}: unknown {name!r}; expected one of "
-                          f"{list(available_discrepancies())}")
+        raise ConfigError(f"{where('discrepancy', 'name')}: unknown {name!r}; expected one of {list(available_discrepancies())}")
     cls = _REGISTRY[name]
     try:
         return cls(target, **options)
@@ -88,8 +89,7 @@ class Discrepancy:
     #: The value is torch-differentiable in the simulated ECG (gradient samplers need this).
     differentiable = False
 
-    def __init__(self, target, *, target_length: int | None = None,
-                 sampling_hz: float | None = None):
+    def __init__(self, target, *, target_length: int | None = None, sampling_hz: float | None = None):
         if target is None:
             raise ECGError(f"{where(self.name, 'target')}: a target ECG is required")
         if isinstance(target, ECG):
@@ -99,8 +99,9 @@ class Discrepancy:
             data, self.leads, fs, self.source = target, None, None, None
         if sampling_hz is not None:
             if fs is not None and abs(fs - float(sampling_hz)) > 1e-9 * fs:
-                raise ECGError(f"{where(self.source or self.name, 'sampling_hz')}: target ECG "
-                               f"is at {fs} Hz, option says {sampling_hz}")
+                raise ECGError(
+                    f"{where(self.source or self.name, 'sampling_hz')}: target ECG is at {fs} Hz, option says {sampling_hz}"
+                )
             fs = float(sampling_hz)
         self.sampling_hz = fs
         y = torch.as_tensor(np.asarray(data) if not isinstance(data, torch.Tensor) else data)
@@ -108,15 +109,15 @@ class Discrepancy:
         if y.ndim == 2:
             y = y[None]
         if y.ndim != 3 or y.shape[0] != 1:
-            raise ECGError(f"{where(self.source or self.name, 'target')}: expected one ECG "
-                           f"(L, M) or (1, L, M), got {tuple(y.shape)}")
+            raise ECGError(
+                f"{where(self.source or self.name, 'target')}: expected one ECG (L, M) or (1, L, M), got {tuple(y.shape)}"
+            )
         if not torch.isfinite(y).all():
             raise ECGError(f"{where(self.source or self.name, 'target')}: contains NaN or inf")
         m = y.shape[2] if target_length is None else int(target_length)
         if not 2 <= m <= y.shape[2]:
-            raise ECGError(f"{where(self.source or self.name, 'target_length')}: expected "
-                           f"2..{y.shape[2]}, got {m}")
-        self.target = y[:, :, :m].contiguous()          # (1, L, M) float64
+            raise ECGError(f"{where(self.source or self.name, 'target_length')}: expected 2..{y.shape[2]}, got {m}")
+        self.target = y[:, :, :m].contiguous()  # (1, L, M) float64
         self.target_length = m
 
     @property
@@ -131,35 +132,35 @@ class Discrepancy:
             source = simulated.source or source
             if self.leads is not None and simulated.leads != self.leads:
                 simulated = simulated.select(self.leads)
-            if self.sampling_hz is not None and abs(simulated.sampling_hz - self.sampling_hz) > (
-                    1e-9 * self.sampling_hz):
-                raise ECGError(f"{where(source, 'sampling_hz')}: simulated ECG at "
-                               f"{simulated.sampling_hz} Hz, target at {self.sampling_hz} Hz")
+            if self.sampling_hz is not None and abs(simulated.sampling_hz - self.sampling_hz) > (1e-9 * self.sampling_hz):
+                raise ECGError(
+                    f"{where(source, 'sampling_hz')}: simulated ECG at "
+                    f"{simulated.sampling_hz} Hz, target at {self.sampling_hz} Hz"
+                )
             simulated = simulated.data
-        x = simulated if isinstance(simulated, torch.Tensor) else torch.as_tensor(
-            np.asarray(simulated))
+        x = simulated if isinstance(simulated, torch.Tensor) else torch.as_tensor(np.asarray(simulated))
         if not torch.is_floating_point(x):
             x = x.double()
         if x.ndim == 2:
             x = x[None]
         if x.ndim != 3 or x.shape[1] != self.n_leads:
-            raise ECGError(f"{where(source, 'data')}: expected (batch, {self.n_leads} leads, "
-                           f"time) to match the target, got {tuple(x.shape)}")
+            raise ECGError(
+                f"{where(source, 'data')}: expected (batch, {self.n_leads} leads, time) to match the target, got {tuple(x.shape)}"
+            )
         b, _, t = x.shape
         if lengths is None:
-            finite = torch.isfinite(x).all(1)                               # (B, T)
+            finite = torch.isfinite(x).all(1)  # (B, T)
             if bool(finite.all()):
                 n = torch.full((b,), t, dtype=torch.long)
             else:
                 n = finite.long().cumprod(1).sum(1).cpu()
-                tail_ok = (~finite) | (torch.arange(t, device=x.device)[None] < n[:, None].to(
-                    x.device))
-                if not bool(tail_ok.all()) or bool((torch.isfinite(x) != finite[:, None]).any()
-                                                   ) or int(n.min()) < 2:
-                    raise ECGError(f"{where(source, 'data')}: NaN/inf only allowed as trailing "
-                                   f"padding of whole time steps, with >= 2 valid samples")
-                idx = torch.minimum(torch.arange(t, device=x.device)[None],
-                                    (n.to(x.device) - 1)[:, None])
+                tail_ok = (~finite) | (torch.arange(t, device=x.device)[None] < n[:, None].to(x.device))
+                if not bool(tail_ok.all()) or bool((torch.isfinite(x) != finite[:, None]).any()) or int(n.min()) < 2:
+                    raise ECGError(
+                        f"{where(source, 'data')}: NaN/inf only allowed as trailing "
+                        f"padding of whole time steps, with >= 2 valid samples"
+                    )
+                idx = torch.minimum(torch.arange(t, device=x.device)[None], (n.to(x.device) - 1)[:, None])
                 x = torch.gather(x, 2, idx[:, None, :].expand_as(x))
         else:
             n = torch.as_tensor(lengths).long().reshape(-1).cpu()
@@ -195,8 +196,7 @@ class Discrepancy:
         return WeightedSum(left + right)
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(name={self.name!r}, leads={self.n_leads}, " \
-               f"target_length={self.target_length})"
+        return f"{type(self).__name__}(name={self.name!r}, leads={self.n_leads}, target_length={self.target_length})"
 
 
 @register("sum")
@@ -208,7 +208,7 @@ class WeightedSum(Discrepancy):
 
     def __init__(self, target=None, terms=None):
         if terms is None and isinstance(target, (list, tuple)):
-            terms, target = target, None           # WeightedSum([(w, term), ...])
+            terms, target = target, None  # WeightedSum([(w, term), ...])
         if terms is None:
             raise ConfigError(f"{where('sum', 'terms')}: expected a list of terms")
         built = []
@@ -220,8 +220,7 @@ class WeightedSum(Discrepancy):
             else:
                 weight, term = item
                 if not isinstance(term, Discrepancy):
-                    raise ConfigError(f"{where('sum', 'terms')}: expected Discrepancy objects, "
-                                      f"got {type(term).__name__}")
+                    raise ConfigError(f"{where('sum', 'terms')}: expected Discrepancy objects, got {type(term).__name__}")
                 built.append((float(weight), term))
         if not built:
             raise ConfigError(f"{where('sum', 'terms')}: expected at least one term")

@@ -30,16 +30,20 @@ def _prepare(simulated, target, lengths, target_length, source):
     if y.ndim == 2:
         y = y[None]
     if x.ndim != 3 or y.ndim != 3 or y.shape[0] != 1 or y.shape[1] != x.shape[1]:
-        raise ECGError(f"{where(source, 'shape')}: expected simulated (B, L, T) and target "
-                       f"(L, M) with the same L, got {tuple(x.shape)} and {tuple(y.shape)}")
+        raise ECGError(
+            f"{where(source, 'shape')}: expected simulated (B, L, T) and target "
+            f"(L, M) with the same L, got {tuple(x.shape)} and {tuple(y.shape)}"
+        )
     b, _, t = x.shape
     if lengths is None:
         n = torch.full((b,), t, dtype=torch.long, device=x.device)
     else:
         n = torch.as_tensor(lengths, device=x.device).long().reshape(-1)
         if n.shape != (b,) or int(n.min()) < 2 or int(n.max()) > t:
-            raise ECGError(f"{where(source, 'lengths')}: expected {b} lengths in 2..{t}, got "
-                           f"{n.tolist() if n.numel() < 10 else tuple(n.shape)}")
+            raise ECGError(
+                f"{where(source, 'lengths')}: expected {b} lengths in 2..{t}, got "
+                f"{n.tolist() if n.numel() < 10 else tuple(n.shape)}"
+            )
     m = int(y.shape[2] if target_length is None else target_length)
     if not 2 <= m <= y.shape[2]:
         raise ECGError(f"{where(source, 'target_length')}: expected 2..{y.shape[2]}, got {m}")
@@ -50,12 +54,11 @@ def _edge_pad(a: torch.Tensor, n: torch.Tensor, width: int) -> torch.Tensor:
     """(B, L, T) with valid lengths n (B,) -> (B, L, width), samples >= n replaced by a[n-1]."""
     b, leads, t = a.shape
     idx = torch.arange(width, device=a.device)[None, :].expand(b, width)
-    idx = torch.minimum(idx, (n - 1)[:, None])                        # (B, width)
+    idx = torch.minimum(idx, (n - 1)[:, None])  # (B, width)
     return torch.gather(a, 2, idx[:, None, :].expand(b, leads, width).clamp(max=t - 1))
 
 
-def pcc_per_lead(simulated, target, lengths=None, target_length=None,
-                 pad: str = "edge") -> torch.Tensor:
+def pcc_per_lead(simulated, target, lengths=None, target_length=None, pad: str = "edge") -> torch.Tensor:
     """Pearson correlation per particle and lead, (B, L), in [-1, 1]; see the module rules."""
     if pad not in ("edge", "truncate"):
         raise ConfigError(f"{where('pcc', 'pad')}: expected 'edge' or 'truncate', got {pad!r}")
@@ -85,8 +88,7 @@ def pcc_per_lead(simulated, target, lengths=None, target_length=None,
     return r.clamp(-1.0, 1.0)
 
 
-def mean_pcc(simulated, target, lengths=None, target_length=None,
-             pad: str = "edge") -> torch.Tensor:
+def mean_pcc(simulated, target, lengths=None, target_length=None, pad: str = "edge") -> torch.Tensor:
     """Lead-averaged PCC, (B,) — the fit figure the paper reports (> 0.7)."""
     return pcc_per_lead(simulated, target, lengths, target_length, pad).mean(1)
 
@@ -109,7 +111,6 @@ def rmse(simulated, target, lengths=None, target_length=None) -> torch.Tensor:
 def qrs_duration_difference(lengths, target_length: int, sampling_hz: float) -> torch.Tensor:
     """(N_b - M)/f_s in ms, (B,) float64: positive where the simulated QRS is longer."""
     if not (sampling_hz > 0):
-        raise ConfigError(f"{where('qrs_duration_difference', 'sampling_hz')}: expected > 0, "
-                          f"got {sampling_hz}")
+        raise ConfigError(f"{where('qrs_duration_difference', 'sampling_hz')}: expected > 0, got {sampling_hz}")
     n = torch.as_tensor(lengths).to(torch.float64)
     return (n - float(target_length)) * (1000.0 / float(sampling_hz))

@@ -74,8 +74,7 @@ def _one_pair(x, y, n, m, small_c, max_slope, w_max, use_band):
         for j in range(lo[i], hi[i]):
             dij = abs(i - j)
             diff = x[i] - y[j]
-            cost[i, j] = (diff * diff * (1.0 + w_max * dij / max(1.0, i + j))
-                          + 10.0 * small_c * dij)
+            cost[i, j] = diff * diff * (1.0 + w_max * dij / max(1.0, i + j)) + 10.0 * small_c * dij
     acc = np.full((n, m), inf)
     acc[0, 0] = cost[0, 0]
     if not use_band:
@@ -111,14 +110,21 @@ def _all_pairs(x, y, nx, ny, small_c, max_slope, w_max, use_band):
 def small_c_for(mesh_volume_ml: float) -> float:
     """The paper's length/warping weight, 0.05·171/volume (volume in mL)."""
     if not (mesh_volume_ml > 0):
-        raise ConfigError(f"{where('paper_dtw', 'mesh_volume_ml')}: expected > 0, got "
-                          f"{mesh_volume_ml}")
+        raise ConfigError(f"{where('paper_dtw', 'mesh_volume_ml')}: expected > 0, got {mesh_volume_ml}")
     return SMALL_C_REFERENCE * REFERENCE_VOLUME_ML / float(mesh_volume_ml)
 
 
-def paper_dtw_leads(simulated, target, lengths=None, target_length=None, *,
-                    small_c: float = SMALL_C_REFERENCE, max_slope: float = MAX_SLOPE,
-                    w_max: float = W_MAX, band: bool = True) -> torch.Tensor:
+def paper_dtw_leads(
+    simulated,
+    target,
+    lengths=None,
+    target_length=None,
+    *,
+    small_c: float = SMALL_C_REFERENCE,
+    max_slope: float = MAX_SLOPE,
+    w_max: float = W_MAX,
+    band: bool = True,
+) -> torch.Tensor:
     """Normalised accumulated DTW cost A(N-1, M-1)/(N+M) per particle and lead, (B, L) float64.
 
     ``simulated`` (B, L, T) and ``target`` (L, M) or (1, L, M) tensors/arrays; ``lengths`` (B,)
@@ -130,25 +136,24 @@ def paper_dtw_leads(simulated, target, lengths=None, target_length=None, *,
     if y.ndim == 2:
         y = y[None]
     if x.ndim != 3 or y.ndim != 3 or y.shape[0] != 1 or y.shape[1] != x.shape[1]:
-        raise ECGError(f"{where('paper_dtw', 'shape')}: expected simulated (B, L, T) and target "
-                       f"(L, M) with the same L, got {tuple(x.shape)} and {tuple(y.shape)}")
+        raise ECGError(
+            f"{where('paper_dtw', 'shape')}: expected simulated (B, L, T) and target "
+            f"(L, M) with the same L, got {tuple(x.shape)} and {tuple(y.shape)}"
+        )
     b, leads, t = x.shape
-    shortest = 3 if band else 1      # the band's slopes divide by N - 2 and M - 1
+    shortest = 3 if band else 1  # the band's slopes divide by N - 2 and M - 1
     nx = _lengths(lengths, b, t, "lengths", shortest)
     m = int(y.shape[2] if target_length is None else target_length)
     if not shortest <= m <= y.shape[2]:
-        raise ECGError(f"{where('paper_dtw', 'target_length')}: expected {shortest}.."
-                       f"{y.shape[2]}, got {m}")
+        raise ECGError(f"{where('paper_dtw', 'target_length')}: expected {shortest}..{y.shape[2]}, got {m}")
     for name, value in (("max_slope", max_slope), ("w_max", w_max), ("small_c", small_c)):
         if not (np.isfinite(value) and value >= 0):
-            raise ConfigError(f"{where('paper_dtw', name)}: expected a finite value >= 0, got "
-                              f"{value}")
+            raise ConfigError(f"{where('paper_dtw', name)}: expected a finite value >= 0, got {value}")
     xs = np.ascontiguousarray(x.reshape(b * leads, t).numpy())
     ys = np.ascontiguousarray(y.expand(b, leads, -1).reshape(b * leads, -1).numpy())
     nxs = np.repeat(nx, leads).astype(np.int64)
     nys = np.full(b * leads, m, dtype=np.int64)
-    out = _all_pairs(xs, ys, nxs, nys, float(small_c), float(max_slope), float(w_max),
-                     bool(band))
+    out = _all_pairs(xs, ys, nxs, nys, float(small_c), float(max_slope), float(w_max), bool(band))
     return torch.from_numpy(out.reshape(b, leads))
 
 
@@ -160,15 +165,22 @@ def _lengths(lengths, b, t, name, shortest=1):
         if nx.shape != (b,):
             raise ECGError(f"{where('paper_dtw', name)}: expected {b} lengths, got {nx.shape}")
     if nx.min() < shortest or nx.max() > t:
-        raise ECGError(f"{where('paper_dtw', name)}: expected lengths in {shortest}..{t}, got "
-                       f"{nx.min()}..{nx.max()}")
+        raise ECGError(f"{where('paper_dtw', name)}: expected lengths in {shortest}..{t}, got {nx.min()}..{nx.max()}")
     return nx
 
 
-def paper_dtw(simulated, target, lengths=None, target_length=None, *,
-              mesh_volume_ml: float = REFERENCE_VOLUME_ML, small_c: float | None = None,
-              max_slope: float = MAX_SLOPE, w_max: float = W_MAX,
-              band: bool = True) -> torch.Tensor:
+def paper_dtw(
+    simulated,
+    target,
+    lengths=None,
+    target_length=None,
+    *,
+    mesh_volume_ml: float = REFERENCE_VOLUME_ML,
+    small_c: float | None = None,
+    max_slope: float = MAX_SLOPE,
+    w_max: float = W_MAX,
+    band: bool = True,
+) -> torch.Tensor:
     """The paper's discrepancy per particle, (B,) float64 (see the module docstring).
 
     ``mesh_volume_ml`` sets small_c = 0.05·171/volume unless ``small_c`` is given. The paper
@@ -178,14 +190,15 @@ def paper_dtw(simulated, target, lengths=None, target_length=None, *,
     y = torch.as_tensor(target).detach().to("cpu", torch.float64)
     if y.ndim == 2:
         y = y[None]
-    raw = paper_dtw_leads(simulated, y, lengths, target_length, small_c=c,
-                          max_slope=max_slope, w_max=w_max, band=band)
+    raw = paper_dtw_leads(simulated, y, lengths, target_length, small_c=c, max_slope=max_slope, w_max=w_max, band=band)
     m = int(y.shape[2] if target_length is None else target_length)
-    amp = y[0, :, :m].abs().amax(1)                                          # (L,)
+    amp = y[0, :, :m].abs().amax(1)  # (L,)
     if (amp <= 0).any():
-        raise ECGError(f"{where('paper_dtw', 'target')}: lead(s) "
-                       f"{torch.nonzero(amp <= 0).flatten().tolist()} are identically zero; "
-                       f"the per-lead amplitude rescaling needs a non-zero target")
+        raise ECGError(
+            f"{where('paper_dtw', 'target')}: lead(s) "
+            f"{torch.nonzero(amp <= 0).flatten().tolist()} are identically zero; "
+            f"the per-lead amplitude rescaling needs a non-zero target"
+        )
     per_lead = raw / amp * amp.max()
     b, _, t = torch.as_tensor(simulated).shape
     n = torch.from_numpy(_lengths(lengths, b, t, "lengths")).to(torch.float64)

@@ -49,22 +49,17 @@ def band_offsets(t1: int, t2: int, band: int | None) -> tuple[int, int]:
 
 def _check_pair(x: torch.Tensor, y: torch.Tensor, source: str) -> None:
     if x.ndim != 3:
-        raise ECGError(f"{where(source, 'x')}: expected shape (batch, leads, time), got "
-                       f"{tuple(x.shape)}")
+        raise ECGError(f"{where(source, 'x')}: expected shape (batch, leads, time), got {tuple(x.shape)}")
     if y.ndim != 3:
-        raise ECGError(f"{where(source, 'y')}: expected shape (batch or 1, leads, time), got "
-                       f"{tuple(y.shape)}")
+        raise ECGError(f"{where(source, 'y')}: expected shape (batch or 1, leads, time), got {tuple(y.shape)}")
     if y.shape[1] != x.shape[1]:
-        raise ECGError(f"{where(source, 'y')}: expected {x.shape[1]} leads like x, got "
-                       f"{y.shape[1]}")
+        raise ECGError(f"{where(source, 'y')}: expected {x.shape[1]} leads like x, got {y.shape[1]}")
     if y.shape[0] not in (1, x.shape[0]):
         raise ECGError(f"{where(source, 'y')}: expected batch 1 or {x.shape[0]}, got {y.shape[0]}")
     if x.shape[2] < 1 or y.shape[2] < 1:
-        raise ECGError(f"{where(source, 'time')}: expected at least one sample, got "
-                       f"{x.shape[2]} and {y.shape[2]}")
+        raise ECGError(f"{where(source, 'time')}: expected at least one sample, got {x.shape[2]} and {y.shape[2]}")
     if x.dtype not in (torch.float32, torch.float64) or y.dtype != x.dtype:
-        raise ECGError(f"{where(source, 'dtype')}: expected float32 or float64 for both, got "
-                       f"{x.dtype} and {y.dtype}")
+        raise ECGError(f"{where(source, 'dtype')}: expected float32 or float64 for both, got {x.dtype} and {y.dtype}")
     if x.device != y.device:
         raise ECGError(f"{where(source, 'device')}: x on {x.device}, y on {y.device}")
 
@@ -77,22 +72,20 @@ def _pairs(x, y, gamma, radius, backend, with_grad, n1, n2):
     use_numba = backend == "numba" or (backend == "auto" and x.device.type == "cpu")
     if use_numba:
         if x.device.type != "cpu":
-            raise ConfigError(f"{where('soft_dtw', 'backend')}: 'numba' runs on the CPU only, "
-                              f"inputs are on {x.device}")
+            raise ConfigError(f"{where('soft_dtw', 'backend')}: 'numba' runs on the CPU only, inputs are on {x.device}")
         xn = np.ascontiguousarray(x.detach().reshape(b * leads, t1).numpy())
         yn = np.ascontiguousarray(yb.detach().reshape(b * leads, t2).numpy())
         val, gx, gy = _sdtw_cpu.soft_dtw_pairs(
-            xn, yn, float(gamma), radius, with_grad,
-            None if n1 is None else n1.numpy(), None if n2 is None else n2.numpy())
+            xn, yn, float(gamma), radius, with_grad, None if n1 is None else n1.numpy(), None if n2 is None else n2.numpy()
+        )
         val = torch.from_numpy(np.ascontiguousarray(val))
         if with_grad:
-            gx, gy = torch.from_numpy(np.ascontiguousarray(gx)), torch.from_numpy(
-                np.ascontiguousarray(gy))
+            gx, gy = torch.from_numpy(np.ascontiguousarray(gx)), torch.from_numpy(np.ascontiguousarray(gy))
         return val, gx, gy
     with torch.no_grad():
-        return _sdtw_torch.soft_dtw_pairs(x.detach().reshape(b * leads, t1),
-                                          yb.detach().reshape(b * leads, t2),
-                                          float(gamma), radius, with_grad, n1, n2)
+        return _sdtw_torch.soft_dtw_pairs(
+            x.detach().reshape(b * leads, t1), yb.detach().reshape(b * leads, t2), float(gamma), radius, with_grad, n1, n2
+        )
 
 
 def _pair_lengths(lengths, b, leads, t, name):
@@ -103,8 +96,10 @@ def _pair_lengths(lengths, b, leads, t, name):
     if n.numel() == 1:
         n = n.expand(b)
     if n.shape != (b,) or int(n.min()) < 1 or int(n.max()) > t:
-        raise ECGError(f"{where('soft_dtw', name)}: expected {b} lengths in 1..{t}, got "
-                       f"{tuple(n.shape)} values {int(n.min())}..{int(n.max())}")
+        raise ECGError(
+            f"{where('soft_dtw', name)}: expected {b} lengths in 1..{t}, got "
+            f"{tuple(n.shape)} values {int(n.min())}..{int(n.max())}"
+        )
     return n.repeat_interleave(leads).contiguous()
 
 
@@ -140,15 +135,15 @@ def _as_tensor(a, name):
     if isinstance(data, np.ndarray):
         data = torch.from_numpy(data)
     if not isinstance(data, torch.Tensor):
-        raise ECGError(f"{where('soft_dtw', name)}: expected a torch tensor, numpy array or ECG, "
-                       f"got {type(a).__name__}")
+        raise ECGError(f"{where('soft_dtw', name)}: expected a torch tensor, numpy array or ECG, got {type(a).__name__}")
     if data.ndim == 2:
         data = data[None]
     return data
 
 
-def soft_dtw(x, y, gamma: float = 1.0, band: int | None = None, backend: str = "auto",
-             lengths=None, y_lengths=None) -> torch.Tensor:
+def soft_dtw(
+    x, y, gamma: float = 1.0, band: int | None = None, backend: str = "auto", lengths=None, y_lengths=None
+) -> torch.Tensor:
     """Soft-DTW per lead: x (B, L, T1), y (B, L, T2) or (1, L, T2) -> (B, L).
 
     Values are in squared signal units (the local cost is (x_i - y_j)²) and can be negative
@@ -166,9 +161,8 @@ def soft_dtw(x, y, gamma: float = 1.0, band: int | None = None, backend: str = "
     if not (float(gamma) > 0.0):
         raise ConfigError(f"{where('soft_dtw', 'gamma')}: expected > 0, got {gamma}")
     if backend not in _BACKENDS:
-        raise ConfigError(f"{where('soft_dtw', 'backend')}: expected one of {_BACKENDS}, got "
-                          f"{backend!r}")
-    band_offsets(x.shape[2], y.shape[2], band)                    # validates band
+        raise ConfigError(f"{where('soft_dtw', 'backend')}: expected one of {_BACKENDS}, got {backend!r}")
+    band_offsets(x.shape[2], y.shape[2], band)  # validates band
     radius = -1 if band is None else int(band)
     b, leads = x.shape[:2]
     n1 = _pair_lengths(lengths, b, leads, x.shape[2], "lengths")
@@ -177,9 +171,16 @@ def soft_dtw(x, y, gamma: float = 1.0, band: int | None = None, backend: str = "
     return _SoftDTW.apply(x, y, float(gamma), radius, backend, need, n1, n2)
 
 
-def soft_dtw_divergence(x, y, gamma: float = 1.0, band: int | None = None,
-                        backend: str = "auto", self_y: torch.Tensor | None = None,
-                        lengths=None, y_lengths=None) -> torch.Tensor:
+def soft_dtw_divergence(
+    x,
+    y,
+    gamma: float = 1.0,
+    band: int | None = None,
+    backend: str = "auto",
+    self_y: torch.Tensor | None = None,
+    lengths=None,
+    y_lengths=None,
+) -> torch.Tensor:
     """Soft-DTW divergence D(x, y) = sdtw(x, y) - (sdtw(x, x) + sdtw(y, y)) / 2, (B, L).
 
     Non-negative, and zero iff x = y (Blondel, Mensch & Vert 2021). ``self_y`` may hold a
@@ -190,6 +191,5 @@ def soft_dtw_divergence(x, y, gamma: float = 1.0, band: int | None = None,
     y = _as_tensor(y, "y")
     xy = soft_dtw(x, y, gamma, band, backend, lengths, y_lengths)
     xx = soft_dtw(x, x, gamma, band, backend, lengths, lengths)
-    yy = self_y if self_y is not None else soft_dtw(y, y, gamma, band, backend, y_lengths,
-                                                    y_lengths)
+    yy = self_y if self_y is not None else soft_dtw(y, y, gamma, band, backend, y_lengths, y_lengths)
     return xy - 0.5 * (xx + yy)

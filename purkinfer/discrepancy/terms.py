@@ -25,8 +25,7 @@ from .soft_dtw import soft_dtw
 class _SoftDTWBase(Discrepancy):
     differentiable = True
 
-    def __init__(self, target, *, gamma: float = 1.0, band: int | None = None,
-                 backend: str = "auto", **kw):
+    def __init__(self, target, *, gamma: float = 1.0, band: int | None = None, backend: str = "auto", **kw):
         super().__init__(target, **kw)
         if not (float(gamma) > 0):
             raise ConfigError(f"{where(self.name, 'gamma')}: expected > 0, got {gamma}")
@@ -41,8 +40,7 @@ class SoftDTWDiscrepancy(_SoftDTWBase):
     """Lead-averaged soft-DTW against the target, (B,); differentiable in the simulated ECG."""
 
     def evaluate(self, x, lengths):
-        return soft_dtw(x, self.target_like(x), self.gamma, self.band, self.backend,
-                        self._lengths(x, lengths)).mean(1)
+        return soft_dtw(x, self.target_like(x), self.gamma, self.band, self.backend, self._lengths(x, lengths)).mean(1)
 
 
 @register("soft-dtw-divergence")
@@ -66,12 +64,25 @@ class SoftDTWDivergenceDiscrepancy(_SoftDTWBase):
 class PaperDTWDiscrepancy(Discrepancy):
     """The seed paper's DTW (see :mod:`.paper_dtw`), (B,) float64; not differentiable."""
 
-    def __init__(self, target, *, mesh_volume_ml: float = REFERENCE_VOLUME_ML,
-                 small_c: float | None = None, max_slope: float = MAX_SLOPE,
-                 w_max: float = W_MAX, band: bool = True, **kw):
+    def __init__(
+        self,
+        target,
+        *,
+        mesh_volume_ml: float = REFERENCE_VOLUME_ML,
+        small_c: float | None = None,
+        max_slope: float = MAX_SLOPE,
+        w_max: float = W_MAX,
+        band: bool = True,
+        **kw,
+    ):
         super().__init__(target, **kw)
-        self.options = {"mesh_volume_ml": mesh_volume_ml, "small_c": small_c,
-                            "max_slope": max_slope, "w_max": w_max, "band": band}
+        self.options = {
+            "mesh_volume_ml": mesh_volume_ml,
+            "small_c": small_c,
+            "max_slope": max_slope,
+            "w_max": w_max,
+            "band": band,
+        }
         if self.target_length < 3 and band:
             raise ECGError(f"{where(self.name, 'target')}: the band needs >= 3 samples")
 
@@ -114,14 +125,12 @@ class RMSEPCCDiscrepancy(Discrepancy):
         self.pad = pad
         self.scale = float(self.target.max().abs())
         if self.scale == 0:
-            raise ECGError(f"{where(self.name, 'target')}: max(target) is 0; the RMSE term "
-                           f"divides by it")
+            raise ECGError(f"{where(self.name, 'target')}: max(target) is 0; the RMSE term divides by it")
 
     def evaluate(self, x, lengths):
         y = self.target_like(x)
         pcc = pcc_per_lead(x, y, lengths, pad=self.pad)
-        return 100.0 * ((1.0 - pcc) ** 2).mean(1) + 2.0 * rmse_per_lead(x, y, lengths).mean(1) \
-            / self.scale
+        return 100.0 * ((1.0 - pcc) ** 2).mean(1) + 2.0 * rmse_per_lead(x, y, lengths).mean(1) / self.scale
 
 
 @register("qrs-duration")
@@ -131,9 +140,7 @@ class QRSDurationDiscrepancy(Discrepancy):
     def __init__(self, target, **kw):
         super().__init__(target, **kw)
         if self.sampling_hz is None:
-            raise ConfigError(f"{where(self.name, 'sampling_hz')}: give a target ECG or "
-                              f"sampling_hz=")
+            raise ConfigError(f"{where(self.name, 'sampling_hz')}: give a target ECG or sampling_hz=")
 
     def evaluate(self, x, lengths):
-        return qrs_duration_difference(lengths, self.target_length, self.sampling_hz).abs().to(
-            device=x.device)
+        return qrs_duration_difference(lengths, self.target_length, self.sampling_hz).abs().to(device=x.device)

@@ -75,8 +75,7 @@ def _relax(v, nd, k, dist, par, hkey, hnode, pos, size):
 
 
 @njit(cache=True, parallel=True)
-def heap_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, w, root_nodes, root_times,
-               out, record, parent, order):
+def heap_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, w, root_nodes, root_times, out, record, parent, order):
     """Same contract as :func:`dial_batch` with a binary min-heap (decrease-key) as the queue."""
     n_batch = w.shape[0]
     n = indptr.shape[0] - 1
@@ -150,8 +149,7 @@ def _link(v, b, bk, nxt, prv, head):
 
 
 @njit(cache=True, parallel=True)
-def dial_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, bounds, w, v, root_nodes, root_times,
-               out, record, parent, order):
+def dial_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, bounds, w, v, root_nodes, root_times, out, record, parent, order):
     """Fill ``out`` (B, N) float32 (original node order) with activation times (ms).
 
     Dial's bucket queue, exact: with bucket width ``delta`` below the cheapest edge of the

@@ -78,8 +78,11 @@ def tree(tg: TorchGraph, w, t, root_nodes, root_times, active):
     tight = cand == t[:, tg.dst]
     eidx = torch.arange(tg.src.numel(), device=t.device).expand_as(cand)
     parent = torch.full_like(t, -(1 << 40), dtype=torch.int64).scatter_reduce(
-        1, tg.dst.expand_as(cand), torch.where(tight, eidx, torch.full_like(eidx, -(1 << 40))),
-        reduce="amax", include_self=True,
+        1,
+        tg.dst.expand_as(cand),
+        torch.where(tight, eidx, torch.full_like(eidx, -(1 << 40))),
+        reduce="amax",
+        include_self=True,
     )
     slot = torch.arange(root_nodes.shape[1], device=t.device).expand_as(root_nodes)
     idx = torch.where(active, root_nodes, torch.zeros_like(root_nodes))

@@ -40,8 +40,7 @@ SHIFT_PARAMS: tuple[str, ...] = ("electrode_dx_mm", "electrode_dy_mm", "electrod
 #: Rotation vector (degrees, axis × angle) of the moved electrodes about the heart's centre.
 ROTATION_PARAMS: tuple[str, ...] = ("electrode_rx_deg", "electrode_ry_deg", "electrode_rz_deg")
 #: Per-electrode jitter (mm): electrode_V1_dx_mm, electrode_V1_dy_mm, ..., electrode_V6_dz_mm.
-JITTER_PARAMS: tuple[str, ...] = tuple(f"electrode_{e}_{a}_mm" for e in MOVABLE_ELECTRODES
-                                       for a in ("dx", "dy", "dz"))
+JITTER_PARAMS: tuple[str, ...] = tuple(f"electrode_{e}_{a}_mm" for e in MOVABLE_ELECTRODES for a in ("dx", "dy", "dz"))
 #: Every electrode-placement parameter, in the order of the Simulator's ``electrodes`` tensor
 #: (see :mod:`purkinfer.forward.electrodes`); absent ones are 0.
 ELECTRODE_PARAMS: tuple[str, ...] = SHIFT_PARAMS + ROTATION_PARAMS + JITTER_PARAMS
@@ -67,16 +66,17 @@ class Activation:
         if times.size == 0 and nodes.size:
             times = np.zeros(nodes.size)
         if nodes.shape != times.shape:
-            raise ConfigError(f"{where('Activation', 'root_times')}: {times.size} times for "
-                              f"{nodes.size} root nodes")
+            raise ConfigError(f"{where('Activation', 'root_times')}: {times.size} times for {nodes.size} root nodes")
         object.__setattr__(self, "root_nodes", nodes)
         object.__setattr__(self, "root_times", times)
         object.__setattr__(self, "speeds", {str(k): float(v) for k, v in self.speeds.items()})
         unknown = sorted(set(self.electrodes) - set(ELECTRODE_PARAMS))
         if unknown:
-            raise ConfigError(f"{where('Activation', 'electrodes.' + str(unknown[0]))}: unknown "
-                              f"electrode parameter; expected some of {list(ELECTRODE_PARAMS[:6])} "
-                              "or electrode_V<i>_d<x|y|z>_mm")
+            raise ConfigError(
+                f"{where('Activation', 'electrodes.' + str(unknown[0]))}: unknown "
+                f"electrode parameter; expected some of {list(ELECTRODE_PARAMS[:6])} "
+                "or electrode_V<i>_d<x|y|z>_mm"
+            )
         object.__setattr__(self, "electrodes", {str(k): float(v) for k, v in self.electrodes.items()})
 
     def electrode_vector(self) -> np.ndarray:
@@ -88,8 +88,7 @@ class Activation:
         """(len(SPEED_NAMES),) float32 in SPEED_NAMES order; every Eikonal speed must be given."""
         missing = [n for n in SPEED_NAMES if n not in self.speeds]
         if missing:
-            raise ConfigError(f"{where(source, 'speeds')}: missing {missing}; the Eikonal needs "
-                              f"{list(SPEED_NAMES)} (mm/ms)")
+            raise ConfigError(f"{where(source, 'speeds')}: missing {missing}; the Eikonal needs {list(SPEED_NAMES)} (mm/ms)")
         return torch.tensor([self.speeds[n] for n in SPEED_NAMES], dtype=torch.float32)
 
     def check_nodes(self, n_nodes: int, source: str = "activation") -> Activation:
@@ -97,8 +96,10 @@ class Activation:
         bad = np.flatnonzero((self.root_nodes < 0) | (self.root_nodes >= n_nodes))
         if bad.size:
             k = int(bad[0])
-            raise ConfigError(f"{where(source, f'roots[{k}].node')}: expected an integer node "
-                              f"index in [0, {n_nodes}), got {int(self.root_nodes[k])}")
+            raise ConfigError(
+                f"{where(source, f'roots[{k}].node')}: expected an integer node "
+                f"index in [0, {n_nodes}), got {int(self.root_nodes[k])}"
+            )
         return self
 
     # ------------------------------------------------------------------ JSON
@@ -107,8 +108,7 @@ class Activation:
         out: dict = {}
         if self.speeds:
             out["speeds"] = {n: self.speeds[n] for n in ALL_SPEEDS if n in self.speeds}
-        out["roots"] = [{"node": int(n), "time": float(t)}
-                        for n, t in zip(self.root_nodes, self.root_times)]
+        out["roots"] = [{"node": int(n), "time": float(t)} for n, t in zip(self.root_nodes, self.root_times)]
         if self.electrodes:
             out["electrodes"] = {n: self.electrodes[n] for n in ELECTRODE_PARAMS if n in self.electrodes}
         return out
@@ -120,51 +120,50 @@ class Activation:
         return path
 
     @classmethod
-    def from_dict(cls, data, source: str = "<in memory>", *, need_speeds: bool = True
-                  ) -> Activation:
+    def from_dict(cls, data, source: str = "<in memory>", *, need_speeds: bool = True) -> Activation:
         """Validate the JSON form. ``need_speeds``: every Eikonal speed must be present."""
         if isinstance(data, list):
-            raise ConfigError(f"{where(source, '<top level>')}: a bare list is not an "
-                              'activation; write {"roots": [{"node": i, "time": t_ms}, ...]}')
+            raise ConfigError(
+                f"{where(source, '<top level>')}: a bare list is not an "
+                'activation; write {"roots": [{"node": i, "time": t_ms}, ...]}'
+            )
         if not isinstance(data, dict):
-            raise ConfigError(f"{where(source, '<top level>')}: expected an object with 'speeds' "
-                              "and 'roots'")
+            raise ConfigError(f"{where(source, '<top level>')}: expected an object with 'speeds' and 'roots'")
         unknown = sorted(set(data) - {"speeds", "roots", "electrodes"})
         if unknown:
-            raise ConfigError(f"{where(source, unknown[0])}: unknown key; expected only 'speeds', "
-                              "'roots' and 'electrodes'")
+            raise ConfigError(f"{where(source, unknown[0])}: unknown key; expected only 'speeds', 'roots' and 'electrodes'")
         electrodes = data.get("electrodes", {})
         if not isinstance(electrodes, dict):
-            raise ConfigError(f"{where(source, 'electrodes')}: expected an object such as "
-                              '{"electrode_dx_mm": 15.0} (mm, degrees)')
+            raise ConfigError(
+                f'{where(source, "electrodes")}: expected an object such as {{"electrode_dx_mm": 15.0}} (mm, degrees)'
+            )
         for name, v in electrodes.items():
             if name not in ELECTRODE_PARAMS:
-                raise ConfigError(f"{where(source, 'electrodes.' + str(name))}: unknown electrode "
-                                  f"parameter; expected some of {list(ELECTRODE_PARAMS[:6])} or "
-                                  "electrode_V<i>_d<x|y|z>_mm")
+                raise ConfigError(
+                    f"{where(source, 'electrodes.' + str(name))}: unknown electrode "
+                    f"parameter; expected some of {list(ELECTRODE_PARAMS[:6])} or "
+                    "electrode_V<i>_d<x|y|z>_mm"
+                )
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 unit = "degrees" if name.endswith("_deg") else "mm"
-                raise ConfigError(f"{where(source, 'electrodes.' + name)}: expected a finite "
-                                  f"number ({unit}), got {v!r}")
+                raise ConfigError(f"{where(source, 'electrodes.' + name)}: expected a finite number ({unit}), got {v!r}")
         speeds = data.get("speeds", {})
         if not isinstance(speeds, dict):
-            raise ConfigError(f"{where(source, 'speeds')}: expected an object with keys "
-                              f"{list(SPEED_NAMES)}")
+            raise ConfigError(f"{where(source, 'speeds')}: expected an object with keys {list(SPEED_NAMES)}")
         extra = sorted(set(speeds) - set(ALL_SPEEDS))
         missing = [k for k in SPEED_NAMES if k not in speeds] if need_speeds else []
         if missing or extra:
-            raise ConfigError(f"{where(source, 'speeds')}: expected keys {list(SPEED_NAMES)} "
-                              f"(optionally {list(EXTRA_SPEEDS)}); missing {missing}, unknown "
-                              f"{extra}")
+            raise ConfigError(
+                f"{where(source, 'speeds')}: expected keys {list(SPEED_NAMES)} "
+                f"(optionally {list(EXTRA_SPEEDS)}); missing {missing}, unknown "
+                f"{extra}"
+            )
         for name, v in speeds.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v <= 0:
-                raise ConfigError(f"{where(source, 'speeds.' + name)}: expected a positive "
-                                  f"number (mm/ms), got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"{where(source, 'speeds.' + name)}: expected a positive number (mm/ms), got {v!r}")
         roots = data.get("roots")
         if not isinstance(roots, list) or not roots:
-            raise ConfigError(f"{where(source, 'roots')}: expected a non-empty list of "
-                              '{"node": index, "time": ms}')
+            raise ConfigError(f'{where(source, "roots")}: expected a non-empty list of {{"node": index, "time": ms}}')
         nodes, times = [], []
         for k, root in enumerate(roots):
             key = f"roots[{k}]"
@@ -172,17 +171,15 @@ class Activation:
                 raise ConfigError(
                     f"{where(source, key)}: a bare node index is the old ROOTS.json form; write "
                     f'{{"node": {root}, "time": 0.0}} (times in ms; `purkinfer purkinje` '
-                    "recomputes them from the conduction system)")
+                    "recomputes them from the conduction system)"
+                )
             if not isinstance(root, dict) or set(root) != {"node", "time"}:
-                raise ConfigError(f"{where(source, key)}: expected an object with exactly 'node' "
-                                  f"and 'time', got {root!r}")
+                raise ConfigError(f"{where(source, key)}: expected an object with exactly 'node' and 'time', got {root!r}")
             node, t = root["node"], root["time"]
             if isinstance(node, bool) or not isinstance(node, int) or node < 0:
-                raise ConfigError(f"{where(source, key + '.node')}: expected a non-negative "
-                                  f"integer node index, got {node!r}")
+                raise ConfigError(f"{where(source, key + '.node')}: expected a non-negative integer node index, got {node!r}")
             if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
-                raise ConfigError(f"{where(source, key + '.time')}: expected a finite number "
-                                  f"(ms), got {t!r}")
+                raise ConfigError(f"{where(source, key + '.time')}: expected a finite number (ms), got {t!r}")
             nodes.append(node)
             times.append(float(t))
         if len(set(nodes)) != len(nodes):
@@ -213,8 +210,8 @@ def batch(activations: Sequence[Activation], source: str = "activations"):
     nodes = torch.full((len(activations), width), -1, dtype=torch.int64)
     times = torch.zeros((len(activations), width), dtype=torch.float32)
     for b, a in enumerate(activations):
-        nodes[b, :a.root_nodes.size] = torch.from_numpy(a.root_nodes)
-        times[b, :a.root_nodes.size] = torch.from_numpy(a.root_times.astype(np.float32))
+        nodes[b, : a.root_nodes.size] = torch.from_numpy(a.root_nodes)
+        times[b, : a.root_nodes.size] = torch.from_numpy(a.root_times.astype(np.float32))
     return speeds, nodes, times
 
 

@@ -54,10 +54,22 @@ class PseudoECG:
         dtype, device: of the stored weights (float32 by default).
     """
 
-    def __init__(self, heart, leads: Sequence[str] = STANDARD_LEADS, *, sampling_hz: float = 1000.0,
-                 duration_ms: float = 150.0, upstroke="step", template_onset: int | None = None,
-                 lowpass_hz: float | None = None, filter_order: int = 4, method: str = "auto",
-                 electrode_weights: np.ndarray | None = None, dtype=torch.float32, device=None):
+    def __init__(
+        self,
+        heart,
+        leads: Sequence[str] = STANDARD_LEADS,
+        *,
+        sampling_hz: float = 1000.0,
+        duration_ms: float = 150.0,
+        upstroke="step",
+        template_onset: int | None = None,
+        lowpass_hz: float | None = None,
+        filter_order: int = 4,
+        method: str = "auto",
+        electrode_weights: np.ndarray | None = None,
+        dtype=torch.float32,
+        device=None,
+    ):
         self.leads = tuple(canonical_lead(name, heart.source) for name in leads)
         if not self.leads:
             raise ECGError(f"{where(heart.source, 'leads')}: expected at least one lead")
@@ -86,14 +98,14 @@ class PseudoECG:
         #: The precordial electrodes these leads use: those ``offsets`` of :meth:`signals_from_lat` move.
         self.movable = tuple(name for name in self.electrodes if name in MOVABLE_ELECTRODES)
         moved_mix = mix[:, [self.electrodes.index(name) for name in self.movable]]
-        self._moved_mix = torch.as_tensor(moved_mix if basis == self.leads else np.asarray(expand) @ moved_mix,
-                                          dtype=torch.float64)  # (L, E): moved electrodes -> leads
+        self._moved_mix = torch.as_tensor(
+            moved_mix if basis == self.leads else np.asarray(expand) @ moved_mix, dtype=torch.float64
+        )  # (L, E): moved electrodes -> leads
         self._moving = None
         self._moving_args = (heart, method, electrode_weights is None)
         self.weights = torch.as_tensor(w, dtype=dtype, device=device)  # (K, N)
         #: (L, K) expansion of the simulated basis leads to ``leads`` (None: no expansion).
-        self.expand = None if basis == self.leads else torch.as_tensor(expand, dtype=dtype,
-                                                                        device=device)
+        self.expand = None if basis == self.leads else torch.as_tensor(expand, dtype=dtype, device=device)
         if isinstance(upstroke, str) and upstroke != "step":
             raise ECGError(f"{where(heart.source, 'upstroke')}: expected 'step' or a template array")
         self.upstroke = upstroke
@@ -115,8 +127,10 @@ class PseudoECG:
 
             heart, method, gima_rudy = self._moving_args
             if not gima_rudy:
-                raise ECGError(f"{where(self.source, 'electrode_weights')}: electrodes cannot move with "
-                               "precomputed electrode weights (only the Gima–Rudy lead field follows them)")
+                raise ECGError(
+                    f"{where(self.source, 'electrode_weights')}: electrodes cannot move with "
+                    "precomputed electrode weights (only the Gima–Rudy lead field follows them)"
+                )
             self._moving = MovingLeadField(heart, self.movable, method=method)
         return self._moving
 
@@ -126,8 +140,7 @@ class PseudoECG:
         (zero rows give exactly the fixed-electrode signals)."""
         lat = torch.as_tensor(lat, device=self.weights.device)
         template = None if isinstance(self.upstroke, str) else self.upstroke
-        x = ecg_from_lat(self.weights, lat, self.n_samples, self.dt_ms, template,
-                         self.template_onset, expand=self.expand)
+        x = ecg_from_lat(self.weights, lat, self.n_samples, self.dt_ms, template, self.template_onset, expand=self.expand)
         if offsets is not None and self.movable:
             x = x + self._moved_signals(lat if lat.dim() == 2 else lat[None], offsets, template).to(x.dtype)
         if self.lowpass_hz is not None:
@@ -141,7 +154,7 @@ class PseudoECG:
         if template is not None:
             incr, shift = template_increments(template, self.template_onset, torch.float64, lat.device)
         bins = self.moving.bins(lat + shift * self.dt_ms if shift else lat, offsets, self.n_samples, self.dt_ms)
-        step = torch.cumsum(bins[:, :self.n_samples], dim=1).transpose(1, 2)  # (B, E, T)
+        step = torch.cumsum(bins[:, : self.n_samples], dim=1).transpose(1, 2)  # (B, E, T)
         if incr is not None:
             step = convolve_increments(step, incr)
         return torch.einsum("le,bet->blt", self._moved_mix.to(step.device), step)

@@ -155,8 +155,7 @@ class _BinLAT(torch.autograd.Function):
         lat, weights_nk = ctx.saved_tensors
         grad_lat = None
         if ctx.needs_input_grad[0]:
-            grad_lat = _BinLAT.backward_from_bins(lat, weights_nk, ctx.n_samples, ctx.inv_dt,
-                                                  grad_bins)
+            grad_lat = _BinLAT.backward_from_bins(lat, weights_nk, ctx.n_samples, ctx.inv_dt, grad_bins)
         return grad_lat, None, None, None
 
     @staticmethod
@@ -165,8 +164,9 @@ class _BinLAT(torch.autograd.Function):
         if lat.device.type == "cpu":
             g_np = grad_bins.detach().to(weights_nk.dtype).contiguous().numpy()
             out = np.zeros(tuple(lat.shape), dtype=lat.detach().numpy().dtype)
-            _bin_backward_nb(lat.detach().contiguous().numpy(),
-                             weights_nk.detach().contiguous().numpy(), n_samples, inv_dt, g_np, out)
+            _bin_backward_nb(
+                lat.detach().contiguous().numpy(), weights_nk.detach().contiguous().numpy(), n_samples, inv_dt, g_np, out
+            )
             return torch.from_numpy(out)
         return _bin_backward_torch(lat.detach(), weights_nk, n_samples, inv_dt, grad_bins)
 
@@ -182,8 +182,7 @@ class _StepECG(torch.autograd.Function):
         if lat.device.type == "cpu":
             w_np = weights_nk.detach().contiguous().numpy()
             out = np.empty((lat.shape[0], expand_lk.shape[0], n_samples), dtype=w_np.dtype)
-            _step_ecg_nb(lat.detach().contiguous().numpy(), w_np,
-                         expand_lk.detach().contiguous().numpy(), n_samples, inv_dt, out)
+            _step_ecg_nb(lat.detach().contiguous().numpy(), w_np, expand_lk.detach().contiguous().numpy(), n_samples, inv_dt, out)
             return torch.from_numpy(out)
         bins = _bin_forward_torch(lat.detach(), weights_nk, n_samples, inv_dt)
         return torch.einsum("lk,btk->blt", expand_lk, torch.cumsum(bins[:, :n_samples], dim=1))
@@ -196,8 +195,7 @@ class _StepECG(torch.autograd.Function):
         g = torch.einsum("lk,blt->btk", expand_lk, grad_out.to(expand_lk.dtype))  # (B, T, K)
         rev = torch.flip(torch.cumsum(torch.flip(g, [1]), dim=1), [1])  # d/d bins[t] = Σ_{t' ≥ t}
         grad_bins = torch.cat([rev, torch.zeros_like(rev[:, :1])], dim=1)  # bin T is dropped
-        grad_lat = _BinLAT.backward_from_bins(lat, weights_nk, ctx.n_samples, ctx.inv_dt,
-                                              grad_bins)
+        grad_lat = _BinLAT.backward_from_bins(lat, weights_nk, ctx.n_samples, ctx.inv_dt, grad_bins)
         return grad_lat, None, None, None, None
 
 
@@ -227,10 +225,7 @@ def ecg_from_lat(
     if lat.dim() == 1:
         lat = lat[None]
     if lat.dim() != 2 or lat.shape[1] != weights.shape[1]:
-        raise ECGError(
-            f"{where(None, 'lat')}: expected (B, {weights.shape[1]}) activation times, got "
-            f"{tuple(lat.shape)}"
-        )
+        raise ECGError(f"{where(None, 'lat')}: expected (B, {weights.shape[1]}) activation times, got {tuple(lat.shape)}")
     n_samples = int(n_samples)
     if n_samples < 1 or not dt_ms > 0:
         raise ECGError(f"{where(None, 'n_samples')}: expected n_samples >= 1 and dt_ms > 0")
@@ -238,11 +233,9 @@ def ecg_from_lat(
     if template is None:
         if expand is None:
             expand = torch.eye(weights.shape[0], dtype=weights.dtype, device=weights.device)
-        return _StepECG.apply(lat, weights.t().contiguous(), expand.to(weights.dtype), n_samples,
-                              1.0 / float(dt_ms))
+        return _StepECG.apply(lat, weights.t().contiguous(), expand.to(weights.dtype), n_samples, 1.0 / float(dt_ms))
     incr, shift = template_increments(template, template_onset, weights.dtype, weights.device)
-    bins = _BinLAT.apply(lat + shift * float(dt_ms), weights.t().contiguous(), n_samples,
-                         1.0 / float(dt_ms))
+    bins = _BinLAT.apply(lat + shift * float(dt_ms), weights.t().contiguous(), n_samples, 1.0 / float(dt_ms))
     step = torch.cumsum(bins[:, :n_samples], dim=1).transpose(1, 2)  # (B, K, T)
     out = convolve_increments(step, incr)
     return out if expand is None else torch.einsum("lk,bkt->blt", expand.to(out.dtype), out)
@@ -282,9 +275,6 @@ def ecg_from_vm(weights: torch.Tensor, vm) -> torch.Tensor:
         v = v[None]
     if v.dim() != 3 or v.shape[2] != weights.shape[1]:
         raise ECGError(
-            f"{where(None, 'vm')}: expected (T, {weights.shape[1]}) or (B, T, {weights.shape[1]}),"
-            f" got {tuple(v.shape)}"
+            f"{where(None, 'vm')}: expected (T, {weights.shape[1]}) or (B, T, {weights.shape[1]}), got {tuple(v.shape)}"
         )
     return torch.einsum("kn,btn->bkt", weights, v)
-
-

@@ -90,8 +90,13 @@ class _EikonalFunction(torch.autograd.Function):
     def backward(ctx, grad_lat):
         (speeds,) = ctx.saved_tensors
         gv, gt = ctx.solver._backward(speeds, ctx.aux, grad_lat, ctx.n_roots)
-        return (gv.to(speeds.dtype) if ctx.needs_input_grad[0] else None,
-                gt if ctx.needs_input_grad[1] else None, None, None, None)
+        return (
+            gv.to(speeds.dtype) if ctx.needs_input_grad[0] else None,
+            gt if ctx.needs_input_grad[1] else None,
+            None,
+            None,
+            None,
+        )
 
 
 class Eikonal:
@@ -118,8 +123,15 @@ class Eikonal:
     ignored). Returns LAT (B, N) float32 ms on the device of ``speeds``.
     """
 
-    def __init__(self, heart_or_graph, backend: str = "auto", queue: str = "bucket", tetra_rtol: float = 1e-4,
-                 tetra_reopen: bool = True, **graph_options):
+    def __init__(
+        self,
+        heart_or_graph,
+        backend: str = "auto",
+        queue: str = "bucket",
+        tetra_rtol: float = 1e-4,
+        tetra_reopen: bool = True,
+        **graph_options,
+    ):
         if queue not in ("bucket", "heap"):
             raise SimulationError(f"{where(_SRC, 'queue')}: expected 'bucket' or 'heap', got {queue!r}")
         self.queue = queue
@@ -149,8 +161,7 @@ class Eikonal:
         if isinstance(heart_or_graph, EikonalGraph):
             if graph_options:
                 raise SimulationError(
-                    f"{where(_SRC, 'graph_options')}: a prebuilt graph takes no graph options, got "
-                    f"{sorted(graph_options)}"
+                    f"{where(_SRC, 'graph_options')}: a prebuilt graph takes no graph options, got {sorted(graph_options)}"
                 )
             self.graph = heart_or_graph
         else:
@@ -159,8 +170,12 @@ class Eikonal:
         self.n_nodes = self.graph.n_nodes
         g = self.graph
         self._nb = (
-            g.indptr.astype(np.int64), g.fast_ptr.astype(np.int64), g.sparse_ptr.astype(np.int64),
-            g.nbr, g.coef, g.perm.astype(np.int64),
+            g.indptr.astype(np.int64),
+            g.fast_ptr.astype(np.int64),
+            g.sparse_ptr.astype(np.int64),
+            g.nbr,
+            g.coef,
+            g.perm.astype(np.int64),
         )
         self._iperm = torch.as_tensor(g.iperm, dtype=torch.int64)
         # cost >= sqrt(sum_a c_a) / max(v) on myocardium (length / v on fast edges): bounds for Dial's queue.
@@ -171,8 +186,8 @@ class Eikonal:
                 "(degenerate fibre/sheet/normal frames)"
             )
         self._bounds = np.array(
-            [[length[g.kind == k].min(), length[g.kind == k].max()] if (g.kind == k).any() else [np.inf, 0.0]
-             for k in range(3)], dtype=np.float64,
+            [[length[g.kind == k].min(), length[g.kind == k].max()] if (g.kind == k).any() else [np.inf, 0.0] for k in range(3)],
+            dtype=np.float64,
         )
         self._torch_graphs: dict = {}
 
@@ -215,8 +230,7 @@ class Eikonal:
         root_times = root_times.to(device)
         if speeds.ndim not in (1, 2) or speeds.shape[-1] != len(SPEED_NAMES):
             raise SimulationError(
-                f"{where(_SRC, 'speeds')}: expected shape (B, 5) or (5,) in order {SPEED_NAMES}, "
-                f"got {tuple(speeds.shape)}"
+                f"{where(_SRC, 'speeds')}: expected shape (B, 5) or (5,) in order {SPEED_NAMES}, got {tuple(speeds.shape)}"
             )
         if root_nodes.dtype.is_floating_point or root_nodes.dtype == torch.bool:
             raise SimulationError(f"{where(_SRC, 'root_nodes')}: expected integer node indices, got {root_nodes.dtype}")
@@ -253,9 +267,7 @@ class Eikonal:
                 )
             empty = (rn < 0).all(1)
             if empty.any():
-                raise SimulationError(
-                    f"{where(_SRC, 'root_nodes')}: particle {int(torch.nonzero(empty)[0])} has no root node"
-                )
+                raise SimulationError(f"{where(_SRC, 'root_nodes')}: particle {int(torch.nonzero(empty)[0])} has no root node")
             badt = (rn >= 0) & ~torch.isfinite(rt2)
             if badt.any():
                 raise SimulationError(
@@ -291,8 +303,28 @@ class Eikonal:
         pops = np.zeros(v.shape[0], np.int64)
         m = self.tetra
         indptr, fast_ptr, sparse_ptr, nbr, coef, perm = self._nb
-        tt.tetra_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, m.tets, m.frame_coords, m.inc_ptr, m.inc,
-                       m.seg_ptr, m.seg, m.seg_gram, v, rn, rt, self.rtol, self.reopen, out, pops)
+        tt.tetra_batch(
+            indptr,
+            fast_ptr,
+            sparse_ptr,
+            nbr,
+            coef,
+            perm,
+            m.tets,
+            m.frame_coords,
+            m.inc_ptr,
+            m.inc,
+            m.seg_ptr,
+            m.seg,
+            m.seg_gram,
+            v,
+            rn,
+            rt,
+            self.rtol,
+            self.reopen,
+            out,
+            pops,
+        )
         self.last_pops = pops
         return torch.from_numpy(out).to(speeds.device)
 
@@ -314,11 +346,11 @@ class Eikonal:
                 parent = order = np.empty((1, 1), np.int32)
             indptr, fast_ptr, sparse_ptr, nbr, coef, perm = self._nb
             if self.queue == "bucket":
-                nb.dial_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, self._bounds, w, v, rn, rt,
-                              out, record, parent, order)
+                nb.dial_batch(
+                    indptr, fast_ptr, sparse_ptr, nbr, coef, perm, self._bounds, w, v, rn, rt, out, record, parent, order
+                )
             else:
-                nb.heap_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, w, rn, rt, out,
-                              record, parent, order)
+                nb.heap_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, w, rn, rt, out, record, parent, order)
             lat = torch.from_numpy(out).to(speeds.device)
             return lat, ("numba", w, v, parent, order) if record else None
         tg = self._torch_graph(speeds.device)
@@ -345,8 +377,7 @@ class Eikonal:
             b = g.shape[0]
             gv = np.zeros((b, 5), np.float64)
             gt = np.zeros((b, n_roots), np.float64)
-            nb.backward_batch(self.graph.row, self.graph.coef, self.graph.kind, self._nb[5], w, v,
-                              g, parent, order, gv, gt)
+            nb.backward_batch(self.graph.row, self.graph.coef, self.graph.kind, self._nb[5], w, v, g, parent, order, gv, gt)
             dev = speeds.device
             return torch.from_numpy(gv).to(dev), torch.from_numpy(gt).to(dev, torch.float32)
         tg = self._torch_graph(speeds.device)

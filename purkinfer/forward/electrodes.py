@@ -137,8 +137,7 @@ def _rows_nb(px, py, pz, index, coef, ex, ey, ez, acc):  # pragma: no cover - co
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
-def _moved_bins_nb(lat, px, py, pz, index, coef, base, rows0, node_of_rank, offset, n_samples, inv_dt,
-                   out):  # pragma: no cover
+def _moved_bins_nb(lat, px, py, pz, index, coef, base, rows0, node_of_rank, offset, n_samples, inv_dt, out):  # pragma: no cover
     """out[b] (T + 1, E) += the time bins of ΔL_b = L(base + offset_b) - rows0; one particle per
     thread; a particle with every offset 0 is skipped (its ΔL is exactly 0). ``index``, ``rows0``
     and the accumulator are in node-rank order: rank r is mesh node ``node_of_rank[r]``."""
@@ -175,7 +174,7 @@ def _moved_bins_nb(lat, px, py, pz, index, coef, base, rows0, node_of_rank, offs
 def _morton_order(x: np.ndarray, bits: int = 10) -> np.ndarray:
     """(P,) permutation sorting points (P, 3) along a Morton (Z-order) curve of their bounding box."""
     x = np.asarray(x, dtype=np.float64)
-    q = ((x - x.min(axis=0)) / max(float(np.ptp(x, axis=0).max()), 1e-300) * (2 ** bits - 1)).astype(np.int64)
+    q = ((x - x.min(axis=0)) / max(float(np.ptp(x, axis=0).max()), 1e-300) * (2**bits - 1)).astype(np.int64)
     code = np.zeros(len(x), dtype=np.int64)
     for bit in range(bits):
         for a in range(3):
@@ -197,8 +196,7 @@ class MovingLeadField:
         chunk_entries: work-array budget (numbers) of the torch path.
     """
 
-    def __init__(self, heart, electrodes: Sequence[str], *, method: str = "auto",
-                 chunk_entries: int = 4_000_000):
+    def __init__(self, heart, electrodes: Sequence[str], *, method: str = "auto", chunk_entries: int = 4_000_000):
         self.electrodes = tuple(electrodes)
         self.n_nodes = int(heart.n_nodes)
         self.base = np.ascontiguousarray(heart.electrode_positions(self.electrodes), dtype=np.float64)
@@ -215,13 +213,13 @@ class MovingLeadField:
         self._index_rank = np.ascontiguousarray(rank[self.index])
         self.chunk_entries = int(chunk_entries)
         if not 0 < len(self.electrodes) <= MAX_MOVING:
-            raise ECGError(f"{where(heart.source, 'electrodes')}: expected 1 to {MAX_MOVING} moving electrodes, got "
-                           f"{list(self.electrodes)}")
+            raise ECGError(
+                f"{where(heart.source, 'electrodes')}: expected 1 to {MAX_MOVING} moving electrodes, got {list(self.electrodes)}"
+            )
         self._soa = tuple(np.ascontiguousarray(self.points[:, a]) for a in range(3))
         # nominal rows (Morton rank order) by the same compiled pass the particles use
         self._rows0 = np.zeros((self.n_nodes, len(self.electrodes)))
-        _rows_nb(*self._soa, self._index_rank, self.coef, *(np.ascontiguousarray(self.base[:, a]) for a in range(3)),
-                 self._rows0)
+        _rows_nb(*self._soa, self._index_rank, self.coef, *(np.ascontiguousarray(self.base[:, a]) for a in range(3)), self._rows0)
 
     def lead_rows(self, positions) -> torch.Tensor:
         """(B, E, N) float64 lead rows of the electrodes at ``positions`` (B, E, 3) mm (torch,
@@ -234,7 +232,7 @@ class MovingLeadField:
         out = []
         step = max(1, self.chunk_entries // max(1, e * len(pts) * 3))
         for a in range(0, b, step):
-            g = _kernel(pts[None, None] - pos[a:a + step, :, None, :])  # (b, E, P, 3)
+            g = _kernel(pts[None, None] - pos[a : a + step, :, None, :])  # (b, E, P, 3)
             c = torch.einsum("pjd,bepd->pjbe", coef, g).reshape(len(idx), -1)
             rows = torch.zeros(self.n_nodes, c.shape[1], dtype=c.dtype, device=c.device).index_add(0, idx, c)
             out.append(rows.reshape(self.n_nodes, -1, e).permute(1, 2, 0))
@@ -245,15 +243,26 @@ class MovingLeadField:
         of ``ΔL_b = L(p + offsets_b) - L(p)``; offsets (B, E, 3) mm, LAT (B, N) ms. Compiled on the
         CPU without autograd, else torch (differentiable in LAT and offsets)."""
         if offsets.shape != (lat.shape[0], len(self.electrodes), 3):
-            raise ECGError(f"{where(None, 'offsets')}: expected ({lat.shape[0]}, {len(self.electrodes)}, 3) mm, "
-                           f"got {tuple(offsets.shape)}")
+            raise ECGError(
+                f"{where(None, 'offsets')}: expected ({lat.shape[0]}, {len(self.electrodes)}, 3) mm, got {tuple(offsets.shape)}"
+            )
         inv_dt = 1.0 / float(dt_ms)
         grad = torch.is_grad_enabled() and (lat.requires_grad or offsets.requires_grad)
         if lat.device.type == "cpu" and not grad:
             out = np.zeros((lat.shape[0], n_samples + 1, len(self.electrodes)))
-            _moved_bins_nb(lat.detach().contiguous().numpy(), *self._soa, self._index_rank, self.coef, self.base,
-                           self._rows0, self._node_of_rank, offsets.detach().to(torch.float64).contiguous().numpy(),
-                           int(n_samples), inv_dt, out)
+            _moved_bins_nb(
+                lat.detach().contiguous().numpy(),
+                *self._soa,
+                self._index_rank,
+                self.coef,
+                self.base,
+                self._rows0,
+                self._node_of_rank,
+                offsets.detach().to(torch.float64).contiguous().numpy(),
+                int(n_samples),
+                inv_dt,
+                out,
+            )
             return torch.from_numpy(out)
         base = torch.from_numpy(self.base).to(lat.device)
         delta = self.lead_rows(base + offsets.to(torch.float64)) - self.lead_rows(base[None])
@@ -285,12 +294,13 @@ def electrode_offsets(params, positions, centre, electrodes: Sequence[str]) -> t
     centre. Differentiable in ``params``; exactly zero where every parameter is zero."""
     p = torch.as_tensor(params, dtype=torch.float64)
     if p.dim() != 2 or p.shape[1] != len(ELECTRODE_PARAMS):
-        raise ECGError(f"{where(None, 'electrodes')}: expected (B, {len(ELECTRODE_PARAMS)}) parameters in the order "
-                       f"{ELECTRODE_PARAMS[:6]} + per-electrode jitter, got {tuple(p.shape)}")
+        raise ECGError(
+            f"{where(None, 'electrodes')}: expected (B, {len(ELECTRODE_PARAMS)}) parameters in the order "
+            f"{ELECTRODE_PARAMS[:6]} + per-electrode jitter, got {tuple(p.shape)}"
+        )
     pos = torch.as_tensor(np.asarray(positions, np.float64), device=p.device)
     arm = (pos - torch.as_tensor(np.asarray(centre, np.float64), device=p.device))[None].expand(p.shape[0], -1, -1)
     rot = _rotation_minus_identity(torch.deg2rad(p[:, 3:6]), arm)
     jitter = p[:, 6:].reshape(-1, len(MOVABLE_ELECTRODES), 3)
     cols = [MOVABLE_ELECTRODES.index(name) for name in electrodes]
     return rot + p[:, None, 0:3] + jitter[:, cols]
-

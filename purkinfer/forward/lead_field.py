@@ -148,15 +148,10 @@ def lead_field(
         method = "p1" if heart.tetrahedra is not None else "lsq"
     if method == "p1":
         if heart.tetrahedra is None:
-            raise GeometryError(
-                f"{where(heart.source, 'tetrahedra')}: method 'p1' needs tetrahedra; use 'lsq' "
-                "for a node cloud"
-            )
+            raise GeometryError(f"{where(heart.source, 'tetrahedra')}: method 'p1' needs tetrahedra; use 'lsq' for a node cloud")
         return p1_lead_field(heart.nodes, heart.tetrahedra, pos)
     if method == "lsq":
         if node_volumes is None and heart.tetrahedra is not None:
             node_volumes = heart.node_volumes
         return lsq_lead_field(heart.nodes, pos, node_volumes, neighbours)
     raise ECGError(f"{where(heart.source, 'method')}: expected 'auto', 'p1' or 'lsq', got {method!r}")
-
-

@@ -72,8 +72,7 @@ def _groups(leads: Sequence[str]) -> list[list[int]]:
     return [g for g in (limb, prec) if g]
 
 
-def normalise_qrs(data, leads: Sequence[str], positive, *, zero_align_mode: str | None = "onset",
-                  window: int | None = None):
+def normalise_qrs(data, leads: Sequence[str], positive, *, zero_align_mode: str | None = "onset", window: int | None = None):
     """Normalise a batch of ECGs keeping R-wave progression (see module docstring).
 
     Args:
@@ -90,21 +89,19 @@ def normalise_qrs(data, leads: Sequence[str], positive, *, zero_align_mode: str 
         x = x[None]
     if x.dim() != 3 or x.shape[1] != len(leads):
         raise ECGError(f"{where(None, 'data')}: expected (B, {len(leads)}, T), got {tuple(x.shape)}")
-    pos = positive if isinstance(positive, torch.Tensor) else torch.as_tensor(
-        np.asarray(positive, dtype=bool))
+    pos = positive if isinstance(positive, torch.Tensor) else torch.as_tensor(np.asarray(positive, dtype=bool))
     pos = pos.to(device=x.device, dtype=torch.bool)
     if pos.shape[-1:] != (len(leads),) or pos.dim() > 2:
-        raise ECGError(f"{where(None, 'positive')}: expected ({len(leads)},) or (B, {len(leads)}) "
-                       f"polarities, got {tuple(pos.shape)}")
+        raise ECGError(
+            f"{where(None, 'positive')}: expected ({len(leads)},) or (B, {len(leads)}) polarities, got {tuple(pos.shape)}"
+        )
     x = zero_align(x, zero_align_mode)
     part = x[..., :window]
-    amp = torch.where(pos if pos.dim() == 2 else pos[None, :], part.amax(-1).abs(),
-                      part.amin(-1).abs())  # (B, L)
+    amp = torch.where(pos if pos.dim() == 2 else pos[None, :], part.amax(-1).abs(), part.amin(-1).abs())  # (B, L)
     scale = torch.ones_like(amp)
     for group in _groups(leads):
         mean = amp[:, group].mean(dim=1, keepdim=True)
-        scale[:, group] = torch.where(mean > 0, 1.0 / torch.where(mean > 0, mean, 1.0),
-                                      torch.zeros_like(mean))
+        scale[:, group] = torch.where(mean > 0, 1.0 / torch.where(mean > 0, mean, 1.0), torch.zeros_like(mean))
     out = x * scale[..., None]
     return out if is_torch else out.numpy()
 
@@ -118,8 +115,14 @@ class QRSNormaliser:
         zero_align_mode, window: as :func:`normalise_qrs`.
     """
 
-    def __init__(self, reference: ECG | None = None, leads: Sequence[str] | None = None, *,
-                 zero_align_mode: str | None = "onset", window: int | None = None):
+    def __init__(
+        self,
+        reference: ECG | None = None,
+        leads: Sequence[str] | None = None,
+        *,
+        zero_align_mode: str | None = "onset",
+        window: int | None = None,
+    ):
         if reference is None and leads is None:
             raise ECGError(f"{where(None, 'leads')}: give a reference ECG or the lead names")
         self.leads = tuple(canonical_lead(n) for n in (leads if leads is not None else reference.leads))
@@ -134,10 +137,9 @@ class QRSNormaliser:
         positive = self.positive
         if positive is None:  # no reference: each item's own dominant polarity per lead
             x = data if isinstance(data, torch.Tensor) else torch.as_tensor(np.asarray(data))
-            x = zero_align(x if x.dim() == 3 else x[None], self.zero_align_mode)[..., :self.window]
+            x = zero_align(x if x.dim() == 3 else x[None], self.zero_align_mode)[..., : self.window]
             positive = x.amax(-1).abs() >= x.amin(-1).abs()  # (B, L)
-        return normalise_qrs(data, self.leads, positive, zero_align_mode=self.zero_align_mode,
-                             window=self.window)
+        return normalise_qrs(data, self.leads, positive, zero_align_mode=self.zero_align_mode, window=self.window)
 
     def ecg(self, ecg: ECG) -> ECG:
         """Normalised copy of an :class:`ECG` (its leads reordered to this normaliser's)."""
@@ -165,8 +167,11 @@ def qrs_duration(lat, root_nodes=None, root_times=None):
         start = torch.where(torch.isfinite(lat), lat, torch.full_like(lat, torch.inf)).amin(dim=1)
     else:
         rt = torch.as_tensor(root_times, dtype=lat.dtype, device=lat.device).reshape(lat.shape[0], -1)
-        valid = (torch.as_tensor(root_nodes, device=lat.device).reshape(rt.shape) >= 0
-                 if root_nodes is not None else torch.ones_like(rt, dtype=torch.bool))
+        valid = (
+            torch.as_tensor(root_nodes, device=lat.device).reshape(rt.shape) >= 0
+            if root_nodes is not None
+            else torch.ones_like(rt, dtype=torch.bool)
+        )
         if not valid.any(dim=1).all():
             raise ECGError(f"{where(None, 'root_nodes')}: a batch item has no root node")
         start = torch.where(valid, rt, torch.full_like(rt, torch.inf)).amin(dim=1)

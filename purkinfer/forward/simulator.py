@@ -80,13 +80,28 @@ class Simulator:
         lead_field_method: ``"auto"``, ``"p1"`` or ``"lsq"``. dtype: float32 by default.
     """
 
-    def __init__(self, heart, leads: Sequence[str] | None = None, target: ECG | None = None, *,
-                 duration_ms: float = 150.0, sampling_hz: float = 1000.0, eikonal=None,
-                 backend: str = "auto", eikonal_options: dict | None = None,
-                 lowpass_hz: float | None = None, filter_order: int = 4, upstroke="step",
-                 normalise: bool = True, zero_align: str | None = "onset",
-                 polarity_window: int | None = None, align_onset: bool = True,
-                 lead_field_method: str = "auto", dtype=torch.float32, device=None):
+    def __init__(
+        self,
+        heart,
+        leads: Sequence[str] | None = None,
+        target: ECG | None = None,
+        *,
+        duration_ms: float = 150.0,
+        sampling_hz: float = 1000.0,
+        eikonal=None,
+        backend: str = "auto",
+        eikonal_options: dict | None = None,
+        lowpass_hz: float | None = None,
+        filter_order: int = 4,
+        upstroke="step",
+        normalise: bool = True,
+        zero_align: str | None = "onset",
+        polarity_window: int | None = None,
+        align_onset: bool = True,
+        lead_field_method: str = "auto",
+        dtype=torch.float32,
+        device=None,
+    ):
         self.heart = heart
         if leads is None:
             leads = target.leads if target is not None else available_leads(heart)
@@ -96,10 +111,18 @@ class Simulator:
                 f"{where(target.source, 'sampling_hz')}: target is sampled at {target.sampling_hz}"
                 f" Hz but the simulator at {sampling_hz} Hz; resample the target first"
             )
-        self.ecg_operator = PseudoECG(heart, self.leads, sampling_hz=sampling_hz,
-                                      duration_ms=duration_ms, upstroke=upstroke,
-                                      lowpass_hz=lowpass_hz, filter_order=filter_order,
-                                      method=lead_field_method, dtype=dtype, device=device)
+        self.ecg_operator = PseudoECG(
+            heart,
+            self.leads,
+            sampling_hz=sampling_hz,
+            duration_ms=duration_ms,
+            upstroke=upstroke,
+            lowpass_hz=lowpass_hz,
+            filter_order=filter_order,
+            method=lead_field_method,
+            dtype=dtype,
+            device=device,
+        )
         self.sampling_hz = float(sampling_hz)
         self.n_samples = self.ecg_operator.n_samples
         self.normalise = bool(normalise)
@@ -110,11 +133,11 @@ class Simulator:
             target = complete_limb_leads(target).select(self.leads)
             target_data = target.data
             if lowpass_hz is not None:
-                target_data = zero_phase_lowpass(np.asarray(_numpy(target_data), np.float64),
-                                                 lowpass_hz, self.sampling_hz, filter_order)
+                target_data = zero_phase_lowpass(
+                    np.asarray(_numpy(target_data), np.float64), lowpass_hz, self.sampling_hz, filter_order
+                )
             target = ECG(target_data, self.leads, target.sampling_hz, target.source)
-        self.normaliser = QRSNormaliser(target, self.leads, zero_align_mode=zero_align,
-                                        window=polarity_window)
+        self.normaliser = QRSNormaliser(target, self.leads, zero_align_mode=zero_align, window=polarity_window)
         #: The target, filtered and normalised like the simulations (None without a target).
         self.target = None
         if target is not None:
@@ -135,13 +158,14 @@ class Simulator:
         root_nodes = torch.as_tensor(root_nodes)
         root_times = torch.as_tensor(root_times)
         if speeds.dim() == 1:
-            speeds, root_nodes, root_times = speeds[None], root_nodes.reshape(1, -1), \
-                root_times.reshape(1, -1)
+            speeds, root_nodes, root_times = speeds[None], root_nodes.reshape(1, -1), root_times.reshape(1, -1)
         b = speeds.shape[0]
         if speeds.dim() != 2 or speeds.shape[1] != len(SPEED_NAMES):
-            raise SimulationError(f"{where(None, 'speeds')}: expected (B, {len(SPEED_NAMES)}) "
-                                  f"mm/ms in the order {SPEED_NAMES}, got "
-                                  f"{tuple(speeds.shape)}")
+            raise SimulationError(
+                f"{where(None, 'speeds')}: expected (B, {len(SPEED_NAMES)}) "
+                f"mm/ms in the order {SPEED_NAMES}, got "
+                f"{tuple(speeds.shape)}"
+            )
         if root_nodes.dim() != 2 or root_nodes.shape[0] != b or root_times.shape != root_nodes.shape:
             raise SimulationError(
                 f"{where(None, 'root_nodes')}: expected root_nodes and root_times of shape (B={b}, R)"
@@ -156,8 +180,12 @@ class Simulator:
         from .electrodes import electrode_offsets
 
         op = self.ecg_operator
-        return electrode_offsets(electrodes, self.heart.electrode_positions(op.movable),
-                                 np.asarray(self.heart.nodes, np.float64).mean(axis=0), op.movable)
+        return electrode_offsets(
+            electrodes,
+            self.heart.electrode_positions(op.movable),
+            np.asarray(self.heart.nodes, np.float64).mean(axis=0),
+            op.movable,
+        )
 
     def simulate(self, speeds, root_nodes, root_times, electrodes=None) -> Simulation:
         """Run B simulations; see :class:`Simulation` for what comes back. ``electrodes``:
@@ -170,9 +198,11 @@ class Simulator:
             electrodes = torch.as_tensor(electrodes)
             electrodes = electrodes[None] if electrodes.dim() == 1 else electrodes
             if electrodes.shape != (speeds.shape[0], len(ELECTRODE_PARAMS)):
-                raise SimulationError(f"{where(None, 'electrodes')}: expected (B={speeds.shape[0]}, "
-                                      f"{len(ELECTRODE_PARAMS)}) parameters in the order of ELECTRODE_PARAMS, got "
-                                      f"{tuple(electrodes.shape)}")
+                raise SimulationError(
+                    f"{where(None, 'electrodes')}: expected (B={speeds.shape[0]}, "
+                    f"{len(ELECTRODE_PARAMS)}) parameters in the order of ELECTRODE_PARAMS, got "
+                    f"{tuple(electrodes.shape)}"
+                )
             offsets = self.electrode_offsets(electrodes)
         if hasattr(self.eikonal, "solve"):  # the project Eikonal reports the backend it used
             solved = self.eikonal.solve(speeds, root_nodes, root_times)

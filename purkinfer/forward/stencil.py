@@ -150,8 +150,7 @@ def edge_metric_coefficients(d, fi, fj):
     with a 3:1 anisotropy). Where the midpoint frame is undefined, the end-point average is used.
     """
     fm, ok = midpoint_frames(fi, fj)
-    ends = np.stack([np.einsum("ij,ij->i", d, fi[a]) ** 2 + np.einsum("ij,ij->i", d, fj[a]) ** 2
-                     for a in range(3)], axis=1)
+    ends = np.stack([np.einsum("ij,ij->i", d, fi[a]) ** 2 + np.einsum("ij,ij->i", d, fj[a]) ** 2 for a in range(3)], axis=1)
     mid = np.stack([np.einsum("ij,ij->i", d, fm[a]) ** 2 for a in range(3)], axis=1)
     return np.where(ok[:, None], (ends + 4.0 * mid) / 6.0, 0.5 * ends)
 
@@ -227,8 +226,7 @@ def _ellipsoid_pairs(indptr, idx, nodes, fibre, h, stretch, radius, out):
     return count
 
 
-def ellipsoid_neighbours(edges: np.ndarray, nodes: np.ndarray, fibre: np.ndarray, stretch: float,
-                         radius: float) -> np.ndarray:
+def ellipsoid_neighbours(edges: np.ndarray, nodes: np.ndarray, fibre: np.ndarray, stretch: float, radius: float) -> np.ndarray:
     """(P, 2) unique pairs ``i < j``: j lies in the fibre-aligned ellipsoid of i (semi-axes ``stretch *
     radius * h_i`` along the fibre, ``radius * h_i`` across it, ``h_i`` the node's median mesh-edge
     length) and is reached from i through mesh edges without leaving it, and the same from j.
@@ -243,8 +241,15 @@ def ellipsoid_neighbours(edges: np.ndarray, nodes: np.ndarray, fibre: np.ndarray
     a.sort_indices()
     length = np.linalg.norm(nodes[edges[:, 1]] - nodes[edges[:, 0]], axis=1)
     h = _median_incident(edges, length, n)
-    args = (a.indptr.astype(np.int64), a.indices.astype(np.int64), np.ascontiguousarray(nodes, np.float64),
-            np.ascontiguousarray(fibre, np.float64), h, float(stretch), float(radius))
+    args = (
+        a.indptr.astype(np.int64),
+        a.indices.astype(np.int64),
+        np.ascontiguousarray(nodes, np.float64),
+        np.ascontiguousarray(fibre, np.float64),
+        h,
+        float(stretch),
+        float(radius),
+    )
     total = _ellipsoid_pairs(*args, np.empty((0, 2), np.int64))
     out = np.empty((total, 2), np.int64)
     _ellipsoid_pairs(*args, out)
@@ -346,9 +351,21 @@ def build_graph(
         )
     lv, rv, dense = fast_layer(heart, endo_ab_max) if fast_endocardium else (None, None, None)
     return graph_from_arrays(
-        heart.nodes, heart.edges, heart.fibre, heart.sheet, heart.normal,
-        lv_fast=lv, rv_fast=rv, dense=dense, stencil=stencil, stretch=stretch, radius=radius, reach=reach,
-        prune=prune, reorder=reorder, source=heart.source or heart.name,
+        heart.nodes,
+        heart.edges,
+        heart.fibre,
+        heart.sheet,
+        heart.normal,
+        lv_fast=lv,
+        rv_fast=rv,
+        dense=dense,
+        stencil=stencil,
+        stretch=stretch,
+        radius=radius,
+        reach=reach,
+        prune=prune,
+        reorder=reorder,
+        source=heart.source or heart.name,
         options={"endo_ab_max": endo_ab_max, "fast_endocardium": fast_endocardium},
     )
 
@@ -454,11 +471,24 @@ def graph_from_arrays(
     fast_ptr = indptr[:-1] + counts[:, 0]
     sparse_ptr = fast_ptr + counts[:, 1]
     return EikonalGraph(
-        n_nodes=n, perm=perm, iperm=iperm, indptr=indptr, fast_ptr=fast_ptr, sparse_ptr=sparse_ptr,
-        nbr=head.astype(np.int32), coef=np.ascontiguousarray(c2), kind=k2, row=tail.astype(np.int32),
+        n_nodes=n,
+        perm=perm,
+        iperm=iperm,
+        indptr=indptr,
+        fast_ptr=fast_ptr,
+        sparse_ptr=sparse_ptr,
+        nbr=head.astype(np.int32),
+        coef=np.ascontiguousarray(c2),
+        kind=k2,
+        row=tail.astype(np.int32),
         n_edges=len(edges),
-        options=dict(options or {}, stencil=stencil, reorder=reorder, prune=prune if stencil != "mesh" else 0.0,
-                     **({"stretch": stretch, "radius": radius} if stencil == "ellipsoid" else {}),
-                     **({"reach": reach} if stencil == "rings" else {})),
+        options=dict(
+            options or {},
+            stencil=stencil,
+            reorder=reorder,
+            prune=prune if stencil != "mesh" else 0.0,
+            **({"stretch": stretch, "radius": radius} if stencil == "ellipsoid" else {}),
+            **({"reach": reach} if stencil == "rings" else {}),
+        ),
         source=source,
     )

@@ -106,9 +106,22 @@ def _tet_frames(tets, frames):
     return out
 
 
-def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_fast=None, dense=None,
-                           stencil="rings", reach=1.8, prune=0.005, reorder=True, source=None,
-                           options=None) -> TetraMesh:
+def tetra_mesh_from_arrays(
+    nodes,
+    tets,
+    fibre,
+    sheet,
+    normal,
+    lv_fast=None,
+    rv_fast=None,
+    dense=None,
+    stencil="rings",
+    reach=1.8,
+    prune=0.005,
+    reorder=True,
+    source=None,
+    options=None,
+) -> TetraMesh:
     """:class:`TetraMesh` from raw arrays.
 
     Args:
@@ -131,9 +144,22 @@ def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_f
     tets = tets.astype(np.int64)
     pairs = tets[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2)
     edges = np.unique(np.sort(pairs, axis=1), axis=0)
-    graph = graph_from_arrays(nodes, edges, fibre, sheet, normal, lv_fast=lv_fast, rv_fast=rv_fast,
-                              dense=dense, stencil=stencil, reach=reach, prune=prune,
-                              reorder=reorder, source=source, options=options)
+    graph = graph_from_arrays(
+        nodes,
+        edges,
+        fibre,
+        sheet,
+        normal,
+        lv_fast=lv_fast,
+        rv_fast=rv_fast,
+        dense=dense,
+        stencil=stencil,
+        reach=reach,
+        prune=prune,
+        reorder=reorder,
+        source=source,
+        options=options,
+    )
     frames = [np.asarray(a, dtype=np.float64) for a in (fibre, sheet, normal)]
     tf = _tet_frames(tets, frames)
     rel = nodes[tets] - nodes[tets[:, :1]]  # (T, 4, 3)
@@ -164,19 +190,40 @@ def tetra_mesh_from_arrays(nodes, tets, fibre, sheet, normal, lv_fast=None, rv_f
                 p, q = tri[:, (k + 1) % 3], tri[:, (k + 2) % 3]
                 for u, o in ((p, q), (q, p)):
                     ex, eo = nodes[x] - nodes[u], nodes[o] - nodes[u]
-                    rows.append((u, x, o, kind, np.einsum("ij,ij->i", ex, ex), np.einsum("ij,ij->i", ex, eo),
-                                 np.einsum("ij,ij->i", eo, eo)))
+                    rows.append(
+                        (
+                            u,
+                            x,
+                            o,
+                            kind,
+                            np.einsum("ij,ij->i", ex, ex),
+                            np.einsum("ij,ij->i", ex, eo),
+                            np.einsum("ij,ij->i", eo, eo),
+                        )
+                    )
             u = graph.iperm[np.concatenate([r[0] for r in rows])]
             order = np.argsort(u, kind="stable")
-            seg = np.stack([graph.iperm[np.concatenate([r[1] for r in rows])],
-                            graph.iperm[np.concatenate([r[2] for r in rows])],
-                            np.concatenate([r[3] for r in rows])], axis=1)[order].astype(np.int32)
+            seg = np.stack(
+                [
+                    graph.iperm[np.concatenate([r[1] for r in rows])],
+                    graph.iperm[np.concatenate([r[2] for r in rows])],
+                    np.concatenate([r[3] for r in rows]),
+                ],
+                axis=1,
+            )[order].astype(np.int32)
             gram = np.stack([np.concatenate([r[j] for r in rows]) for j in (4, 5, 6)], axis=1)[order]
             gram = gram.astype(np.float32)
             np.cumsum(np.bincount(u, minlength=n), out=seg_ptr[1:])
-    return TetraMesh(graph=graph, tets=np.ascontiguousarray(it), frame_coords=np.ascontiguousarray(coords),
-                     inc_ptr=inc_ptr, inc=inc, seg_ptr=seg_ptr, seg=np.ascontiguousarray(seg),
-                     seg_gram=np.ascontiguousarray(gram))
+    return TetraMesh(
+        graph=graph,
+        tets=np.ascontiguousarray(it),
+        frame_coords=np.ascontiguousarray(coords),
+        inc_ptr=inc_ptr,
+        inc=inc,
+        seg_ptr=seg_ptr,
+        seg=np.ascontiguousarray(seg),
+        seg_gram=np.ascontiguousarray(gram),
+    )
 
 
 def build_tetra_mesh(heart, endo_ab_max: float = 0.9, fast_endocardium: bool = True, **graph_options) -> TetraMesh:
@@ -190,8 +237,15 @@ def build_tetra_mesh(heart, endo_ab_max: float = 0.9, fast_endocardium: bool = T
         )
     lv, rv, dense = fast_layer(heart, endo_ab_max) if fast_endocardium else (None, None, None)
     return tetra_mesh_from_arrays(
-        heart.nodes, heart.tetrahedra, heart.fibre, heart.sheet, heart.normal, lv_fast=lv, rv_fast=rv,
-        dense=dense, source=heart.source or heart.name,
+        heart.nodes,
+        heart.tetrahedra,
+        heart.fibre,
+        heart.sheet,
+        heart.normal,
+        lv_fast=lv,
+        rv_fast=rv,
+        dense=dense,
+        source=heart.source or heart.name,
         options={"endo_ab_max": endo_ab_max, "fast_endocardium": fast_endocardium, "tetra": True},
         **graph_options,
     )
@@ -262,8 +316,28 @@ def _push(x, nd, dist, hkey, hnode, pos, size):
 
 
 @njit(cache=True, parallel=True)
-def tetra_batch(indptr, fast_ptr, sparse_ptr, nbr, coef, perm, tets, frame_coords, inc_ptr, inc,
-                seg_ptr, seg, seg_gram, v, root_nodes, root_times, rtol, reopen, out, n_pops):
+def tetra_batch(
+    indptr,
+    fast_ptr,
+    sparse_ptr,
+    nbr,
+    coef,
+    perm,
+    tets,
+    frame_coords,
+    inc_ptr,
+    inc,
+    seg_ptr,
+    seg,
+    seg_gram,
+    v,
+    root_nodes,
+    root_times,
+    rtol,
+    reopen,
+    out,
+    n_pops,
+):
     """Fill ``out`` (B, N) float32 (original node order) with activation times (ms).
 
     ``v`` (B, 5) float64 speeds (SPEED_NAMES order); ``root_nodes`` (B, R) int32 internal indices

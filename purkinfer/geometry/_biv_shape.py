@@ -118,7 +118,6 @@ class BiventricleShape:
             x = x + step
         return x
 
-
     # ------------------------------------------------------------------ analytic coordinates
     def lv_layer(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(radius, long semi-axis) of the LV wall layer at fractional depth ``w`` (0 endo, 1 epi)."""
@@ -150,8 +149,7 @@ class BiventricleShape:
 
         return _bisect_decreasing(f, len(x), lo, 40.0)
 
-    def junction_angle(self, z: np.ndarray, surface: str = "rv_endo", levels: int = 401,
-                       hold: bool = True) -> np.ndarray:
+    def junction_angle(self, z: np.ndarray, surface: str = "rv_endo", levels: int = 401, hold: bool = True) -> np.ndarray:
         """Half-angle (rad) about the LV axis, measured from ``+x``, of the RV insertion at height ``z``.
 
         It is where the RV ellipsoid ``surface`` (``"rv_endo"``: the RV cavity's insertion, or
@@ -168,8 +166,11 @@ class BiventricleShape:
             raise ValueError("the RV cavity does not meet the LV epicardium")
 
         def g(phi):
-            return -(((r * np.cos(phi) - self.rv_offset) / np.maximum(rv[0] * s_rv, 1e-9)) ** 2
-                     + (r * np.sin(phi) / np.maximum(rv[1] * s_rv, 1e-9)) ** 2 - 1.0)
+            return -(
+                ((r * np.cos(phi) - self.rv_offset) / np.maximum(rv[0] * s_rv, 1e-9)) ** 2
+                + (r * np.sin(phi) / np.maximum(rv[1] * s_rv, 1e-9)) ** 2
+                - 1.0
+            )
 
         ang = _bisect_decreasing(g, len(levels), 0.0, np.pi)
         if not hold:
@@ -177,7 +178,7 @@ class BiventricleShape:
         first = np.argmax(ok)
         ang[:first] = ang[first]
         last = len(ok) - 1 - np.argmax(ok[::-1])
-        ang[last + 1:] = ang[last]
+        ang[last + 1 :] = ang[last]
         return np.interp(z, levels, ang)
 
 

@@ -71,8 +71,9 @@ def mesh_implicit(
     start = origin + np.floor((lower - origin) / cube) * cube
     counts = np.ceil((upper - start) / cube).astype(int) + 1
     axes = [start[i] + cube * np.arange(counts[i]) for i in range(3)]
-    grids = [np.stack(np.meshgrid(*(ax + off for ax in axes), indexing="ij"), axis=-1).reshape(-1, 3)
-             for off in (0.0, 0.5 * cube)]
+    grids = [
+        np.stack(np.meshgrid(*(ax + off for ax in axes), indexing="ij"), axis=-1).reshape(-1, 3) for off in (0.0, 0.5 * cube)
+    ]
     values = [phi(g).reshape(counts) for g in grids]
 
     # For every lattice edge that crosses the boundary, its endpoint nearer to the boundary is
@@ -168,12 +169,15 @@ def dihedral_angles(pts: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """(M, 6) interior dihedral angles (degrees) of each tetrahedron."""
     x = pts[tets]
     # face normals (outward for positive orientation) opposite each vertex
-    n = np.stack([
-        np.cross(x[:, 2] - x[:, 1], x[:, 3] - x[:, 1]),
-        np.cross(x[:, 3] - x[:, 0], x[:, 2] - x[:, 0]),
-        np.cross(x[:, 1] - x[:, 0], x[:, 3] - x[:, 0]),
-        np.cross(x[:, 2] - x[:, 0], x[:, 1] - x[:, 0]),
-    ], axis=1)
+    n = np.stack(
+        [
+            np.cross(x[:, 2] - x[:, 1], x[:, 3] - x[:, 1]),
+            np.cross(x[:, 3] - x[:, 0], x[:, 2] - x[:, 0]),
+            np.cross(x[:, 1] - x[:, 0], x[:, 3] - x[:, 0]),
+            np.cross(x[:, 2] - x[:, 0], x[:, 1] - x[:, 0]),
+        ],
+        axis=1,
+    )
     n /= np.linalg.norm(n, axis=2, keepdims=True)
     out = []
     for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)):

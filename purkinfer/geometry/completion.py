@@ -24,8 +24,14 @@ from .fibres import angle_between_deg, orthogonal_frame
 log = logging.getLogger(__name__)
 
 
-def complete_frame(nodes: np.ndarray, tetrahedra: np.ndarray, coordinates: dict, fibre: np.ndarray | None,
-                   sheet: np.ndarray | None, report: dict | None = None):
+def complete_frame(
+    nodes: np.ndarray,
+    tetrahedra: np.ndarray,
+    coordinates: dict,
+    fibre: np.ndarray | None,
+    sheet: np.ndarray | None,
+    report: dict | None = None,
+):
     """Fibre, sheet and normal ((N, 3) unit vectors each) from what is given, and what was computed.
 
     Args:
@@ -63,7 +69,9 @@ def complete_frame(nodes: np.ndarray, tetrahedra: np.ndarray, coordinates: dict,
     if rule is not None and report is not None:
         angle = angle_between_deg(fibre, rule[0])
         report["fibre_agreement_with_rule_based_deg"] = {
-            "median": round(float(np.median(angle)), 2), "p90": round(float(np.percentile(angle, 90)), 2)}
+            "median": round(float(np.median(angle)), 2),
+            "p90": round(float(np.percentile(angle, 90)), 2),
+        }
     if sheet is None:
         direction = rule[1] if rule is not None else np.cross(fibre, [0.267, 0.535, 0.802])
         sheet, normal = orthogonal_frame(fibre, direction)
@@ -73,8 +81,7 @@ def complete_frame(nodes: np.ndarray, tetrahedra: np.ndarray, coordinates: dict,
     return fibre, sheet, normal, computed
 
 
-def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict | None = None,
-                    report: dict | None = None) -> str:
+def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict | None = None, report: dict | None = None) -> str:
     """Fill in ``geo`` (a loader's dict of ``nodes``, ``tetrahedra``, endocardial masks, ``fibre``,
     ``sheet``, ``normal`` and the coordinates it has; in place) what the files lack; returns a
     sentence saying what was computed.
@@ -89,8 +96,14 @@ def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict |
     t0 = time.perf_counter()
     surfaces = surfaces or {}
     coords = ventricular_coordinates(
-        geo["nodes"], geo["tetrahedra"], geo["lv_endocardium"], geo["rv_endocardium"],
-        surfaces.get("base"), surfaces.get("epicardium"), apex=surfaces.get("apex"), source=source,
+        geo["nodes"],
+        geo["tetrahedra"],
+        geo["lv_endocardium"],
+        geo["rv_endocardium"],
+        surfaces.get("base"),
+        surfaces.get("epicardium"),
+        apex=surfaces.get("apex"),
+        source=source,
         return_details=True,
     )
     done = []
@@ -99,7 +112,8 @@ def complete_fields(geo: dict, missing: list[str], source: str, surfaces: dict |
     if missing:
         done.append(f"{', '.join(missing)} from Laplace-Dirichlet coordinates")
     geo["fibre"], geo["sheet"], geo["normal"], computed = complete_frame(
-        geo["nodes"], geo["tetrahedra"], coords, geo["fibre"], geo["sheet"], report)
+        geo["nodes"], geo["tetrahedra"], coords, geo["fibre"], geo["sheet"], report
+    )
     done += computed
     log.info("%s: computed %s in %.1f s", source, "; ".join(done), time.perf_counter() - t0)
     return "; ".join(done) + f" ({time.perf_counter() - t0:.1f} s)"

@@ -123,8 +123,7 @@ def detect_base(
     cos = np.cos(np.deg2rad(max_angle_deg))
     cand = ~on_endo & (normal @ up > np.cos(np.deg2rad(45.0)))
     if not cand.any():
-        raise GeometryError(f"{where(source, 'base')}: no boundary faces face the base direction; "
-                            "give the base explicitly")
+        raise GeometryError(f"{where(source, 'base')}: no boundary faces face the base direction; give the base explicitly")
     # the basal plane: the most populous height (by area) among upward faces, then refine its
     # normal with a narrowing cone (the endocardial opening direction is only approximate)
     direction = up
@@ -182,15 +181,20 @@ def boundary_sets(
     for name, mask in (("base", base), ("epicardium", epicardium)):
         if not mask.any():
             raise GeometryError(f"{where(source, name)}: no {name} nodes")
-    return {"lv_endocardium": lv_endocardium, "rv_endocardium": rv_endocardium, "base": base,
-            "epicardium": epicardium, "boundary": boundary, "faces": faces}
+    return {
+        "lv_endocardium": lv_endocardium,
+        "rv_endocardium": rv_endocardium,
+        "base": base,
+        "epicardium": epicardium,
+        "boundary": boundary,
+        "faces": faces,
+    }
 
 
 def _mask(mask, n, source, name) -> np.ndarray:
     mask = np.asarray(mask)
     if mask.shape != (n,) or mask.dtype != bool:
-        raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), "
-                            f"got {mask.dtype} {mask.shape}")
+        raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), got {mask.dtype} {mask.shape}")
     return mask
 
 
@@ -259,15 +263,29 @@ def ventricular_coordinates(
     ab, ab_lap, ab_dir, apex_nodes = _stage_ab(m, base, r, apex)
     rt = _stage_rt(m, v, r, ab_dir)
 
-    out = {"ab": np.clip(ab, 0, 1), "rt": rt, "tm": np.clip(tm, 0, 1), "tv": v["tv"],
-           "seconds": round(time.perf_counter() - t0, 3)}
+    out = {
+        "ab": np.clip(ab, 0, 1),
+        "rt": rt,
+        "tm": np.clip(tm, 0, 1),
+        "tv": v["tv"],
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
     if return_details:
         out["details"] = {
-            "tv_laplace": v["tv_lap"], "tm_laplace": r["tm_lap"], "ridge_laplace": r["ridge_lap"],
-            "ab_laplace": ab_lap, "rv_elements": v["rv_elem"], "septal_elements": r["sept_elem"],
-            "septal_surface": v["septal"], "ridge_anterior": r["ridge"] & r["ant"],
-            "ridge_posterior": r["ridge"] & r["post"], "apex": apex_nodes,
-            "apex_point": r["apex_point"], "base": base, "epicardium": epi, "axes": r["axes"],
+            "tv_laplace": v["tv_lap"],
+            "tm_laplace": r["tm_lap"],
+            "ridge_laplace": r["ridge_lap"],
+            "ab_laplace": ab_lap,
+            "rv_elements": v["rv_elem"],
+            "septal_elements": r["sept_elem"],
+            "septal_surface": v["septal"],
+            "ridge_anterior": r["ridge"] & r["ant"],
+            "ridge_posterior": r["ridge"] & r["post"],
+            "apex": apex_nodes,
+            "apex_point": r["apex_point"],
+            "base": base,
+            "epicardium": epi,
+            "axes": r["axes"],
         }
     log.info("%s: ventricular coordinates in %.2f s", source or "<in memory>", out["seconds"])
     return out
@@ -334,8 +352,7 @@ def _stage_tv(m: _Mesh, lv, rv, source) -> dict:
     septal = in_lv & in_rv
     if not septal.any():
         raise GeometryError(f"{where(source, 'tv')}: the LV and RV parts do not touch; no septum found")
-    return {"tv_lap": tv_lap, "tv": tv, "rv_elem": rv_elem, "in_lv": in_lv, "in_rv": in_rv,
-            "septal": septal}
+    return {"tv_lap": tv_lap, "tv": tv, "rv_elem": rv_elem, "in_lv": in_lv, "in_rv": in_rv, "septal": septal}
 
 
 def _check_base_reaches_both(m: _Mesh, base, v, detected: bool, source) -> None:
@@ -346,11 +363,11 @@ def _check_base_reaches_both(m: _Mesh, base, v, detected: bool, source) -> None:
     if on_lv and on_rv:
         return
     missing = " and ".join(name for name, k in (("LV", on_lv), ("RV", on_rv)) if not k)
-    how = ("the planar-base detection found " if detected else "the given base has ")
+    how = "the planar-base detection found " if detected else "the given base has "
     raise GeometryError(
         f"{where(source, 'base')}: {how}{int(base.sum())} basal nodes, none on the {missing} "
         f"(LV {on_lv}, RV {on_rv}); ab would not reach 1 on the {missing} base. Give the base "
-        "explicitly: base = \"<file>\" in the subject TOML [files] (a .vtx node list or a surface "
+        'explicitly: base = "<file>" in the subject TOML [files] (a .vtx node list or a surface '
         "file), or heart_from_arrays(..., base=mask)"
     )
 
@@ -365,8 +382,11 @@ def _stage_septal_regions(m: _Mesh, lv, rv, base, epi, faces, v, apex, source) -
     zero = np.flatnonzero(epi_s | septal)
     one = np.flatnonzero(endo_s)
     tm_lap = m.solve(np.r_[zero, one], np.r_[np.zeros(len(zero)), np.ones(len(one))], "tm Laplace")
-    ridge_lap = m.solve(np.r_[np.flatnonzero(epi_s), np.flatnonzero(septal)],
-                        np.r_[np.zeros(int(epi_s.sum())), np.ones(int(septal.sum()))], "ridge Laplace")
+    ridge_lap = m.solve(
+        np.r_[np.flatnonzero(epi_s), np.flatnonzero(septal)],
+        np.r_[np.zeros(int(epi_s.sum())), np.ones(int(septal.sum()))],
+        "ridge Laplace",
+    )
     sept_elem = ridge_lap[tets].mean(axis=1) >= 0.5
 
     axes = _heart_axes(nodes, faces, lv, rv, base, septal, source)
@@ -405,9 +425,21 @@ def _stage_septal_regions(m: _Mesh, lv, rv, base, epi, faces, v, apex, source) -
         sept_elem = sept_elem ^ bad
     if not (ridge & post).any() or not (ridge & ant).any():
         raise GeometryError(f"{where(source, 'rt')}: could not find both anterior and posterior septal junctions")
-    return {"tm_lap": tm_lap, "ridge_lap": ridge_lap, "sept_elem": sept_elem, "axes": axes,
-            "apex_point": apex_point, "in_sept": in_sept, "in_free": in_free, "ridge": ridge,
-            "ridge_sept": ridge_sept, "ant": ant, "post": post, "epi_s": epi_s, "endo_s": endo_s}
+    return {
+        "tm_lap": tm_lap,
+        "ridge_lap": ridge_lap,
+        "sept_elem": sept_elem,
+        "axes": axes,
+        "apex_point": apex_point,
+        "in_sept": in_sept,
+        "in_free": in_free,
+        "ridge": ridge,
+        "ridge_sept": ridge_sept,
+        "ant": ant,
+        "post": post,
+        "epi_s": epi_s,
+        "endo_s": endo_s,
+    }
 
 
 def _stage_tm(m: _Mesh, lv, rv, epi, v, r, septum: str) -> np.ndarray:
@@ -424,10 +456,12 @@ def _stage_tm(m: _Mesh, lv, rv, epi, v, r, septum: str) -> np.ndarray:
             sub_stiff = fem.stiffness_matrix(nodes, sub, sub_grads)
             active = np.zeros(n, bool)
             active[sub.ravel()] = True
-            d_epi = fem.trajectory_distance(sub, sub_grads, t_dir[part], np.flatnonzero(active & (epi_s | septal)),
-                                            sub_stiff, active, "tm distance (epi)")
-            d_endo = fem.trajectory_distance(sub, sub_grads, -t_dir[part], np.flatnonzero(active & endo_s),
-                                             sub_stiff, active, "tm distance (endo)")
+            d_epi = fem.trajectory_distance(
+                sub, sub_grads, t_dir[part], np.flatnonzero(active & (epi_s | septal)), sub_stiff, active, "tm distance (epi)"
+            )
+            d_endo = fem.trajectory_distance(
+                sub, sub_grads, -t_dir[part], np.flatnonzero(active & endo_s), sub_stiff, active, "tm distance (endo)"
+            )
             own = active & ~septal  # nodes of this ventricle's elements only
             tm[own] = _ratio(d_epi[own], d_endo[own])
         tm[septal] = 0.0
@@ -439,8 +473,7 @@ def _stage_tm(m: _Mesh, lv, rv, epi, v, r, septum: str) -> np.ndarray:
     zero_m = epi | rv_sept
     one_m = endo & ~rv_sept
     z_ids, o_ids = np.flatnonzero(zero_m), np.flatnonzero(one_m)
-    lap = m.solve(np.r_[z_ids, o_ids], np.r_[np.zeros(len(z_ids)), np.ones(len(o_ids))],
-                  "tm Laplace (LV septum)")
+    lap = m.solve(np.r_[z_ids, o_ids], np.r_[np.zeros(len(z_ids)), np.ones(len(o_ids))], "tm Laplace (LV septum)")
     t_dir = fem.unit_field(m.gradient(lap))
     d_epi = fem.trajectory_distance(tets, m.grads, t_dir, z_ids, m.stiff, what="tm distance (epi)")
     d_endo = fem.trajectory_distance(tets, m.grads, -t_dir, o_ids, m.stiff, what="tm distance (endo)")
@@ -505,10 +538,8 @@ def _stage_rt(m: _Mesh, v, r, ab_dir) -> np.ndarray:
         bounds = ridge_sept if is_sept else ridge
         src_post = np.flatnonzero(members & bounds & post)
         src_ant = np.flatnonzero(members & bounds & ant)
-        d_post = fem.trajectory_distance(sub, sub_grads, rt_dir[region], src_post, sub_stiff,
-                                         members, "rt distance (posterior)")
-        d_ant = fem.trajectory_distance(sub, sub_grads, -rt_dir[region], src_ant, sub_stiff,
-                                        members, "rt distance (anterior)")
+        d_post = fem.trajectory_distance(sub, sub_grads, rt_dir[region], src_post, sub_stiff, members, "rt distance (posterior)")
+        d_ant = fem.trajectory_distance(sub, sub_grads, -rt_dir[region], src_ant, sub_stiff, members, "rt distance (anterior)")
         q = _ratio(d_post, d_ant)
         own = members & ~ridge
         rt[own] = (1.0 - q[own] / 3.0) if is_sept else (2.0 * q[own] / 3.0)
@@ -589,8 +620,7 @@ def _heart_axes(nodes, faces, lv, rv, base, septal, source) -> dict:
     lr /= np.linalg.norm(lr)
     antpost = np.cross(long, lr)
     center = lv_center + ((tc - lv_center) @ lr) * lr
-    return {"long": long, "left_right": lr, "antpost": antpost, "center": center,
-            "lv_center": lv_center, "rv_center": rv_center}
+    return {"long": long, "left_right": lr, "antpost": antpost, "center": center, "lv_center": lv_center, "rv_center": rv_center}
 
 
 def fibres_from_coordinates(
@@ -647,9 +677,17 @@ def with_computed_coordinates(
     ``apex`` are optional (N,) bool landmark masks (see :func:`ventricular_coordinates`)."""
     if heart.tetrahedra is None:
         raise GeometryError(f"{where(heart.source, 'tetrahedra')}: coordinates need a tetrahedral mesh")
-    coords = ventricular_coordinates(heart.nodes, heart.tetrahedra, heart.lv_endocardium, heart.rv_endocardium,
-                                     base, epicardium, apex=apex, source=heart.source,
-                                     return_details=fibres)
+    coords = ventricular_coordinates(
+        heart.nodes,
+        heart.tetrahedra,
+        heart.lv_endocardium,
+        heart.rv_endocardium,
+        base,
+        epicardium,
+        apex=apex,
+        source=heart.source,
+        return_details=fibres,
+    )
     changes = {name: coords[name] for name in ("ab", "rt", "tm", "tv")}
     if fibres:
         f, s, nrm = fibres_from_coordinates(heart.nodes, heart.tetrahedra, coords)

@@ -137,29 +137,20 @@ def split_cells(
     for name, block in blocks:
         kind = cell_type(name, source)
         arr = np.asarray(block)
-        if (
-            arr.ndim != 2
-            or arr.shape[1] != CELL_NODES[kind]
-            or not np.issubdtype(arr.dtype, np.integer)
-        ):
+        if arr.ndim != 2 or arr.shape[1] != CELL_NODES[kind] or not np.issubdtype(arr.dtype, np.integer):
             raise GeometryError(
-                f"{where(source, kind)}: expected integer (C, {CELL_NODES[kind]}) "
-                f"node indices, got {arr.dtype} {arr.shape}"
+                f"{where(source, kind)}: expected integer (C, {CELL_NODES[kind]}) node indices, got {arr.dtype} {arr.shape}"
             )
         arr = arr.astype(np.int64)
         if arr.size and (arr.min() < 0 or arr.max() >= n):
-            raise GeometryError(
-                f"{where(source, kind)}: node index out of range [0, {n}): min "
-                f"{arr.min()}, max {arr.max()}"
-            )
+            raise GeometryError(f"{where(source, kind)}: node index out of range [0, {n}): min {arr.min()}, max {arr.max()}")
         if len(arr) == 0:
             continue
         dup = np.any(np.diff(np.sort(arr, axis=1), axis=1) == 0, axis=1)
         if dup.any():
             k = int(np.flatnonzero(dup)[0])
             raise GeometryError(
-                f"{where(source, kind)}: cell {offset + k} repeats a node "
-                f"({arr[k].tolist()}); degenerate cells are not supported"
+                f"{where(source, kind)}: cell {offset + k} repeats a node ({arr[k].tolist()}); degenerate cells are not supported"
             )
         # tetrahedra are kept exactly as given (node order too); the others are coned
         tets = arr[:, None, :].copy() if kind == "tetra" else _cone(nodes, arr, kind, source)
@@ -182,45 +173,31 @@ def split_cells(
         report_tets[kind] = report_tets.get(kind, 0) + tets.shape[0] * tets.shape[1]
         offset += len(arr)
     if not all_tets:
-        raise GeometryError(
-            f"{where(source, 'elements')}: no volume cells (expected some of {sorted(CELL_NODES)})"
-        )
+        raise GeometryError(f"{where(source, 'elements')}: no volume cells (expected some of {sorted(CELL_NODES)})")
     tets = np.concatenate(all_tets)
     parent = np.concatenate(parents)
-    split = ", ".join(
-        f"{report_cells[k]} {k} -> {report_tets[k]} tetrahedra"
-        for k in report_cells
-        if k != "tetra"
-    )
+    split = ", ".join(f"{report_cells[k]} {k} -> {report_tets[k]} tetrahedra" for k in report_cells if k != "tetra")
     report = {
         "cells": report_cells,
         "tetrahedra_from": report_tets,
         "tetrahedra": len(tets),
-        "split": (split + " (cone from each cell's lowest-index node; conforming)")
-        if split
-        else "none (all cells tetrahedra)",
+        "split": (split + " (cone from each cell's lowest-index node; conforming)") if split else "none (all cells tetrahedra)",
     }
     return tets, parent, report
 
 
-def to_tetrahedra(
-    nodes: np.ndarray, elements, source: str | None = None
-) -> tuple[np.ndarray, np.ndarray, dict]:
+def to_tetrahedra(nodes: np.ndarray, elements, source: str | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """:func:`split_cells` for any element input: an (M, k) integer array (k = 4, 5, 6, 8 gives
     tetra, pyramid, wedge, hexahedron), a mapping ``{type: (C, k)}`` or a sequence of
     ``(type, (C, k))`` blocks. Returns ``(tetrahedra, parent, report)`` as :func:`split_cells`."""
     if isinstance(elements, Mapping) or (
-        isinstance(elements, (list, tuple))
-        and elements
-        and isinstance(elements[0], tuple)
-        and isinstance(elements[0][0], str)
+        isinstance(elements, (list, tuple)) and elements and isinstance(elements[0], tuple) and isinstance(elements[0][0], str)
     ):
         return split_cells(nodes, elements, source)
     arr = np.asarray(elements)
     by_count = {v: k for k, v in CELL_NODES.items()}
     if arr.ndim != 2 or arr.shape[1] not in by_count:
         raise GeometryError(
-            f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or "
-            f"{{type: cells}} blocks, got shape {arr.shape}"
+            f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or {{type: cells}} blocks, got shape {arr.shape}"
         )
     return split_cells(nodes, [(by_count[arr.shape[1]], arr)], source)

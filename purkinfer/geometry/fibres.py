@@ -53,8 +53,9 @@ def rule_based_fibres(
     return fibre, sheet, normal
 
 
-def element_to_node_directions(n_nodes: int, tetrahedra: np.ndarray, weights: np.ndarray,
-                               vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def element_to_node_directions(
+    n_nodes: int, tetrahedra: np.ndarray, weights: np.ndarray, vectors: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Sign-free, volume-weighted average of per-element directions at the nodes.
 
     For each node, ``S = Σ_t w_t v_t v_tᵀ`` over the tetrahedra ``t`` containing it (``weights``
@@ -81,8 +82,7 @@ def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N,) sign-free angle in degrees between the rows of (N, 3) direction fields ``a``, ``b``."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    cos = np.abs(np.einsum("ij,ij->i", a, b)) / np.maximum(
-        np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+    cos = np.abs(np.einsum("ij,ij->i", a, b)) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
     return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 

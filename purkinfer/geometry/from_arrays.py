@@ -41,24 +41,16 @@ def as_mask(value, n: int, source: str | None, field: str) -> np.ndarray:
     arr = np.asarray(value)
     if arr.dtype == bool:
         if arr.shape != (n,):
-            raise GeometryError(
-                f"{where(source, field)}: boolean mask of shape {arr.shape}, expected ({n},)"
-            )
+            raise GeometryError(f"{where(source, field)}: boolean mask of shape {arr.shape}, expected ({n},)")
         return arr.copy()
     if arr.size == 0:
         raise GeometryError(f"{where(source, field)}: no nodes given")
     as_float = np.asarray(arr, dtype=float)
     if not np.issubdtype(arr.dtype, np.integer) and not np.all(as_float == np.round(as_float)):
-        raise GeometryError(
-            f"{where(source, field)}: expected a boolean mask or integer node "
-            f"indices, got {arr.dtype}"
-        )
+        raise GeometryError(f"{where(source, field)}: expected a boolean mask or integer node indices, got {arr.dtype}")
     idx = np.asarray(arr, dtype=np.int64).ravel()
     if idx.min() < 0 or idx.max() >= n:
-        raise GeometryError(
-            f"{where(source, field)}: node index out of range [0, {n}): min "
-            f"{idx.min()}, max {idx.max()}"
-        )
+        raise GeometryError(f"{where(source, field)}: node index out of range [0, {n}): min {idx.min()}, max {idx.max()}")
     mask = np.zeros(n, bool)
     mask[idx] = True
     return mask
@@ -73,8 +65,7 @@ def _blocks(elements, source) -> list[tuple[str, np.ndarray]]:
     names = {4: "tetra", 5: "pyramid", 6: "wedge", 8: "hexahedron"}
     if arr.ndim != 2 or arr.shape[1] not in names:
         raise GeometryError(
-            f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or "
-            f"{{type: cells}} blocks, got shape {arr.shape}"
+            f"{where(source, 'elements')}: expected (M, 4|5|6|8) node indices or {{type: cells}} blocks, got shape {arr.shape}"
         )
     return [(names[arr.shape[1]], arr)]
 
@@ -127,10 +118,7 @@ def heart_from_arrays(
     src = source or "<arrays>"
     nodes = np.asarray(nodes, dtype=np.float64)
     if nodes.ndim != 2 or nodes.shape[1] != 3 or not np.isfinite(nodes).all():
-        raise GeometryError(
-            f"{where(src, 'nodes')}: expected finite (N, 3) positions in mm, got "
-            f"shape {nodes.shape}"
-        )
+        raise GeometryError(f"{where(src, 'nodes')}: expected finite (N, 3) positions in mm, got shape {nodes.shape}")
     n0 = len(nodes)
     blocks = _blocks(elements, src)
     n_cells = sum(len(b) for _, b in blocks)
@@ -146,24 +134,18 @@ def heart_from_arrays(
     if fibres is not None:
         f_arr = np.asarray(fibres, dtype=np.float64)
         if f_arr.ndim != 2 or f_arr.shape[1] != 3:
-            raise GeometryError(
-                f"{where(src, 'fibres')}: expected (N, 3) or (cells, 3), got {f_arr.shape}"
-            )
+            raise GeometryError(f"{where(src, 'fibres')}: expected (N, 3) or (cells, 3), got {f_arr.shape}")
         location = fibres_on
         if fibres_on == "auto":
             if len(f_arr) == n0 == n_cells:
                 raise GeometryError(
-                    f"{where(src, 'fibres_on')}: {n0} nodes and {n_cells} cells: say "
-                    "fibres_on='nodes' or 'elements'"
+                    f"{where(src, 'fibres_on')}: {n0} nodes and {n_cells} cells: say fibres_on='nodes' or 'elements'"
                 )
-            location = (
-                "nodes" if len(f_arr) == n0 else "elements" if len(f_arr) == n_cells else None
-            )
+            location = "nodes" if len(f_arr) == n0 else "elements" if len(f_arr) == n_cells else None
         expected = {"nodes": n0, "elements": n_cells}.get(location)
         if expected is None or len(f_arr) != expected:
             raise GeometryError(
-                f"{where(src, 'fibres')}: {len(f_arr)} rows; expected {n0} (one per "
-                f"node) or {n_cells} (one per cell)"
+                f"{where(src, 'fibres')}: {len(f_arr)} rows; expected {n0} (one per node) or {n_cells} (one per cell)"
             )
         norms = np.linalg.norm(f_arr, axis=1)
         if not np.isfinite(f_arr).all() or (norms < 1e-12).any():
@@ -173,10 +155,7 @@ def heart_from_arrays(
         if sheets is not None:
             sheets = np.asarray(sheets, dtype=np.float64)
             if sheets.shape != fibres.shape:
-                raise GeometryError(
-                    f"{where(src, 'sheets')}: shape {sheets.shape}, expected "
-                    f"{fibres.shape} like the fibres"
-                )
+                raise GeometryError(f"{where(src, 'sheets')}: shape {sheets.shape}, expected {fibres.shape} like the fibres")
     elif sheets is not None:
         raise GeometryError(f"{where(src, 'sheets')}: sheets given without fibres")
 
@@ -184,16 +163,11 @@ def heart_from_arrays(
     if coordinates is not None:
         missing = [k for k in SCALAR_FIELDS if k not in coordinates]
         if missing:
-            raise GeometryError(
-                f"{where(src, 'coordinates')}: missing {missing}; give all of "
-                f"{list(SCALAR_FIELDS)} or none"
-            )
+            raise GeometryError(f"{where(src, 'coordinates')}: missing {missing}; give all of {list(SCALAR_FIELDS)} or none")
         coords = {k: np.asarray(coordinates[k], dtype=np.float64).ravel() for k in SCALAR_FIELDS}
 
     if join_tolerance_mm is not None:
-        nodes, blocks, old_to_new, join = join_coincident_nodes(
-            nodes, blocks, join_tolerance_mm, src
-        )
+        nodes, blocks, old_to_new, join = join_coincident_nodes(nodes, blocks, join_tolerance_mm, src)
         report["joined"] = join
         n = len(nodes)
 
@@ -279,14 +253,7 @@ def _frame(nodes, tets, parent, fibres, sheets, location, coords, report) -> dic
     f, s = fibres, sheets
     if fibres is not None and location == "elements":
         p = nodes[tets]
-        vol = (
-            np.abs(
-                np.einsum(
-                    "mi,mi->m", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])
-                )
-            )
-            / 6.0
-        )
+        vol = np.abs(np.einsum("mi,mi->m", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))) / 6.0
         f, coherence = element_to_node_directions(n, tets, vol, fibres[parent])
         report["fibres"] = (
             "per element -> nodes: dominant eigenvector of the volume-weighted "

@@ -88,10 +88,7 @@ class Heart:
         for name in MASK_FIELDS:
             mask = np.asarray(getattr(self, name))
             if mask.shape != (n,) or mask.dtype != bool:
-                raise GeometryError(
-                    f"{where(src, name)}: expected a boolean mask of shape ({n},), "
-                    f"got {mask.dtype} {mask.shape}"
-                )
+                raise GeometryError(f"{where(src, name)}: expected a boolean mask of shape ({n},), got {mask.dtype} {mask.shape}")
             if not mask.any():
                 raise GeometryError(f"{where(src, name)}: mask is empty")
             self._set(name, _readonly(mask.copy()))
@@ -99,21 +96,16 @@ class Heart:
         for key, pos in dict(self.electrodes).items():
             pos = np.asarray(pos, dtype=np.float64)
             if pos.shape != (3,) or not np.isfinite(pos).all():
-                raise GeometryError(
-                    f"{where(src, 'electrodes')}: electrode {key!r} must be 3 finite numbers (mm), got {pos}"
-                )
+                raise GeometryError(f"{where(src, 'electrodes')}: electrode {key!r} must be 3 finite numbers (mm), got {pos}")
             electrodes[str(key)] = _readonly(pos.copy())
         object.__setattr__(self, "electrodes", MappingProxyType(electrodes))
         if self.tetrahedra is not None:
             tets = np.asarray(self.tetrahedra)
             if tets.ndim != 2 or tets.shape[1] != 4 or not np.issubdtype(tets.dtype, np.integer):
-                raise GeometryError(
-                    f"{where(src, 'tetrahedra')}: expected integer array (M, 4), got {tets.dtype} {tets.shape}"
-                )
+                raise GeometryError(f"{where(src, 'tetrahedra')}: expected integer array (M, 4), got {tets.dtype} {tets.shape}")
             if tets.size and (tets.min() < 0 or tets.max() >= n):
                 raise GeometryError(
-                    f"{where(src, 'tetrahedra')}: node index out of range [0, {n}): "
-                    f"min {tets.min()}, max {tets.max()}"
+                    f"{where(src, 'tetrahedra')}: node index out of range [0, {n}): min {tets.min()}, max {tets.max()}"
                 )
             self._set("tetrahedra", _readonly(tets.astype(np.int64)))
 
@@ -154,9 +146,7 @@ class Heart:
         """(E, 3) positions (mm) of the named electrodes, in the order given."""
         missing = [name for name in names if name not in self.electrodes]
         if missing:
-            raise GeometryError(
-                f"{where(self.source, 'electrodes')}: missing {missing}; have {sorted(self.electrodes)}"
-            )
+            raise GeometryError(f"{where(self.source, 'electrodes')}: missing {missing}; have {sorted(self.electrodes)}")
         return np.stack([self.electrodes[name] for name in names])
 
     # ------------------------------------------------------------------ cached derived data
@@ -185,8 +175,7 @@ class Heart:
         """(M,) unsigned tetrahedron volumes, mm³."""
         tets = self._require_tetrahedra("tetrahedron volumes")
         x = self.nodes[tets]
-        d = np.einsum("mij,mj->mi", np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])[:, None, :],
-                      x[:, 3] - x[:, 0])[:, 0]
+        d = np.einsum("mij,mj->mi", np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])[:, None, :], x[:, 3] - x[:, 0])[:, 0]
         return _readonly(np.abs(d) / 6.0)
 
     @cached_property

@@ -29,9 +29,7 @@ def mesh_components(n_nodes: int, tetrahedra: np.ndarray) -> tuple[int, np.ndarr
     return connected_components(graph, directed=False)
 
 
-def require_connected(
-    nodes: np.ndarray, tetrahedra: np.ndarray, source: str | None = None, what: str = "coordinates"
-) -> None:
+def require_connected(nodes: np.ndarray, tetrahedra: np.ndarray, source: str | None = None, what: str = "coordinates") -> None:
     """:class:`GeometryError` if the mesh's elements form more than one node-connected part.
 
     The message gives each part's node count, the gap between the two largest parts' closest nodes
@@ -85,10 +83,7 @@ def join_coincident_nodes(
         the tolerance is larger than the elements).
     """
     if not (tolerance_mm > 0 and np.isfinite(tolerance_mm)):
-        raise GeometryError(
-            f"{where(source, 'join_tolerance_mm')}: expected a positive distance (mm), "
-            f"got {tolerance_mm!r}"
-        )
+        raise GeometryError(f"{where(source, 'join_tolerance_mm')}: expected a positive distance (mm), got {tolerance_mm!r}")
     nodes = np.asarray(nodes, dtype=np.float64)
     n = len(nodes)
     pairs = cKDTree(nodes).query_pairs(float(tolerance_mm), output_type="ndarray")
@@ -118,11 +113,7 @@ def join_coincident_nodes(
                 "well below the element size"
             )
         out_blocks.append((name, b))
-    dist = (
-        np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1)
-        if len(pairs)
-        else np.zeros(0)
-    )
+    dist = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
     sizes = np.bincount(group)
     report = {
         "tolerance_mm": float(tolerance_mm),

@@ -60,9 +60,13 @@ def _cached_mesh(nodes: np.ndarray, fields: dict, source: str, options: dict):
     key = (digest.hexdigest(), tuple(sorted(options.items())))
     if key not in _MESH_CACHE:
         tets, report = tetrahedralise_node_cloud(
-            nodes, fields["tv"], fields["tm"],
-            lv_endocardium=fields["lv_endocardium"], rv_endocardium=fields["rv_endocardium"],
-            source=source, **options,
+            nodes,
+            fields["tv"],
+            fields["tm"],
+            lv_endocardium=fields["lv_endocardium"],
+            rv_endocardium=fields["rv_endocardium"],
+            source=source,
+            **options,
         )
         tets.setflags(write=False)
         if len(_MESH_CACHE) >= _MESH_CACHE_SIZE:
@@ -79,9 +83,7 @@ def camps_subject_name(folder: Path) -> str:
         raise InputFileError(f"{geo}: field 'geometric_data': folder not found (not a Camps CSV layout)")
     names = sorted(p.name for p in geo.iterdir() if p.is_dir())
     if len(names) != 1:
-        raise InputFileError(
-            f"{geo}: field 'subject': expected exactly one subject folder, found {names}; name one explicitly"
-        )
+        raise InputFileError(f"{geo}: field 'subject': expected exactly one subject folder, found {names}; name one explicitly")
     return names[0]
 
 
@@ -153,13 +155,11 @@ def load_camps_csv(
         idx = read_numeric_csv(path, f"{side}_endocardium", columns=1)
         fields[f"{side}_endocardium"] = mask_from_indices(idx, n, index_base, path, f"{side}_endocardium")
 
-    e_path = (folder / electrodes_file if electrodes_file
-              else folder / "geometric_data" / subject / f"{subject}_electrode_xyz.csv")
+    e_path = folder / electrodes_file if electrodes_file else folder / "geometric_data" / subject / f"{subject}_electrode_xyz.csv"
     e_xyz = read_numeric_csv(e_path, "electrodes", columns=3)
     if len(e_xyz) != len(electrode_order):
         raise GeometryError(
-            f"{e_path}: field 'electrodes': expected {len(electrode_order)} rows "
-            f"({', '.join(electrode_order)}), got {len(e_xyz)}"
+            f"{e_path}: field 'electrodes': expected {len(electrode_order)} rows ({', '.join(electrode_order)}), got {len(e_xyz)}"
         )
     electrodes = {name: pos * scale for name, pos in zip(electrode_order, e_xyz)}
     require_electrodes(electrodes, e_path)
@@ -185,6 +185,7 @@ def load_camps_csv(
         "seconds_total": round(time.perf_counter() - t0, 3),
         "mesh": {**mesh_report, "volume_ml": mesh_report["volume"] / 1000.0},
     }
-    log.info("%s: loaded %d nodes (%s), %d tetrahedra in %.2f s", folder, n, report["converted"],
-             len(tets), report["seconds_total"])
+    log.info(
+        "%s: loaded %d nodes (%s), %d tetrahedra in %.2f s", folder, n, report["converted"], len(tets), report["seconds_total"]
+    )
     return (heart, ecg, report) if return_report else (heart, ecg)

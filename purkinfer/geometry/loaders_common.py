@@ -37,9 +37,7 @@ def header_count(lines: list[str], path: Path, field: str) -> int:
     try:
         count = int(lines[0].split()[0])
     except (IndexError, ValueError):
-        raise InputFileError(
-            f"{path}: field '{field}': expected a header line with the count"
-        ) from None
+        raise InputFileError(f"{path}: field '{field}': expected a header line with the count") from None
     return count
 
 
@@ -102,14 +100,11 @@ def mask_from_indices(indices: np.ndarray, n: int, base: int, path, field: str) 
     return mask
 
 
-def require_electrodes(electrodes: Mapping[str, np.ndarray], path,
-                       required: Sequence[str] = STANDARD_ELECTRODES) -> None:
+def require_electrodes(electrodes: Mapping[str, np.ndarray], path, required: Sequence[str] = STANDARD_ELECTRODES) -> None:
     """:class:`GeometryError` naming the missing electrodes (default: RA LA LL V1-V6)."""
     missing = [name for name in required if name not in electrodes]
     if missing:
-        raise GeometryError(
-            f"{path}: field 'electrodes': missing electrode(s) {missing}; have {sorted(electrodes)}"
-        )
+        raise GeometryError(f"{path}: field 'electrodes': missing electrode(s) {missing}; have {sorted(electrodes)}")
 
 
 def read_electrodes_json(path: Path, scale: float) -> dict[str, np.ndarray]:
@@ -148,12 +143,7 @@ def read_vtx(path: str | Path, n_nodes: int | None = None) -> np.ndarray:
     except ValueError:
         raise InputFileError(f"{path}: field 'vtx': non-integer node index") from None
     if len(idx) != n:
-        raise GeometryError(
-            f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}"
-        )
+        raise GeometryError(f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}")
     if n_nodes is not None and idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
-        raise GeometryError(
-            f"{path}: field 'vtx': node index out of range [0, {n_nodes}): "
-            f"min {idx.min()}, max {idx.max()}"
-        )
+        raise GeometryError(f"{path}: field 'vtx': node index out of range [0, {n_nodes}): min {idx.min()}, max {idx.max()}")
     return idx

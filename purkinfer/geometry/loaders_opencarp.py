@@ -50,13 +50,9 @@ def read_pts(path: str | Path) -> np.ndarray:
     lines = read_lines(path, "pts")
     n = header_count(lines, path, "pts")
     if len(lines) - 1 != n:
-        raise GeometryError(
-            f"{path}: field 'pts': header says {n} nodes, the file has {len(lines) - 1} rows"
-        )
+        raise GeometryError(f"{path}: field 'pts': header says {n} nodes, the file has {len(lines) - 1} rows")
     try:
-        pts = np.array(
-            [[float(v) for v in line.split()[:3]] for line in lines[1:]], dtype=np.float64
-        )
+        pts = np.array([[float(v) for v in line.split()[:3]] for line in lines[1:]], dtype=np.float64)
     except ValueError as exc:
         raise InputFileError(f"{path}: field 'pts': non-numeric coordinate ({exc})") from None
     if pts.shape != (n, 3) or not np.isfinite(pts).all():
@@ -72,9 +68,7 @@ def read_elem(path: str | Path) -> tuple[list[tuple[str, np.ndarray]], np.ndarra
     lines = read_lines(path, "elem")
     n = header_count(lines, path, "elem")
     if len(lines) - 1 != n:
-        raise GeometryError(
-            f"{path}: field 'elem': header says {n} elements, the file has {len(lines) - 1} rows"
-        )
+        raise GeometryError(f"{path}: field 'elem': header says {n} elements, the file has {len(lines) - 1} rows")
     rows: dict[str, list] = {}
     rows_index: dict[str, list] = {}
     tags = np.full(n, -1, dtype=np.int64)
@@ -83,8 +77,7 @@ def read_elem(path: str | Path) -> tuple[list[tuple[str, np.ndarray]], np.ndarra
         kind = words[0]
         if kind not in ELEMENT_TYPES:
             raise GeometryError(
-                f"{path}: field 'elem': element {i} has type {kind!r}; expected volume "
-                f"elements {sorted(ELEMENT_TYPES)}"
+                f"{path}: field 'elem': element {i} has type {kind!r}; expected volume elements {sorted(ELEMENT_TYPES)}"
             )
         name, k = ELEMENT_TYPES[kind]
         if len(words) not in (k + 1, k + 2):
@@ -112,10 +105,7 @@ def read_lon(path: str | Path, n_elements: int) -> tuple[np.ndarray, np.ndarray 
     first = lines[0].split()
     body = lines[1:] if len(first) == 1 else lines
     if len(first) == 1 and first[0] not in ("1", "2"):
-        raise GeometryError(
-            f"{path}: field 'lon': header {first[0]!r}; expected 1 (fibres) or 2 "
-            "(fibres and sheets)"
-        )
+        raise GeometryError(f"{path}: field 'lon': header {first[0]!r}; expected 1 (fibres) or 2 (fibres and sheets)")
     if len(body) != n_elements:
         raise GeometryError(f"{path}: field 'lon': {len(body)} rows for {n_elements} elements")
     try:
@@ -124,9 +114,7 @@ def read_lon(path: str | Path, n_elements: int) -> tuple[np.ndarray, np.ndarray 
         raise InputFileError(f"{path}: field 'lon': non-numeric value ({exc})") from None
     width = 6 if len(first) == 1 and first[0] == "2" else data.shape[1] if data.ndim == 2 else 0
     if data.ndim != 2 or data.shape[1] != width or width not in (3, 6):
-        raise GeometryError(
-            f"{path}: field 'lon': expected rows of 3 (fibre) or 6 (fibre, sheet) numbers"
-        )
+        raise GeometryError(f"{path}: field 'lon': expected rows of 3 (fibre) or 6 (fibre, sheet) numbers")
     if not np.isfinite(data).all():
         raise GeometryError(f"{path}: field 'lon': NaN or inf")
     return data[:, :3], (data[:, 3:] if width == 6 else None)
@@ -191,9 +179,7 @@ def load_opencarp_heart(
             masks[key] = m
     report: dict = {
         "format": "opencarp",
-        "converted": "none (mm)"
-        if scale == 1
-        else f"positions and electrodes {units} -> mm (x{scale:g})",
+        "converted": "none (mm)" if scale == 1 else f"positions and electrodes {units} -> mm (x{scale:g})",
         "files": {
             "pts": str(pts_path),
             "elem": str(elem_path),

@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 #: Cobiveco's point classes.
 COBIVECO_LABELS = {"base": 1, "epicardium": 2, "lv_endocardium": 3, "rv_endocardium": 4}
 
+
 def read_surface(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Vertices (V, 3), triangles (F, 3) and point fields of a .vtp or meshio-readable surface."""
     path = Path(path)
@@ -98,7 +99,8 @@ def read_surface_geometry(
     out["report"] = {
         "format": "surfaces",
         "converted": "none (mm)" if scale == 1 else f"positions {units} -> mm (x{scale:g})",
-        "surface_vertices": int(n_surface), "surface_triangles": len(triangles),
+        "surface_vertices": int(n_surface),
+        "surface_triangles": len(triangles),
         "mesh": {**report, "volume_ml": report["volume"] / 1000.0},
         "seconds_read_and_mesh": round(time.perf_counter() - t0, 3),
     }

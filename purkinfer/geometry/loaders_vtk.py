@@ -45,8 +45,7 @@ log = logging.getLogger(__name__)
 
 #: Readers by file extension (meshio's per-format modules; ``meshio.read`` itself calls
 #: ``sys.exit`` when a file fails to parse, so it is not used).
-_MESHIO_FORMATS = {".vtk": "vtk", ".vtu": "vtu", ".obj": "obj", ".ply": "ply", ".stl": "stl",
-                   ".off": "off", ".msh": "gmsh"}
+_MESHIO_FORMATS = {".vtk": "vtk", ".vtu": "vtu", ".obj": "obj", ".ply": "ply", ".stl": "stl", ".off": "off", ".msh": "gmsh"}
 
 
 def read_meshio(path: Path, field: str = "mesh"):
@@ -59,8 +58,7 @@ def read_meshio(path: Path, field: str = "mesh"):
     path = require_file(Path(path), field)
     fmt = _MESHIO_FORMATS.get(path.suffix.lower())
     if fmt is None:
-        raise InputFileError(f"{path}: field '{field}': unsupported file type; expected one of "
-                             f"{sorted(_MESHIO_FORMATS)}")
+        raise InputFileError(f"{path}: field '{field}': unsupported file type; expected one of {sorted(_MESHIO_FORMATS)}")
     reader = importlib.import_module(f"meshio.{fmt}")
     try:
         return reader.read(str(path))
@@ -105,8 +103,10 @@ def read_volume_mesh(path: Path, field: str = "mesh"):
         else:
             ignored[block.type] = ignored.get(block.type, 0) + len(block.data)
     if not blocks:
-        raise GeometryError(f"{path}: field 'cells': no volume cells (tetra, hexahedron, wedge, pyramid); "
-                            f"the file has {sorted(ignored) or 'none'}")
+        raise GeometryError(
+            f"{path}: field 'cells': no volume cells (tetra, hexahedron, wedge, pyramid); "
+            f"the file has {sorted(ignored) or 'none'}"
+        )
     cell_data = {}
     for name, arrays in mesh.cell_data.items():
         parts = [np.asarray(arrays[k]) for k in keep]
@@ -127,13 +127,16 @@ def _cell_fibres(nodes, tets, parent, cell_data, path):
         s_cells = _normalised(np.asarray(cell_data["sheet"], dtype=np.float64), path, "sheet")
         sheet, _ = element_to_node_directions(len(nodes), tets, vol, s_cells[parent])
         sheet, _ = orthogonal_frame(fibre, sheet)
-    text = (f"cell data '{name}'{' and sheet' if sheet is not None else ''} -> nodes: dominant "
-            f"eigenvector of the volume-weighted sum of f fT (median coherence {float(np.median(coherence)):.3f})")
+    text = (
+        f"cell data '{name}'{' and sheet' if sheet is not None else ''} -> nodes: dominant "
+        f"eigenvector of the volume-weighted sum of f fT (median coherence {float(np.median(coherence)):.3f})"
+    )
     return fibre, sheet, text
 
 
-def _node_set(path: Path, nodes: np.ndarray, scale: float, tolerance: float, field: str,
-              old_to_new: np.ndarray | None = None) -> np.ndarray:
+def _node_set(
+    path: Path, nodes: np.ndarray, scale: float, tolerance: float, field: str, old_to_new: np.ndarray | None = None
+) -> np.ndarray:
     """(N,) bool from a ``.vtx`` node list (0-based indices of the file's nodes, renumbered by
     ``old_to_new`` after a join) or a surface/mesh file whose points are mesh nodes (matched by
     position within ``tolerance`` mm)."""
@@ -201,16 +204,14 @@ def read_vtk_geometry(
     nodes, blocks, cell_data, point_data, ignored = read_volume_mesh(mesh_path)
     nodes = nodes * scale
     check_finite(nodes, mesh_path, "nodes")
-    report: dict = {"format": "vtk", "converted": "none (mm)" if scale == 1
-                    else f"positions {units} -> mm (x{scale:g})"}
+    report: dict = {"format": "vtk", "converted": "none (mm)" if scale == 1 else f"positions {units} -> mm (x{scale:g})"}
     if ignored:
         report["ignored_cells"] = ignored
     old_to_new = None
     if join_tolerance_mm is not None:
         from .join import join_coincident_nodes
 
-        nodes, blocks, old_to_new, report["joined"] = join_coincident_nodes(
-            nodes, blocks, join_tolerance_mm, str(mesh_path))
+        nodes, blocks, old_to_new, report["joined"] = join_coincident_nodes(nodes, blocks, join_tolerance_mm, str(mesh_path))
         first = np.full(len(nodes), -1, dtype=np.int64)
         first[old_to_new[::-1]] = np.arange(len(old_to_new))[::-1]
         point_data = {k: np.asarray(v)[first] for k, v in point_data.items()}
@@ -234,9 +235,14 @@ def read_vtk_geometry(
     sheet = _vector_field(point_data, ("sheet",), mesh_path)
     if fibre is None and any(name in cell_data for name in ("fibre", "fiber")):
         fibre, sheet, report["fibres"] = _cell_fibres(nodes, tets, parent, cell_data, mesh_path)
-    out = {"nodes": nodes, "tetrahedra": np.asarray(tets, dtype=np.int64), "fibre": fibre,
-           "sheet": sheet,
-           "normal": _vector_field(point_data, ("normal",), mesh_path), "source": str(mesh_path)}
+    out = {
+        "nodes": nodes,
+        "tetrahedra": np.asarray(tets, dtype=np.int64),
+        "fibre": fibre,
+        "sheet": sheet,
+        "normal": _vector_field(point_data, ("normal",), mesh_path),
+        "source": str(mesh_path),
+    }
     for name, rel in (("lv_endocardium", lv_endocardium), ("rv_endocardium", rv_endocardium)):
         out[name] = _node_set(folder / rel, nodes, scale, match_tolerance, name, old_to_new)
 
@@ -245,8 +251,10 @@ def read_vtk_geometry(
         if rel is not None:
             out["landmarks"][name] = _node_set(folder / rel, nodes, scale, match_tolerance, name, old_to_new)
     if out["landmarks"]:
-        report["landmarks"] = {k: f"{int(v.sum())} nodes from {rel}" for (k, v), rel in
-                               zip(out["landmarks"].items(), [r for r in (base, apex, epicardium) if r])}
+        report["landmarks"] = {
+            k: f"{int(v.sum())} nodes from {rel}"
+            for (k, v), rel in zip(out["landmarks"].items(), [r for r in (base, apex, epicardium) if r])
+        }
 
     e_path = folder / electrodes
     out["electrodes"] = read_electrodes_json(e_path, scale)

@@ -98,8 +98,7 @@ def mesh_quality(nodes, tets: np.ndarray | None = None) -> dict:
     if tets is None and hasattr(nodes, "tetrahedra"):
         heart = nodes
         if heart.tetrahedra is None:
-            return {"nodes": int(heart.n_nodes), "tetrahedra": 0,
-                    "note": "node cloud: no elements, no mesh quality"}
+            return {"nodes": int(heart.n_nodes), "tetrahedra": 0, "note": "node cloud: no elements, no mesh quality"}
         nodes, tets = heart.nodes, heart.tetrahedra
     nodes = np.asarray(nodes, dtype=np.float64)
     tets = np.asarray(tets, dtype=np.int64)
@@ -119,7 +118,7 @@ def mesh_quality(nodes, tets: np.ndarray | None = None) -> dict:
         ratio = np.nan_to_num(3.0 * (3.0 * np.abs(vol) / area) / radius, nan=0.0)
     longest = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2).max(axis=1)
     tri = np.sort(tets[:, [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]].reshape(-1, 3), axis=1)
-    key = (tri[:, 0] * n + tri[:, 1]) * n + tri[:, 2] if n < 2 ** 20 else None
+    key = (tri[:, 0] * n + tri[:, 1]) * n + tri[:, 2] if n < 2**20 else None
     if key is not None:
         _, face_count = np.unique(key, return_counts=True)
     else:
@@ -136,9 +135,11 @@ def mesh_quality(nodes, tets: np.ndarray | None = None) -> dict:
         "node_degree": {"min": int(degree.min()), "median": float(np.median(degree)), "max": int(degree.max())},
         "volume": float(np.abs(vol).sum()),
         "radius_ratio": {
-            "min": float(ratio.min()), "p1": float(np.percentile(ratio, 1)), "median": float(np.median(ratio)),
+            "min": float(ratio.min()),
+            "p1": float(np.percentile(ratio, 1)),
+            "median": float(np.median(ratio)),
         },
-        "flat_tetrahedra": int((np.abs(vol) <= 1e-9 * longest ** 3).sum()),
+        "flat_tetrahedra": int((np.abs(vol) <= 1e-9 * longest**3).sum()),
         "boundary_faces": int((face_count == 1).sum()),
         "overshared_faces": int((face_count > 2).sum()),
     }
@@ -146,8 +147,11 @@ def mesh_quality(nodes, tets: np.ndarray | None = None) -> dict:
 
 def _stats(values: np.ndarray) -> dict:
     return {
-        "min": float(values.min()), "mean": float(values.mean()), "median": float(np.median(values)),
-        "p99": float(np.percentile(values, 99)), "max": float(values.max()),
+        "min": float(values.min()),
+        "mean": float(values.mean()),
+        "median": float(np.median(values)),
+        "p99": float(np.percentile(values, 99)),
+        "max": float(values.max()),
     }
 
 
@@ -266,8 +270,7 @@ def _endocardial_masks(n, tv, tm, lv, rv, source):
             continue
         mask = np.asarray(mask)
         if mask.shape != (n,) or mask.dtype != bool:
-            raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), "
-                                f"got {mask.dtype} {mask.shape}")
+            raise GeometryError(f"{where(source, name)}: expected a boolean mask of shape ({n},), got {mask.dtype} {mask.shape}")
         masks.append(mask)
     if masks[0] is None and masks[1] is None and tm is not None:
         tm = np.asarray(tm, dtype=float)
@@ -314,8 +317,7 @@ def tetrahedralise_surface(
     if vertices.ndim != 2 or vertices.shape[1] != 3 or not np.isfinite(vertices).all():
         raise GeometryError(f"{where(source, 'points')}: expected finite (V, 3) vertices, got {vertices.shape}")
     if triangles.ndim != 2 or triangles.shape[1] != 3 or not np.issubdtype(triangles.dtype, np.integer):
-        raise GeometryError(f"{where(source, 'triangles')}: expected integer (F, 3), got "
-                            f"{triangles.dtype} {triangles.shape}")
+        raise GeometryError(f"{where(source, 'triangles')}: expected integer (F, 3), got {triangles.dtype} {triangles.shape}")
     if triangles.min() < 0 or triangles.max() >= len(vertices):
         raise GeometryError(f"{where(source, 'triangles')}: vertex index out of range [0, {len(vertices)})")
     _check_closed(triangles, source)
@@ -419,8 +421,7 @@ def _check_closed(triangles: np.ndarray, source) -> None:
     bad = int((counts != 2).sum())
     if bad:
         raise GeometryError(
-            f"{where(source, 'triangles')}: surface is not closed: {bad} edges are not shared by exactly "
-            "two triangles"
+            f"{where(source, 'triangles')}: surface is not closed: {bad} edges are not shared by exactly two triangles"
         )
 
 

@@ -169,8 +169,7 @@ def _normalised(shape: BiventricleShape) -> BiventricleShape:
     """The same shape with plain floats (and a tuple of 3 RV axes), so it hashes for the memo."""
     try:
         axes = tuple(float(a) for a in shape.rv_endo_axes)
-        scalars = {f.name: float(getattr(shape, f.name)) for f in dataclasses.fields(shape)
-                   if f.name != "rv_endo_axes"}
+        scalars = {f.name: float(getattr(shape, f.name)) for f in dataclasses.fields(shape) if f.name != "rv_endo_axes"}
     except (TypeError, ValueError):
         raise GeometryError(f"{where(SOURCE, 'shape')}: expected lengths in mm, got {shape!r}") from None
     if len(axes) != 3:
@@ -180,9 +179,13 @@ def _normalised(shape: BiventricleShape) -> BiventricleShape:
 
 def _check_shape(shape: BiventricleShape) -> None:
     values = {
-        "lv_center_depth": shape.lv_center_depth, "lv_endo_radius": shape.lv_endo_radius,
-        "lv_endo_length": shape.lv_endo_length, "lv_wall": shape.lv_wall,
-        "lv_apex_wall": shape.lv_apex_wall, "rv_offset": shape.rv_offset, "rv_wall": shape.rv_wall,
+        "lv_center_depth": shape.lv_center_depth,
+        "lv_endo_radius": shape.lv_endo_radius,
+        "lv_endo_length": shape.lv_endo_length,
+        "lv_wall": shape.lv_wall,
+        "lv_apex_wall": shape.lv_apex_wall,
+        "rv_offset": shape.rv_offset,
+        "rv_wall": shape.rv_wall,
     }
     for i, a in enumerate(shape.rv_endo_axes):
         values[f"rv_endo_axes[{i}]"] = a
@@ -190,13 +193,17 @@ def _check_shape(shape: BiventricleShape) -> None:
         if not (np.isfinite(value) and value > 0):
             raise GeometryError(f"{where(SOURCE, 'shape.' + name)}: expected a positive length (mm), got {value!r}")
     if shape.lv_center_depth >= shape.lv_endo_length:
-        raise GeometryError(f"{where(SOURCE, 'shape.lv_center_depth')}: the base plane must cut the LV cavity "
-                            f"(expected < lv_endo_length = {shape.lv_endo_length})")
+        raise GeometryError(
+            f"{where(SOURCE, 'shape.lv_center_depth')}: the base plane must cut the LV cavity "
+            f"(expected < lv_endo_length = {shape.lv_endo_length})"
+        )
     try:
         shape.junction_angle(np.array([-shape.lv_center_depth]))
     except ValueError:
-        raise GeometryError(f"{where(SOURCE, 'shape.rv_endo_axes')}: the RV cavity does not wrap the LV "
-                            "(it must reach beyond the LV epicardium at the septum)") from None
+        raise GeometryError(
+            f"{where(SOURCE, 'shape.rv_endo_axes')}: the RV cavity does not wrap the LV "
+            "(it must reach beyond the LV epicardium at the septum)"
+        ) from None
 
 
 @lru_cache(maxsize=8)
@@ -207,8 +214,15 @@ def _build(spacing: float, shape: BiventricleShape, torso: Torso) -> Heart:
     nodes = local @ rot.T + shift
     fibre, sheet, normal = (fields.pop(k) @ rot.T for k in ("fibre", "sheet", "normal"))
     return Heart(
-        nodes=nodes, tetrahedra=tets, fibre=fibre, sheet=sheet, normal=normal,
-        electrodes=torso.electrodes(), name="synthetic", source=SOURCE, **fields,
+        nodes=nodes,
+        tetrahedra=tets,
+        fibre=fibre,
+        sheet=sheet,
+        normal=normal,
+        electrodes=torso.electrodes(),
+        name="synthetic",
+        source=SOURCE,
+        **fields,
     )
 
 
@@ -250,8 +264,7 @@ def _curve_points(shape: BiventricleShape, step: float) -> dict[str, np.ndarray]
         sz = np.sqrt(max(0.0, 1 - ((0.0 - centre[2]) / axes[2]) ** 2))
         n = int(np.ceil(2 * np.pi * max(axes[:2]) * sz / step)) + 1
         phi = np.linspace(0, 2 * np.pi, n, endpoint=False)
-        out["rim_" + name] = np.stack([centre[0] + axes[0] * sz * np.cos(phi), axes[1] * sz * np.sin(phi),
-                                       np.zeros(n)], axis=1)
+        out["rim_" + name] = np.stack([centre[0] + axes[0] * sz * np.cos(phi), axes[1] * sz * np.sin(phi), np.zeros(n)], axis=1)
     return out
 
 
@@ -291,23 +304,28 @@ def _boundary_distances(x: np.ndarray, shape: BiventricleShape) -> tuple[np.ndar
         return np.where(below[name] & mask, dist[name], np.inf)
 
     d_lv = piece_distance(valid("lv_endo", True), [curves["rim_lv_endo"]])
-    d_rv = piece_distance(np.minimum(valid("rv_endo", f["rv_endo"]["lv_epi"] >= -1e-9),
-                                     valid("lv_epi", f["lv_epi"]["rv_endo"] <= 1e-9)), [
-        curves["junction"],
-        curves["rim_rv_endo"][rim_t["rim_rv_endo"]["lv_epi"] >= 0],
-        curves["rim_lv_epi"][rim_t["rim_lv_epi"]["rv_endo"] <= 0],
-    ])
-    d_epi = piece_distance(np.minimum(valid("lv_epi", f["lv_epi"]["rv_epi"] >= -1e-9),
-                                      valid("rv_epi", f["rv_epi"]["lv_epi"] >= -1e-9)), [
-        curves["crease"],
-        curves["rim_lv_epi"][rim_t["rim_lv_epi"]["rv_epi"] >= 0],
-        curves["rim_rv_epi"][rim_t["rim_rv_epi"]["lv_epi"] >= 0],
-    ])
+    d_rv = piece_distance(
+        np.minimum(valid("rv_endo", f["rv_endo"]["lv_epi"] >= -1e-9), valid("lv_epi", f["lv_epi"]["rv_endo"] <= 1e-9)),
+        [
+            curves["junction"],
+            curves["rim_rv_endo"][rim_t["rim_rv_endo"]["lv_epi"] >= 0],
+            curves["rim_lv_epi"][rim_t["rim_lv_epi"]["rv_endo"] <= 0],
+        ],
+    )
+    d_epi = piece_distance(
+        np.minimum(valid("lv_epi", f["lv_epi"]["rv_epi"] >= -1e-9), valid("rv_epi", f["rv_epi"]["lv_epi"] >= -1e-9)),
+        [
+            curves["crease"],
+            curves["rim_lv_epi"][rim_t["rim_lv_epi"]["rv_epi"] >= 0],
+            curves["rim_rv_epi"][rim_t["rim_rv_epi"]["lv_epi"] >= 0],
+        ],
+    )
     return tuple(np.minimum(d, CAP_MM) for d in (d_lv, d_rv, d_epi))
 
 
-def _fields(x: np.ndarray, tets: np.ndarray, on_surface: np.ndarray, spacing: float,
-            shape: BiventricleShape) -> dict[str, np.ndarray]:
+def _fields(
+    x: np.ndarray, tets: np.ndarray, on_surface: np.ndarray, spacing: float, shape: BiventricleShape
+) -> dict[str, np.ndarray]:
     n = len(x)
     boundary = np.zeros(n, bool)
     boundary[boundary_faces(tets).ravel()] = True
@@ -343,8 +361,17 @@ def _fields(x: np.ndarray, tets: np.ndarray, on_surface: np.ndarray, spacing: fl
     along = np.linalg.norm(apicobasal - outward[:, 2:3] * outward, axis=1)
     apicobasal[along < 1e-3] = [1.0, 0.0, 0.0]  # at the apex the long axis is the normal
     fibre, sheet, normal = rule_based_fibres(outward, apicobasal, 1.0 - depth)
-    return {"fibre": fibre, "sheet": sheet, "normal": normal, "ab": ab, "rt": rt, "tm": tm, "tv": tv,
-            "lv_endocardium": lv_mask, "rv_endocardium": rv_mask}
+    return {
+        "fibre": fibre,
+        "sheet": sheet,
+        "normal": normal,
+        "ab": ab,
+        "rt": rt,
+        "tm": tm,
+        "tv": tv,
+        "lv_endocardium": lv_mask,
+        "rv_endocardium": rv_mask,
+    }
 
 
 def _arc(theta: np.ndarray, radius: np.ndarray, length: np.ndarray) -> np.ndarray:

@@ -25,8 +25,15 @@ from ..errors import GeometryError, InputFileError, where
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LegacyPolyData", "polydata_xml", "read_legacy_polydata", "read_legacy_vtk_points", "read_vtp",
-           "write_vtp", "write_vtu"]
+__all__ = [
+    "LegacyPolyData",
+    "polydata_xml",
+    "read_legacy_polydata",
+    "read_legacy_vtk_points",
+    "read_vtp",
+    "write_vtp",
+    "write_vtu",
+]
 
 
 def _require_file(path: Path, field: str) -> Path:
@@ -72,8 +79,7 @@ def write_vtu(
     else:
         tets = _to_numpy(tetrahedra)
         if tets.ndim != 2 or tets.shape[1] != 4 or not np.issubdtype(tets.dtype, np.integer):
-            raise GeometryError(f"{where(str(path), 'tetrahedra')}: expected integer array (M, 4), "
-                                f"got {tets.dtype} {tets.shape}")
+            raise GeometryError(f"{where(str(path), 'tetrahedra')}: expected integer array (M, 4), got {tets.dtype} {tets.shape}")
         if tets.size and (tets.min() < 0 or tets.max() >= n):
             raise GeometryError(f"{where(str(path), 'tetrahedra')}: node index out of range [0, {n})")
         cells = [("tetra", tets.astype(np.int64))]
@@ -113,13 +119,16 @@ def polydata_xml(points: np.ndarray, point_data: dict, *, verts=None, lines=None
     """VTK XML PolyData (ASCII) text: ``point_data`` name -> (values, VTK type name, e.g. "Float64");
     ``verts`` / ``lines``: lists of node-index sequences (one vertex cell / polyline each)."""
     n = len(points)
-    parts = ['<?xml version="1.0"?>',
-             '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">',
-             "<PolyData>"]
+    parts = [
+        '<?xml version="1.0"?>',
+        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">',
+        "<PolyData>",
+    ]
     n_verts = 0 if verts is None else len(verts)
     n_lines = 0 if lines is None else len(lines)
-    parts.append(f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n_verts}" NumberOfLines="{n_lines}" '
-                 'NumberOfStrips="0" NumberOfPolys="0">')
+    parts.append(
+        f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n_verts}" NumberOfLines="{n_lines}" NumberOfStrips="0" NumberOfPolys="0">'
+    )
     parts.append("<PointData>")
     for name, (values, vtk_type) in point_data.items():
         parts.append(_xml_array(name, values, vtk_type))
@@ -130,10 +139,12 @@ def polydata_xml(points: np.ndarray, point_data: dict, *, verts=None, lines=None
             continue
         conn = np.concatenate(cells) if len(cells) else np.zeros(0, np.int64)
         offsets = np.cumsum([len(c) for c in cells])
-        parts.append(f"<{tag}>" + _xml_array("connectivity", conn, "Int64")
-                     + _xml_array("offsets", offsets, "Int64") + f"</{tag}>")
+        parts.append(
+            f"<{tag}>" + _xml_array("connectivity", conn, "Int64") + _xml_array("offsets", offsets, "Int64") + f"</{tag}>"
+        )
     parts += ["</Piece>", "</PolyData>", "</VTKFile>", ""]
     return "\n".join(parts)
+
 
 def write_vtp(path: str | Path, points: np.ndarray, point_data: dict, *, verts=None, lines=None) -> Path:
     """Write :func:`polydata_xml` to ``path`` (parent folders created); returns the path."""
@@ -143,8 +154,18 @@ def write_vtp(path: str | Path, points: np.ndarray, point_data: dict, *, verts=N
     return path
 
 
-_XML_TYPES = {"Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2", "Int32": "i4", "UInt32": "u4",
-              "Int64": "i8", "UInt64": "u8", "Float32": "f4", "Float64": "f8"}
+_XML_TYPES = {
+    "Int8": "i1",
+    "UInt8": "u1",
+    "Int16": "i2",
+    "UInt16": "u2",
+    "Int32": "i4",
+    "UInt32": "u4",
+    "Int64": "i8",
+    "UInt64": "u8",
+    "Float32": "f4",
+    "Float64": "f8",
+}
 
 
 def read_vtp(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -225,7 +246,7 @@ def _data_array(node, ctx, name) -> np.ndarray:
     head_len = 4 * ((words * header.itemsize + 2) // 3)
     head = np.frombuffer(base64.b64decode(text[:head_len]), header, count=words)
     body_len = int(head[0]) if not compressed else int(head[3:].sum())
-    body = base64.b64decode(text[head_len: head_len + 4 * ((body_len + 2) // 3)])
+    body = base64.b64decode(text[head_len : head_len + 4 * ((body_len + 2) // 3)])
     return _unpack(head, body, compressed, dtype, path, name)
 
 
@@ -233,7 +254,7 @@ def _decode_block(buf, header, compressed, dtype, inline, path, name):
     first = int(np.frombuffer(buf[: header.itemsize], header)[0])
     words = 1 if not compressed else 3 + first
     head = np.frombuffer(buf[: words * header.itemsize], header)
-    return _unpack(head, buf[words * header.itemsize:], compressed, dtype, path, name)
+    return _unpack(head, buf[words * header.itemsize :], compressed, dtype, path, name)
 
 
 def _unpack(head, body, compressed, dtype, path, name):
@@ -243,7 +264,7 @@ def _unpack(head, body, compressed, dtype, path, name):
         else:
             sizes = head[3:].astype(np.int64)
             ends = np.cumsum(sizes)
-            data = b"".join(zlib.decompress(body[e - s: e]) for s, e in zip(sizes, ends))
+            data = b"".join(zlib.decompress(body[e - s : e]) for s, e in zip(sizes, ends))
         return np.frombuffer(data, dtype=dtype).astype(dtype.newbyteorder("="))
     except (zlib.error, ValueError) as exc:
         raise InputFileError(f"{path}: field '{name}': corrupt data ({exc})") from None
@@ -251,9 +272,20 @@ def _unpack(head, body, compressed, dtype, path, name):
 
 # --------------------------------------------------------------------------- legacy VTK
 _VTK_TYPES = {
-    "bit": None, "unsigned_char": ">u1", "char": ">i1", "unsigned_short": ">u2", "short": ">i2",
-    "unsigned_int": ">u4", "int": ">i4", "unsigned_long": ">u8", "long": ">i8", "float": ">f4",
-    "double": ">f8", "vtkidtype": ">i8", "vtktypeint64": ">i8", "vtktypeuint64": ">u8",
+    "bit": None,
+    "unsigned_char": ">u1",
+    "char": ">i1",
+    "unsigned_short": ">u2",
+    "short": ">i2",
+    "unsigned_int": ">u4",
+    "int": ">i4",
+    "unsigned_long": ">u8",
+    "long": ">i8",
+    "float": ">f4",
+    "double": ">f8",
+    "vtkidtype": ">i8",
+    "vtktypeint64": ">i8",
+    "vtktypeuint64": ">u8",
 }
 
 
@@ -342,7 +374,7 @@ class _LegacyReader:
         while self.pos < len(self.raw):
             end = self.raw.find(b"\n", self.pos)
             end = len(self.raw) if end < 0 else end
-            line = self.raw[self.pos:end].decode("ascii", errors="replace").strip()
+            line = self.raw[self.pos : end].decode("ascii", errors="replace").strip()
             self.pos = end + 1
             if line:
                 return line
@@ -358,7 +390,7 @@ class _LegacyReader:
         while self.pos < len(self.raw):  # the METADATA block ends at an empty line
             end = self.raw.find(b"\n", self.pos)
             end = len(self.raw) if end < 0 else end
-            line = self.raw[self.pos:end].strip()
+            line = self.raw[self.pos : end].strip()
             self.pos = end + 1
             if not line:
                 return
@@ -380,7 +412,7 @@ class _LegacyReader:
             end = len(self.raw) if end < 0 else end
             if self.pos >= len(self.raw):
                 raise InputFileError(f"{self.path}: field 'data': file ends inside a {count}-value array")
-            values.extend(re.split(rb"\s+", self.raw[self.pos:end].strip()) if self.raw[self.pos:end].strip() else [])
+            values.extend(re.split(rb"\s+", self.raw[self.pos : end].strip()) if self.raw[self.pos : end].strip() else [])
             self.pos = end + 1
         try:
             return np.array([float(v) for v in values[:count]], dtype=np.dtype(dtype).newbyteorder("="))
@@ -392,7 +424,7 @@ class _LegacyReader:
 class LegacyPolyData:
     """A legacy-VTK POLYDATA file read back: points as written (um for the MonoAlg3D files)."""
 
-    points: np.ndarray           # (M, 3)
-    lines: np.ndarray            # (E, 2) int64, empty if none
-    vertices: np.ndarray         # (V,) int64, empty if none
-    fields: dict                 # name -> (n,) float64 point data arrays
+    points: np.ndarray  # (M, 3)
+    lines: np.ndarray  # (E, 2) int64, empty if none
+    vertices: np.ndarray  # (V,) int64, empty if none
+    fields: dict  # name -> (n,) float64 point data arrays

@@ -26,7 +26,22 @@ from .samplers import (
 )
 
 __all__ = [
-    "ABCPMC", "SAMPLERS", "SMCABC", "SMCMALA", "BoxPrior", "JointPrior", "ParameterLayout",
-    "Posterior", "Problem", "Rejection", "RootSetPrior", "Sampler", "StopRule", "count_pmf",
-    "indicator_to_padded", "make_sampler", "padded_to_indicator", "run",
+    "ABCPMC",
+    "SAMPLERS",
+    "SMCABC",
+    "SMCMALA",
+    "BoxPrior",
+    "JointPrior",
+    "ParameterLayout",
+    "Posterior",
+    "Problem",
+    "Rejection",
+    "RootSetPrior",
+    "Sampler",
+    "StopRule",
+    "count_pmf",
+    "indicator_to_padded",
+    "make_sampler",
+    "padded_to_indicator",
+    "run",
 ]

@@ -42,9 +42,11 @@ def load_checkpoint(path: str | Path) -> dict:
         payload = torch.load(path, weights_only=True)
     except pickle.UnpicklingError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputFileError(f"{where(str(path), 'checkpoint')}: refused: it holds objects other "
-                             f"than tensors and plain data, which could run code when loaded "
-                             f"({first})") from None
+        raise InputFileError(
+            f"{where(str(path), 'checkpoint')}: refused: it holds objects other "
+            f"than tensors and plain data, which could run code when loaded "
+            f"({first})"
+        ) from None
     except Exception as exc:
         raise InputFileError(f"{where(str(path), 'checkpoint')}: unreadable ({exc})") from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
@@ -57,5 +59,7 @@ def check_identity(payload: dict, identity: dict, path: str | Path) -> None:
     saved = payload.get("identity", {})
     for key, value in identity.items():
         if saved.get(key) != value:
-            raise ConfigError(f"{where(str(path), key)}: checkpoint has {saved.get(key)!r}, this "
-                              f"run has {value!r}; resume needs the same settings (or start anew)")
+            raise ConfigError(
+                f"{where(str(path), key)}: checkpoint has {saved.get(key)!r}, this "
+                f"run has {value!r}; resume needs the same settings (or start anew)"
+            )

@@ -55,17 +55,20 @@ _RECORD = ("tolerance", "survivors", "population", "dropped_discrepancies")
 
 def _records(posterior: Posterior, source: str) -> list[dict]:
     if not isinstance(posterior, Posterior):
-        raise ConfigError(f"{where(source, 'posterior')}: expected a Posterior, got "
-                          f"{type(posterior).__name__}")
+        raise ConfigError(f"{where(source, 'posterior')}: expected a Posterior, got {type(posterior).__name__}")
     if posterior.sampler not in EVIDENCE_SAMPLERS:
-        raise ConfigError(f"{where(source, 'sampler')}: the ABC evidence needs a run of one of "
-                          f"{list(EVIDENCE_SAMPLERS)}, got {posterior.sampler!r}")
+        raise ConfigError(
+            f"{where(source, 'sampler')}: the ABC evidence needs a run of one of "
+            f"{list(EVIDENCE_SAMPLERS)}, got {posterior.sampler!r}"
+        )
     for i, entry in enumerate(posterior.history):
         missing = [k for k in _RECORD if k not in entry]
         if missing:
-            raise ConfigError(f"{where(source, f'history[{i}]')}: lacks {missing}: the run was "
-                              "made (or resumed from a checkpoint written) before the sampler "
-                              "recorded its evidence; run it again")
+            raise ConfigError(
+                f"{where(source, f'history[{i}]')}: lacks {missing}: the run was "
+                "made (or resumed from a checkpoint written) before the sampler "
+                "recorded its evidence; run it again"
+            )
     return posterior.history
 
 
@@ -74,8 +77,7 @@ def final_tolerance(posterior: Posterior) -> float:
     return float(posterior.history[-1]["tolerance"]) if posterior.history else math.inf
 
 
-def log_evidence(posterior: Posterior, epsilon: float, source: str = "posterior"
-                 ) -> tuple[float, float]:
+def log_evidence(posterior: Posterior, epsilon: float, source: str = "posterior") -> tuple[float, float]:
     """(log Z(ε), binomial variance of log Ẑ) of one SMC-ABC run at tolerance ``epsilon`` (in the
     discrepancy's units). log Z is -inf where no particle lands within ε (the variance is then
     0: nothing is known but that Z is below the resolution of the run)."""
@@ -128,8 +130,7 @@ class ModelChoice:
     def to_dict(self) -> dict:
         """JSON-ready form (-inf log evidence as None)."""
         out = asdict(self)
-        out["log_evidence"] = {k: [None if not math.isfinite(x) else x for x in v]
-                               for k, v in self.log_evidence.items()}
+        out["log_evidence"] = {k: [None if not math.isfinite(x) else x for x in v] for k, v in self.log_evidence.items()}
         return out
 
 
@@ -143,8 +144,10 @@ def _common_epsilon(epsilon, runs: dict, source: str) -> tuple[float, str]:
         eps = number(epsilon, source, "epsilon", positive=True)
         rule = "given"
     if not math.isfinite(eps):
-        raise ConfigError(f"{where(source, 'epsilon')}: a run made no SMC-ABC iteration, so there "
-                          "is no finite common tolerance; run longer or give epsilon")
+        raise ConfigError(
+            f"{where(source, 'epsilon')}: a run made no SMC-ABC iteration, so there "
+            "is no finite common tolerance; run longer or give epsilon"
+        )
     return float(eps), rule
 
 
@@ -156,8 +159,10 @@ def check_model_prior(prior, names, source: str = "model choice") -> dict:
         raise ConfigError(f"{where(source, 'prior')}: expected a mapping model -> probability")
     unknown, missing = set(prior) - set(names), set(names) - set(prior)
     if unknown or missing:
-        raise ConfigError(f"{where(source, 'prior')}: expected one entry per model {names}; "
-                          f"unknown {sorted(unknown)}, missing {sorted(missing)}")
+        raise ConfigError(
+            f"{where(source, 'prior')}: expected one entry per model {names}; "
+            f"unknown {sorted(unknown)}, missing {sorted(missing)}"
+        )
     values = {n: number(prior[n], source, f"prior.{n}", low=0.0) for n in names}
     total = sum(values.values())
     if total <= 0:
@@ -165,9 +170,13 @@ def check_model_prior(prior, names, source: str = "model choice") -> dict:
     return {n: v / total for n, v in values.items()}
 
 
-def model_probabilities(runs: Mapping[str, Posterior | Sequence[Posterior]], *, epsilon=None,
-                        prior: Mapping[str, float] | None = None, source: str = "model choice"
-                        ) -> ModelChoice:
+def model_probabilities(
+    runs: Mapping[str, Posterior | Sequence[Posterior]],
+    *,
+    epsilon=None,
+    prior: Mapping[str, float] | None = None,
+    source: str = "model choice",
+) -> ModelChoice:
     """Posterior probabilities of models from separate SMC-ABC runs (see the module docstring).
 
     ``runs``: model name -> its Posterior, or a list of independent repeats (seeds) of it; at
@@ -177,8 +186,10 @@ def model_probabilities(runs: Mapping[str, Posterior | Sequence[Posterior]], *, 
     (default uniform; normalised).
     """
     if not isinstance(runs, Mapping) or len(runs) < 2:
-        raise ConfigError(f"{where(source, 'models')}: expected at least 2 models to compare, got "
-                          f"{len(runs) if isinstance(runs, Mapping) else type(runs).__name__}")
+        raise ConfigError(
+            f"{where(source, 'models')}: expected at least 2 models to compare, got "
+            f"{len(runs) if isinstance(runs, Mapping) else type(runs).__name__}"
+        )
     runs = {str(k): ([v] if isinstance(v, Posterior) else list(v)) for k, v in runs.items()}
     for name, ps in runs.items():
         if not ps:
@@ -188,19 +199,19 @@ def model_probabilities(runs: Mapping[str, Posterior | Sequence[Posterior]], *, 
     names = list(runs)
     pri = check_model_prior(prior, names, source)
     eps, rule = _common_epsilon(epsilon, runs, source)
-    logs = {n: [log_evidence(p, eps, f"{source} {n}[{i}]") for i, p in enumerate(ps)]
-            for n, ps in runs.items()}
+    logs = {n: [log_evidence(p, eps, f"{source} {n}[{i}]") for i, p in enumerate(ps)] for n, ps in runs.items()}
     finite = [lz for n in names for lz, _ in logs[n] if math.isfinite(lz)]
     if not finite:
-        raise ConfigError(f"{where(source, 'epsilon')}: no run of any model has a particle within "
-                          f"ε = {eps:.6g}; choose a larger epsilon")
+        raise ConfigError(
+            f"{where(source, 'epsilon')}: no run of any model has a particle within ε = {eps:.6g}; choose a larger epsilon"
+        )
     scale = max(finite)
     z, var, method = {}, {}, {}
     for n in names:
         zr = np.array([math.exp(lz - scale) if math.isfinite(lz) else 0.0 for lz, _ in logs[n]])
         vb = np.array([v for _, v in logs[n]])
         s = len(zr)
-        binomial = float(np.sum(zr ** 2 * vb)) / s ** 2
+        binomial = float(np.sum(zr**2 * vb)) / s**2
         repeats = float(np.var(zr, ddof=1)) / s if s >= 2 else 0.0
         z[n], var[n] = float(zr.mean()), max(binomial, repeats)
         method[n] = "repeats" if s >= 2 and repeats >= binomial else "binomial"
@@ -212,10 +223,15 @@ def model_probabilities(runs: Mapping[str, Posterior | Sequence[Posterior]], *, 
         v = sum(((1.0 if k == m else 0.0) - p[m]) ** 2 * pri[k] ** 2 * var[k] for k in names)
         err[m] = math.sqrt(v) / total
     return ModelChoice(
-        probabilities=p, mc_error=err, epsilon=eps, epsilon_rule=rule,
+        probabilities=p,
+        mc_error=err,
+        epsilon=eps,
+        epsilon_rule=rule,
         log_evidence={n: [lz for lz, _ in logs[n]] for n in names},
         evidence={n: z[n] * math.exp(scale) for n in names},
         log_evidence_mean={n: (math.log(z[n]) + scale if z[n] > 0 else None) for n in names},
         evidence_mc_error={n: math.sqrt(var[n]) * math.exp(scale) for n in names},
         final_tolerances={n: [final_tolerance(q) for q in runs[n]] for n in names},
-        mc_error_method=method, prior=pri)
+        mc_error_method=method,
+        prior=pri,
+    )

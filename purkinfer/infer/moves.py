@@ -63,31 +63,37 @@ class RootKernel:
     uniform; samplers set population-informed weights per iteration with :meth:`with_weights`).
     """
 
-    def __init__(self, prior: RootSetPrior, neighbours: torch.Tensor | None = None,
-                 probabilities: dict | None = None, weights: torch.Tensor | None = None):
+    def __init__(
+        self,
+        prior: RootSetPrior,
+        neighbours: torch.Tensor | None = None,
+        probabilities: dict | None = None,
+        weights: torch.Tensor | None = None,
+    ):
         self.prior = prior
         self.K = prior.n_candidates
         probs = {"add": 0.2, "remove": 0.2, "move": 0.4, "swap": 0.2}
         if probabilities:
             unknown = set(probabilities) - set(MOVE_TYPES)
             if unknown:
-                raise ConfigError(f"{where('root moves', 'probabilities')}: unknown move types "
-                                  f"{sorted(unknown)}; expected {list(MOVE_TYPES)}")
+                raise ConfigError(
+                    f"{where('root moves', 'probabilities')}: unknown move types {sorted(unknown)}; expected {list(MOVE_TYPES)}"
+                )
             probs.update({k: float(v) for k, v in probabilities.items()})
         if neighbours is None:
             probs["swap"] += probs["move"]
             probs["move"] = 0.0
         if any(v < 0 for v in probs.values()) or sum(probs.values()) <= 0:
-            raise ConfigError(f"{where('root moves', 'probabilities')}: expected non-negative, "
-                              f"not all zero, got {probs}")
+            raise ConfigError(f"{where('root moves', 'probabilities')}: expected non-negative, not all zero, got {probs}")
         if (probs["add"] > 0) != (probs["remove"] > 0):
-            raise ConfigError(f"{where('root moves', 'probabilities')}: add and remove must both "
-                              "be zero or both positive (each is the other's reverse)")
+            raise ConfigError(
+                f"{where('root moves', 'probabilities')}: add and remove must both "
+                "be zero or both positive (each is the other's reverse)"
+            )
         total = sum(probs.values())
         self.probabilities = {k: probs[k] / total for k in MOVE_TYPES}
         self._p = torch.tensor([self.probabilities[k] for k in MOVE_TYPES], dtype=torch.float64)
-        self.neighbours = (torch.zeros(self.K, self.K, dtype=torch.bool) if neighbours is None
-                           else neighbours.to(torch.bool))
+        self.neighbours = torch.zeros(self.K, self.K, dtype=torch.bool) if neighbours is None else neighbours.to(torch.bool)
         self.weights = self._check_weights(weights)
 
     def _check_weights(self, weights):
@@ -95,8 +101,7 @@ class RootKernel:
             return torch.ones(self.K, dtype=torch.float64)
         weights = torch.as_tensor(weights, dtype=torch.float64).reshape(-1)
         if weights.shape[0] != self.K or not (weights > 0).all() or not torch.isfinite(weights).all():
-            raise ConfigError(f"{where('root moves', 'weights')}: expected {self.K} finite "
-                              "positive weights")
+            raise ConfigError(f"{where('root moves', 'weights')}: expected {self.K} finite positive weights")
         return weights
 
     def with_weights(self, weights) -> RootKernel:
@@ -133,8 +138,7 @@ class RootKernel:
         j_in = torch.where(is_mv, jm, j)
         add_j = is_add | is_mv | is_sw
         rm_i = is_rm | is_mv | is_sw
-        valid = ((is_add & has_free) | (is_rm & has_root) | (is_mv & has_root & has_nb)
-                 | (is_sw & has_root & has_free))
+        valid = (is_add & has_free) | (is_rm & has_root) | (is_mv & has_root & has_nb) | (is_sw & has_root & has_free)
         new = roots.clone()
         rows = torch.arange(B)
         m = valid & rm_i
@@ -151,12 +155,9 @@ class RootKernel:
         h_add = (lp["remove"] - log(kf + 1)) - (lp["add"] + log(w_j) - log(safe_big_w))
         h_rm = (lp["add"] + log(w_i) - log(big_w + w_i)) - (lp["remove"] - log(kf.clamp(min=1)))
         n_nb_rev = (self.neighbours[jm] & ~new).sum(1)
-        h_mv = log(n_nb.clamp(min=1).to(torch.float64)) - log(
-            n_nb_rev.clamp(min=1).to(torch.float64))
-        h_sw = (log(w_i) - log((big_w - w_j + w_i).clamp(min=1e-300))) - (
-            log(w_j) - log(safe_big_w))
-        hastings = torch.where(is_add, h_add, torch.where(is_rm, h_rm, torch.where(is_mv, h_mv,
-                                                                                    h_sw)))
+        h_mv = log(n_nb.clamp(min=1).to(torch.float64)) - log(n_nb_rev.clamp(min=1).to(torch.float64))
+        h_sw = (log(w_i) - log((big_w - w_j + w_i).clamp(min=1e-300))) - (log(w_j) - log(safe_big_w))
+        hastings = torch.where(is_add, h_add, torch.where(is_rm, h_rm, torch.where(is_mv, h_mv, h_sw)))
         log_prior = self.prior.log_prob(new) - self.prior.log_prob(roots)  # -inf outside the support
         log_ratio = torch.where(valid, log_prior + hastings, torch.full_like(hastings, -math.inf))
         return new, log_ratio, valid
@@ -170,11 +171,9 @@ class RootKernel:
         nfree = (self.neighbours[None] & ~old[:, None, :]).sum(-1)  # (N, K): free nbrs of i
         stuck = ((nfree == 0) & old).sum(1).to(torch.float64) / k.clamp(min=1)
         stuck = torch.where(k == 0, torch.ones_like(stuck), stuck)
-        return (p["add"] * (free_w <= 0) + p["remove"] * (k == 0) + p["move"] * stuck
-                + p["swap"] * ((k == 0) | (free_w <= 0)))
+        return p["add"] * (free_w <= 0) + p["remove"] * (k == 0) + p["move"] * stuck + p["swap"] * ((k == 0) | (free_w <= 0))
 
-    def log_transition(self, new: torch.Tensor, old: torch.Tensor, p_stay: float = 0.0
-                       ) -> torch.Tensor:
+    def log_transition(self, new: torch.Tensor, old: torch.Tensor, p_stay: float = 0.0) -> torch.Tensor:
         """log K(new | old) for all pairs: ``new`` (M, K), ``old`` (N, K) bool -> (M, N).
 
         K is "stay with probability p_stay, otherwise one proposal (a proposal that cannot be
@@ -197,8 +196,7 @@ class RootKernel:
         kk = k.clamp(min=1)
         add = p["add"] * w_j / big_w.clamp(min=1e-300)
         rm = p["remove"] / kk
-        swap1 = p["move"] * adj / (kk * nf_i.clamp(min=1)) + p["swap"] * w_j / (
-            kk * big_w.clamp(min=1e-300))
+        swap1 = p["move"] * adj / (kk * nf_i.clamp(min=1)) + p["swap"] * w_j / (kk * big_w.clamp(min=1e-300))
         prob = torch.zeros(added.shape[:2], dtype=torch.float64)
         prob = torch.where((na == 1) & (nr == 0), add, prob)
         prob = torch.where((na == 0) & (nr == 1), rm.expand_as(prob), prob)
@@ -209,8 +207,7 @@ class RootKernel:
         return torch.log(prob)
 
 
-def proposal_covariance(x: torch.Tensor, weights: torch.Tensor | None = None,
-                        scale: float | None = None) -> torch.Tensor:
+def proposal_covariance(x: torch.Tensor, weights: torch.Tensor | None = None, scale: float | None = None) -> torch.Tensor:
     """Scaled (weighted) sample covariance of ``x`` (n, D): ``scale`` · Σ, default 2.38²/D.
 
     A small diagonal jitter keeps it positive definite when particles coincide.
@@ -222,10 +219,10 @@ def proposal_covariance(x: torch.Tensor, weights: torch.Tensor | None = None,
     mean = (weights[:, None] * x).sum(0)
     dx = x - mean
     cov = (weights[:, None, None] * dx[:, :, None] * dx[:, None, :]).sum(0)
-    ess_corr = 1.0 - (weights ** 2).sum()
+    ess_corr = 1.0 - (weights**2).sum()
     if ess_corr > 0:
         cov = cov / ess_corr  # unbiased weighted covariance
-    scale = 2.38 ** 2 / d if scale is None else scale
+    scale = 2.38**2 / d if scale is None else scale
     jitter = 1e-10 * (torch.diagonal(cov).max().clamp(min=0) + 1e-12)
     return scale * cov + jitter * torch.eye(d, dtype=torch.float64)
 
@@ -254,5 +251,4 @@ def gaussian_log_density(x: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor
     d = x.shape[-1]
     inv = torch.linalg.solve_triangular(chol, torch.eye(d, dtype=chol.dtype), upper=False)
     z = small_matvec(x - mean, inv)
-    return (-0.5 * (z ** 2).sum(-1) - torch.log(torch.diagonal(chol)).sum()
-            - 0.5 * d * math.log(2 * math.pi))
+    return -0.5 * (z**2).sum(-1) - torch.log(torch.diagonal(chol)).sum() - 0.5 * d * math.log(2 * math.pi)

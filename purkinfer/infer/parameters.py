@@ -39,11 +39,9 @@ class ParameterLayout:
     def __post_init__(self):
         object.__setattr__(self, "continuous", tuple(str(n) for n in self.continuous))
         if len(set(self.continuous)) != len(self.continuous):
-            raise ParameterError(f"{where('ParameterLayout', 'continuous')}: duplicate names "
-                                 f"in {self.continuous}")
+            raise ParameterError(f"{where('ParameterLayout', 'continuous')}: duplicate names in {self.continuous}")
         if int(self.n_roots) < 0:
-            raise ParameterError(f"{where('ParameterLayout', 'n_roots')}: expected >= 0, "
-                                 f"got {self.n_roots}")
+            raise ParameterError(f"{where('ParameterLayout', 'n_roots')}: expected >= 0, got {self.n_roots}")
         object.__setattr__(self, "n_roots", int(self.n_roots))
 
     @property
@@ -59,8 +57,9 @@ class ParameterLayout:
         """Validate ``theta`` (B, D + K); returns it unchanged."""
         if not isinstance(theta, torch.Tensor) or theta.ndim != 2 or theta.shape[1] != self.width:
             shape = tuple(getattr(theta, "shape", ()))
-            raise ParameterError(f"{where(source, 'theta')}: expected a tensor of shape "
-                                 f"(B, {self.width}) for layout {self}, got {shape}")
+            raise ParameterError(
+                f"{where(source, 'theta')}: expected a tensor of shape (B, {self.width}) for layout {self}, got {shape}"
+            )
         return theta
 
     def continuous_part(self, theta: torch.Tensor) -> torch.Tensor:
@@ -69,20 +68,23 @@ class ParameterLayout:
 
     def roots_part(self, theta: torch.Tensor) -> torch.Tensor:
         """The root indicator (B, K) as bool."""
-        return theta[:, self.n_continuous:] > 0.5
+        return theta[:, self.n_continuous :] > 0.5
 
     def join(self, continuous: torch.Tensor, roots: torch.Tensor | None = None) -> torch.Tensor:
         """Build ``theta`` (B, D + K) float64 from continuous (B, D) and a (B, K) indicator."""
         continuous = torch.as_tensor(continuous, dtype=torch.float64)
         if continuous.ndim != 2 or continuous.shape[1] != self.n_continuous:
-            raise ParameterError(f"{where('ParameterLayout.join', 'continuous')}: expected "
-                                 f"(B, {self.n_continuous}), got {tuple(continuous.shape)}")
+            raise ParameterError(
+                f"{where('ParameterLayout.join', 'continuous')}: expected (B, {self.n_continuous}), got {tuple(continuous.shape)}"
+            )
         if self.n_roots == 0:
             return continuous.clone()
         if roots is None or roots.ndim != 2 or roots.shape != (continuous.shape[0], self.n_roots):
-            raise ParameterError(f"{where('ParameterLayout.join', 'roots')}: expected "
-                                 f"({continuous.shape[0]}, {self.n_roots}), got "
-                                 f"{None if roots is None else tuple(roots.shape)}")
+            raise ParameterError(
+                f"{where('ParameterLayout.join', 'roots')}: expected "
+                f"({continuous.shape[0]}, {self.n_roots}), got "
+                f"{None if roots is None else tuple(roots.shape)}"
+            )
         return torch.cat([continuous, roots.to(torch.float64)], dim=1)
 
     def index(self, name: str) -> int:
@@ -90,8 +92,9 @@ class ParameterLayout:
         try:
             return self.continuous.index(name)
         except ValueError:
-            raise ParameterError(f"{where('ParameterLayout', 'continuous')}: no parameter "
-                                 f"{name!r}; have {self.continuous}") from None
+            raise ParameterError(
+                f"{where('ParameterLayout', 'continuous')}: no parameter {name!r}; have {self.continuous}"
+            ) from None
 
 
 def indicator_to_padded(roots: torch.Tensor, candidates, candidate_times=None):
@@ -105,10 +108,14 @@ def indicator_to_padded(roots: torch.Tensor, candidates, candidate_times=None):
     roots = torch.as_tensor(roots).bool()
     candidates = torch.as_tensor(np.array(candidates, dtype=np.int64))
     if roots.ndim != 2 or roots.shape[1] != candidates.shape[0]:
-        raise ParameterError(f"{where('indicator_to_padded', 'roots')}: expected (B, "
-                             f"{candidates.shape[0]}), got {tuple(roots.shape)}")
-    times = (torch.zeros(candidates.shape[0], dtype=torch.float64) if candidate_times is None
-             else torch.as_tensor(np.array(candidate_times, dtype=np.float64)))
+        raise ParameterError(
+            f"{where('indicator_to_padded', 'roots')}: expected (B, {candidates.shape[0]}), got {tuple(roots.shape)}"
+        )
+    times = (
+        torch.zeros(candidates.shape[0], dtype=torch.float64)
+        if candidate_times is None
+        else torch.as_tensor(np.array(candidate_times, dtype=np.float64))
+    )
     counts = roots.sum(1)
     width = max(int(counts.max()) if roots.shape[0] else 1, 1)
     # Stable sort puts the active candidates first, in candidate order.
@@ -132,7 +139,6 @@ def padded_to_indicator(root_nodes, candidates) -> torch.Tensor:
             if node < 0:
                 continue
             if node not in lookup:
-                raise ParameterError(f"{where('padded_to_indicator', 'root_nodes')}: node {node} "
-                                     "is not a candidate root")
+                raise ParameterError(f"{where('padded_to_indicator', 'root_nodes')}: node {node} is not a candidate root")
             out[b, lookup[node]] = True
     return out

@@ -100,7 +100,7 @@ class Posterior:
 
     def ess(self) -> float:
         """Effective sample size of the weights."""
-        return float(1.0 / (self.weights ** 2).sum())
+        return float(1.0 / (self.weights**2).sum())
 
     # ------------------------------------------------------------------ files
     def save(self, folder: str | Path) -> Path:
@@ -116,12 +116,15 @@ class Posterior:
             writer = csv.writer(fh)
             writer.writerow(["discrepancy", *names, "roots", "root_times_ms", "weight"])
             for i in range(self.n_particles):
-                writer.writerow([
-                    repr(float(self.discrepancy[i])), *(repr(float(v)) for v in cont[i]),
-                    " ".join(str(int(n)) for n in self.root_nodes_of(i)),
-                    " ".join(f"{t:.6g}" for t in self.root_times_of(i)),
-                    repr(float(self.weights[i])),
-                ])
+                writer.writerow(
+                    [
+                        repr(float(self.discrepancy[i])),
+                        *(repr(float(v)) for v in cont[i]),
+                        " ".join(str(int(n)) for n in self.root_nodes_of(i)),
+                        " ".join(f"{t:.6g}" for t in self.root_times_of(i)),
+                        repr(float(self.weights[i])),
+                    ]
+                )
         with open(tmp_npz, "wb") as fh:
             self._save_npz(fh, names)
         os.replace(tmp_npz, folder / "posterior.npz")
@@ -131,21 +134,29 @@ class Posterior:
     def _save_npz(self, fh, names) -> None:
         np.savez_compressed(
             fh,
-            theta=self.theta.numpy(), discrepancy=self.discrepancy.numpy(),
+            theta=self.theta.numpy(),
+            discrepancy=self.discrepancy.numpy(),
             weights=self.weights.numpy(),
-            continuous_names=np.array(names, dtype=str), n_roots=self.layout.n_roots,
-            candidate_nodes=(np.zeros(0, np.int64) if self.candidate_nodes is None
-                             else np.asarray(self.candidate_nodes, np.int64)),
-            candidate_times=(np.zeros(0) if self.candidate_times is None
-                             else np.asarray(self.candidate_times, float)),
-            meta=json.dumps({
-                "sampler": self.sampler, "simulations": self.simulations,
-                "iterations": self.iterations, "wall_time_s": self.wall_time_s,
-                "stop_reason": self.stop_reason, "tolerance": self.tolerance,
-                "fixed": self.fixed, "history": self.history,
-                "non_finite_initial": self.non_finite_initial,
-                "has_candidates": self.candidate_nodes is not None,
-            }),
+            continuous_names=np.array(names, dtype=str),
+            n_roots=self.layout.n_roots,
+            candidate_nodes=(
+                np.zeros(0, np.int64) if self.candidate_nodes is None else np.asarray(self.candidate_nodes, np.int64)
+            ),
+            candidate_times=(np.zeros(0) if self.candidate_times is None else np.asarray(self.candidate_times, float)),
+            meta=json.dumps(
+                {
+                    "sampler": self.sampler,
+                    "simulations": self.simulations,
+                    "iterations": self.iterations,
+                    "wall_time_s": self.wall_time_s,
+                    "stop_reason": self.stop_reason,
+                    "tolerance": self.tolerance,
+                    "fixed": self.fixed,
+                    "history": self.history,
+                    "non_finite_initial": self.non_finite_initial,
+                    "has_candidates": self.candidate_nodes is not None,
+                }
+            ),
         )
 
     @classmethod
@@ -156,14 +167,17 @@ class Posterior:
             raise InputFileError(f"{where(str(path), 'posterior')}: file not found")
         data = np.load(path, allow_pickle=False)
         meta = json.loads(str(data["meta"]))
-        layout = ParameterLayout(tuple(str(n) for n in data["continuous_names"]),
-                                 int(data["n_roots"]))
+        layout = ParameterLayout(tuple(str(n) for n in data["continuous_names"]), int(data["n_roots"]))
         has = meta.pop("has_candidates")
-        return cls(layout=layout, theta=torch.from_numpy(data["theta"]),
-                   discrepancy=torch.from_numpy(data["discrepancy"]),
-                   weights=torch.from_numpy(data["weights"]),
-                   candidate_nodes=data["candidate_nodes"] if has else None,
-                   candidate_times=data["candidate_times"] if has else None, **meta)
+        return cls(
+            layout=layout,
+            theta=torch.from_numpy(data["theta"]),
+            discrepancy=torch.from_numpy(data["discrepancy"]),
+            weights=torch.from_numpy(data["weights"]),
+            candidate_nodes=data["candidate_nodes"] if has else None,
+            candidate_times=data["candidate_times"] if has else None,
+            **meta,
+        )
 
     def to_arviz(self):
         """An ``arviz.InferenceData`` (one chain of N draws): continuous parameters, the root
@@ -173,15 +187,14 @@ class Posterior:
             import arviz as az
         except ImportError as exc:  # optional dependency
             raise ImportError("Posterior.to_arviz needs arviz (pip install arviz)") from exc
-        post = {name: self.continuous[:, j].numpy()[None] for j, name in
-                enumerate(self.layout.continuous)}
+        post = {name: self.continuous[:, j].numpy()[None] for j, name in enumerate(self.layout.continuous)}
         coords, dims = {}, {}
         if self.layout.n_roots:
             post["roots"] = self.roots.numpy().astype(np.int8)[None]
             post["root_count"] = self.roots.sum(1).numpy()[None]
-            coords["candidate"] = (np.arange(self.layout.n_roots) if self.candidate_nodes is None
-                                   else np.asarray(self.candidate_nodes))
+            coords["candidate"] = (
+                np.arange(self.layout.n_roots) if self.candidate_nodes is None else np.asarray(self.candidate_nodes)
+            )
             dims["roots"] = ["candidate"]
-        stats = {"discrepancy": self.discrepancy.numpy()[None],
-                 "weight": self.weights.numpy()[None]}
+        stats = {"discrepancy": self.discrepancy.numpy()[None], "weight": self.weights.numpy()[None]}
         return az.from_dict(posterior=post, sample_stats=stats, coords=coords, dims=dims)

@@ -44,12 +44,12 @@ def parse_ordering(text: str, names: Sequence[str], source: str = "prior") -> tu
             left, right = (part.strip() for part in text.split(op, 1))
             break
     else:
-        raise ConfigError(f"{where(source, 'ordering')}: expected 'a >= b' or 'a <= b', "
-                          f"got {text!r}")
+        raise ConfigError(f"{where(source, 'ordering')}: expected 'a >= b' or 'a <= b', got {text!r}")
     for name in (left, right):
         if name not in names:
-            raise ConfigError(f"{where(source, 'ordering')}: {name!r} in {text!r} is not an "
-                              f"inferred parameter; have {list(names)}")
+            raise ConfigError(
+                f"{where(source, 'ordering')}: {name!r} in {text!r} is not an inferred parameter; have {list(names)}"
+            )
     big, small = (left, right) if op == ">=" else (right, left)
     return names.index(big), names.index(small)
 
@@ -65,30 +65,29 @@ class BoxPrior(dist.TorchDistribution):
     arg_constraints: ClassVar[dict] = {}
     has_rsample = False
 
-    def __init__(self, low, high, orderings: Sequence[tuple[int, int]] = (), names=None,
-                 validate_args=None):
+    def __init__(self, low, high, orderings: Sequence[tuple[int, int]] = (), names=None, validate_args=None):
         low = torch.as_tensor(low, dtype=torch.float64).reshape(-1)
         high = torch.as_tensor(high, dtype=torch.float64).reshape(-1)
         src = "BoxPrior"
         if low.shape != high.shape or low.numel() == 0:
-            raise ConfigError(f"{where(src, 'low/high')}: expected equal non-empty shapes, got "
-                              f"{tuple(low.shape)} and {tuple(high.shape)}")
+            raise ConfigError(
+                f"{where(src, 'low/high')}: expected equal non-empty shapes, got {tuple(low.shape)} and {tuple(high.shape)}"
+            )
         if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (high > low).all()):
-            raise ConfigError(f"{where(src, 'low/high')}: expected finite low < high, got "
-                              f"{low.tolist()} / {high.tolist()}")
+            raise ConfigError(f"{where(src, 'low/high')}: expected finite low < high, got {low.tolist()} / {high.tolist()}")
         self.low, self.high = low, high
         self.names = tuple(names) if names is not None else tuple(f"x{i}" for i in range(len(low)))
         used: set[int] = set()
         log_volume = float(torch.log(high - low).sum())
         for big, small in orderings:
             if big in used or small in used or big == small:
-                raise ConfigError(f"{where(src, 'orderings')}: ordering pairs must not share "
-                                  f"parameters; got {list(orderings)}")
+                raise ConfigError(f"{where(src, 'orderings')}: ordering pairs must not share parameters; got {list(orderings)}")
             used.update((big, small))
             p = _prob_ge(float(low[big]), float(high[big]), float(low[small]), float(high[small]))
             if p <= 0:
-                raise ConfigError(f"{where(src, 'orderings')}: {self.names[big]} >= "
-                                  f"{self.names[small]} is impossible inside the box")
+                raise ConfigError(
+                    f"{where(src, 'orderings')}: {self.names[big]} >= {self.names[small]} is impossible inside the box"
+                )
             log_volume += math.log(p)
         self.orderings = tuple((int(a), int(b)) for a, b in orderings)
         self.log_volume = log_volume
@@ -108,8 +107,11 @@ class BoxPrior(dist.TorchDistribution):
     def log_prob(self, x):
         x = torch.as_tensor(x, dtype=torch.float64)
         inside = self.inside(x)
-        return torch.where(inside, torch.full(inside.shape, -self.log_volume, dtype=torch.float64),
-                           torch.full(inside.shape, -math.inf, dtype=torch.float64))
+        return torch.where(
+            inside,
+            torch.full(inside.shape, -self.log_volume, dtype=torch.float64),
+            torch.full(inside.shape, -math.inf, dtype=torch.float64),
+        )
 
     def sample(self, sample_shape=(), generator: torch.Generator | None = None):
         shape = torch.Size(sample_shape)
@@ -126,8 +128,7 @@ class BoxPrior(dist.TorchDistribution):
         raise ConfigError(f"{where('BoxPrior', 'orderings')}: rejection sampling did not finish")
 
 
-def count_pmf(count_min: int, count_max: int, mean: float | None, std: float | None,
-              lowest: int = 1) -> torch.Tensor:
+def count_pmf(count_min: int, count_max: int, mean: float | None, std: float | None, lowest: int = 1) -> torch.Tensor:
     """Discretised normal over the root count: p(n) ∝ N(n; mean, std) for n in [min, max];
     ``mean`` and ``std`` both None: uniform over [min, max]. ``lowest``: the smallest allowed min
     (1 for one count over all candidates, 0 for a group that may have no roots).
@@ -136,14 +137,17 @@ def count_pmf(count_min: int, count_max: int, mean: float | None, std: float | N
     p(n) (the authors' code read ``pdf[n - 1 - min]``, an off-by-one; here the index is exact).
     """
     if not (lowest <= count_min <= count_max):
-        raise ConfigError(f"{where('root prior', 'count_min/count_max')}: expected {lowest} <= min <= "
-                          f"max, got {count_min}, {count_max}")
+        raise ConfigError(
+            f"{where('root prior', 'count_min/count_max')}: expected {lowest} <= min <= max, got {count_min}, {count_max}"
+        )
     n = torch.arange(count_min, count_max + 1, dtype=torch.float64)
     if mean is None and std is None:
         return torch.full_like(n, 1.0 / len(n))
     if not (std is not None and std > 0 and mean is not None and math.isfinite(mean)):
-        raise ConfigError(f"{where('root prior', 'count_mean/count_std')}: expected a finite mean and "
-                          f"std > 0 (or neither, for a uniform count), got {mean}, {std}")
+        raise ConfigError(
+            f"{where('root prior', 'count_mean/count_std')}: expected a finite mean and "
+            f"std > 0 (or neither, for a uniform count), got {mean}, {std}"
+        )
     logits = -0.5 * ((n - mean) / std) ** 2
     return torch.softmax(logits, 0)
 
@@ -166,24 +170,30 @@ class RootSetPrior(dist.TorchDistribution):
     has_rsample = False
     support = tc.independent(tc.boolean, 1)
 
-    def __init__(self, n_candidates: int, count_min: int = 3, count_max: int = 9,
-                 count_mean: float = 6.0, count_std: float = 1.0, validate_args=None):
+    def __init__(
+        self,
+        n_candidates: int,
+        count_min: int = 3,
+        count_max: int = 9,
+        count_mean: float = 6.0,
+        count_std: float = 1.0,
+        validate_args=None,
+    ):
         if count_max > n_candidates:
-            raise ConfigError(f"{where('root prior', 'count_max')}: {count_max} exceeds the "
-                              f"{n_candidates} candidate roots")
+            raise ConfigError(f"{where('root prior', 'count_max')}: {count_max} exceeds the {n_candidates} candidate roots")
         self.count_mean, self.count_std = float(count_mean), float(count_std)
         self.pmf = count_pmf(int(count_min), int(count_max), self.count_mean, self.count_std)
-        self._setup(torch.zeros(int(n_candidates), dtype=torch.int64), [(int(count_min), self.pmf)],
-                    0, int(n_candidates), validate_args)
+        self._setup(
+            torch.zeros(int(n_candidates), dtype=torch.int64), [(int(count_min), self.pmf)], 0, int(n_candidates), validate_args
+        )
         log_count = torch.full((self.n_candidates + 1,), -math.inf, dtype=torch.float64)
-        log_count[self.count_min: self.count_max + 1] = torch.log(self.pmf)
+        log_count[self.count_min : self.count_max + 1] = torch.log(self.pmf)
         #: log p(set | its size is n), indexed by n = 0..K (one count over all candidates only).
         self.log_prob_by_count = log_count - _log_binom(self.n_candidates, torch.arange(self.n_candidates + 1))
         self.log_count_pmf = log_count
 
     @classmethod
-    def per_group(cls, groups, counts, total_min: int = 1, total_max: int | None = None,
-                  validate_args=None) -> RootSetPrior:
+    def per_group(cls, groups, counts, total_min: int = 1, total_max: int | None = None, validate_args=None) -> RootSetPrior:
         """Per-group counts. ``groups``: (K,) ints in 0..G-1; ``counts``: G dicts with
         ``count_min``, ``count_max`` (0 <= min <= max <= group size) and optionally ``count_mean``
         and ``count_std`` (both absent: uniform); ``total_min`` / ``total_max`` bound the total
@@ -192,15 +202,18 @@ class RootSetPrior(dist.TorchDistribution):
         n_groups = len(counts)
         src = "root prior"
         if n_groups == 0 or (len(groups) and (int(groups.min()) < 0 or int(groups.max()) >= n_groups)):
-            raise ConfigError(f"{where(src, 'groups')}: expected labels in 0..{n_groups - 1} (one count "
-                              f"table per group), got labels {sorted(set(groups.tolist()))}")
+            raise ConfigError(
+                f"{where(src, 'groups')}: expected labels in 0..{n_groups - 1} (one count "
+                f"table per group), got labels {sorted(set(groups.tolist()))}"
+            )
         sizes = torch.bincount(groups, minlength=n_groups)
         spec = []
         for g, c in enumerate(counts):
             lo, hi = int(c["count_min"]), int(c["count_max"])
             if hi > int(sizes[g]):
-                raise ConfigError(f"{where(src, f'groups[{g}].count_max')}: {hi} exceeds the group's "
-                                  f"{int(sizes[g])} candidate roots")
+                raise ConfigError(
+                    f"{where(src, f'groups[{g}].count_max')}: {hi} exceeds the group's {int(sizes[g])} candidate roots"
+                )
             spec.append((lo, count_pmf(lo, hi, c.get("count_mean"), c.get("count_std"), lowest=0)))
         total_max = len(groups) if total_max is None else int(total_max)
         obj = cls.__new__(cls)
@@ -232,14 +245,19 @@ class RootSetPrior(dist.TorchDistribution):
         log_joint = torch.where(inside, log_joint, torch.full_like(log_joint, -math.inf))
         log_z = torch.logsumexp(log_joint.reshape(-1), 0)
         if not torch.isfinite(log_z):
-            raise ConfigError(f"{where('root prior', 'total_min/total_max')}: no count allowed by the "
-                              f"groups' ranges has a total in [{total_min}, {total_max}]")
+            raise ConfigError(
+                f"{where('root prior', 'total_min/total_max')}: no count allowed by the "
+                f"groups' ranges has a total in [{total_min}, {total_max}]"
+            )
         #: log p(n_1..n_G) over the groups' ranges (entry n - group_min), and log p(set) by counts.
         self.log_count_table = log_joint - log_z
         self.log_set_table = self.log_count_table + log_sets
-        self._count_probs = spec[0][1] if len(spec) == 1 and total_min <= spec[0][0] and \
-            total_max >= int(self.group_max[0]) else self.log_count_table.exp().reshape(-1)
-        self._strides = torch.tensor([math.prod(shape[g + 1:]) for g in range(len(shape))], dtype=torch.int64)
+        self._count_probs = (
+            spec[0][1]
+            if len(spec) == 1 and total_min <= spec[0][0] and total_max >= int(self.group_max[0])
+            else self.log_count_table.exp().reshape(-1)
+        )
+        self._strides = torch.tensor([math.prod(shape[g + 1 :]) for g in range(len(shape))], dtype=torch.int64)
         totals = total.reshape(-1)[torch.isfinite(self.log_count_table.reshape(-1))]
         self.count_min, self.count_max = int(totals.min()), int(totals.max())
         super().__init__(torch.Size(), torch.Size([self.n_candidates]), validate_args=validate_args)
@@ -283,8 +301,7 @@ class RootSetPrior(dist.TorchDistribution):
 def _log_binom(k: int, n: torch.Tensor) -> torch.Tensor:
     """log C(k, n) (float64) for integer tensors 0 <= n <= k."""
     n = n.to(torch.float64)
-    return (torch.lgamma(torch.tensor(k + 1.0, dtype=torch.float64)) - torch.lgamma(n + 1)
-            - torch.lgamma(k - n + 1))
+    return torch.lgamma(torch.tensor(k + 1.0, dtype=torch.float64)) - torch.lgamma(n + 1) - torch.lgamma(k - n + 1)
 
 
 class JointPrior(dist.TorchDistribution):
@@ -293,17 +310,16 @@ class JointPrior(dist.TorchDistribution):
     arg_constraints: ClassVar[dict] = {}
     has_rsample = False
 
-    def __init__(self, layout: ParameterLayout, continuous: dist.TorchDistribution,
-                 roots: RootSetPrior | None = None, validate_args=None):
-        shape = tuple(getattr(continuous, "event_shape", ())) or tuple(
-            continuous.sample((1,)).shape[1:])
+    def __init__(
+        self, layout: ParameterLayout, continuous: dist.TorchDistribution, roots: RootSetPrior | None = None, validate_args=None
+    ):
+        shape = tuple(getattr(continuous, "event_shape", ())) or tuple(continuous.sample((1,)).shape[1:])
         if shape != (layout.n_continuous,):
-            raise ConfigError(f"{where('JointPrior', 'continuous')}: event shape "
-                              f"{shape} != ({layout.n_continuous},)")
-        if (roots is None) != (layout.n_roots == 0) or (
-                roots is not None and roots.n_candidates != layout.n_roots):
-            raise ConfigError(f"{where('JointPrior', 'roots')}: root prior does not match the "
-                              f"layout's {layout.n_roots} candidates")
+            raise ConfigError(f"{where('JointPrior', 'continuous')}: event shape {shape} != ({layout.n_continuous},)")
+        if (roots is None) != (layout.n_roots == 0) or (roots is not None and roots.n_candidates != layout.n_roots):
+            raise ConfigError(
+                f"{where('JointPrior', 'roots')}: root prior does not match the layout's {layout.n_roots} candidates"
+            )
         self.layout, self.continuous, self.roots = layout, continuous, roots
         super().__init__(torch.Size(), torch.Size([layout.width]), validate_args=validate_args)
 

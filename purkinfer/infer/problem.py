@@ -28,21 +28,18 @@ def _neighbour_matrix(neighbours, k: int, source: str) -> torch.Tensor | None:
     if isinstance(neighbours, (torch.Tensor, np.ndarray)) and np.asarray(neighbours).dtype == bool:
         adj = torch.as_tensor(np.asarray(neighbours), dtype=torch.bool)
         if adj.shape != (k, k):
-            raise ConfigError(f"{where(source, 'root_neighbours')}: expected ({k}, {k}) bool, "
-                              f"got {tuple(adj.shape)}")
+            raise ConfigError(f"{where(source, 'root_neighbours')}: expected ({k}, {k}) bool, got {tuple(adj.shape)}")
     else:
         rows = list(neighbours)
         if len(rows) != k:
-            raise ConfigError(f"{where(source, 'root_neighbours')}: expected {k} rows, got "
-                              f"{len(rows)}")
+            raise ConfigError(f"{where(source, 'root_neighbours')}: expected {k} rows, got {len(rows)}")
         adj = torch.zeros(k, k, dtype=torch.bool)
         for i, row in enumerate(rows):
             for j in np.asarray(row, dtype=np.int64).reshape(-1):
                 if j < 0:
                     continue  # padding
                 if j >= k:
-                    raise ConfigError(f"{where(source, 'root_neighbours')}: candidate {i} lists "
-                                      f"neighbour {j}, expected < {k}")
+                    raise ConfigError(f"{where(source, 'root_neighbours')}: candidate {i} lists neighbour {j}, expected < {k}")
                 adj[i, j] = True
     adj = adj | adj.T  # the local move's Hastings ratio needs a symmetric relation
     adj.fill_diagonal_(False)
@@ -72,31 +69,40 @@ class Problem:
     A pickled problem (what such a mapper ships) maps in-process again.
     """
 
-    def __init__(self, prior, simulate: Callable[..., Any],
-                 discrepancy: Callable[[Any], torch.Tensor], *, root_neighbours=None,
-                 differentiable: bool | None = None, batch_size: int | None = None,
-                 name: str = "problem", names=None, root_labels=None, root_times=None,
-                 fixed: dict | None = None, map_batches: Callable[..., list] | None = None):
+    def __init__(
+        self,
+        prior,
+        simulate: Callable[..., Any],
+        discrepancy: Callable[[Any], torch.Tensor],
+        *,
+        root_neighbours=None,
+        differentiable: bool | None = None,
+        batch_size: int | None = None,
+        name: str = "problem",
+        names=None,
+        root_labels=None,
+        root_times=None,
+        fixed: dict | None = None,
+        map_batches: Callable[..., list] | None = None,
+    ):
         if not isinstance(prior, JointPrior):
-            if not (callable(getattr(prior, "sample", None))
-                    and callable(getattr(prior, "log_prob", None))):
-                raise ConfigError(f"{where(name, 'prior')}: expected a JointPrior or a "
-                                  f"distribution with sample and log_prob, got "
-                                  f"{type(prior).__name__}")
+            if not (callable(getattr(prior, "sample", None)) and callable(getattr(prior, "log_prob", None))):
+                raise ConfigError(
+                    f"{where(name, 'prior')}: expected a JointPrior or a "
+                    f"distribution with sample and log_prob, got "
+                    f"{type(prior).__name__}"
+                )
             shape = tuple(getattr(prior, "event_shape", ())) or tuple(prior.sample((1,)).shape[1:])
             if len(shape) != 1:
-                raise ConfigError(f"{where(name, 'prior')}: expected samples of shape (B, D), "
-                                  f"got event shape {shape}")
-            names = tuple(names) if names is not None else tuple(f"theta{i}"
-                                                                   for i in range(shape[0]))
+                raise ConfigError(f"{where(name, 'prior')}: expected samples of shape (B, D), got event shape {shape}")
+            names = tuple(names) if names is not None else tuple(f"theta{i}" for i in range(shape[0]))
             prior = JointPrior(ParameterLayout(names), prior)
         self.prior = prior
         self.layout: ParameterLayout = prior.layout
         self._simulate = simulate
         try:
             params = inspect.signature(simulate).parameters
-            self._takes_generator = "generator" in params or any(
-                p.kind == p.VAR_KEYWORD for p in params.values())
+            self._takes_generator = "generator" in params or any(p.kind == p.VAR_KEYWORD for p in params.values())
         except (TypeError, ValueError):
             self._takes_generator = False
         self.discrepancy = discrepancy
@@ -127,12 +133,15 @@ class Problem:
     def map_batches(self, mapper) -> None:
         mapper = in_process if mapper is None else mapper
         if not callable(mapper):
-            raise ConfigError(f"{where(self.name, 'map_batches')}: expected a callable "
-                              f"(fn, chunks) -> list, got {type(mapper).__name__}")
+            raise ConfigError(
+                f"{where(self.name, 'map_batches')}: expected a callable (fn, chunks) -> list, got {type(mapper).__name__}"
+            )
         if mapper is not in_process and self._takes_generator:
-            raise ConfigError(f"{where(self.name, 'map_batches')}: this problem's simulator takes a "
-                              "generator (draws random numbers), so its batches cannot run elsewhere "
-                              "with the same results; keep the in-process default")
+            raise ConfigError(
+                f"{where(self.name, 'map_batches')}: this problem's simulator takes a "
+                "generator (draws random numbers), so its batches cannot run elsewhere "
+                "with the same results; keep the in-process default"
+            )
         self._map_batches = mapper
 
     def __getstate__(self):
@@ -154,11 +163,9 @@ class Problem:
     def _checked(self, d, n: int) -> torch.Tensor:
         d = torch.as_tensor(d).to(torch.float64).reshape(-1)
         if d.shape[0] != n:
-            raise SimulationError(f"{where(self.name, 'discrepancy')}: expected ({n},) values, "
-                                  f"got {tuple(d.shape)}")
+            raise SimulationError(f"{where(self.name, 'discrepancy')}: expected ({n},) values, got {tuple(d.shape)}")
         if torch.isnan(d).any():
-            raise SimulationError(f"{where(self.name, 'discrepancy')}: NaN for "
-                                  f"{int(torch.isnan(d).sum())} of {n} particles")
+            raise SimulationError(f"{where(self.name, 'discrepancy')}: NaN for {int(torch.isnan(d).sum())} of {n} particles")
         return d
 
     def _mapped(self, fn, theta: torch.Tensor, generator) -> list:
@@ -168,19 +175,18 @@ class Problem:
         chunks = [theta[a:b] for a, b in self._chunks(theta.shape[0])]
         results = list(self._map_batches(fn, chunks))
         if len(results) != len(chunks):
-            raise SimulationError(f"{where(self.name, 'map_batches')}: expected {len(chunks)} "
-                                  f"results (one per chunk), got {len(results)}")
+            raise SimulationError(
+                f"{where(self.name, 'map_batches')}: expected {len(chunks)} results (one per chunk), got {len(results)}"
+            )
         return results
 
-    def score_chunk(self, theta: torch.Tensor, generator: torch.Generator | None = None
-                    ) -> torch.Tensor:
+    def score_chunk(self, theta: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """Simulate and score one chunk ``theta`` (b, D+K): float64 (b,) (what is mapped)."""
         with torch.no_grad():
             d = self.discrepancy(self.simulate(theta, generator))
         return torch.as_tensor(d).detach().to(torch.float64).reshape(-1)
 
-    def discrepancies(self, theta: torch.Tensor, generator: torch.Generator | None = None
-                      ) -> torch.Tensor:
+    def discrepancies(self, theta: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """Simulate and score ``theta`` (B, D+K): returns float64 (B,); counts B simulations."""
         n = theta.shape[0]
         if n == 0:
@@ -194,20 +200,21 @@ class Problem:
     def discrepancies_and_grad(self, theta: torch.Tensor, generator=None):
         """Discrepancy (B,) and its gradient (B, D) with respect to the continuous columns."""
         if not self.differentiable:
-            raise ConfigError(f"{where(self.name, 'differentiable')}: this problem's simulator "
-                              "is not differentiable; pick a gradient-free sampler")
+            raise ConfigError(
+                f"{where(self.name, 'differentiable')}: this problem's simulator "
+                "is not differentiable; pick a gradient-free sampler"
+            )
         n, d_cont = theta.shape[0], self.layout.n_continuous
         if n == 0:
-            return (torch.zeros(0, dtype=torch.float64),
-                    torch.zeros(0, d_cont, dtype=torch.float64))
+            return (torch.zeros(0, dtype=torch.float64), torch.zeros(0, d_cont, dtype=torch.float64))
         self.layout.check(theta, self.name)
         values, grads = [], []
-        for (d, g), (a, b) in zip(self._mapped(self.score_and_grad_chunk, theta, generator),
-                                  self._chunks(n)):
+        for (d, g), (a, b) in zip(self._mapped(self.score_and_grad_chunk, theta, generator), self._chunks(n)):
             values.append(self._checked(d, b - a))
             if not torch.isfinite(g).all():
-                raise SimulationError(f"{where(self.name, 'gradient')}: non-finite gradient for "
-                                      f"{int((~torch.isfinite(g)).any(1).sum())} particles")
+                raise SimulationError(
+                    f"{where(self.name, 'gradient')}: non-finite gradient for {int((~torch.isfinite(g)).any(1).sum())} particles"
+                )
             grads.append(g)
         self.simulations += n
         return torch.cat(values), torch.cat(grads)

@@ -50,15 +50,24 @@ def _axis_speed(positions: np.ndarray, times: np.ndarray) -> float:
     return float(np.mean(np.diff(positions) / dt))
 
 
-def slab_speeds(cell_model: CellModel, sigma: Conductivity, dx: float, dt: float = 0.01,
-                size=(20.0, 7.0, 7.0), stim_size: float = 1.5, stim_amplitude: float = 50.0,
-                threshold: float = -50.0, probe_start: float = 3.0, t_end: float = 200.0,
-                compile: bool = False, device=None) -> dict[str, float]:
+def slab_speeds(
+    cell_model: CellModel,
+    sigma: Conductivity,
+    dx: float,
+    dt: float = 0.01,
+    size=(20.0, 7.0, 7.0),
+    stim_size: float = 1.5,
+    stim_amplitude: float = 50.0,
+    threshold: float = -50.0,
+    probe_start: float = 3.0,
+    t_end: float = 200.0,
+    compile: bool = False,
+    device=None,
+) -> dict[str, float]:
     """Speeds (m/s) along fibre (x), sheet (y) and normal (z) on the calibration slab."""
     grid = VoxelGrid.box(size, dx, name=f"calibration slab@{dx}")
     stim = box(grid, (0, 0, 0), (stim_size,) * 3, start=0.0, duration=2.0, amplitude=stim_amplitude)
-    solver = MonodomainSolver(grid, cell_model, sigma, [stim], dt=dt, threshold=threshold,
-                              compile=compile, device=device)
+    solver = MonodomainSolver(grid, cell_model, sigma, [stim], dt=dt, threshold=threshold, compile=compile, device=device)
     res = solver.run(t_end, stop_when_activated=True)
     at = res.activation_times
     out = {}
@@ -67,8 +76,10 @@ def slab_speeds(cell_model: CellModel, sigma: Conductivity, dx: float, dt: float
         pos = (np.arange(grid.shape[a]) + 0.5) * dx
         keep = (pos >= probe_start) & (pos <= length - 1.0)
         if keep.sum() < 2:
-            raise ConfigError(f"{where('slab_speeds', 'size')}: axis {name} of {length} mm leaves fewer than "
-                              f"two probe cubes between {probe_start} mm and 1 mm from the far face")
+            raise ConfigError(
+                f"{where('slab_speeds', 'size')}: axis {name} of {length} mm leaves fewer than "
+                f"two probe cubes between {probe_start} mm and 1 mm from the far face"
+            )
         ijk = np.zeros((keep.sum(), 3), dtype=np.int64)
         ijk[:, a] = np.flatnonzero(keep)
         cells = grid.lattice_index[tuple(ijk.T)]
@@ -76,16 +87,36 @@ def slab_speeds(cell_model: CellModel, sigma: Conductivity, dx: float, dt: float
     return out
 
 
-def cable_speed(cell_model: CellModel, sigma: float, dx: float, dt: float = 0.01, length: float = 20.0,
-                stim_length: float = 2.5, stim_amplitude: float = 50.0, segment: float = 5.0,
-                threshold: float = -50.0, t_end: float = 200.0, compile: bool = False,
-                device=None, diffusion: str = "implicit") -> float:
+def cable_speed(
+    cell_model: CellModel,
+    sigma: float,
+    dx: float,
+    dt: float = 0.01,
+    length: float = 20.0,
+    stim_length: float = 2.5,
+    stim_amplitude: float = 50.0,
+    segment: float = 5.0,
+    threshold: float = -50.0,
+    t_end: float = 200.0,
+    compile: bool = False,
+    device=None,
+    diffusion: str = "implicit",
+) -> float:
     """CV (m/s) of a plane wave in a cable of ``length`` mm at conductivity ``sigma`` (S/m),
     measured across the ``segment`` mm in the middle."""
     grid = VoxelGrid.cable(length, dx, name=f"cable@{dx}")
     stim = box(grid, (0, -1, -1), (stim_length, 1e3, 1e3), start=0.0, duration=2.0, amplitude=stim_amplitude)
-    solver = MonodomainSolver(grid, cell_model, Conductivity.isotropic(sigma), [stim], dt=dt,
-                              threshold=threshold, compile=compile, device=device, diffusion=diffusion)
+    solver = MonodomainSolver(
+        grid,
+        cell_model,
+        Conductivity.isotropic(sigma),
+        [stim],
+        dt=dt,
+        threshold=threshold,
+        compile=compile,
+        device=device,
+        diffusion=diffusion,
+    )
     res = solver.run(t_end, stop_when_activated=True)
     x = grid.centres[:, 0]
     a = grid.nearest_cell([[length / 2 - segment / 2, dx / 2, dx / 2]])[0]
@@ -129,10 +160,15 @@ class CalibrationResult:
     purkinje_model: str | None = None
 
     def to_toml(self) -> str:
-        lines = ["# Monodomain conductivities calibrated by `purkinfer calibrate` (finite volumes on cubes).",
-                 "# Conductivities in S/m (= mS/mm; MonoAlg3D's mS/um x 1000), speeds in m/s.",
-                 "[calibration]", f'cell_model = "{self.cell_model}"', f"dx_mm = {self.dx}",
-                 f"dt_ms = {self.dt}", f"iterations = {self.iterations}"]
+        lines = [
+            "# Monodomain conductivities calibrated by `purkinfer calibrate` (finite volumes on cubes).",
+            "# Conductivities in S/m (= mS/mm; MonoAlg3D's mS/um x 1000), speeds in m/s.",
+            "[calibration]",
+            f'cell_model = "{self.cell_model}"',
+            f"dx_mm = {self.dx}",
+            f"dt_ms = {self.dt}",
+            f"iterations = {self.iterations}",
+        ]
         if self.purkinje_dx is not None:
             lines += [f"purkinje_dx_mm = {self.purkinje_dx}", f'purkinje_cell_model = "{self.purkinje_model}"']
         lines += ["", "[target]"]
@@ -154,15 +190,24 @@ def _coarse(dx: float) -> float:
     return max(1.0, dx / 0.5) ** 1.5
 
 
-def calibrate_slab(cell_model: CellModel, targets: dict[str, float], dx: float, dt: float = 0.01,
-                   tol: float = 0.01, max_iter: int = 12, initial: dict | None = None,
-                   log=None, **kwargs) -> tuple[Conductivity, dict, list]:
+def calibrate_slab(
+    cell_model: CellModel,
+    targets: dict[str, float],
+    dx: float,
+    dt: float = 0.01,
+    tol: float = 0.01,
+    max_iter: int = 12,
+    initial: dict | None = None,
+    log=None,
+    **kwargs,
+) -> tuple[Conductivity, dict, list]:
     """Tissue conductivities giving ``targets`` (m/s, keys fibre/sheet/normal) on the slab, to
     within ``tol`` m/s (default 1 cm/s). Returns (Conductivity, measured speeds, history)."""
     for k in AXES:
         if k not in targets or not (targets[k] > 0):
-            raise ConfigError(f"{where('calibrate_slab', 'targets')}: expected a positive speed (m/s) for "
-                              f"{k!r}, got {targets.get(k)}")
+            raise ConfigError(
+                f"{where('calibrate_slab', 'targets')}: expected a positive speed (m/s) for {k!r}, got {targets.get(k)}"
+            )
     # First guess from CV ∝ √σ with TT06-like tissue: ~0.6 m/s at 0.13 S/m on fine grids; coarser
     # cubes slow the front (and block it below some σ, a run that costs the whole window), so the
     # guess grows with dx (~dx^1.5 fits dx 0.5-2 mm), erring high: a run that propagates stops early.
@@ -176,22 +221,31 @@ def calibrate_slab(cell_model: CellModel, targets: dict[str, float], dx: float, 
     for it in range(1, max_iter + 1):
         cond = Conductivity(sig["fibre"], sig["sheet"], sig["normal"])
         speeds = slab_speeds(cell_model, cond, dx, dt, **kwargs)
-        log_rows.append({"iteration": it, **{f"sigma_{k}": sig[k] for k in AXES},
-                         **{f"cv_{k}": speeds[k] for k in AXES}})
+        log_rows.append({"iteration": it, **{f"sigma_{k}": sig[k] for k in AXES}, **{f"cv_{k}": speeds[k] for k in AXES}})
         if log:
             log(log_rows[-1])
         for k in AXES:
             hist[k].append((sig[k], speeds[k]))
         if all(np.isfinite(speeds[k]) and abs(speeds[k] - targets[k]) <= tol for k in AXES):
             return cond, speeds, log_rows
-        sig = {k: (sig[k] if abs(speeds[k] - targets[k]) <= tol else _update(hist[k], targets[k]))
-               for k in AXES}
-    raise SimulationError(f"{where('calibrate_slab', 'targets')}: no convergence to within {tol} m/s in "
-                          f"{max_iter} slab simulations; last speeds {speeds}, conductivities {sig}")
+        sig = {k: (sig[k] if abs(speeds[k] - targets[k]) <= tol else _update(hist[k], targets[k])) for k in AXES}
+    raise SimulationError(
+        f"{where('calibrate_slab', 'targets')}: no convergence to within {tol} m/s in "
+        f"{max_iter} slab simulations; last speeds {speeds}, conductivities {sig}"
+    )
 
 
-def calibrate_cable(cell_model: CellModel, target: float, dx: float, dt: float = 0.01, tol: float = 0.001,
-                    max_iter: int = 20, sigma0: float | None = None, log=None, **kwargs) -> tuple[float, float, list]:
+def calibrate_cable(
+    cell_model: CellModel,
+    target: float,
+    dx: float,
+    dt: float = 0.01,
+    tol: float = 0.001,
+    max_iter: int = 20,
+    sigma0: float | None = None,
+    log=None,
+    **kwargs,
+) -> tuple[float, float, list]:
     """Cable conductivity (S/m) giving ``target`` m/s to within ``tol`` (default 0.1 cm/s)."""
     if not (target > 0):
         raise ConfigError(f"{where('calibrate_cable', 'target')}: expected a positive speed (m/s), got {target}")
@@ -207,13 +261,23 @@ def calibrate_cable(cell_model: CellModel, target: float, dx: float, dt: float =
         if np.isfinite(cv) and abs(cv - target) <= tol:
             return sig, cv, rows
         sig = _update(hist, target)
-    raise SimulationError(f"{where('calibrate_cable', 'target')}: no convergence to {target} ± {tol} m/s in "
-                          f"{max_iter} cable simulations (last σ={sig:.4g} S/m, CV={cv:.4g} m/s)")
+    raise SimulationError(
+        f"{where('calibrate_cable', 'target')}: no convergence to {target} ± {tol} m/s in "
+        f"{max_iter} cable simulations (last σ={sig:.4g} S/m, CV={cv:.4g} m/s)"
+    )
 
 
-def calibrate_endo_factor(cell_model: CellModel, sigma_fibre: float, target: float, dx: float,
-                          dt: float = 0.01, tol: float = 0.01, max_iter: int = 20, log=None,
-                          **kwargs) -> tuple[float, float, list]:
+def calibrate_endo_factor(
+    cell_model: CellModel,
+    sigma_fibre: float,
+    target: float,
+    dx: float,
+    dt: float = 0.01,
+    tol: float = 0.01,
+    max_iter: int = 20,
+    log=None,
+    **kwargs,
+) -> tuple[float, float, list]:
     """Scaling factor k ≥ 1 of the tissue conductivities such that the fibre-direction speed of
     σ_f·k equals ``target`` m/s (to ``tol``), by bracketing and bisection on k (cable runs)."""
     if not (target > 0):
@@ -250,20 +314,31 @@ def calibrate_endo_factor(cell_model: CellModel, sigma_fibre: float, target: flo
     raise SimulationError(f"{where('calibrate_endo_factor', 'target')}: no factor reached {target} ± {tol} m/s")
 
 
-def calibrate(cell_model: str, speeds: dict[str, float], dx: float, dt: float = 0.01,
-              purkinje_dx: float = 0.1, purkinje_model: str | None = None, compile: bool = False,
-              log=None) -> CalibrationResult:
+def calibrate(
+    cell_model: str,
+    speeds: dict[str, float],
+    dx: float,
+    dt: float = 0.01,
+    purkinje_dx: float = 0.1,
+    purkinje_model: str | None = None,
+    compile: bool = False,
+    log=None,
+) -> CalibrationResult:
     """Full calibration: tissue (fibre/sheet/normal on the slab), optional ``endocardial`` factor,
     optional ``purkinje`` cable. ``speeds`` in m/s with keys among fibre, sheet, normal,
     endocardial, purkinje."""
     unknown = set(speeds) - {*AXES, "endocardial", "purkinje"}
     if unknown:
-        raise ConfigError(f"{where('calibrate', 'speeds')}: unknown keys {sorted(unknown)}; expected "
-                          f"fibre, sheet, normal, endocardial, purkinje")
+        raise ConfigError(
+            f"{where('calibrate', 'speeds')}: unknown keys {sorted(unknown)}; expected "
+            f"fibre, sheet, normal, endocardial, purkinje"
+        )
     given = [k for k in AXES if k in speeds]
     if given and len(given) != 3 or ("endocardial" in speeds and not given):
-        raise ConfigError(f"{where('calibrate', 'speeds')}: tissue calibration needs all of fibre, sheet and "
-                          f"normal (the endocardial factor scales them); got {sorted(speeds)}")
+        raise ConfigError(
+            f"{where('calibrate', 'speeds')}: tissue calibration needs all of fibre, sheet and "
+            f"normal (the endocardial factor scales them); got {sorted(speeds)}"
+        )
     model = get_cell_model(cell_model)
     conductivity, measured, history = {}, {}, []
     iterations = 0
@@ -274,24 +349,31 @@ def calibrate(cell_model: str, speeds: dict[str, float], dx: float, dt: float = 
         history += [{"stage": "slab", **r} for r in rows]
         iterations += len(rows)
         if "endocardial" in speeds:
-            k, cv, rows = calibrate_endo_factor(model, cond.fibre, speeds["endocardial"], dx, dt, log=log,
-                                                compile=compile)
+            k, cv, rows = calibrate_endo_factor(model, cond.fibre, speeds["endocardial"], dx, dt, log=log, compile=compile)
             conductivity["endo_factor"] = k
             measured["endocardial"] = cv
             history += [{"stage": "endocardial", **r} for r in rows]
             iterations += len(rows)
     if "purkinje" in speeds:
         pk_model = get_cell_model(purkinje_model) if purkinje_model else model
-        sig, cv, rows = calibrate_cable(pk_model, speeds["purkinje"], purkinje_dx, dt, length=20.0, log=log,
-                                        compile=compile)
+        sig, cv, rows = calibrate_cable(pk_model, speeds["purkinje"], purkinje_dx, dt, length=20.0, log=log, compile=compile)
         conductivity["purkinje"] = sig
         measured["purkinje"] = cv
         history += [{"stage": "purkinje", **r} for r in rows]
         iterations += len(rows)
     pk = "purkinje" in speeds
-    return CalibrationResult(cell_model, dx, dt, dict(speeds), conductivity, measured, iterations, history,
-                             purkinje_dx=purkinje_dx if pk else None,
-                             purkinje_model=(purkinje_model or cell_model) if pk else None)
+    return CalibrationResult(
+        cell_model,
+        dx,
+        dt,
+        dict(speeds),
+        conductivity,
+        measured,
+        iterations,
+        history,
+        purkinje_dx=purkinje_dx if pk else None,
+        purkinje_model=(purkinje_model or cell_model) if pk else None,
+    )
 
 
 #: The paper's Control-1 conductivities (Table A1; MonoAlg3D's mS/µm × 1000 = S/m), calibrated
@@ -325,13 +407,28 @@ class PMJDelayResult:
     wall_s: float = 0.0
 
 
-def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterograde",
-              tissue_model: str | CellModel = "tor_ord:endo", purkinje_model: str | CellModel = "trovato",
-              conductivity: Conductivity | None = None, purkinje_sigma: float | None = None,
-              dx: float = 0.5, purkinje_dx: float = 0.1, purkinje_area: float | None = None,
-              slab=(6.0, 6.0, 3.0), cable_length: float = 10.0, endo_layer: int = 0,
-              pmj_current: str = "monoalg3d", coupling: str = "explicit", dt: float = 0.01,
-              threshold: float = -40.0, t_end: float = 40.0, compile: bool = False, device=None) -> PMJDelayResult:
+def pmj_delay(
+    r_pmj: float = 500.0,
+    n_pmj: int = 60,
+    direction: str = "anterograde",
+    tissue_model: str | CellModel = "tor_ord:endo",
+    purkinje_model: str | CellModel = "trovato",
+    conductivity: Conductivity | None = None,
+    purkinje_sigma: float | None = None,
+    dx: float = 0.5,
+    purkinje_dx: float = 0.1,
+    purkinje_area: float | None = None,
+    slab=(6.0, 6.0, 3.0),
+    cable_length: float = 10.0,
+    endo_layer: int = 0,
+    pmj_current: str = "monoalg3d",
+    coupling: str = "explicit",
+    dt: float = 0.01,
+    threshold: float = -40.0,
+    t_end: float = 40.0,
+    compile: bool = False,
+    device=None,
+) -> PMJDelayResult:
     """PMJ delay of one junction (ms) on the cable + slab set-up.
 
     Anterograde: the cable's first 25 elements get the paper's His pulse (40 µA/µF, 4 ms).
@@ -366,17 +463,32 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
         grid = replace(grid, endocardium=grid.ijk[:, 2] >= grid.shape[2] - endo_layer)
     top = grid.shape[2] * dx
     cx, cy = grid.shape[0] * dx / 2, grid.shape[1] * dx / 2
-    cable = PurkinjeDomain.cable((cx, cy, top + cable_length), (cx, cy, top + 0.1), dx=purkinje_dx,
-                                 sigma=purkinje_sigma, area=purkinje_area)
+    cable = PurkinjeDomain.cable(
+        (cx, cy, top + cable_length), (cx, cy, top + 0.1), dx=purkinje_dx, sigma=purkinje_sigma, area=purkinje_area
+    )
     if direction == "anterograde":
         pk_stim = [Stimulus(np.arange(min(25, cable.n_elements - 2)), 0.0, 4.0, 40.0, "his")]
         t_stim = []
     else:
         pk_stim = []
         t_stim = [box(grid, (-1, -1, -1), (1e3, 1e3, 0.99 * dx), 0.0, 2.0, 50.0, name="slab bottom")]
-    solver = CoupledSolver(grid, tm, sigma, cable, pm, r_pmj=r_pmj, n_pmj=n_pmj, stimuli=t_stim,
-                           purkinje_stimuli=pk_stim, dt=dt, threshold=threshold, pmj_current=pmj_current,
-                           coupling=coupling, compile=compile, device=device)
+    solver = CoupledSolver(
+        grid,
+        tm,
+        sigma,
+        cable,
+        pm,
+        r_pmj=r_pmj,
+        n_pmj=n_pmj,
+        stimuli=t_stim,
+        purkinje_stimuli=pk_stim,
+        dt=dt,
+        threshold=threshold,
+        pmj_current=pmj_current,
+        coupling=coupling,
+        compile=compile,
+        device=device,
+    )
     res = solver.run(t_end, stop_when_activated=True)
     d = res.pmj_delays()
     pk, up, tis = float(d["purkinje_lat"][0]), float(d["upstream_lat"][0]), float(d["tissue_lat"][0])
@@ -391,9 +503,17 @@ def pmj_delay(r_pmj: float = 500.0, n_pmj: int = 60, direction: str = "anterogra
     return PMJDelayResult(delay, blocked, direction, pk, up, tis, float(r_pmj), int(n_pmj), res.wall_s)
 
 
-def calibrate_pmj_resistance(target_ms: float, n_pmj: int = 60, r_low: float = 100.0, r_high: float = 10000.0,
-                             tol_ms: float = 0.25, max_iter: int = 12, log=None, block_margin: float | None = None,
-                             **kwargs) -> tuple[float, PMJDelayResult, list]:
+def calibrate_pmj_resistance(
+    target_ms: float,
+    n_pmj: int = 60,
+    r_low: float = 100.0,
+    r_high: float = 10000.0,
+    tol_ms: float = 0.25,
+    max_iter: int = 12,
+    log=None,
+    block_margin: float | None = None,
+    **kwargs,
+) -> tuple[float, PMJDelayResult, list]:
     """R_PMJ (kΩ) whose anterograde :func:`pmj_delay` is ``target_ms`` ± ``tol_ms``, by bisection
     on log R in [``r_low``, ``r_high``]. A junction whose terminal fired and whose tissue did not
     counts as "R too high"; one so tightly coupled that the tissue's load stops the front in the
@@ -446,11 +566,16 @@ def calibrate_pmj_resistance(target_ms: float, n_pmj: int = 60, r_low: float = 1
                 log({"r_pmj": lo, "unstable": True})
             lo *= 2
     if not hit(res) and too_high(res):
-        raise SimulationError(f"{where('calibrate_pmj_resistance', 'r_low')}: R={lo:g} kΩ already gives "
-                              f"{'block' if res.delay_ms is None else f'{res.delay_ms:.3g} ms'}, "
-                              f"above the target {target_ms} ms; "
-                              + ("lower r_low" if lo == float(r_low) else
-                                 f"R below it is unstable at this dt ({kwargs.get('dt', 0.01)} ms): use a smaller dt"))
+        raise SimulationError(
+            f"{where('calibrate_pmj_resistance', 'r_low')}: R={lo:g} kΩ already gives "
+            f"{'block' if res.delay_ms is None else f'{res.delay_ms:.3g} ms'}, "
+            f"above the target {target_ms} ms; "
+            + (
+                "lower r_low"
+                if lo == float(r_low)
+                else f"R below it is unstable at this dt ({kwargs.get('dt', 0.01)} ms): use a smaller dt"
+            )
+        )
     found = lo if hit(res) else None
     for _ in range(max_iter):
         if found is not None:
@@ -473,10 +598,12 @@ def calibrate_pmj_resistance(target_ms: float, n_pmj: int = 60, r_low: float = 1
         if math.isfinite(cap) and run(cap).delay_ms is not None:
             return cap, results[cap], rows()
     longest = max((x.delay_ms for x in results.values() if x.delay_ms is not None), default=None)
-    raise SimulationError(f"{where('calibrate_pmj_resistance', 'target_ms')}: no R in [{r_low:g}, {r_high:g}] kΩ "
-                          f"gives {target_ms} ± {tol_ms} ms (longest delay before block "
-                          f"{longest if longest is None else round(longest, 3)} ms, between {lo:.4g} and "
-                          f"{hi:.4g} kΩ); N_PMJ={n_pmj}")
+    raise SimulationError(
+        f"{where('calibrate_pmj_resistance', 'target_ms')}: no R in [{r_low:g}, {r_high:g}] kΩ "
+        f"gives {target_ms} ± {tol_ms} ms (longest delay before block "
+        f"{longest if longest is None else round(longest, 3)} ms, between {lo:.4g} and "
+        f"{hi:.4g} kΩ); N_PMJ={n_pmj}"
+    )
 
 
 def _block_threshold(results: dict, r_high: float, run, too_high) -> float:

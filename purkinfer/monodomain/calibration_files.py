@@ -47,15 +47,15 @@ def load_calibration(path) -> dict:
     conductivity = None
     if all(k in cond for k in AXES):
         try:
-            conductivity = Conductivity(float(cond["fibre"]), float(cond["sheet"]), float(cond["normal"]),
-                                        float(cond.get("endo_factor", 1.0)))
+            conductivity = Conductivity(
+                float(cond["fibre"]), float(cond["sheet"]), float(cond["normal"]), float(cond.get("endo_factor", 1.0))
+            )
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from None
     pk = cond.get("purkinje")
     if pk is not None and not (float(pk) > 0):
         raise ConfigError(f"{where(str(path), 'conductivity.purkinje')}: expected > 0 S/m, got {pk}")
-    return {**data, "conductivity_table": dict(cond), "conductivity": conductivity,
-            "purkinje": None if pk is None else float(pk)}
+    return {**data, "conductivity_table": dict(cond), "conductivity": conductivity, "purkinje": None if pk is None else float(pk)}
 
 
 __all__ = ["AXES", "TISSUE_CALIBRATION", "load_calibration"]

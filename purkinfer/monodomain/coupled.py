@@ -99,8 +99,7 @@ class PMJLinks:
         return self.cell[self.pmj == k]
 
 
-def link_pmjs(domain: PurkinjeDomain, grid: VoxelGrid, r_pmj=R_PMJ, n_pmj=N_PMJ,
-              terminals=None) -> PMJLinks:
+def link_pmjs(domain: PurkinjeDomain, grid: VoxelGrid, r_pmj=R_PMJ, n_pmj=N_PMJ, terminals=None) -> PMJLinks:
     """Link each PMJ terminal to its ``n_pmj`` nearest tissue cells not yet taken by another PMJ
     (each tissue cell belongs to one PMJ, as MonoAlg3D since 2022).
 
@@ -120,8 +119,9 @@ def link_pmjs(domain: PurkinjeDomain, grid: VoxelGrid, r_pmj=R_PMJ, n_pmj=N_PMJ,
     if not np.all(np.isfinite(r) & (r > 0)):
         raise ConfigError(f"{where('link_pmjs', 'r_pmj')}: expected positive resistances in kΩ, got {r_pmj}")
     if np.any(n < 1) or n.sum() > grid.n_cells:
-        raise ConfigError(f"{where('link_pmjs', 'n_pmj')}: expected >= 1 cells per PMJ and at most "
-                          f"{grid.n_cells} in all, got {n_pmj}")
+        raise ConfigError(
+            f"{where('link_pmjs', 'n_pmj')}: expected >= 1 cells per PMJ and at most {grid.n_cells} in all, got {n_pmj}"
+        )
     taken = np.zeros(grid.n_cells, bool)
     pmj_idx, cells = [], []
     for k in range(p):
@@ -209,9 +209,16 @@ class CoupledResult:
         direction[ante] = "anterograde"
         direction[retro] = "retrograde"
         direction[blocked] = "blocked"
-        return {"terminal": links.terminal.copy(), "purkinje_lat": pk, "upstream_lat": up, "tissue_lat": tis,
-                "first_tissue_lat": first, "delay": delay, "direction": direction.astype(str),
-                "blocked": blocked}
+        return {
+            "terminal": links.terminal.copy(),
+            "purkinje_lat": pk,
+            "upstream_lat": up,
+            "tissue_lat": tis,
+            "first_tissue_lat": first,
+            "delay": delay,
+            "direction": direction.astype(str),
+            "blocked": blocked,
+        }
 
 
 class CoupledSolver:
@@ -234,28 +241,45 @@ class CoupledSolver:
         compile: ``torch.compile`` the two ionic steps.
     """
 
-    def __init__(self, grid: VoxelGrid, tissue_model: CellModel, conductivity: Conductivity,
-                 purkinje: PurkinjeDomain, purkinje_model: CellModel | None = None,
-                 links: PMJLinks | None = None, r_pmj=R_PMJ, n_pmj=N_PMJ, stimuli=(), purkinje_stimuli=(),
-                 dt: float = 0.01, threshold: float = -40.0, chi: float = CHI, cm: float = CM,
-                 coupling: str = "explicit", pmj_current: str = "monoalg3d", dtype=torch.float64,
-                 device=None, compile: bool = False, cg_rtol: float = 1e-8, cg_maxiter: int = 400,
-                 v_bound: float = 400.0):
+    def __init__(
+        self,
+        grid: VoxelGrid,
+        tissue_model: CellModel,
+        conductivity: Conductivity,
+        purkinje: PurkinjeDomain,
+        purkinje_model: CellModel | None = None,
+        links: PMJLinks | None = None,
+        r_pmj=R_PMJ,
+        n_pmj=N_PMJ,
+        stimuli=(),
+        purkinje_stimuli=(),
+        dt: float = 0.01,
+        threshold: float = -40.0,
+        chi: float = CHI,
+        cm: float = CM,
+        coupling: str = "explicit",
+        pmj_current: str = "monoalg3d",
+        dtype=torch.float64,
+        device=None,
+        compile: bool = False,
+        cg_rtol: float = 1e-8,
+        cg_maxiter: int = 400,
+        v_bound: float = 400.0,
+    ):
         src = "CoupledSolver"
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ConfigError(f"{where(src, 'dt')}: expected a positive time step in ms, got {dt}")
         if coupling not in ("explicit", "semi-implicit", "implicit"):
-            raise ConfigError(f"{where(src, 'coupling')}: expected 'explicit', 'semi-implicit' or 'implicit', "
-                              f"got {coupling!r}")
+            raise ConfigError(f"{where(src, 'coupling')}: expected 'explicit', 'semi-implicit' or 'implicit', got {coupling!r}")
         if pmj_current not in ("conservative", "monoalg3d"):
-            raise ConfigError(f"{where(src, 'pmj_current')}: expected 'conservative' or 'monoalg3d', "
-                              f"got {pmj_current!r}")
+            raise ConfigError(f"{where(src, 'pmj_current')}: expected 'conservative' or 'monoalg3d', got {pmj_current!r}")
         if coupling == "implicit" and pmj_current != "conservative":
-            raise ConfigError(f"{where(src, 'coupling')}: the implicit coupling needs pmj_current='conservative' "
-                              "(the MonoAlg3D current is not symmetric)")
+            raise ConfigError(
+                f"{where(src, 'coupling')}: the implicit coupling needs pmj_current='conservative' "
+                "(the MonoAlg3D current is not symmetric)"
+            )
         if grid is not None and not isinstance(conductivity, Conductivity):
-            raise ConfigError(f"{where(src, 'conductivity')}: expected a Conductivity, got "
-                              f"{type(conductivity).__name__}")
+            raise ConfigError(f"{where(src, 'conductivity')}: expected a Conductivity, got {type(conductivity).__name__}")
         for name, value in (("chi", chi), ("cm", cm)):
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"{where(src, name)}: expected a positive number, got {value}")
@@ -270,8 +294,9 @@ class CoupledSolver:
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.cg_rtol, self.cg_maxiter = float(cg_rtol), int(cg_maxiter)
         if grid is None:
-            links = PMJLinks(np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                             np.zeros(0, np.int64))
+            links = PMJLinks(
+                np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+            )
         self.links = links if links is not None else link_pmjs(purkinje, grid, r_pmj, n_pmj)
         nt, npk = (0 if grid is None else grid.n_cells), purkinje.n_elements
         self.n_tissue, self.n_purkinje = nt, npk
@@ -298,8 +323,10 @@ class CoupledSolver:
         # network are solved apart, so that the stiff 0.1 mm cable's many PCG iterations are
         # iterations over its elements only, not over the whole heart.
         cuts = [0, nt, nt + npk] if coupling != "implicit" and nt else [0, nt + npk]
-        self._blocks = [(slice(a, b), _matvec(system[a:b, a:b], self.device, threads=b - a >= SMALL_GRID_CELLS), inv_diag[a:b])
-                        for a, b in itertools.pairwise(cuts)]
+        self._blocks = [
+            (slice(a, b), _matvec(system[a:b, a:b], self.device, threads=b - a >= SMALL_GRID_CELLS), inv_diag[a:b])
+            for a, b in itertools.pairwise(cuts)
+        ]
         self._cap = torch.as_tensor(cap, dtype=torch.float64, device=self.device)
         self.schedule_t = StimulusSchedule(list(stimuli), nt, dtype=dtype, device=self.device)
         self.schedule_p = StimulusSchedule(list(purkinje_stimuli), npk, dtype=dtype, device=self.device)
@@ -349,12 +376,16 @@ class CoupledSolver:
                 worst, worst_k = amp, kk
         self.explicit_amplification = worst
         if worst > 1.0 + 1e-9:
-            other = ("coupling='semi-implicit' (or 'implicit' with pmj_current='conservative')"
-                     if self.coupling == "explicit" else "coupling='implicit' with pmj_current='conservative'")
+            other = (
+                "coupling='semi-implicit' (or 'implicit' with pmj_current='conservative')"
+                if self.coupling == "explicit"
+                else "coupling='implicit' with pmj_current='conservative'"
+            )
             raise UnstableCouplingError(
                 f"{where('CoupledSolver', 'dt')}: the {self.coupling} PMJ current is unstable at dt={self.dt} ms "
                 f"(amplification {worst:.3g} > 1 at PMJ {worst_k}, R={links.r_pmj[worst_k]:g} kΩ, "
-                f"N={links.n_pmj[worst_k]}); use a smaller dt, a larger R_PMJ or {other}")
+                f"N={links.n_pmj[worst_k]}); use a smaller dt, a larger R_PMJ or {other}"
+            )
 
     # ------------------------------------------------------------------ diffusion
     def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
@@ -380,16 +411,26 @@ class CoupledSolver:
             raise SimulationError(
                 f"{where('CoupledSolver', 'V')}: simulation diverged between t={t0:.3f} and t={t1:.3f} ms at "
                 f"{self._locate(i)}, V={float(v[i]):.4g} mV, after {stage}; reduce dt or check the "
-                "conductivities, PMJ resistances, stimuli and state")
+                "conductivities, PMJ resistances, stimuli and state"
+            )
 
     def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         st = self.tissue_model.initial_state(self.n_tissue, dtype=self.dtype, device=self.device)
         sp_ = self.purkinje_model.initial_state(self.n_purkinje, dtype=self.dtype, device=self.device)
         return st, sp_
 
-    def run(self, t_end: float, state=None, vm_every: float | None = None, progress: bool = False,
-            stop_when_activated: bool = False, threads: int | None = None,
-            stop_when_quiet: float | None = None, checkpoint=None, checkpoint_every_s: float = 60.0) -> CoupledResult:
+    def run(
+        self,
+        t_end: float,
+        state=None,
+        vm_every: float | None = None,
+        progress: bool = False,
+        stop_when_activated: bool = False,
+        threads: int | None = None,
+        stop_when_quiet: float | None = None,
+        checkpoint=None,
+        checkpoint_every_s: float = 60.0,
+    ) -> CoupledResult:
         """Simulate ``t_end`` ms from ``state`` = (tissue (S_t, n_t), Purkinje (S_p, n_p)) (default:
         resting states). ``vm_every`` ms: store Vm frames; ``stop_when_activated``: stop once every
         tissue cell and element has activated and stimuli are over; ``stop_when_quiet``: stop once
@@ -403,15 +444,37 @@ class CoupledSolver:
             raise ConfigError(f"{where('CoupledSolver.run', 'threads')}: expected None or an int >= 1, got {threads!r}")
         with thread_limits(threads):
             run = _CoupledRun(self, state)
-            loop = time_loop(run, t_end, self.dt, "CoupledSolver.run", vm_every=vm_every, progress=progress,
-                             stop_when_activated=stop_when_activated, stop_when_quiet=stop_when_quiet,
-                             checkpoint=checkpoint, checkpoint_every_s=checkpoint_every_s)
+            loop = time_loop(
+                run,
+                t_end,
+                self.dt,
+                "CoupledSolver.run",
+                vm_every=vm_every,
+                progress=progress,
+                stop_when_activated=stop_when_activated,
+                stop_when_quiet=stop_when_quiet,
+                checkpoint=checkpoint,
+                checkpoint_every_s=checkpoint_every_s,
+            )
         nt = self.n_tissue
         a = run.act.cpu().numpy()
         fr = np.asarray(loop.frames) if loop.frames else np.zeros((0, nt + self.n_purkinje))
-        return CoupledResult(a[:nt], a[nt:], np.asarray(loop.frame_t), fr[:, :nt], fr[:, nt:], run.st, run.spk,
-                             self.links, loop.steps * self.dt, loop.steps, loop.cg_iterations, loop.wall_s,
-                             loop.timings, self.purkinje)
+        return CoupledResult(
+            a[:nt],
+            a[nt:],
+            np.asarray(loop.frame_t),
+            fr[:, :nt],
+            fr[:, nt:],
+            run.st,
+            run.spk,
+            self.links,
+            loop.steps * self.dt,
+            loop.steps,
+            loop.cg_iterations,
+            loop.wall_s,
+            loop.timings,
+            self.purkinje,
+        )
 
 
 class _CoupledRun:
@@ -431,8 +494,10 @@ class _CoupledRun:
             mt.check_state(st, "initial tissue state")
             mp.check_state(spk, "initial Purkinje state")
             if st.shape[1] != nt or spk.shape[1] != npk:
-                raise SimulationError(f"{where('initial state', 'state')}: expected {nt} tissue cells and {npk} "
-                                      f"Purkinje elements, got {st.shape[1]} and {spk.shape[1]}")
+                raise SimulationError(
+                    f"{where('initial state', 'state')}: expected {nt} tissue cells and {npk} "
+                    f"Purkinje elements, got {st.shape[1]} and {spk.shape[1]}"
+                )
         self.label = "coupled monodomain"
         self.t_last = max(solver.schedule_t.t_last, solver.schedule_p.t_last)
         self.quiet_cells = nt  # the quiet rule watches the tissue only
@@ -474,11 +539,19 @@ class _CoupledRun:
 
     def signature(self, n_steps: int, vm_stride: int | None) -> dict:
         sv = self.solver
-        return {"n_tissue": sv.n_tissue, "n_purkinje": sv.n_purkinje, "dt": sv.dt, "n_steps": n_steps,
-                "vm_stride": vm_stride, "models": (sv.tissue_model.name, sv.purkinje_model.name),
-                "threshold": sv.threshold, "operator": sv._operator_digest,
-                "stimuli": digest(*(getattr(sch, f) for sch in (sv.schedule_t, sv.schedule_p)
-                                    for f in ("cells", "start", "end", "amplitude")))}
+        return {
+            "n_tissue": sv.n_tissue,
+            "n_purkinje": sv.n_purkinje,
+            "dt": sv.dt,
+            "n_steps": n_steps,
+            "vm_stride": vm_stride,
+            "models": (sv.tissue_model.name, sv.purkinje_model.name),
+            "threshold": sv.threshold,
+            "operator": sv._operator_digest,
+            "stimuli": digest(
+                *(getattr(sch, f) for sch in (sv.schedule_t, sv.schedule_p) for f in ("cells", "start", "end", "amplitude"))
+            ),
+        }
 
     def snapshot(self) -> dict:
         return {"st": self.st, "spk": self.spk, "act": self.act, "v": self.v}
@@ -525,9 +598,12 @@ def _torch_csr(m: sp.csr_matrix, device) -> torch.Tensor:
     m.sum_duplicates()
     m.sort_indices()
     idx = torch.int32 if m.nnz < 2**31 - 1 else torch.int64
-    return csr_tensor(torch.from_numpy(m.indptr.astype(np.int64)).to(idx),
-                      torch.from_numpy(m.indices.astype(np.int64)).to(idx),
-                      torch.from_numpy(m.data.astype(np.float64)), m.shape).to(device)
+    return csr_tensor(
+        torch.from_numpy(m.indptr.astype(np.int64)).to(idx),
+        torch.from_numpy(m.indices.astype(np.int64)).to(idx),
+        torch.from_numpy(m.data.astype(np.float64)),
+        m.shape,
+    ).to(device)
 
 
 __all__ = ["N_PMJ", "R_PMJ", "CoupledResult", "CoupledSolver", "PMJLinks", "Stimulus", "link_pmjs"]

@@ -104,8 +104,12 @@ _MONOALG3D_LIB = {
 _MONOALG3D_MIXED = {"tor_ord": ("ToRORd_fkatp_mixed_endo_mid_epi", "set_extra_data_mixed_torord_fkatp_epi_mid_endo")}
 #: What differs between a purkinfer model and the MonoAlg3D library it is exported as (read in its source).
 _MONOALG3D_NOTES = {
-    "bueno_orovio": [("minimal_model: all cells ENDO without extra data (purkinfer's default cell type is epi), "
-                     "tau_fi x 1.5 (minimal_model.c)")],
+    "bueno_orovio": [
+        (
+            "minimal_model: all cells ENDO without extra data (purkinfer's default cell type is epi), "
+            "tau_fi x 1.5 (minimal_model.c)"
+        )
+    ],
     "tentusscher2006": ["ten_tusscher_2006: one parameter set (g_to 0.294, g_Ks 0.098); the cell type is not selectable"],
 }
 #: purkinfer model -> openCARP LIMPET model name (None: no equivalent).
@@ -118,8 +122,7 @@ _OPENCARP_IM = {
 }
 _OPENCARP_FLAGS = {"endo": "ENDO", "epi": "EPI", "m": "MCELL", "mid": "MCELL"}
 #: Corners of a unit cube in VTK hexahedron order.
-_HEX_CORNERS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
-                         [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.int64)
+_HEX_CORNERS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.int64)
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -140,8 +143,10 @@ def _model(spec: str, field: str, func: str) -> tuple[str, str | None]:
     name, _, celltype = str(spec).lower().partition(":")
     name = ALIASES.get(name, name)
     if name not in MODELS:
-        raise ConfigError(f"{where(func, field)}: unknown cell model {spec!r}; expected one of "
-                          f"{sorted(MODELS)} (optionally ':endo', ':epi', ':m')")
+        raise ConfigError(
+            f"{where(func, field)}: unknown cell model {spec!r}; expected one of "
+            f"{sorted(MODELS)} (optionally ':endo', ':epi', ':m')"
+        )
     return name, (celltype or None)
 
 
@@ -159,19 +164,18 @@ def _check_common(grid, conductivity, stimuli, dt, t_end, func):
     if not isinstance(grid, VoxelGrid):
         raise ConfigError(f"{where(func, 'grid')}: expected a purkinfer.monodomain.VoxelGrid, got {type(grid).__name__}")
     if not isinstance(conductivity, Conductivity):
-        raise ConfigError(f"{where(func, 'conductivity')}: expected a purkinfer.monodomain.Conductivity, "
-                          f"got {type(conductivity).__name__}")
+        raise ConfigError(
+            f"{where(func, 'conductivity')}: expected a purkinfer.monodomain.Conductivity, got {type(conductivity).__name__}"
+        )
     dt = _positive(dt, "dt", func, "ms")
     t_end = _positive(t_end, "t_end", func, "ms")
     stimuli = list(stimuli or ())
     for k, s in enumerate(stimuli):
         if not isinstance(s, Stimulus):
-            raise ConfigError(f"{where(func, f'stimuli[{k}]')}: expected a purkinfer.monodomain.Stimulus, "
-                              f"got {type(s).__name__}")
+            raise ConfigError(f"{where(func, f'stimuli[{k}]')}: expected a purkinfer.monodomain.Stimulus, got {type(s).__name__}")
         cells = np.asarray(s.cells)
         if cells.size == 0 or cells.min() < 0 or cells.max() >= grid.n_cells:
-            raise ConfigError(f"{where(func, f'stimuli[{k}]')}: cell numbers outside [0, {grid.n_cells}) "
-                              f"({s.name})")
+            raise ConfigError(f"{where(func, f'stimuli[{k}]')}: cell numbers outside [0, {grid.n_cells}) ({s.name})")
     return dt, t_end, stimuli
 
 
@@ -202,11 +206,26 @@ def _labels(grid: VoxelGrid) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- MonoAlg3D
-def write_monoalg3d(folder, grid: VoxelGrid, conductivity: Conductivity, *, network: PurkinjeNetwork | None = None,
-                    purkinje_sigma: float | None = None, r_pmj=500.0, n_pmj=60, stimuli: Sequence[Stimulus] = (),
-                    his: Stimulus | None = None, tissue_model: str = "tor_ord", purkinje_model: str = "trovato2020",
-                    dt: float = 0.01, t_end: float = 200.0, purkinje_dx: float = 0.1, print_rate: int = 100,
-                    use_gpu: bool = True, name: str = "twin") -> dict[str, Path]:
+def write_monoalg3d(
+    folder,
+    grid: VoxelGrid,
+    conductivity: Conductivity,
+    *,
+    network: PurkinjeNetwork | None = None,
+    purkinje_sigma: float | None = None,
+    r_pmj=500.0,
+    n_pmj=60,
+    stimuli: Sequence[Stimulus] = (),
+    his: Stimulus | None = None,
+    tissue_model: str = "tor_ord",
+    purkinje_model: str = "trovato2020",
+    dt: float = 0.01,
+    t_end: float = 200.0,
+    purkinje_dx: float = 0.1,
+    print_rate: int = 100,
+    use_gpu: bool = True,
+    name: str = "twin",
+) -> dict[str, Path]:
     """Write a MonoAlg3D input set into ``folder`` (module docstring); returns ``{role: path}``
     (``ini``, ``mesh``, ``fibres``, ``stim_<k>`` and with a network ``network``, ``pmjs``).
 
@@ -227,8 +246,9 @@ def write_monoalg3d(folder, grid: VoxelGrid, conductivity: Conductivity, *, netw
     purkinje_dx = _positive(purkinje_dx, "purkinje_dx", func, "mm")
     family, celltype = _model(tissue_model, "tissue_model", func)
     if network is not None and not isinstance(network, PurkinjeNetwork):
-        raise ConfigError(f"{where(func, 'network')}: expected a purkinfer.conduction.PurkinjeNetwork, "
-                          f"got {type(network).__name__}")
+        raise ConfigError(
+            f"{where(func, 'network')}: expected a purkinfer.conduction.PurkinjeNetwork, got {type(network).__name__}"
+        )
     if network is not None:
         if purkinje_sigma is None:
             raise ConfigError(f"{where(func, 'purkinje_sigma')}: a Purkinje network needs its conductivity (S/m)")
@@ -237,22 +257,29 @@ def write_monoalg3d(folder, grid: VoxelGrid, conductivity: Conductivity, *, netw
         pmj = network.pmj_nodes
         if pmj.size == 0:
             raise ConfigError(f"{where(func, 'network')}: the network has no PMJ to couple")
-        rp = np.broadcast_to(np.asarray(r_pmj, dtype=np.float64), (pmj.size,)) if np.ndim(r_pmj) == 0 \
+        rp = (
+            np.broadcast_to(np.asarray(r_pmj, dtype=np.float64), (pmj.size,))
+            if np.ndim(r_pmj) == 0
             else np.asarray(r_pmj, dtype=np.float64)
+        )
         if rp.shape != (pmj.size,) or not np.all(np.isfinite(rp) & (rp > 0)):
-            raise ConfigError(f"{where(func, 'r_pmj')}: expected a positive resistance (kΩ) or one per PMJ "
-                              f"({pmj.size}), got {r_pmj!r}")
+            raise ConfigError(
+                f"{where(func, 'r_pmj')}: expected a positive resistance (kΩ) or one per PMJ ({pmj.size}), got {r_pmj!r}"
+            )
         try:
             nn = np.broadcast_to(np.asarray(n_pmj, dtype=np.float64), (pmj.size,))
         except (TypeError, ValueError):
             nn = np.zeros(pmj.size)
         if not np.all(np.isfinite(nn) & (nn >= 1) & (np.mod(nn, 1) == 0)):
-            raise ConfigError(f"{where(func, 'n_pmj')}: expected a positive whole number of cells (or one per PMJ, "
-                              f"{pmj.size}), got {n_pmj!r}")
+            raise ConfigError(
+                f"{where(func, 'n_pmj')}: expected a positive whole number of cells (or one per PMJ, {pmj.size}), got {n_pmj!r}"
+            )
         nn = nn.astype(np.int64)
         if nn.sum() > grid.n_cells:
-            raise ConfigError(f"{where(func, 'n_pmj')}: {pmj.size} PMJs need {int(nn.sum())} tissue cells, the grid has "
-                              f"{grid.n_cells} (MonoAlg3D gives each PMJ its own cells)")
+            raise ConfigError(
+                f"{where(func, 'n_pmj')}: {pmj.size} PMJs need {int(nn.sum())} tissue cells, the grid has "
+                f"{grid.n_cells} (MonoAlg3D gives each PMJ its own cells)"
+            )
     elif his is not None:
         raise ConfigError(f"{where(func, 'his')}: a His stimulus needs a Purkinje network")
     if his is not None and not isinstance(his, Stimulus):
@@ -272,8 +299,11 @@ def write_monoalg3d(folder, grid: VoxelGrid, conductivity: Conductivity, *, netw
 
     mesh = out / f"{name}_tissue.alg"
     half = _num(h_um / 2)
-    mesh.write_text("".join(f"{x:.17g},{y:.17g},{z:.17g},{half},{half},{half},{lab},{t:.6g}\n"
-                            for (x, y, z), lab, t in zip(centres, labels, tm)))
+    mesh.write_text(
+        "".join(
+            f"{x:.17g},{y:.17g},{z:.17g},{half},{half},{half},{lab},{t:.6g}\n" for (x, y, z), lab, t in zip(centres, labels, tm)
+        )
+    )
     paths["mesh"] = mesh
     fibres = out / f"{name}_fibres.txt"
     frame = np.concatenate([grid.fibre, grid.sheet, grid.normal], axis=1)
@@ -292,96 +322,205 @@ def write_monoalg3d(folder, grid: VoxelGrid, conductivity: Conductivity, *, netw
         ("fibers_file", str(fibres)),
     ]
     if coupled:
-        assembly += [("sigma_purkinje", _num(purkinje_sigma * 1e-3)),
-                     ("library_file", "shared_libs/libpurkinje_coupling_matrix_assembly.so"),
-                     ("main_function", "purkinje_coupling_with_anisotropic_sigma_and_fast_endocardium_layer_assembly_matrix")]
+        assembly += [
+            ("sigma_purkinje", _num(purkinje_sigma * 1e-3)),
+            ("library_file", "shared_libs/libpurkinje_coupling_matrix_assembly.so"),
+            ("main_function", "purkinje_coupling_with_anisotropic_sigma_and_fast_endocardium_layer_assembly_matrix"),
+        ]
     else:
-        assembly += [("library_file", "shared_libs/libdefault_matrix_assembly.so"),
-                     ("main_function", "anisotropic_sigma_assembly_matrix_with_fast_endocardium_layer")]
-    solver = [("tolerance", "1e-16"), ("use_preconditioner", "no"), ("max_iterations", "500"),
-              ("library_file", "shared_libs/libdefault_linear_system_solver.so"), ("use_gpu", "yes" if use_gpu else "no"),
-              ("main_function", "conjugate_gradient"), ("init_function", "init_conjugate_gradient"),
-              ("end_function", "end_conjugate_gradient")]
+        assembly += [
+            ("library_file", "shared_libs/libdefault_matrix_assembly.so"),
+            ("main_function", "anisotropic_sigma_assembly_matrix_with_fast_endocardium_layer"),
+        ]
+    solver = [
+        ("tolerance", "1e-16"),
+        ("use_preconditioner", "no"),
+        ("max_iterations", "500"),
+        ("library_file", "shared_libs/libdefault_linear_system_solver.so"),
+        ("use_gpu", "yes" if use_gpu else "no"),
+        ("main_function", "conjugate_gradient"),
+        ("init_function", "init_conjugate_gradient"),
+        ("end_function", "end_conjugate_gradient"),
+    ]
     results = out / "outputs"
     if coupled:
-        save = [("print_rate", print_rate), ("output_dir", str(results)), ("save_activation_time", "true"),
-                ("save_apd", "false"), ("save_pvd", "true"), ("activation_threshold_tissue", "-50.0"),
-                ("activation_threshold_purkinje", "-50.0"), ("apd_threshold_tissue", "-70.0"),
-                ("apd_threshold_purkinje", "-70.0"), ("file_prefix", "V_Tissue"), ("file_prefix_purkinje", "V_Purkinje"),
-                ("library_file", "shared_libs/libdefault_save_mesh_purkinje.so"),
-                ("main_function", "save_purkinje_coupling_with_activation_times"),
-                ("init_function", "init_save_purkinje_coupling_with_activation_times"),
-                ("end_function", "end_save_purkinje_coupling_with_activation_times")]
+        save = [
+            ("print_rate", print_rate),
+            ("output_dir", str(results)),
+            ("save_activation_time", "true"),
+            ("save_apd", "false"),
+            ("save_pvd", "true"),
+            ("activation_threshold_tissue", "-50.0"),
+            ("activation_threshold_purkinje", "-50.0"),
+            ("apd_threshold_tissue", "-70.0"),
+            ("apd_threshold_purkinje", "-70.0"),
+            ("file_prefix", "V_Tissue"),
+            ("file_prefix_purkinje", "V_Purkinje"),
+            ("library_file", "shared_libs/libdefault_save_mesh_purkinje.so"),
+            ("main_function", "save_purkinje_coupling_with_activation_times"),
+            ("init_function", "init_save_purkinje_coupling_with_activation_times"),
+            ("end_function", "end_save_purkinje_coupling_with_activation_times"),
+        ]
     else:
-        save = [("print_rate", print_rate), ("mesh_print_rate", print_rate), ("mesh_format", "vtk"),
-                ("output_dir", str(results)), ("activation_threshold", "-50.0"), ("apd_threshold", "-70.0"),
-                ("main_function", "save_with_activation_times"), ("init_function", "init_save_with_activation_times"),
-                ("end_function", "end_save_with_activation_times")]
+        save = [
+            ("print_rate", print_rate),
+            ("mesh_print_rate", print_rate),
+            ("mesh_format", "vtk"),
+            ("output_dir", str(results)),
+            ("activation_threshold", "-50.0"),
+            ("apd_threshold", "-70.0"),
+            ("main_function", "save_with_activation_times"),
+            ("init_function", "init_save_with_activation_times"),
+            ("end_function", "end_save_with_activation_times"),
+        ]
     if celltype is None and family in _MONOALG3D_MIXED:
         lib, extra = _MONOALG3D_MIXED[family]
     else:
         lib, extra = _MONOALG3D_LIB[family], None
     notes = _MONOALG3D_NOTES.get(family, []) + _layer_scale_note(grid)
     if family == "tor_ord" and celltype not in (None, "endo"):
-        raise ConfigError(f"{where(func, 'tissue_model')}: MonoAlg3D ships ToR-ORd for one cell type only as "
-                          f"ToRORd_fkatp_endo; got {tissue_model!r} (use 'tor_ord:endo' or 'tor_ord' for the mixed library)")
+        raise ConfigError(
+            f"{where(func, 'tissue_model')}: MonoAlg3D ships ToR-ORd for one cell type only as "
+            f"ToRORd_fkatp_endo; got {tissue_model!r} (use 'tor_ord:endo' or 'tor_ord' for the mixed library)"
+        )
     sections = [
-        ("main", [("num_threads", 6), ("dt_pde", _num(dt)), ("simulation_time", _num(t_end)),
-                  ("#", "beta in 1/um, cm in uF/cm^2 (purkinfer: chi 140 1/mm, Cm 0.01 uF/mm^2)"),
-                  ("beta", _num(CHI / UM_PER_MM)), ("cm", _num(CM * 100.0)),
-                  ("abort_on_no_activity", "false"), ("use_adaptivity", "false")]),
+        (
+            "main",
+            [
+                ("num_threads", 6),
+                ("dt_pde", _num(dt)),
+                ("simulation_time", _num(t_end)),
+                ("#", "beta in 1/um, cm in uF/cm^2 (purkinfer: chi 140 1/mm, Cm 0.01 uF/mm^2)"),
+                ("beta", _num(CHI / UM_PER_MM)),
+                ("cm", _num(CM * 100.0)),
+                ("abort_on_no_activity", "false"),
+                ("use_adaptivity", "false"),
+            ],
+        ),
         ("update_monodomain", [("main_function", "update_monodomain_default")]),
         ("save_result", save),
         ("assembly_matrix", assembly),
         ("linear_system_solver", solver),
-        ("domain", [("name", f"purkinfer {grid.name}"), ("main_function", "initialize_grid_with_custom_mesh"),
-                    ("mesh_file", str(mesh)), ("start_discretization", _num(h_um)),
-                    ("maximum_discretization", _num(h_um)), ("number_of_points", grid.n_cells),
-                    ("#", "extra fields per cell: transmural label (0 endo, 1 mid, 2 epi, 3 fast endo), tm"),
-                    ("num_extra_fields", 2)]),
-        ("ode_solver", [("dt", _num(dt)), ("use_gpu", "yes" if use_gpu else "no"), ("gpu_id", 0),
-                        ("library_file", f"shared_libs/lib{lib}.so")]),
+        (
+            "domain",
+            [
+                ("name", f"purkinfer {grid.name}"),
+                ("main_function", "initialize_grid_with_custom_mesh"),
+                ("mesh_file", str(mesh)),
+                ("start_discretization", _num(h_um)),
+                ("maximum_discretization", _num(h_um)),
+                ("number_of_points", grid.n_cells),
+                ("#", "extra fields per cell: transmural label (0 endo, 1 mid, 2 epi, 3 fast endo), tm"),
+                ("num_extra_fields", 2),
+            ],
+        ),
+        (
+            "ode_solver",
+            [
+                ("dt", _num(dt)),
+                ("use_gpu", "yes" if use_gpu else "no"),
+                ("gpu_id", 0),
+                ("library_file", f"shared_libs/lib{lib}.so"),
+            ],
+        ),
     ]
     if extra is not None:
-        sections.append(("extra_data", [("#", ("MonoAlg3D assigns endo/mid/epi by x here (slabs); the mesh's "
-                                              "labels need an extra-data function reading mesh field 0")),
-                                        ("main_function", extra)]))
+        sections.append(
+            (
+                "extra_data",
+                [
+                    (
+                        "#",
+                        (
+                            "MonoAlg3D assigns endo/mid/epi by x here (slabs); the mesh's "
+                            "labels need an extra-data function reading mesh field 0"
+                        ),
+                    ),
+                    ("main_function", extra),
+                ],
+            )
+        )
     for k, st in enumerate(stimuli):
         cells = np.unique(np.asarray(st.cells, dtype=np.int64))
         stim_path = out / f"{name}_stim_{k}.txt"
         stim_path.write_text(f"{cells.size}\n" + "".join(f"{x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in centres[cells]))
         paths[f"stim_{k}"] = stim_path
-        sections.append((f"stim_{k}", [("#", f"{st.name}: {cells.size} cells; current negative = depolarising"),
-                                      ("start", _num(st.start)), ("duration", _num(st.duration)),
-                                      ("current", _num(-st.amplitude)), ("stim_file", str(stim_path)),
-                                      ("main_function", "set_stim_from_file")]))
+        sections.append(
+            (
+                f"stim_{k}",
+                [
+                    ("#", f"{st.name}: {cells.size} cells; current negative = depolarising"),
+                    ("start", _num(st.start)),
+                    ("duration", _num(st.duration)),
+                    ("current", _num(-st.amplitude)),
+                    ("stim_file", str(stim_path)),
+                    ("main_function", "set_stim_from_file"),
+                ],
+            )
+        )
     if coupled:
         shifted = dataclasses.replace(network, points=np.asarray(network.points, np.float64) - grid.origin[None, :])
         paths["network"] = write_monoalg3d_network(shifted, out / f"{name}_purkinje.vtk")
         paths["pmjs"] = write_monoalg3d_pmjs(shifted, out / f"{name}_pmjs.vtk", rpmj_kohm=rp, nmin_pmj=nn)
-        sections.append(("purkinje", [
-            ("name", "purkinfer network"), ("dx", _num(purkinje_dx * UM_PER_MM)),
-            ("#", "rpmj kOhm (per PMJ in pmj_location_file); pmj_scale divides the PMJ current, so 1"),
-            ("rpmj", _num(float(np.mean(rp)))), ("asymm_ratio", "1.0"), ("pmj_scale", "1.0"),
-            ("nmin_pmj", int(nn.min())), ("nmax_pmj", int(nn.max())), ("retro_propagation", "true"),
-            ("network_file", str(paths["network"])), ("pmj_location_file", str(paths["pmjs"])),
-            ("library_file", "shared_libs/libdefault_purkinje.so"),
-            ("main_function", "initialize_purkinje_coupling_with_custom_mesh")]))
-        sections.append(("purkinje_ode_solver", [("dt", _num(dt)), ("adaptive", "false"), ("use_gpu", "no"), ("gpu_id", 0),
-                                                 ("library_file", f"shared_libs/lib{_MONOALG3D_LIB[p_family]}.so")]))
+        sections.append(
+            (
+                "purkinje",
+                [
+                    ("name", "purkinfer network"),
+                    ("dx", _num(purkinje_dx * UM_PER_MM)),
+                    ("#", "rpmj kOhm (per PMJ in pmj_location_file); pmj_scale divides the PMJ current, so 1"),
+                    ("rpmj", _num(float(np.mean(rp)))),
+                    ("asymm_ratio", "1.0"),
+                    ("pmj_scale", "1.0"),
+                    ("nmin_pmj", int(nn.min())),
+                    ("nmax_pmj", int(nn.max())),
+                    ("retro_propagation", "true"),
+                    ("network_file", str(paths["network"])),
+                    ("pmj_location_file", str(paths["pmjs"])),
+                    ("library_file", "shared_libs/libdefault_purkinje.so"),
+                    ("main_function", "initialize_purkinje_coupling_with_custom_mesh"),
+                ],
+            )
+        )
+        sections.append(
+            (
+                "purkinje_ode_solver",
+                [
+                    ("dt", _num(dt)),
+                    ("adaptive", "false"),
+                    ("use_gpu", "no"),
+                    ("gpu_id", 0),
+                    ("library_file", f"shared_libs/lib{_MONOALG3D_LIB[p_family]}.so"),
+                ],
+            )
+        )
         sections.append(("purkinje_linear_system_solver", [(k, v) if k != "use_gpu" else (k, "no") for k, v in solver]))
         if p_family == "trovato2020":
             sections.append(("purkinje_extra_data", [("main_function", "set_extra_data_trovato")]))
         if his is not None:
             n_his = int(np.unique(np.asarray(his.cells)).size)
-            sections.append(("purkinje_stim_his", [("#", f"{his.name}: the first {n_his} Purkinje cells"),
-                                                   ("start", _num(his.start)), ("duration", _num(his.duration)),
-                                                   ("current", _num(-his.amplitude)), ("id_limit", n_his - 1),
-                                                   ("main_function", "stim_if_id_less_than")]))
-    header = ["purkinfer twin export for MonoAlg3D (rsachetto/MonoAlg3D_C); lengths in um.",
-              (f"grid {grid.name}: {grid.n_cells} cells, dx {grid.dx} mm; MonoAlg3D frame = purkinfer frame (mm) "
-              f"- origin ({', '.join(_num(v) for v in grid.origin)}) mm, x1000"),
-              f"tissue model {tissue_model!r}" + (f", Purkinje model {purkinje_model!r}" if coupled else ""), *notes]
+            sections.append(
+                (
+                    "purkinje_stim_his",
+                    [
+                        ("#", f"{his.name}: the first {n_his} Purkinje cells"),
+                        ("start", _num(his.start)),
+                        ("duration", _num(his.duration)),
+                        ("current", _num(-his.amplitude)),
+                        ("id_limit", n_his - 1),
+                        ("main_function", "stim_if_id_less_than"),
+                    ],
+                )
+            )
+    header = [
+        "purkinfer twin export for MonoAlg3D (rsachetto/MonoAlg3D_C); lengths in um.",
+        (
+            f"grid {grid.name}: {grid.n_cells} cells, dx {grid.dx} mm; MonoAlg3D frame = purkinfer frame (mm) "
+            f"- origin ({', '.join(_num(v) for v in grid.origin)}) mm, x1000"
+        ),
+        f"tissue model {tissue_model!r}" + (f", Purkinje model {purkinje_model!r}" if coupled else ""),
+        *notes,
+    ]
     ini = out / f"{name}.ini"
     ini.write_text(_ini(sections, header))
     paths["ini"] = ini
@@ -397,9 +536,13 @@ def _layer_scale_note(grid: VoxelGrid) -> list[str]:
     if np.allclose(scale, 1.0):
         return []
     other = int((~np.isclose(scale, 1.0)).sum())
-    return [(f"NOT EXPORTED: the fast layer's per-cube factors ({scale.min():.4g}-{scale.max():.4g} x the endocardial "
-             f"factor on {other} of {scale.size} cubes: the sparse region, the RV's own factor); this file's layer "
-             "runs at the endocardial factor throughout")]
+    return [
+        (
+            f"NOT EXPORTED: the fast layer's per-cube factors ({scale.min():.4g}-{scale.max():.4g} x the endocardial "
+            f"factor on {other} of {scale.size} cubes: the sparse region, the RV's own factor); this file's layer "
+            "runs at the endocardial factor throughout"
+        )
+    ]
 
 
 # ---------------------------------------------------------------------------------------------- openCARP
@@ -412,9 +555,17 @@ def _hex_mesh(grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray]:
     return nodes, inverse.reshape(-1, 8)
 
 
-def write_opencarp(folder, grid: VoxelGrid, conductivity: Conductivity, *, stimuli: Sequence[Stimulus] = (),
-                   tissue_model: str = "tor_ord", dt: float = 0.01, t_end: float = 200.0,
-                   stem: str = "heart") -> dict[str, Path]:
+def write_opencarp(
+    folder,
+    grid: VoxelGrid,
+    conductivity: Conductivity,
+    *,
+    stimuli: Sequence[Stimulus] = (),
+    tissue_model: str = "tor_ord",
+    dt: float = 0.01,
+    t_end: float = 200.0,
+    stem: str = "heart",
+) -> dict[str, Path]:
     """Write the voxel mesh and a monodomain parameter file for openCARP into ``folder`` (module
     docstring); returns ``{role: path}``: ``pts``, ``elem``, ``lon``, ``par`` and ``vtx_<k>``.
 
@@ -439,29 +590,49 @@ def write_opencarp(folder, grid: VoxelGrid, conductivity: Conductivity, *, stimu
     paths["pts"] = base.with_name(f"{stem}.pts")
     paths["pts"].write_text(f"{len(xyz)}\n" + "".join(f"{x:.10g} {y:.10g} {z:.10g}\n" for x, y, z in xyz))
     paths["elem"] = base.with_name(f"{stem}.elem")
-    paths["elem"].write_text(f"{len(hexes)}\n" + "".join("Hx " + " ".join(str(int(v)) for v in h) + f" {int(t)}\n"
-                                                        for h, t in zip(hexes, tags)))
+    paths["elem"].write_text(
+        f"{len(hexes)}\n" + "".join("Hx " + " ".join(str(int(v)) for v in h) + f" {int(t)}\n" for h, t in zip(hexes, tags))
+    )
     paths["lon"] = base.with_name(f"{stem}.lon")
     fs = np.concatenate([grid.fibre, grid.sheet], axis=1)
     paths["lon"].write_text("2\n" + "".join(" ".join(f"{v:.9g}" for v in row) + "\n" for row in fs))
 
     s = conductivity
-    lines = ["# purkinfer twin export for openCARP: monodomain; lengths um, conductivities S/m, dt us, tend ms",
-             f"# grid {grid.name}: {grid.n_cells} hexahedra (tag 1 myocardium, 2 fast endocardium), dx {grid.dx} mm",
-             "# not exported (no openCARP equivalent): Purkinje network, PMJ coupling, His stimulus, transmural labels",
-             *(f"# {line}" for line in _layer_scale_note(grid)),
-             f"meshname = {base}", "bidomain = 0", "bidm_eqv_mono = 0", "parab_solve = 1",
-             f"dt = {_num(dt * 1000.0)}", f"tend = {_num(t_end)}", "",
-             "num_gregions = 2"]
-    for r, (label, tag, factor) in enumerate((("myocardium", TAG_MYOCARDIUM, 1.0),
-                                              ("fast_endocardium", TAG_FAST_ENDO, s.endo_factor))):
-        lines += [f'gregion[{r}].name = "{label}"', f"gregion[{r}].num_IDs = 1", f"gregion[{r}].ID[0] = {tag}",
-                  f"gregion[{r}].g_il = {_num(s.fibre * factor)}", f"gregion[{r}].g_it = {_num(s.sheet * factor)}",
-                  f"gregion[{r}].g_in = {_num(s.normal * factor)}"]
+    lines = [
+        "# purkinfer twin export for openCARP: monodomain; lengths um, conductivities S/m, dt us, tend ms",
+        f"# grid {grid.name}: {grid.n_cells} hexahedra (tag 1 myocardium, 2 fast endocardium), dx {grid.dx} mm",
+        "# not exported (no openCARP equivalent): Purkinje network, PMJ coupling, His stimulus, transmural labels",
+        *(f"# {line}" for line in _layer_scale_note(grid)),
+        f"meshname = {base}",
+        "bidomain = 0",
+        "bidm_eqv_mono = 0",
+        "parab_solve = 1",
+        f"dt = {_num(dt * 1000.0)}",
+        f"tend = {_num(t_end)}",
+        "",
+        "num_gregions = 2",
+    ]
+    for r, (label, tag, factor) in enumerate(
+        (("myocardium", TAG_MYOCARDIUM, 1.0), ("fast_endocardium", TAG_FAST_ENDO, s.endo_factor))
+    ):
+        lines += [
+            f'gregion[{r}].name = "{label}"',
+            f"gregion[{r}].num_IDs = 1",
+            f"gregion[{r}].ID[0] = {tag}",
+            f"gregion[{r}].g_il = {_num(s.fibre * factor)}",
+            f"gregion[{r}].g_it = {_num(s.sheet * factor)}",
+            f"gregion[{r}].g_in = {_num(s.normal * factor)}",
+        ]
     im = _OPENCARP_IM.get(family)
-    lines += ["", "num_imp_regions = 1", 'imp_region[0].name = "tissue"', "imp_region[0].num_IDs = 2",
-              f"imp_region[0].ID[0] = {TAG_MYOCARDIUM}", f"imp_region[0].ID[1] = {TAG_FAST_ENDO}",
-              f"imp_region[0].cellSurfVolRatio = {_num(CHI / UM_PER_MM)}"]
+    lines += [
+        "",
+        "num_imp_regions = 1",
+        'imp_region[0].name = "tissue"',
+        "imp_region[0].num_IDs = 2",
+        f"imp_region[0].ID[0] = {TAG_MYOCARDIUM}",
+        f"imp_region[0].ID[1] = {TAG_FAST_ENDO}",
+        f"imp_region[0].cellSurfVolRatio = {_num(CHI / UM_PER_MM)}",
+    ]
     if im is None:
         lines.append(f"# purkinfer model {tissue_model!r} has no openCARP equivalent: set imp_region[0].im by hand")
     else:
@@ -480,10 +651,14 @@ def write_opencarp(folder, grid: VoxelGrid, conductivity: Conductivity, *, stimu
         vtx = base.with_name(f"{stem}_stim{k}.vtx")
         vtx.write_text(f"{vtx_nodes.size}\nintra\n" + "".join(f"{int(v)}\n" for v in vtx_nodes))
         paths[f"vtx_{k}"] = vtx
-        lines += [f'stimulus[{k}].name = "{st.name}"', f"stimulus[{k}].stimtype = 0",
-                  f"stimulus[{k}].start = {_num(st.start)}", f"stimulus[{k}].duration = {_num(st.duration)}",
-                  f"stimulus[{k}].strength = {_num(st.amplitude * CM * 100.0)}",
-                  f"stimulus[{k}].vtx_file = {vtx.with_suffix('')}"]
+        lines += [
+            f'stimulus[{k}].name = "{st.name}"',
+            f"stimulus[{k}].stimtype = 0",
+            f"stimulus[{k}].start = {_num(st.start)}",
+            f"stimulus[{k}].duration = {_num(st.duration)}",
+            f"stimulus[{k}].strength = {_num(st.amplitude * CM * 100.0)}",
+            f"stimulus[{k}].vtx_file = {vtx.with_suffix('')}",
+        ]
     paths["par"] = base.with_name(f"{stem}.par")
     paths["par"].write_text("\n".join(lines) + "\n")
     return paths

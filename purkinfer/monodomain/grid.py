@@ -64,8 +64,7 @@ class VoxelGrid:
                 raise GeometryError(f"{where(src, name)}: expected finite ({n}, 3), got {vec.shape}")
             norm = np.linalg.norm(vec, axis=1)
             if np.abs(norm - 1).max() > 1e-3:
-                raise GeometryError(f"{where(src, name)}: expected unit vectors (max |len-1| "
-                                    f"{np.abs(norm - 1).max():.3g})")
+                raise GeometryError(f"{where(src, name)}: expected unit vectors (max |len-1| {np.abs(norm - 1).max():.3g})")
         if np.asarray(self.endocardium).shape != (n,):
             raise GeometryError(f"{where(src, 'endocardium')}: expected a ({n},) bool mask")
         if self.endo_scale is not None:
@@ -81,7 +80,7 @@ class VoxelGrid:
     @property
     def cell_volume(self) -> float:
         """mm³."""
-        return self.dx ** 3
+        return self.dx**3
 
     @cached_property
     def centres(self) -> np.ndarray:
@@ -118,8 +117,7 @@ class VoxelGrid:
 
     def cells_within(self, point, radius: float) -> np.ndarray:
         """Sorted cell numbers whose centres lie within ``radius`` mm of ``point`` (3,) mm."""
-        return np.sort(np.asarray(self._tree.query_ball_point(np.asarray(point, np.float64), radius),
-                                  dtype=np.int64))
+        return np.sort(np.asarray(self._tree.query_ball_point(np.asarray(point, np.float64), radius), dtype=np.int64))
 
     @cached_property
     def _tree(self) -> cKDTree:
@@ -127,8 +125,9 @@ class VoxelGrid:
 
     # ---------------------------------------------------------------- constructors
     @classmethod
-    def box(cls, size, dx: float, fibre=(1.0, 0.0, 0.0), sheet=(0.0, 1.0, 0.0),
-            origin=(0.0, 0.0, 0.0), name: str = "box") -> VoxelGrid:
+    def box(
+        cls, size, dx: float, fibre=(1.0, 0.0, 0.0), sheet=(0.0, 1.0, 0.0), origin=(0.0, 0.0, 0.0), name: str = "box"
+    ) -> VoxelGrid:
         """A full cuboid of ``size`` (3,) mm cut into cubes of edge ``dx`` mm (sizes rounded to a
         whole number of cubes), with a uniform fibre frame (normal = fibre × sheet)."""
         size = np.asarray(size, dtype=np.float64)
@@ -140,9 +139,17 @@ class VoxelGrid:
         ijk = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
         f, s, nrm = _frame(fibre, sheet, name)
         n = len(ijk)
-        return cls(shape=shape, dx=float(dx), origin=np.asarray(origin, dtype=np.float64), ijk=ijk,
-                   fibre=np.tile(f, (n, 1)), sheet=np.tile(s, (n, 1)), normal=np.tile(nrm, (n, 1)),
-                   endocardium=np.zeros(n, dtype=bool), name=name)
+        return cls(
+            shape=shape,
+            dx=float(dx),
+            origin=np.asarray(origin, dtype=np.float64),
+            ijk=ijk,
+            fibre=np.tile(f, (n, 1)),
+            sheet=np.tile(s, (n, 1)),
+            normal=np.tile(nrm, (n, 1)),
+            endocardium=np.zeros(n, dtype=bool),
+            name=name,
+        )
 
     @classmethod
     def cable(cls, length: float, dx: float, name: str = "cable") -> VoxelGrid:
@@ -150,8 +157,7 @@ class VoxelGrid:
         return cls.box((length, dx, dx), dx, name=name)
 
     @classmethod
-    def from_heart(cls, heart, dx: float, endo_thickness: float | None = None,
-                   name: str | None = None) -> VoxelGrid:
+    def from_heart(cls, heart, dx: float, endo_thickness: float | None = None, name: str | None = None) -> VoxelGrid:
         """Voxelise a :class:`purkinfer.geometry.Heart` at cube edge ``dx`` (mm).
 
         A cube is active when its centre lies inside a tetrahedron of the heart (the tetrahedra
@@ -200,8 +206,18 @@ class VoxelGrid:
             thick = dx if endo_thickness is None else float(endo_thickness)
             endo = cKDTree(nodes[endo_mask]).query(centres)[0] <= thick
         coords = {k: np.asarray(getattr(heart, k))[nearest] for k in ("ab", "rt", "tm", "tv")}
-        return cls(shape=shape, dx=float(dx), origin=lo, ijk=ijk, fibre=fibre, sheet=sheet,
-                   normal=normal, endocardium=endo, coords=coords, name=name)
+        return cls(
+            shape=shape,
+            dx=float(dx),
+            origin=lo,
+            ijk=ijk,
+            fibre=fibre,
+            sheet=sheet,
+            normal=normal,
+            endocardium=endo,
+            coords=coords,
+            name=name,
+        )
 
 
 def _rasterise_tetrahedra(nodes, tets, lo, dx, shape, batch: int = 4_000_000) -> np.ndarray:
@@ -251,8 +267,7 @@ def _endocardial_layer(ijk, shape, centres, nodes, tets, endo_mask) -> np.ndarra
             nb = np.full(len(ijk), -1, np.int64)
             nb[~out] = lut[tuple(q[~out].T)]
             boundary |= nb < 0
-    faces = np.sort(np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]],
-                                    tets[:, [1, 2, 3]]]), axis=1)
+    faces = np.sort(np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]], tets[:, [1, 2, 3]]]), axis=1)
     uniq, counts = np.unique(faces, axis=0, return_counts=True)
     surface = np.unique(uniq[counts == 1])
     layer = np.zeros(len(ijk), bool)

@@ -61,9 +61,18 @@ def _slab(dx: float, layer_mm: float, axis: str, size) -> VoxelGrid:
     return replace(grid, endocardium=grid.centres[:, 1] < layer_mm)
 
 
-def head_wave(cell_model: CellModel, sigma: Conductivity, dx: float, dt: float, layer_mm: float,
-              axis: str = "sheet", size=SLAB_MM, probes_mm=PROBES_MM, threshold: float = -50.0,
-              stim_amplitude: float = 50.0) -> dict:
+def head_wave(
+    cell_model: CellModel,
+    sigma: Conductivity,
+    dx: float,
+    dt: float,
+    layer_mm: float,
+    axis: str = "sheet",
+    size=SLAB_MM,
+    probes_mm=PROBES_MM,
+    threshold: float = -50.0,
+    stim_amplitude: float = 50.0,
+) -> dict:
     """The layered slab (module docstring) at conductivities ``sigma``; returns ``layer_speed``
     (m/s, along the layer between 10 mm and 10 mm before the far end) and ``slope`` (ms/mm,
     activation time against depth beneath the layer; nan where the tissue did not activate)."""
@@ -71,14 +80,15 @@ def head_wave(cell_model: CellModel, sigma: Conductivity, dx: float, dt: float, 
         raise ConfigError(f"{where('head_wave', 'axis')}: expected 'sheet' or 'normal', got {axis!r}")
     size = tuple(float(v) for v in size)
     if not (dx > 0 and 0 < layer_mm <= size[1] - 3 * dx and max(probes_mm) < size[0] - dx):
-        raise ConfigError(f"{where('head_wave', 'layer_mm')}: a {layer_mm} mm layer with probes at {probes_mm} mm "
-                          f"does not fit a {size} mm slab at dx={dx} mm")
+        raise ConfigError(
+            f"{where('head_wave', 'layer_mm')}: a {layer_mm} mm layer with probes at {probes_mm} mm "
+            f"does not fit a {size} mm slab at dx={dx} mm"
+        )
     grid = _slab(dx, layer_mm, axis, size)
     stim = box(grid, (0.0, 0.0, -1.0), (2.0, layer_mm, 1e3), start=0.0, duration=2.0, amplitude=stim_amplitude)
     # the far corner of the tissue is reached by 2x the time a 0.2 m/s front needs, or never
     t_end = 40.0 + 2.0 * (size[0] + size[1]) / 0.2
-    res = MonodomainSolver(grid, cell_model, sigma, [stim], dt=dt, threshold=threshold).run(
-        t_end, stop_when_activated=True)
+    res = MonodomainSolver(grid, cell_model, sigma, [stim], dt=dt, threshold=threshold).run(t_end, stop_when_activated=True)
     at, c = res.activation_times, grid.centres
     mid_z = np.abs(c[:, 2] - (grid.shape[2] // 2 + 0.5) * dx) < 0.5 * dx
     along = grid.endocardium & mid_z & (c[:, 0] > 10.0) & (c[:, 0] < size[0] - 10.0)
@@ -87,8 +97,7 @@ def head_wave(cell_model: CellModel, sigma: Conductivity, dx: float, dt: float, 
         layer_speed = 1.0 / float(np.polyfit(c[along, 0], at[along], 1)[0])
     slopes = []
     for x in probes_mm:
-        col = (mid_z & (np.abs(c[:, 0] - x) < 0.5 * dx + 1e-9) & (c[:, 1] > layer_mm + dx)
-               & (c[:, 1] < size[1] - 1.0))
+        col = mid_z & (np.abs(c[:, 0] - x) < 0.5 * dx + 1e-9) & (c[:, 1] > layer_mm + dx) & (c[:, 1] < size[1] - 1.0)
         if col.sum() < 2 or not np.isfinite(at[col]).all():
             return {"layer_speed": layer_speed, "slope": math.nan}
         slopes.append(float(np.polyfit(c[col, 1], at[col], 1)[0]))
@@ -99,9 +108,21 @@ def _scaled(sigma: Conductivity, axis: str, s: float) -> Conductivity:
     return sigma.with_(**{axis: getattr(sigma, axis) * s})
 
 
-def calibrate_transmural(cell_model: CellModel, sigma: Conductivity, fibre_speed: float, transmural_speed: float,
-                         dx: float, dt: float, layer_mm: float, axis: str = "sheet", tol: float = 0.05,
-                         max_iter: int = 10, bounds=(0.1, 4.0), log=None, **kwargs) -> tuple[float, dict, list]:
+def calibrate_transmural(
+    cell_model: CellModel,
+    sigma: Conductivity,
+    fibre_speed: float,
+    transmural_speed: float,
+    dx: float,
+    dt: float,
+    layer_mm: float,
+    axis: str = "sheet",
+    tol: float = 0.05,
+    max_iter: int = 10,
+    bounds=(0.1, 4.0),
+    log=None,
+    **kwargs,
+) -> tuple[float, dict, list]:
     """Factor s on ``sigma``'s ``axis`` conductivity (the transmural one) such that the monodomain
     slope beneath the layer equals :func:`eikonal_head_wave_slope` of the target ``fibre_speed``
     and ``transmural_speed`` (m/s) at the layer speed the slab measures, within relative ``tol``.
@@ -123,9 +144,11 @@ def calibrate_transmural(cell_model: CellModel, sigma: Conductivity, fibre_speed
     for _ in range(max_iter):
         out, target = measure(s)
         if not math.isfinite(target):
-            raise SimulationError(f"{where('calibrate_transmural', 'layer')}: the layer runs at "
-                                  f"{out['layer_speed']:.3g} m/s, not faster than the fibre speed {fibre_speed:.3g} "
-                                  "m/s: there is no head wave to calibrate")
+            raise SimulationError(
+                f"{where('calibrate_transmural', 'layer')}: the layer runs at "
+                f"{out['layer_speed']:.3g} m/s, not faster than the fibre speed {fibre_speed:.3g} "
+                "m/s: there is no head wave to calibrate"
+            )
         slope = out["slope"]
         if math.isfinite(slope) and abs(slope / target - 1.0) <= tol:
             return s, {"slope": slope, "target_slope": target, "layer_speed": out["layer_speed"]}, rows
@@ -137,8 +160,11 @@ def calibrate_transmural(cell_model: CellModel, sigma: Conductivity, fibre_speed
         if lo is not None and hi is not None and len(good) >= 2:
             a, b = good[-2], good[-1]
             la, lb = math.log(a["slope"] / a["target_slope"]), math.log(b["slope"] / b["target_slope"])
-            nxt = math.exp(math.log(b["scale"]) - lb * (math.log(b["scale"]) - math.log(a["scale"])) / (lb - la)) \
-                if lb != la else math.nan
+            nxt = (
+                math.exp(math.log(b["scale"]) - lb * (math.log(b["scale"]) - math.log(a["scale"])) / (lb - la))
+                if lb != la
+                else math.nan
+            )
             s = nxt if lo < nxt < hi else math.sqrt(lo * hi)
         elif math.isfinite(slope):
             s = s * (slope / target) ** 0.75  # about the slope's power law near the calibrated range
@@ -146,8 +172,12 @@ def calibrate_transmural(cell_model: CellModel, sigma: Conductivity, fibre_speed
         else:
             s = math.sqrt(lo * hi) if hi is not None else 2.0 * lo
         if not bounds[0] <= s <= bounds[1]:
-            raise SimulationError(f"{where('calibrate_transmural', 'scale')}: the factor left {bounds} "
-                                  f"(next {s:.3g}); last slope {slope:.3g} against {target:.3g} ms/mm")
-    raise SimulationError(f"{where('calibrate_transmural', 'scale')}: no factor within {tol:.0%} of the Eikonal "
-                          f"head-wave slope in {max_iter} slab runs (last s={rows[-1]['scale']:.3g}, slope "
-                          f"{rows[-1]['slope']:.3g} against {rows[-1]['target_slope']:.3g} ms/mm)")
+            raise SimulationError(
+                f"{where('calibrate_transmural', 'scale')}: the factor left {bounds} "
+                f"(next {s:.3g}); last slope {slope:.3g} against {target:.3g} ms/mm"
+            )
+    raise SimulationError(
+        f"{where('calibrate_transmural', 'scale')}: no factor within {tol:.0%} of the Eikonal "
+        f"head-wave slope in {max_iter} slab runs (last s={rows[-1]['scale']:.3g}, slope "
+        f"{rows[-1]['slope']:.3g} against {rows[-1]['target_slope']:.3g} ms/mm)"
+    )

@@ -54,16 +54,23 @@ class Conductivity:
         for name in ("fibre", "sheet", "normal", "endo_factor"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"{where('Conductivity', name)}: expected a positive finite number "
-                                  f"({'S/m' if name != 'endo_factor' else 'dimensionless'}), got {value}")
+                raise ConfigError(
+                    f"{where('Conductivity', name)}: expected a positive finite number "
+                    f"({'S/m' if name != 'endo_factor' else 'dimensionless'}), got {value}"
+                )
 
     @classmethod
     def isotropic(cls, sigma: float, endo_factor: float = 1.0) -> Conductivity:
         return cls(sigma, sigma, sigma, endo_factor)
 
     def with_(self, **changes) -> Conductivity:
-        values = {"fibre": self.fibre, "sheet": self.sheet, "normal": self.normal, "endo_factor": self.endo_factor,
-                  "endo_isotropic": self.endo_isotropic}
+        values = {
+            "fibre": self.fibre,
+            "sheet": self.sheet,
+            "normal": self.normal,
+            "endo_factor": self.endo_factor,
+            "endo_isotropic": self.endo_isotropic,
+        }
         values.update(changes)
         return Conductivity(**values)
 
@@ -91,14 +98,25 @@ class DiffusionOperator:
         """CSR matrix ``I + dt·A`` of one backward-Euler diffusion step."""
         n = self.n_cells
         a = self.matrix
-        eye = csr_tensor(torch.arange(n + 1, dtype=a.crow_indices().dtype),
-                         torch.arange(n, dtype=a.col_indices().dtype), torch.ones(n, dtype=a.dtype), (n, n))
+        eye = csr_tensor(
+            torch.arange(n + 1, dtype=a.crow_indices().dtype),
+            torch.arange(n, dtype=a.col_indices().dtype),
+            torch.ones(n, dtype=a.dtype),
+            (n, n),
+        )
         return _csr_add(eye, a, dt)
 
     def to(self, device=None, dtype=None) -> DiffusionOperator:
         m = self.matrix.to(device=device, dtype=dtype)
-        return DiffusionOperator(m, self.diagonal.to(device=device, dtype=dtype), self.explicit_dt_limit,
-                                 self.conductivity, self.chi, self.cm, self.n_cells)
+        return DiffusionOperator(
+            m,
+            self.diagonal.to(device=device, dtype=dtype),
+            self.explicit_dt_limit,
+            self.conductivity,
+            self.chi,
+            self.cm,
+            self.n_cells,
+        )
 
 
 def csr_tensor(crow_indices: torch.Tensor, col_indices: torch.Tensor, values: torch.Tensor, shape) -> torch.Tensor:
@@ -124,16 +142,22 @@ def _csr_add(a: torch.Tensor, b: torch.Tensor, beta: float) -> torch.Tensor:
 def _to_torch_csr(m: sp.csr_matrix, dtype) -> torch.Tensor:
     m.sum_duplicates()
     m.sort_indices()
-    return csr_tensor(torch.from_numpy(m.indptr.astype(np.int64)), torch.from_numpy(m.indices.astype(np.int64)),
-                      torch.from_numpy(m.data).to(dtype), m.shape)
+    return csr_tensor(
+        torch.from_numpy(m.indptr.astype(np.int64)),
+        torch.from_numpy(m.indices.astype(np.int64)),
+        torch.from_numpy(m.data).to(dtype),
+        m.shape,
+    )
 
 
 def conductivity_tensors(grid: VoxelGrid, sigma: Conductivity) -> np.ndarray:
     """(n, 3, 3) per-cell tensors σ_f ff + σ_s ss + σ_n nn (S/m), scaled by ``endo_factor`` (times
     the grid's ``endo_scale``, if any) in the endocardial layer."""
-    t = (sigma.fibre * np.einsum("ni,nj->nij", grid.fibre, grid.fibre)
-         + sigma.sheet * np.einsum("ni,nj->nij", grid.sheet, grid.sheet)
-         + sigma.normal * np.einsum("ni,nj->nij", grid.normal, grid.normal))
+    t = (
+        sigma.fibre * np.einsum("ni,nj->nij", grid.fibre, grid.fibre)
+        + sigma.sheet * np.einsum("ni,nj->nij", grid.sheet, grid.sheet)
+        + sigma.normal * np.einsum("ni,nj->nij", grid.normal, grid.normal)
+    )
     endo = sigma.endo_factor if grid.endo_scale is None else sigma.endo_factor * np.asarray(grid.endo_scale, float)
     layer = np.asarray(grid.endocardium, bool)
     scale = np.where(layer, endo, 1.0)
@@ -174,7 +198,7 @@ def stiffness_matrix(grid: VoxelGrid, sigma: Conductivity) -> sp.csr_matrix:
         corners = np.stack([idx, grid.neighbour(ea), grid.neighbour(eb), grid.neighbour(ea + eb)], 1)
         ok = np.all(corners >= 0, axis=1)
         corners = corners[ok]
-        s_block = sab[corners].mean(1) * h ** 3  # (B,)
+        s_block = sab[corners].mean(1) * h**3  # (B,)
         w = s_block[:, None, None] * weight[None]
         rows.append(np.repeat(corners, 4, axis=1).ravel())
         cols.append(np.tile(corners, (1, 4)).ravel())
@@ -183,8 +207,9 @@ def stiffness_matrix(grid: VoxelGrid, sigma: Conductivity) -> sp.csr_matrix:
     return k.tocsr()
 
 
-def build_operator(grid: VoxelGrid, sigma: Conductivity, chi: float = CHI, cm: float = CM,
-                   dtype=torch.float64, device=None) -> DiffusionOperator:
+def build_operator(
+    grid: VoxelGrid, sigma: Conductivity, chi: float = CHI, cm: float = CM, dtype=torch.float64, device=None
+) -> DiffusionOperator:
     """Assemble ``A = K / (χ·Cm·h³)`` once (1/ms) for ``dV/dt = −A V``.
 
     Args:
@@ -206,8 +231,9 @@ def build_operator(grid: VoxelGrid, sigma: Conductivity, chi: float = CHI, cm: f
     return op.to(device=device) if device is not None else op
 
 
-def pcg(apply, b: torch.Tensor, x0: torch.Tensor, inv_diag: torch.Tensor, rtol: float, maxiter: int,
-        name: str) -> tuple[torch.Tensor, int]:
+def pcg(
+    apply, b: torch.Tensor, x0: torch.Tensor, inv_diag: torch.Tensor, rtol: float, maxiter: int, name: str
+) -> tuple[torch.Tensor, int]:
     """Jacobi-preconditioned conjugate gradients for ``apply(x) = b`` (``apply``: a callable or a
     sparse matrix), from ``x0``; stops at ``|r| <= rtol |b|``. Returns (x, iterations); a residual
     still above 1000x the tolerance after ``maxiter`` iterations raises :class:`SimulationError`
@@ -235,6 +261,5 @@ def pcg(apply, b: torch.Tensor, x0: torch.Tensor, inv_diag: torch.Tensor, rtol: 
         rz = rz_new
     rnorm = math.sqrt(float(torch.dot(r, r)))
     if rnorm > 1e3 * math.sqrt(tol2):
-        raise SimulationError(f"{where(name, 'cg')}: PCG did not converge in {maxiter} iterations "
-                              f"(residual {rnorm:.3g})")
+        raise SimulationError(f"{where(name, 'cg')}: PCG did not converge in {maxiter} iterations (residual {rnorm:.3g})")
     return x, maxiter

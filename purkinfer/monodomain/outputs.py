@@ -16,8 +16,7 @@ from .grid import VoxelGrid
 
 def voxel_mesh(grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray]:
     """(points (P, 3) mm, hexahedra (n, 8) int64) of the active cubes, VTK corner order."""
-    corners = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
-                        [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.int64)
+    corners = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.int64)
     lattice_pts = (grid.ijk[:, None, :] + corners[None]).reshape(-1, 3)
     shape = np.asarray(grid.shape) + 1
     key = np.ravel_multi_index(lattice_pts.T, shape)
@@ -60,8 +59,7 @@ def write_snapshots(folder, grid: VoxelGrid, result, every: int = 1) -> list[Pat
     out = []
     for k in range(0, len(result.vm_times), max(1, int(every))):
         t = result.vm_times[k]
-        out.append(write_vtu(Path(folder) / f"vm_{round(t * 1000):08d}.vtu", grid,
-                             {"Vm": vm[k], "activation_time": act}))
+        out.append(write_vtu(Path(folder) / f"vm_{round(t * 1000):08d}.vtu", grid, {"Vm": vm[k], "activation_time": act}))
     return out
 
 
@@ -77,9 +75,17 @@ def purkinje_as_network(purkinje, lat=None):
     lat = np.zeros(n) if lat is None else np.asarray(lat, dtype=np.float64)
     if lat.shape != (n,):
         raise ConfigError(f"{where('purkinje_as_network', 'lat')}: expected ({n},) times, got {lat.shape}")
-    return PurkinjeNetwork(purkinje.points, purkinje.network_node.astype(np.int64), purkinje.parent,
-                           purkinje.edges, purkinje.ventricle, purkinje.is_pmj, purkinje.path_mm,
-                           np.where(np.isfinite(lat), lat, -1.0), ConductionConfig())
+    return PurkinjeNetwork(
+        purkinje.points,
+        purkinje.network_node.astype(np.int64),
+        purkinje.parent,
+        purkinje.edges,
+        purkinje.ventricle,
+        purkinje.is_pmj,
+        purkinje.path_mm,
+        np.where(np.isfinite(lat), lat, -1.0),
+        ConductionConfig(),
+    )
 
 
 def write_purkinje_vtp(path, purkinje, lat) -> Path:
@@ -93,8 +99,22 @@ def write_purkinje_vtp(path, purkinje, lat) -> Path:
     return write_network_vtp(purkinje_as_network(purkinje, lat), path)
 
 
-PMJ_COLUMNS = ("pmj", "terminal", "x_mm", "y_mm", "z_mm", "r_pmj_kohm", "n_pmj", "purkinje_lat_ms",
-               "upstream_lat_ms", "tissue_lat_ms", "first_tissue_lat_ms", "delay_ms", "direction", "blocked")
+PMJ_COLUMNS = (
+    "pmj",
+    "terminal",
+    "x_mm",
+    "y_mm",
+    "z_mm",
+    "r_pmj_kohm",
+    "n_pmj",
+    "purkinje_lat_ms",
+    "upstream_lat_ms",
+    "tissue_lat_ms",
+    "first_tissue_lat_ms",
+    "delay_ms",
+    "direction",
+    "blocked",
+)
 
 
 def pmj_delay_table(result) -> list[dict]:
@@ -105,12 +125,24 @@ def pmj_delay_table(result) -> list[dict]:
     rows = []
     for k in range(links.n):
         x, y, z = pts[links.terminal[k]]
-        rows.append({"pmj": k, "terminal": int(links.terminal[k]), "x_mm": float(x), "y_mm": float(y),
-                     "z_mm": float(z), "r_pmj_kohm": float(links.r_pmj[k]), "n_pmj": int(links.n_pmj[k]),
-                     "purkinje_lat_ms": float(d["purkinje_lat"][k]), "upstream_lat_ms": float(d["upstream_lat"][k]),
-                     "tissue_lat_ms": float(d["tissue_lat"][k]), "first_tissue_lat_ms": float(d["first_tissue_lat"][k]),
-                     "delay_ms": float(d["delay"][k]), "direction": str(d["direction"][k]),
-                     "blocked": bool(d["blocked"][k])})
+        rows.append(
+            {
+                "pmj": k,
+                "terminal": int(links.terminal[k]),
+                "x_mm": float(x),
+                "y_mm": float(y),
+                "z_mm": float(z),
+                "r_pmj_kohm": float(links.r_pmj[k]),
+                "n_pmj": int(links.n_pmj[k]),
+                "purkinje_lat_ms": float(d["purkinje_lat"][k]),
+                "upstream_lat_ms": float(d["upstream_lat"][k]),
+                "tissue_lat_ms": float(d["tissue_lat"][k]),
+                "first_tissue_lat_ms": float(d["first_tissue_lat"][k]),
+                "delay_ms": float(d["delay"][k]),
+                "direction": str(d["direction"][k]),
+                "blocked": bool(d["blocked"][k]),
+            }
+        )
     return rows
 
 
@@ -143,8 +175,10 @@ def pseudo_ecg(ecg_operator, grid: VoxelGrid, heart, vm: np.ndarray, vm_times: n
     vm = np.asarray(vm)
     times = np.asarray(vm_times, dtype=np.float64)
     if vm.ndim != 2 or vm.shape[1] != grid.n_cells or len(times) != vm.shape[0] or len(times) < 2:
-        raise ConfigError(f"{where('pseudo_ecg', 'vm')}: expected (T >= 2, {grid.n_cells}) frames with T times, "
-                          f"got {vm.shape} and {times.shape}")
+        raise ConfigError(
+            f"{where('pseudo_ecg', 'vm')}: expected (T >= 2, {grid.n_cells}) frames with T times, "
+            f"got {vm.shape} and {times.shape}"
+        )
     step = np.diff(times)
     if np.ptp(step) > 1e-6 * step.mean():
         raise ConfigError(f"{where('pseudo_ecg', 'vm_times')}: frames must be uniformly spaced")

@@ -132,8 +132,17 @@ class PurkinjeDomain:
 
     # ---------------------------------------------------------------- constructors
     @classmethod
-    def from_tree(cls, points, parent, is_pmj=None, dx: float = 0.1, sigma: float | None = None,
-                  area: float | None = None, ventricle=None, name: str = "purkinje") -> PurkinjeDomain:
+    def from_tree(
+        cls,
+        points,
+        parent,
+        is_pmj=None,
+        dx: float = 0.1,
+        sigma: float | None = None,
+        area: float | None = None,
+        ventricle=None,
+        name: str = "purkinje",
+    ) -> PurkinjeDomain:
         """Resample a tree given as ``points`` (M, 3) mm and ``parent`` (M,) (-1 at exactly one
         root) into segments of about ``dx`` mm (each edge of length L gets ``max(1, round(L/dx))``
         equal segments). ``is_pmj`` (M,) bool: the PMJs (default: every leaf). ``sigma`` S/m
@@ -145,8 +154,7 @@ class PurkinjeDomain:
         if pts.ndim != 2 or pts.shape[1] != 3 or m < 2 or not np.isfinite(pts).all():
             raise GeometryError(f"{where(name, 'points')}: expected finite (M >= 2, 3) mm, got {pts.shape}")
         if par.shape != (m,) or np.count_nonzero(par < 0) != 1 or par.max() >= m:
-            raise GeometryError(f"{where(name, 'parent')}: expected ({m},) parent indices with exactly one "
-                                "root (-1)")
+            raise GeometryError(f"{where(name, 'parent')}: expected ({m},) parent indices with exactly one root (-1)")
         if not (np.isfinite(dx) and dx > 0):
             raise ConfigError(f"{where(name, 'dx')}: expected a positive segment length in mm, got {dx}")
         sigma = default_purkinje_conductivity() if sigma is None else float(sigma)
@@ -160,8 +168,9 @@ class PurkinjeDomain:
         g = sp.coo_matrix((np.ones(len(child)), (par[child], child)), shape=(m, m)).tocsr()
         order = csgraph.breadth_first_order(g, root, directed=True, return_predecessors=False)
         if len(order) != m:
-            raise GeometryError(f"{where(name, 'parent')}: {m - len(order)} nodes are not reachable from the "
-                                "root (a cycle or a second component)")
+            raise GeometryError(
+                f"{where(name, 'parent')}: {m - len(order)} nodes are not reachable from the root (a cycle or a second component)"
+            )
         if is_pmj is None:
             leaf = np.bincount(par[child], minlength=m) == 0
             is_pmj = leaf
@@ -216,21 +225,34 @@ class PurkinjeDomain:
         np.add.at(seg_sum, e_par[e_par >= 0], e_len[e_par >= 0])
         deg = np.bincount(e_par[e_par >= 0], minlength=n) + (e_par >= 0)
         vol = area * np.where(deg <= 1, seg_sum, 0.5 * seg_sum)
-        return cls(points=np.asarray(e_pts), parent=e_par, lengths=e_len, volume=vol, is_pmj=pmj,
-                   network_node=np.asarray(e_node, dtype=np.int64), element_of_node=elem_of,
-                   ventricle=np.asarray(e_vent, dtype=np.int8), sigma=sigma, area=area, dx=float(dx),
-                   name=name)
+        return cls(
+            points=np.asarray(e_pts),
+            parent=e_par,
+            lengths=e_len,
+            volume=vol,
+            is_pmj=pmj,
+            network_node=np.asarray(e_node, dtype=np.int64),
+            element_of_node=elem_of,
+            ventricle=np.asarray(e_vent, dtype=np.int8),
+            sigma=sigma,
+            area=area,
+            dx=float(dx),
+            name=name,
+        )
 
     @classmethod
-    def from_network(cls, network, dx: float = 0.1, sigma: float | None = None, area: float | None = None,
-                     name: str = "purkinje network") -> PurkinjeDomain:
+    def from_network(
+        cls, network, dx: float = 0.1, sigma: float | None = None, area: float | None = None, name: str = "purkinje network"
+    ) -> PurkinjeDomain:
         """Resample a :class:`~purkinfer.conduction.PurkinjeNetwork` (its roots are the PMJs)."""
-        return cls.from_tree(network.points, network.parent, network.is_pmj, dx=dx, sigma=sigma, area=area,
-                             ventricle=network.ventricle, name=name)
+        return cls.from_tree(
+            network.points, network.parent, network.is_pmj, dx=dx, sigma=sigma, area=area, ventricle=network.ventricle, name=name
+        )
 
     @classmethod
-    def cable(cls, start, end, dx: float = 0.1, sigma: float | None = None, area: float | None = None,
-              name: str = "purkinje cable") -> PurkinjeDomain:
+    def cable(
+        cls, start, end, dx: float = 0.1, sigma: float | None = None, area: float | None = None, name: str = "purkinje cable"
+    ) -> PurkinjeDomain:
         """A straight cable from ``start`` to ``end`` (3,) mm; the PMJ is the ``end`` element."""
         pts = np.stack([np.asarray(start, np.float64), np.asarray(end, np.float64)])
         return cls.from_tree(pts, [-1, 0], [False, True], dx=dx, sigma=sigma, area=area, name=name)

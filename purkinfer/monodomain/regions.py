@@ -31,10 +31,16 @@ def select_cells(grid: VoxelGrid, keep) -> VoxelGrid:
         index = keep.astype(np.int64).ravel()
         if index.size and (index.min() < 0 or index.max() >= grid.n_cells or np.any(np.diff(index) <= 0)):
             raise GeometryError(f"{where(grid.name, 'keep')}: expected increasing cell numbers in [0, {grid.n_cells})")
-    return replace(grid, ijk=grid.ijk[index], fibre=grid.fibre[index], sheet=grid.sheet[index],
-                   normal=grid.normal[index], endocardium=np.asarray(grid.endocardium)[index],
-                   coords={k: np.asarray(v)[index] for k, v in grid.coords.items()},
-                   endo_scale=None if grid.endo_scale is None else np.asarray(grid.endo_scale)[index])
+    return replace(
+        grid,
+        ijk=grid.ijk[index],
+        fibre=grid.fibre[index],
+        sheet=grid.sheet[index],
+        normal=grid.normal[index],
+        endocardium=np.asarray(grid.endocardium)[index],
+        coords={k: np.asarray(v)[index] for k, v in grid.coords.items()},
+        endo_scale=None if grid.endo_scale is None else np.asarray(grid.endo_scale)[index],
+    )
 
 
 def largest_component(grid: VoxelGrid) -> VoxelGrid:
@@ -52,8 +58,7 @@ def largest_component(grid: VoxelGrid) -> VoxelGrid:
     return select_cells(grid, lab == np.bincount(lab)[1:].argmax() + 1)
 
 
-def eikonal_fast_layer(grid: VoxelGrid, heart, dense_speed: float, sparse_speed: float,
-                       endo_ab_max: float = 0.9) -> VoxelGrid:
+def eikonal_fast_layer(grid: VoxelGrid, heart, dense_speed: float, sparse_speed: float, endo_ab_max: float = 0.9) -> VoxelGrid:
     """The grid with the Eikonal's fast endocardial layer: its endocardial cubes whose nearest
     endocardial node of ``heart`` is a fast-layer node (``ab < endo_ab_max``, ab: apex 0, base 1;
     :func:`purkinfer.forward.stencil.fast_layer`) form the layer, and ``endo_scale`` is
@@ -110,5 +115,4 @@ def transmural_axis(heart) -> str:
     return max(align, key=align.get)
 
 
-__all__ = ["eikonal_fast_layer", "largest_component", "rv_layer_cells", "select_cells",
-           "transmural_axis"]
+__all__ = ["eikonal_fast_layer", "largest_component", "rv_layer_cells", "select_cells", "transmural_axis"]

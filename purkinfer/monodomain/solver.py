@@ -104,16 +104,30 @@ class MonodomainSolver:
             (not the transmural ones, whose step needs all labels), else one call. ``None``: one call.
     """
 
-    def __init__(self, grid: VoxelGrid, cell_model: CellModel, conductivity, stimuli=(),
-                 dt: float = 0.01, diffusion: str = "implicit", threshold: float = -40.0,
-                 chi: float = CHI, cm: float = CM, dtype=torch.float64, device=None,
-                 compile: bool = False, cg_rtol: float = 1e-8, cg_maxiter: int = 200,
-                 v_bound: float = 400.0, threads: int | str | None = None, ionic_chunk: int | str | None = "auto"):
+    def __init__(
+        self,
+        grid: VoxelGrid,
+        cell_model: CellModel,
+        conductivity,
+        stimuli=(),
+        dt: float = 0.01,
+        diffusion: str = "implicit",
+        threshold: float = -40.0,
+        chi: float = CHI,
+        cm: float = CM,
+        dtype=torch.float64,
+        device=None,
+        compile: bool = False,
+        cg_rtol: float = 1e-8,
+        cg_maxiter: int = 200,
+        v_bound: float = 400.0,
+        threads: int | str | None = None,
+        ionic_chunk: int | str | None = "auto",
+    ):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ConfigError(f"{where('MonodomainSolver', 'dt')}: expected a positive time step in ms, got {dt}")
         if diffusion not in ("implicit", "explicit"):
-            raise ConfigError(f"{where('MonodomainSolver', 'diffusion')}: expected 'implicit' or 'explicit', "
-                              f"got {diffusion!r}")
+            raise ConfigError(f"{where('MonodomainSolver', 'diffusion')}: expected 'implicit' or 'explicit', got {diffusion!r}")
         self.grid = grid
         self.model = cell_model
         self.dt = float(dt)
@@ -126,17 +140,21 @@ class MonodomainSolver:
         elif isinstance(conductivity, Conductivity):
             op = build_operator(grid, conductivity, chi=chi, cm=cm)
         else:
-            raise ConfigError(f"{where('MonodomainSolver', 'conductivity')}: expected a Conductivity or "
-                              f"DiffusionOperator, got {type(conductivity).__name__}")
+            raise ConfigError(
+                f"{where('MonodomainSolver', 'conductivity')}: expected a Conductivity or "
+                f"DiffusionOperator, got {type(conductivity).__name__}"
+            )
         if op.n_cells != grid.n_cells:
-            raise ConfigError(f"{where('MonodomainSolver', 'conductivity')}: operator has {op.n_cells} rows, "
-                              f"grid has {grid.n_cells} cells")
+            raise ConfigError(
+                f"{where('MonodomainSolver', 'conductivity')}: operator has {op.n_cells} rows, grid has {grid.n_cells} cells"
+            )
         self.operator = op
         if diffusion == "explicit" and self.dt > op.explicit_dt_limit:
             raise SimulationError(
                 f"{where('MonodomainSolver', 'dt')}: explicit diffusion is unstable for dt={self.dt} ms; "
                 f"the limit for this grid and conductivity is {op.explicit_dt_limit:.4g} ms "
-                "(use diffusion='implicit' or a smaller dt)")
+                "(use diffusion='implicit' or a smaller dt)"
+            )
         # Diffusion is solved in float64 (as TorchCor), whatever the ionic dtype.
         self._A = _int32_csr(op.matrix.to(device=self.device, dtype=torch.float64))
         if diffusion == "implicit":
@@ -152,26 +170,28 @@ class MonodomainSolver:
         # few thousand cells a step is ~0.5 ms and each eager op costs 1-2 µs of dispatch.
         self._step_fn = cell_model.step
         cell_model.prepare(self.dt, dtype, self.device)
-        fused, post = _step_functions(cell_model.step, cell_model.v_index, self.dt, self.threshold,
-                                      self.v_bound)
+        fused, post = _step_functions(cell_model.step, cell_model.v_index, self.dt, self.threshold, self.v_bound)
         self._fused = torch.compile(fused, dynamic=False) if compile else fused
         self._post = post
         if threads == "auto":
             threads = 1 if (self.device.type == "cpu" and grid.n_cells < SMALL_GRID_CELLS) else None
         if threads is not None and not (isinstance(threads, int) and threads >= 1):
-            raise ConfigError(f"{where('MonodomainSolver', 'threads')}: expected 'auto', None or an int >= 1, "
-                              f"got {threads!r}")
+            raise ConfigError(f"{where('MonodomainSolver', 'threads')}: expected 'auto', None or an int >= 1, got {threads!r}")
         self.threads = threads
         if ionic_chunk == "auto":
             ionic_chunk = 32768 if (self.device.type == "cpu" and cell_model.independent_cells) else None
         if ionic_chunk is not None and not (isinstance(ionic_chunk, int) and ionic_chunk >= 1):
-            raise ConfigError(f"{where('MonodomainSolver', 'ionic_chunk')}: expected 'auto', None or an int >= 1, "
-                              f"got {ionic_chunk!r}")
+            raise ConfigError(
+                f"{where('MonodomainSolver', 'ionic_chunk')}: expected 'auto', None or an int >= 1, got {ionic_chunk!r}"
+            )
         n = grid.n_cells
         # Equal blocks, the last one overlapping its neighbour (the step is a pure function of each
         # cell's state, so a cell stepped twice gets the same value): one compiled shape.
-        self._chunks = None if ionic_chunk is None or n <= 2 * ionic_chunk else \
-            [(a, a + ionic_chunk) for a in range(0, n - ionic_chunk, ionic_chunk)] + [(n - ionic_chunk, n)]
+        self._chunks = (
+            None
+            if ionic_chunk is None or n <= 2 * ionic_chunk
+            else [(a, a + ionic_chunk) for a in range(0, n - ionic_chunk, ionic_chunk)] + [(n - ionic_chunk, n)]
+        )
 
     # ------------------------------------------------------------------ diffusion
     def _pcg(self, b: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, int]:
@@ -195,8 +215,9 @@ class MonodomainSolver:
         per_cell = torch.is_tensor(i_stim) and i_stim.ndim == 1
         bad_diff = bad_ion = False
         for a, b in self._chunks:
-            new[:, a:b], act_new[a:b], bd, bi = self._fused(state[:, a:b], i_stim[a:b] if per_cell else i_stim,
-                                                            self.dt, act[a:b], v_old[a:b], t_prev)
+            new[:, a:b], act_new[a:b], bd, bi = self._fused(
+                state[:, a:b], i_stim[a:b] if per_cell else i_stim, self.dt, act[a:b], v_old[a:b], t_prev
+            )
             bad_diff, bad_ion = bad_diff | bd, bad_ion | bi
         return new, act_new, bad_diff, bad_ion
 
@@ -207,15 +228,25 @@ class MonodomainSolver:
             raise SimulationError(
                 f"{where(self.model.name, 'V')}: simulation diverged between t={t0:.3f} and t={t1:.3f} ms "
                 f"at cell {cell} (centre {self.grid.centres[cell].round(3).tolist()} mm, V={float(v[cell]):.4g} mV, "
-                f"after {stage}); reduce dt or check the conductivities, stimulus and state")
+                f"after {stage}); reduce dt or check the conductivities, stimulus and state"
+            )
 
     def initial_state(self) -> torch.Tensor:
         return self.model.initial_state(self.grid.n_cells, dtype=self.dtype, device=self.device)
 
-    def run(self, t_end: float, state: torch.Tensor | None = None, vm_every: float | None = None,
-            trace_cells=None, check_every: int | None = None, progress: bool = False,
-            stop_when_activated: bool = False, stop_when_quiet: float | None = None,
-            checkpoint=None, checkpoint_every_s: float = 60.0) -> MonodomainResult:
+    def run(
+        self,
+        t_end: float,
+        state: torch.Tensor | None = None,
+        vm_every: float | None = None,
+        trace_cells=None,
+        check_every: int | None = None,
+        progress: bool = False,
+        stop_when_activated: bool = False,
+        stop_when_quiet: float | None = None,
+        checkpoint=None,
+        checkpoint_every_s: float = 60.0,
+    ) -> MonodomainResult:
         """Simulate ``t_end`` ms from ``state`` (default: the model's resting state).
 
         Args:
@@ -236,17 +267,32 @@ class MonodomainSolver:
         """
         with thread_limits(self.threads):
             run = _TissueRun(self, state, trace_cells, check_every)
-            loop = time_loop(run, t_end, self.dt, "MonodomainSolver.run", vm_every=vm_every, progress=progress,
-                             stop_when_activated=stop_when_activated, stop_when_quiet=stop_when_quiet,
-                             checkpoint=checkpoint, checkpoint_every_s=checkpoint_every_s)
+            loop = time_loop(
+                run,
+                t_end,
+                self.dt,
+                "MonodomainSolver.run",
+                vm_every=vm_every,
+                progress=progress,
+                stop_when_activated=stop_when_activated,
+                stop_when_quiet=stop_when_quiet,
+                checkpoint=checkpoint,
+                checkpoint_every_s=checkpoint_every_s,
+            )
         n = self.grid.n_cells
         return MonodomainResult(
-            activation_times=run.act.cpu().numpy(), t_end=loop.steps * self.dt,
-            vm_times=np.asarray(loop.frame_t), vm=np.asarray(loop.frames) if loop.frames else np.zeros((0, n)),
+            activation_times=run.act.cpu().numpy(),
+            t_end=loop.steps * self.dt,
+            vm_times=np.asarray(loop.frame_t),
+            vm=np.asarray(loop.frames) if loop.frames else np.zeros((0, n)),
             trace_cells=np.zeros(0, np.int64) if run.tcells is None else run.tcells.cpu().numpy(),
             traces=np.asarray(run.traces) if run.traces else np.zeros((0, 0)),
-            state=run.state, cg_iterations=loop.cg_iterations, wall_s=loop.wall_s, steps=loop.steps,
-            timings=loop.timings)
+            state=run.state,
+            cg_iterations=loop.cg_iterations,
+            wall_s=loop.wall_s,
+            steps=loop.steps,
+            timings=loop.timings,
+        )
 
 
 class _TissueRun:
@@ -273,8 +319,9 @@ class _TissueRun:
         self.check_every = check_every or (1 if solver.device.type == "cpu" else 20)
         self.state = state
         self.act = torch.full((n,), math.inf, dtype=torch.float64, device=solver.device)
-        self.tcells = None if trace_cells is None else torch.as_tensor(np.asarray(trace_cells), dtype=torch.int64,
-                                                                        device=solver.device)
+        self.tcells = (
+            None if trace_cells is None else torch.as_tensor(np.asarray(trace_cells), dtype=torch.int64, device=solver.device)
+        )
         self.traces = []
         self.t_prev = torch.zeros((), dtype=torch.float64, device=solver.device)
         self.v_old = state[self.vi].to(torch.float64)  # V at the start of the previous step (none yet: no crossing)
@@ -325,15 +372,29 @@ class _TissueRun:
 
     def signature(self, n_steps: int, vm_stride: int | None) -> dict:
         sv = self.solver
-        return {"n_cells": sv.grid.n_cells, "dt": sv.dt, "n_steps": n_steps, "vm_stride": vm_stride,
-                "model": sv.model.name, "state_shape": tuple(self.state.shape), "threshold": sv.threshold,
-                "trace_cells": None if self.tcells is None else self.tcells.cpu().numpy().tolist(),
-                "conductivity": digest(sv._A.values()),
-                "stimuli": digest(sv.schedule.cells, sv.schedule.start, sv.schedule.end, sv.schedule.amplitude)}
+        return {
+            "n_cells": sv.grid.n_cells,
+            "dt": sv.dt,
+            "n_steps": n_steps,
+            "vm_stride": vm_stride,
+            "model": sv.model.name,
+            "state_shape": tuple(self.state.shape),
+            "threshold": sv.threshold,
+            "trace_cells": None if self.tcells is None else self.tcells.cpu().numpy().tolist(),
+            "conductivity": digest(sv._A.values()),
+            "stimuli": digest(sv.schedule.cells, sv.schedule.start, sv.schedule.end, sv.schedule.amplitude),
+        }
 
     def snapshot(self) -> dict:
-        return {"state": self.state, "act": self.act, "v_old": self.v_old, "t_prev": float(self.t_prev),
-                "check_prev": self.check_prev, "last_ok": self.last_ok, "traces": self.traces}
+        return {
+            "state": self.state,
+            "act": self.act,
+            "v_old": self.v_old,
+            "t_prev": float(self.t_prev),
+            "check_prev": self.check_prev,
+            "last_ok": self.last_ok,
+            "traces": self.traces,
+        }
 
     def restore(self, saved: dict) -> None:
         self.state, self.act, self.v_old = saved["state"], saved["act"], saved["v_old"]
@@ -383,12 +444,22 @@ def _step_functions(step, vi: int, dt: float, thr: float, v_bound: float):
     return fused, post
 
 
-def simulate(grid: VoxelGrid, cell_model: CellModel, conductivity, stimuli: list[Stimulus], t_end: float,
-             **kwargs) -> MonodomainResult:
+def simulate(
+    grid: VoxelGrid, cell_model: CellModel, conductivity, stimuli: list[Stimulus], t_end: float, **kwargs
+) -> MonodomainResult:
     """One-call convenience: build a :class:`MonodomainSolver` and run it for ``t_end`` ms.
     Keyword arguments go to the solver, or to :meth:`MonodomainSolver.run` for ``vm_every``,
     ``trace_cells``, ``check_every``, ``progress``, ``stop_when_activated``."""
-    run_keys = {"vm_every", "trace_cells", "check_every", "progress", "stop_when_activated", "stop_when_quiet", "state",
-                "checkpoint", "checkpoint_every_s"}
+    run_keys = {
+        "vm_every",
+        "trace_cells",
+        "check_every",
+        "progress",
+        "stop_when_activated",
+        "stop_when_quiet",
+        "state",
+        "checkpoint",
+        "checkpoint_every_s",
+    }
     run_kw = {k: kwargs.pop(k) for k in list(kwargs) if k in run_keys}
     return MonodomainSolver(grid, cell_model, conductivity, stimuli, **kwargs).run(t_end, **run_kw)

@@ -38,8 +38,15 @@ class Stimulus:
             raise ConfigError(f"{where(self.name, 'cells')}: the stimulus region contains no cell")
 
 
-def sphere(grid: VoxelGrid, centre, radius: float, start: float = 0.0, duration: float = 4.0,
-           amplitude: float = 53.0, name: str = "sphere") -> Stimulus:
+def sphere(
+    grid: VoxelGrid,
+    centre,
+    radius: float,
+    start: float = 0.0,
+    duration: float = 4.0,
+    amplitude: float = 53.0,
+    name: str = "sphere",
+) -> Stimulus:
     """Cells whose centres lie within ``radius`` mm of ``centre`` (3,) mm; the nearest cell if none."""
     c = np.asarray(centre, dtype=np.float64)
     if c.shape != (3,) or not np.isfinite(c).all():
@@ -52,17 +59,18 @@ def sphere(grid: VoxelGrid, centre, radius: float, start: float = 0.0, duration:
     return Stimulus(np.sort(cells), float(start), float(duration), float(amplitude), name)
 
 
-def spheres(grid: VoxelGrid, centres, start_times, radius: float = 2.0, duration: float = 4.0,
-            amplitude: float = 53.0) -> list[Stimulus]:
+def spheres(
+    grid: VoxelGrid, centres, start_times, radius: float = 2.0, duration: float = 4.0, amplitude: float = 53.0
+) -> list[Stimulus]:
     """One sphere per root node: ``centres`` (R, 3) mm, ``start_times`` (R,) ms (paper defaults)."""
     centres = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     starts = np.broadcast_to(np.asarray(start_times, dtype=np.float64), (len(centres),))
-    return [sphere(grid, c, radius, t, duration, amplitude, name=f"root[{k}]")
-            for k, (c, t) in enumerate(zip(centres, starts))]
+    return [sphere(grid, c, radius, t, duration, amplitude, name=f"root[{k}]") for k, (c, t) in enumerate(zip(centres, starts))]
 
 
-def his_stimulus(purkinje, n_cells: int = 25, start: float = 0.0, duration: float = 4.0,
-                 amplitude: float = 40.0, name: str = "his") -> Stimulus:
+def his_stimulus(
+    purkinje, n_cells: int = 25, start: float = 0.0, duration: float = 4.0, amplitude: float = 40.0, name: str = "his"
+) -> Stimulus:
     """The paper's His pulse on a :class:`~purkinfer.monodomain.purkinje.PurkinjeDomain`: the
     ``n_cells`` elements nearest (along the tree) to its root element — for a network from
     :class:`~purkinfer.conduction.PurkinjeNetwork` the root is the junction between the LV and RV
@@ -76,8 +84,9 @@ def his_stimulus(purkinje, n_cells: int = 25, start: float = 0.0, duration: floa
     return Stimulus(cells.astype(np.int64), float(start), float(duration), float(amplitude), name)
 
 
-def pmj_stimuli(purkinje, times, pmjs=None, radius: float = 1.0, duration: float = 4.0,
-                amplitude: float = 40.0) -> list[Stimulus]:
+def pmj_stimuli(
+    purkinje, times, pmjs=None, radius: float = 1.0, duration: float = 4.0, amplitude: float = 40.0
+) -> list[Stimulus]:
     """One pulse per PMJ of a Purkinje domain at ``times`` (P,) ms (scalar broadcasts; ``inf``
     skips that PMJ): the elements within ``radius`` mm (along the tree) of each terminal, i.e. the
     activation of a network's junctions at given times without simulating the network upstream.
@@ -97,8 +106,9 @@ def pmj_stimuli(purkinje, times, pmjs=None, radius: float = 1.0, duration: float
     return out
 
 
-def box(grid: VoxelGrid, lower, upper, start: float = 0.0, duration: float = 2.0,
-        amplitude: float = 50.0, name: str = "box") -> Stimulus:
+def box(
+    grid: VoxelGrid, lower, upper, start: float = 0.0, duration: float = 2.0, amplitude: float = 50.0, name: str = "box"
+) -> Stimulus:
     """Cells whose centres lie in the axis-aligned box [lower, upper] (mm)."""
     lo = np.asarray(lower, dtype=np.float64)
     hi = np.asarray(upper, dtype=np.float64)
@@ -120,8 +130,7 @@ class StimulusSchedule:
                 raise ConfigError(f"{where(s.name, 'cells')}: cell numbers outside [0, {n_cells})")
         cells = np.concatenate([s.cells for s in stimuli]) if stimuli else np.zeros(0, np.int64)
         start = np.concatenate([np.full(len(s.cells), s.start) for s in stimuli]) if stimuli else np.zeros(0)
-        end = np.concatenate([np.full(len(s.cells), s.start + s.duration) for s in stimuli]) if stimuli \
-            else np.zeros(0)
+        end = np.concatenate([np.full(len(s.cells), s.start + s.duration) for s in stimuli]) if stimuli else np.zeros(0)
         amp = np.concatenate([np.full(len(s.cells), s.amplitude) for s in stimuli]) if stimuli else np.zeros(0)
         self.n_cells = n_cells
         self.cells = torch.as_tensor(cells, dtype=torch.int64, device=device)

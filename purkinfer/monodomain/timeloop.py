@@ -55,9 +55,19 @@ class LoopRecord:
     timings: dict = field(default_factory=dict)
 
 
-def time_loop(stepper, t_end: float, dt: float, owner: str, *, vm_every: float | None = None,
-              progress: bool = False, stop_when_activated: bool = False, stop_when_quiet: float | None = None,
-              checkpoint=None, checkpoint_every_s: float = 60.0) -> LoopRecord:
+def time_loop(
+    stepper,
+    t_end: float,
+    dt: float,
+    owner: str,
+    *,
+    vm_every: float | None = None,
+    progress: bool = False,
+    stop_when_activated: bool = False,
+    stop_when_quiet: float | None = None,
+    checkpoint=None,
+    checkpoint_every_s: float = 60.0,
+) -> LoopRecord:
     """Run ``stepper`` (see the module docstring) for ``t_end`` ms in steps of ``dt`` ms.
 
     Args:
@@ -118,10 +128,20 @@ def time_loop(stepper, t_end: float, dt: float, owner: str, *, vm_every: float |
                 if stop_when_quiet and quiet.update(int(watched.sum()), t) >= stop_when_quiet:
                     break
             if checkpoint is not None and time.perf_counter() - saved_at >= checkpoint_every_s:
-                _save_checkpoint(Path(checkpoint), {
-                    "signature": signature, "k": k, **stepper.snapshot(), "frames": frames, "frame_t": frame_t,
-                    "cg_total": cg_total, "steps": steps, "quiet": (quiet.count, quiet.since),
-                    "timings": (t_ion, t_diff)})
+                _save_checkpoint(
+                    Path(checkpoint),
+                    {
+                        "signature": signature,
+                        "k": k,
+                        **stepper.snapshot(),
+                        "frames": frames,
+                        "frame_t": frame_t,
+                        "cg_total": cg_total,
+                        "steps": steps,
+                        "quiet": (quiet.count, quiet.since),
+                        "timings": (t_ion, t_diff),
+                    },
+                )
                 saved_at = time.perf_counter()
         stepper.finish(steps)
     finally:
@@ -129,8 +149,7 @@ def time_loop(stepper, t_end: float, dt: float, owner: str, *, vm_every: float |
             bar.close()
     if checkpoint is not None:
         Path(checkpoint).unlink(missing_ok=True)
-    return LoopRecord(steps, cg_total, frames, frame_t, time.perf_counter() - wall0,
-                      {"ionic_s": t_ion, "diffusion_s": t_diff})
+    return LoopRecord(steps, cg_total, frames, frame_t, time.perf_counter() - wall0, {"ionic_s": t_ion, "diffusion_s": t_diff})
 
 
 class Quiet:
@@ -167,11 +186,14 @@ def _load_checkpoint(path: Path, signature: dict) -> dict:
     try:
         data = torch.load(path, weights_only=False)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
-        raise ConfigError(f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({exc}); "
-                          "delete it to start the run afresh") from None
+        raise ConfigError(
+            f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({exc}); delete it to start the run afresh"
+        ) from None
     saved = data.get("signature", {}) if isinstance(data, dict) else {}
     for key, value in signature.items():
         if saved.get(key) != value:
-            raise ConfigError(f"{where(str(path), key)}: the checkpoint was written by another run ({key} = "
-                              f"{saved.get(key)!r}, this run {value!r}); delete it or use another path")
+            raise ConfigError(
+                f"{where(str(path), key)}: the checkpoint was written by another run ({key} = "
+                f"{saved.get(key)!r}, this run {value!r}); delete it or use another path"
+            )
     return data

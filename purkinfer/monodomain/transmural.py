@@ -33,10 +33,10 @@ def transmural_labels(tm, fractions: dict | None = None) -> np.ndarray:
     ``fractions``: {"endo", "mid", "epi"} -> wall fraction (summing to 1); a cell is endo when
     ``tm > 1 − f_endo``, mid when ``tm > f_epi``, else epi."""
     f = dict(DEFAULT_FRACTIONS if fractions is None else fractions)
-    if set(f) != set(LABELS) or not all(np.isfinite(v) and v >= 0 for v in f.values()) \
-            or abs(sum(f.values()) - 1.0) > 1e-9:
-        raise ConfigError(f"{where('transmural_labels', 'fractions')}: expected endo, mid, epi >= 0 summing "
-                          f"to 1, got {fractions}")
+    if set(f) != set(LABELS) or not all(np.isfinite(v) and v >= 0 for v in f.values()) or abs(sum(f.values()) - 1.0) > 1e-9:
+        raise ConfigError(
+            f"{where('transmural_labels', 'fractions')}: expected endo, mid, epi >= 0 summing to 1, got {fractions}"
+        )
     tm = np.asarray(tm, dtype=np.float64)
     if tm.ndim != 1 or not np.isfinite(tm).all():
         raise ConfigError(f"{where('transmural_labels', 'tm')}: expected a finite (n,) coordinate")
@@ -63,8 +63,10 @@ class TransmuralCellModel(CellModel):
         except ConfigError:
             key = None
         if key is None:
-            raise ConfigError(f"{where('TransmuralCellModel', 'family')}: expected one of tt06, bo, torord "
-                              f"(with endo/mid/epi cell types), got {family!r}")
+            raise ConfigError(
+                f"{where('TransmuralCellModel', 'family')}: expected one of tt06, bo, torord "
+                f"(with endo/mid/epi cell types), got {family!r}"
+            )
         labels = np.asarray(labels)
         if labels.ndim != 1 or labels.size == 0 or not np.isin(labels, (0, 1, 2)).all():
             raise ConfigError(f"{where('TransmuralCellModel', 'labels')}: expected (n,) values in {{0, 1, 2}}")
@@ -95,8 +97,7 @@ class TransmuralCellModel(CellModel):
 
     def _check_n(self, n):
         if n != self.n_cells:
-            raise ConfigError(f"{where(self.name, 'labels')}: the model has {self.n_cells} labelled cells, "
-                              f"the state {n}")
+            raise ConfigError(f"{where(self.name, 'labels')}: the model has {self.n_cells} labelled cells, the state {n}")
 
     def initial_state(self, n_cells, dtype=None, device=None):
         self._check_n(n_cells)
@@ -115,8 +116,7 @@ class TransmuralCellModel(CellModel):
             values = {}
             for f in fields(first):
                 v = [getattr(m.p, f.name) for m in self.models]
-                values[f.name] = v[0] if len(set(v)) == 1 else \
-                    torch.tensor(v, dtype=like.dtype, device=like.device)[labels]
+                values[f.name] = v[0] if len(set(v)) == 1 else torch.tensor(v, dtype=like.dtype, device=like.device)[labels]
             model = get_cell_model(f"{self.family}:endo")
             model.p = replace(first, **values)
             self._per_cell[key] = model
@@ -142,8 +142,10 @@ def transmural_model(family: str, grid, fractions: dict | None = None, **overrid
     """:class:`TransmuralCellModel` for a :class:`VoxelGrid` with a ``tm`` coordinate
     (:meth:`VoxelGrid.from_heart` samples it from the Heart)."""
     if "tm" not in grid.coords:
-        raise ConfigError(f"{where(grid.name, 'coords')}: the grid has no 'tm' coordinate (build it with "
-                          "VoxelGrid.from_heart, or pass labels to TransmuralCellModel)")
+        raise ConfigError(
+            f"{where(grid.name, 'coords')}: the grid has no 'tm' coordinate (build it with "
+            "VoxelGrid.from_heart, or pass labels to TransmuralCellModel)"
+        )
     return TransmuralCellModel(family, transmural_labels(grid.coords["tm"], fractions), **overrides)
 
 

@@ -15,5 +15,14 @@ from .inference import InferenceResult, infer, run_inference
 from .recipes import Recipe, load_conduction, load_recipe
 from .simulate import simulated_qrs
 
-__all__ = ["HeartProblem", "InferenceResult", "Recipe", "conduction_system", "infer",
-           "load_conduction", "load_recipe", "run_inference", "simulated_qrs"]
+__all__ = [
+    "HeartProblem",
+    "InferenceResult",
+    "Recipe",
+    "conduction_system",
+    "infer",
+    "load_conduction",
+    "load_recipe",
+    "run_inference",
+    "simulated_qrs",
+]

@@ -13,15 +13,16 @@ def parse_speeds(text: str, field: str = "--speeds") -> dict[str, float]:
         try:
             speeds[key.strip()] = float(value)
         except ValueError:
-            raise ConfigError(f"{field}: field {key!r}: expected a number in m/s, got "
-                              f"{value!r}") from None
+            raise ConfigError(f"{field}: field {key!r}: expected a number in m/s, got {value!r}") from None
     return speeds
 
 
-def run_calibration(cell_model: str, speeds: str, dx: float, dt: float, *, purkinje_dx: float,
-                    purkinje_model: str | None, compile: bool, log=None):
+def run_calibration(
+    cell_model: str, speeds: str, dx: float, dt: float, *, purkinje_dx: float, purkinje_model: str | None, compile: bool, log=None
+):
     """Calibrate and return the :class:`~purkinfer.monodomain.calibration` result."""
     from ..monodomain.calibration import calibrate
 
-    return calibrate(cell_model, parse_speeds(speeds), dx, dt, purkinje_dx=purkinje_dx,
-                     purkinje_model=purkinje_model, compile=compile, log=log)
+    return calibrate(
+        cell_model, parse_speeds(speeds), dx, dt, purkinje_dx=purkinje_dx, purkinje_model=purkinje_model, compile=compile, log=log
+    )

@@ -11,8 +11,9 @@ from .summaries import activation_statistics
 __all__ = ["activation_statistics", "compare_conduction", "compare_conduction_to_folder"]
 
 
-def compare_conduction(subject, configurations, recipe=None, *, target=None, seed=None,
-                       out=None, stop: dict | None = None, progress: str = "auto") -> dict:
+def compare_conduction(
+    subject, configurations, recipe=None, *, target=None, seed=None, out=None, stop: dict | None = None, progress: str = "auto"
+) -> dict:
     """Infer ``target`` under each conduction configuration (names or TOMLs, e.g. ``["pk200",
     "lbbb", "rbbb"]``) with the same recipe and seed, and say which explains it best.
 
@@ -29,8 +30,7 @@ def compare_conduction(subject, configurations, recipe=None, *, target=None, see
     rows = {}
     for spec in configurations:
         folder = None if out is None else Path(out) / str(Path(str(spec)).stem)
-        result = infer(subject, recipe, spec, target=target, seed=seed, out=folder, stop=stop,
-                       progress=progress)
+        result = infer(subject, recipe, spec, target=target, seed=seed, out=folder, stop=stop, progress=progress)
         s = result.summary
         rows[s["conduction"]] = {
             "best_discrepancy": s["best_discrepancy"],
@@ -44,12 +44,12 @@ def compare_conduction(subject, configurations, recipe=None, *, target=None, see
             "best_roots": s["best_roots"],
         }
     preferred = min(rows, key=lambda k: rows[k]["median_discrepancy"])
-    return {"configurations": rows, "preferred": preferred,
-            "criterion": "lowest median discrepancy of the final population"}
+    return {"configurations": rows, "preferred": preferred, "criterion": "lowest median discrepancy of the final population"}
 
 
-def compare_conduction_to_folder(subject, configurations, out, *, recipe="lbbb", target_ecg=None,
-                                 seed: int | None = None, progress: str = "auto") -> dict:
+def compare_conduction_to_folder(
+    subject, configurations, out, *, recipe="lbbb", target_ecg=None, seed: int | None = None, progress: str = "auto"
+) -> dict:
     """The ``purkinfer compare-conduction`` job: every input (recipe, configurations, target CSV,
     output folder) checked before the subject loads; one inference folder per configuration and
     ``comparison.json`` in ``out`` (:func:`compare_conduction`'s result). Returns the preferred
@@ -64,9 +64,12 @@ def compare_conduction_to_folder(subject, configurations, out, *, recipe="lbbb",
         load_conduction(spec, recipe)
     target = ECG.from_csv(target_ecg) if target_ecg else None
     out = output_folder(out, finished="comparison.json")
-    result = compare_conduction(load_subject(subject), configurations, recipe, target=target,
-                                seed=seed, out=out, progress=progress)
+    result = compare_conduction(
+        load_subject(subject), configurations, recipe, target=target, seed=seed, out=out, progress=progress
+    )
     write_json(out / "comparison.json", result)
-    return {"preferred": result["preferred"],
-            "median_discrepancy": {k: v["median_discrepancy"] for k, v in result["configurations"].items()},
-            "lv_rv_delay_ms": {k: v["lv_rv_delay_ms"] for k, v in result["configurations"].items()}}
+    return {
+        "preferred": result["preferred"],
+        "median_discrepancy": {k: v["median_discrepancy"] for k, v in result["configurations"].items()},
+        "lv_rv_delay_ms": {k: v["lv_rv_delay_ms"] for k, v in result["configurations"].items()},
+    }

@@ -27,16 +27,40 @@ from ..config import check_keys, number
 from ..errors import ConfigError, SimulationError, where
 from ..threads import set_threads
 
-__all__ = ["CLUSTER_KEYS", "DaskBatches", "batch_client", "dashboard", "dask_batches", "dask_session",
-           "jobqueue_cluster", "loads"]
+__all__ = [
+    "CLUSTER_KEYS",
+    "DaskBatches",
+    "batch_client",
+    "dashboard",
+    "dask_batches",
+    "dask_session",
+    "jobqueue_cluster",
+    "loads",
+]
 
 #: ``[cluster]`` keys passed to dask_jobqueue's SLURMCluster / PBSCluster (their own names), plus
 #: ``max_workers`` (ours: the most workers to scale to; default one per pending task).
 CLUSTER_KEYS = {
-    "common": ("cores", "memory", "processes", "queue", "account", "walltime", "interface",
-               "local_directory", "log_directory", "job_extra_directives", "job_script_prologue",
-               "job_directives_skip", "worker_extra_args", "python", "job_name", "death_timeout",
-               "shebang", "max_workers"),
+    "common": (
+        "cores",
+        "memory",
+        "processes",
+        "queue",
+        "account",
+        "walltime",
+        "interface",
+        "local_directory",
+        "log_directory",
+        "job_extra_directives",
+        "job_script_prologue",
+        "job_directives_skip",
+        "worker_extra_args",
+        "python",
+        "job_name",
+        "death_timeout",
+        "shebang",
+        "max_workers",
+    ),
     "slurm": ("job_cpu", "job_mem"),
     "pbs": ("resource_spec", "project"),
 }
@@ -48,8 +72,7 @@ def _lines(value, source, field_name) -> list[str]:
     if isinstance(value, str):
         value = [value]
     if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
-        raise ConfigError(f"{where(source, field_name)}: expected a non-empty list of strings, got "
-                          f"{value!r}")
+        raise ConfigError(f"{where(source, field_name)}: expected a non-empty list of strings, got {value!r}")
     return value
 
 
@@ -69,10 +92,10 @@ def jobqueue_cluster(kind: str, options: dict, source: str = "<in memory>"):
             opts[key] = number(opts[key], source, f"cluster.{key}", integer=True, low=1)
     for key in ("cores", "memory"):
         if key not in opts:
-            raise ConfigError(f"{where(source, 'cluster.' + key)}: required for --scheduler "
-                              f"{kind} (e.g. cores = 8, memory = \"32GB\")")
-    for key in ("job_extra_directives", "job_script_prologue", "job_directives_skip",
-                "worker_extra_args"):
+            raise ConfigError(
+                f'{where(source, "cluster." + key)}: required for --scheduler {kind} (e.g. cores = 8, memory = "32GB")'
+            )
+    for key in ("job_extra_directives", "job_script_prologue", "job_directives_skip", "worker_extra_args"):
         if key in opts:
             opts[key] = _lines(opts[key], source, f"cluster.{key}")
     cls = dask_jobqueue.SLURMCluster if kind == "slurm" else dask_jobqueue.PBSCluster
@@ -83,9 +106,17 @@ def jobqueue_cluster(kind: str, options: dict, source: str = "<in memory>"):
 
 
 @contextlib.contextmanager
-def dask_session(client=None, scheduler: str | None = None, *, workers: int | None = None,
-                 threads_per_worker: int = 1, task_threads: int = 1, tasks: int = 1,
-                 cluster: dict | None = None, source: str = "<in memory>"):
+def dask_session(
+    client=None,
+    scheduler: str | None = None,
+    *,
+    workers: int | None = None,
+    threads_per_worker: int = 1,
+    task_threads: int = 1,
+    tasks: int = 1,
+    cluster: dict | None = None,
+    source: str = "<in memory>",
+):
     """The ``distributed.Client`` of one run: ``client`` itself when given (left open), else one
     started here and closed (with its cluster) when the block ends.
 
@@ -106,8 +137,9 @@ def dask_session(client=None, scheduler: str | None = None, *, workers: int | No
     if scheduler in (None, "local"):
         cores = os.cpu_count() or 1
         n = int(workers) if workers else max(1, cores // (threads_per_worker * task_threads))
-        started = LocalCluster(n_workers=n, threads_per_worker=threads_per_worker, processes=True,
-                               dashboard_address=None, silence_logs=40)
+        started = LocalCluster(
+            n_workers=n, threads_per_worker=threads_per_worker, processes=True, dashboard_address=None, silence_logs=40
+        )
     elif scheduler in ("slurm", "pbs"):
         started = jobqueue_cluster(scheduler, options, source)
     try:
@@ -150,15 +182,17 @@ def batch_client(scheduler, workers: int | None = None, threads_per_worker: int 
         yield scheduler
         return
     if not isinstance(scheduler, str) or not scheduler:
-        raise ConfigError(f"{where('--scheduler', 'scheduler')}: expected local or a scheduler address "
-                          f"(tcp://host:8786), got {scheduler!r}")
+        raise ConfigError(
+            f"{where('--scheduler', 'scheduler')}: expected local or a scheduler address (tcp://host:8786), got {scheduler!r}"
+        )
     if scheduler in ("slurm", "pbs"):
-        raise ConfigError(f"{where('--scheduler', 'scheduler')}: {scheduler} clusters need a [cluster] "
-                          "table; start one (purkinfer cohort, or dask_jobqueue) and pass its "
-                          "scheduler address, or use local")
+        raise ConfigError(
+            f"{where('--scheduler', 'scheduler')}: {scheduler} clusters need a [cluster] "
+            "table; start one (purkinfer cohort, or dask_jobqueue) and pass its "
+            "scheduler address, or use local"
+        )
     n = number(workers, "--workers", "--workers", integer=True, low=1) if workers is not None else os.cpu_count() or 1
-    with dask_session(None, scheduler, workers=n, threads_per_worker=threads_per_worker,
-                      source=str(scheduler)) as client:
+    with dask_session(None, scheduler, workers=n, threads_per_worker=threads_per_worker, source=str(scheduler)) as client:
         yield client
 
 
@@ -223,16 +257,20 @@ class DaskBatches:
             self._owner = owner
             self.scatters += 1
         token = uuid.uuid4().hex[:12]
-        futures = [self.client.submit(_call, self._future, method, c.clone(), self.threads,
-                                      key=f"purkinfer-batch-{k}-{token}", pure=False)
-                   for k, c in enumerate(chunks)]
+        futures = [
+            self.client.submit(
+                _call, self._future, method, c.clone(), self.threads, key=f"purkinfer-batch-{k}-{token}", pure=False
+            )
+            for k, c in enumerate(chunks)
+        ]
         try:
             return self.client.gather(futures)
         except Exception as exc:  # any worker-side failure, re-raised with context
             name = getattr(owner, "name", type(owner).__name__)
             text = (str(exc).strip().splitlines() or [""])[0]
-            raise SimulationError(f"{where(name, 'map_batches')}: a simulation batch failed on a "
-                                  f"Dask worker: {type(exc).__name__}: {text}") from exc
+            raise SimulationError(
+                f"{where(name, 'map_batches')}: a simulation batch failed on a Dask worker: {type(exc).__name__}: {text}"
+            ) from exc
         finally:
             for f in futures:
                 f.release()
@@ -247,6 +285,5 @@ class DaskBatches:
 def dask_batches(client, *, threads: int | None = 1) -> DaskBatches:
     """A :class:`DaskBatches` mapper on ``client`` (a ``distributed.Client``)."""
     if not callable(getattr(client, "scatter", None)) or not callable(getattr(client, "submit", None)):
-        raise ConfigError(f"{where('infer', 'client')}: expected a distributed.Client, got "
-                          f"{type(client).__name__}")
+        raise ConfigError(f"{where('infer', 'client')}: expected a distributed.Client, got {type(client).__name__}")
     return DaskBatches(client, threads=threads)

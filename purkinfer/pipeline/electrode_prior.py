@@ -54,8 +54,10 @@ def parse_electrode_prior(data, source: str) -> dict:
         h = number(data["jitter_mm"], source, field + ".jitter_mm", positive=True, unit="mm")
         out.update({name: (-h, h) for name in JITTER_PARAMS})
     if not out:
-        raise ConfigError(f"{where(source, field)}: no electrode parameter is inferred; give shift_mm, "
-                          "rotation_deg or jitter_mm with a half-width > 0")
+        raise ConfigError(
+            f"{where(source, field)}: no electrode parameter is inferred; give shift_mm, "
+            "rotation_deg or jitter_mm with a half-width > 0"
+        )
     return out
 
 
@@ -63,7 +65,8 @@ def usable_electrode_prior(prior: dict, movable, source: str) -> dict:
     """``prior`` restricted to the electrodes a problem's leads use (``movable``); jitter of an
     electrode no lead sees is dropped. An error naming ``prior.electrodes`` if none is used."""
     if not movable:
-        raise ConfigError(f"{where(source, 'prior.electrodes')}: the target has no precordial lead "
-                          f"({', '.join(MOVABLE_ELECTRODES)}), so no electrode it uses can move")
-    return {n: v for n, v in prior.items()
-            if n not in JITTER_PARAMS or n.split("_")[1] in movable}
+        raise ConfigError(
+            f"{where(source, 'prior.electrodes')}: the target has no precordial lead "
+            f"({', '.join(MOVABLE_ELECTRODES)}), so no electrode it uses can move"
+        )
+    return {n: v for n, v in prior.items() if n not in JITTER_PARAMS or n.split("_")[1] in movable}

@@ -31,8 +31,7 @@ def conduction_system(heart, config):
     """The :class:`purkinfer.conduction.PurkinjeSystem` a configuration asks for."""
     from ..conduction import PurkinjeSystem
 
-    return PurkinjeSystem(heart, rules=config.rules, lv_spacing_mm=config.lv_spacing_mm,
-                          rv_spacing_mm=config.rv_spacing_mm)
+    return PurkinjeSystem(heart, rules=config.rules, lv_spacing_mm=config.lv_spacing_mm, rv_spacing_mm=config.rv_spacing_mm)
 
 
 #: The ECG window (ms) when the recipe sets none: at least this, and always the target's QRS
@@ -49,10 +48,12 @@ def simulation_window(target: ECG, recipe: Recipe) -> float:
     if "duration_ms" in recipe.simulator:
         window = float(recipe.simulator["duration_ms"])
         if length > window:
-            raise ConfigError(f"{where(recipe.source, 'simulator.duration_ms')}: the target's QRS "
-                              f"lasts {length:.0f} ms, longer than this {window:.0f} ms window, so "
-                              "it would be truncated; raise duration_ms or remove it (the window "
-                              "then follows the target)")
+            raise ConfigError(
+                f"{where(recipe.source, 'simulator.duration_ms')}: the target's QRS "
+                f"lasts {length:.0f} ms, longer than this {window:.0f} ms window, so "
+                "it would be truncated; raise duration_ms or remove it (the window "
+                "then follows the target)"
+            )
         return window
     return max(MIN_WINDOW_MS, length + WINDOW_MARGIN_MS)
 
@@ -71,14 +72,14 @@ class HeartProblem(Problem):
     (fixed speeds), ``target`` (the normalised target ECG the discrepancy compares with).
     """
 
-    def __init__(self, heart, target: ECG, recipe: Recipe, conduction, system=None,
-                 name: str | None = None):
+    def __init__(self, heart, target: ECG, recipe: Recipe, conduction, system=None, name: str | None = None):
         from ..discrepancy import make_discrepancy
         from ..forward import Simulator
 
         if not isinstance(target, ECG):
-            raise ConfigError(f"{where(heart.source or heart.name, 'target')}: expected an ECG "
-                              "to fit (the subject has none: pass --target-ecg)")
+            raise ConfigError(
+                f"{where(heart.source or heart.name, 'target')}: expected an ECG to fit (the subject has none: pass --target-ecg)"
+            )
         self.heart, self.recipe, self.conduction = heart, recipe, conduction
         self.system = system if system is not None else conduction_system(heart, conduction)
         keep, self.delayed = self._block(heart, recipe, conduction)
@@ -88,8 +89,11 @@ class HeartProblem(Problem):
         if conduction.block_delay_ms is not None:  # a partial block with a known delay
             self.candidate_times = self.candidate_times + conduction.block_delay_ms * self.delayed
         new_index = np.cumsum(keep) - 1
-        neighbours = [new_index[np.asarray(n)[keep[np.asarray(n)]]] if len(n) else np.zeros(0, np.int64)
-                      for n, kept in zip(self.system.candidate_neighbours, keep) if kept]
+        neighbours = [
+            new_index[np.asarray(n)[keep[np.asarray(n)]]] if len(n) else np.zeros(0, np.int64)
+            for n, kept in zip(self.system.candidate_neighbours, keep)
+            if kept
+        ]
         k = len(self.candidates)
         self.infers_delay = recipe.bundle_delay_ms is not None
         self._delay_col = len(recipe.inferred)  # bundle_delay_ms follows the speeds
@@ -107,31 +111,37 @@ class HeartProblem(Problem):
         self.electrode_columns = [names.index(n) for n in electrode_prior]
         self.electrode_slots = torch.tensor([ELECTRODE_PARAMS.index(n) for n in electrode_prior], dtype=torch.long)
         orderings = [parse_ordering(t, list(names), recipe.source) for t in recipe.orderings]
-        prior = JointPrior(layout, BoxPrior(low, high, orderings, names),  # roots: per ventricle if asked
-                           root_set_prior(recipe.roots, self.candidate_ventricle, recipe.source, heart.name))
+        prior = JointPrior(
+            layout,
+            BoxPrior(low, high, orderings, names),  # roots: per ventricle if asked
+            root_set_prior(recipe.roots, self.candidate_ventricle, recipe.source, heart.name),
+        )
         self.fixed = recipe.fixed
         sim_opts = dict(recipe.simulator)
         batch_size = int(sim_opts.pop("batch_size", 128))
         sim_opts["duration_ms"] = simulation_window(target, recipe)
-        target = target if target.batch == 1 else ECG(target.data[:1], target.leads,
-                                                      target.sampling_hz, target.source)
+        target = target if target.batch == 1 else ECG(target.data[:1], target.leads, target.sampling_hz, target.source)
         self.raw_target = target  # as given (before filtering and normalisation)
-        self.simulator = Simulator(heart, target.leads, target, sampling_hz=target.sampling_hz,
-                                   **sim_opts)
+        self.simulator = Simulator(heart, target.leads, target, sampling_hz=target.sampling_hz, **sim_opts)
         self.target = self.simulator.target
         spec = dict(recipe.discrepancy)
         disc_name = spec["name"]
-        if disc_name == "paper-dtw" and "mesh_volume_ml" not in spec and \
-                heart.tetrahedra is not None:
+        if disc_name == "paper-dtw" and "mesh_volume_ml" not in spec and heart.tetrahedra is not None:
             spec["mesh_volume_ml"] = float(heart.volume_ml)
         self.metric = make_discrepancy(spec, self.target)
         self._pcc = make_discrepancy("pcc", self.target)
-        super().__init__(prior, self.simulate_batch, self._score,
-                         root_neighbours=neighbours,
-                         differentiable=self.metric.differentiable, batch_size=batch_size,
-                         name=name or f"{heart.name}/{conduction.name}",
-                         root_labels=self.candidates, root_times=self.candidate_times,
-                         fixed=self.fixed)
+        super().__init__(
+            prior,
+            self.simulate_batch,
+            self._score,
+            root_neighbours=neighbours,
+            differentiable=self.metric.differentiable,
+            batch_size=batch_size,
+            name=name or f"{heart.name}/{conduction.name}",
+            root_labels=self.candidates,
+            root_times=self.candidate_times,
+            fixed=self.fixed,
+        )
         self.speed_index = torch.tensor([SPEED_NAMES.index(n) for n in recipe.inferred])
         self._delayed_node = torch.zeros(heart.n_nodes + 1, dtype=torch.float64)
         self._delayed_node[torch.from_numpy(self.candidates)] = torch.from_numpy(self.delayed.astype(float))
@@ -153,12 +163,13 @@ class HeartProblem(Problem):
         configuration's block, and which of those fire late (partial block)."""
         system = self.system
         cands = np.asarray(system.candidates)
-        hit = conduction.blocked_candidates(system.candidate_ventricle, np.asarray(heart.ab)[cands],
-                                            np.asarray(heart.rt)[cands])
+        hit = conduction.blocked_candidates(system.candidate_ventricle, np.asarray(heart.ab)[cands], np.asarray(heart.rt)[cands])
         partial = conduction.block_delay_ms is not None or recipe.bundle_delay_ms is not None
         if recipe.bundle_delay_ms is not None and conduction.block == "none":
-            raise ConfigError(f"{where(recipe.source, 'prior.bundle_delay_ms')}: a bundle delay needs a "
-                              f"conduction block; {conduction.name} has none (use lbbb, rbbb, lafb or lpfb)")
+            raise ConfigError(
+                f"{where(recipe.source, 'prior.bundle_delay_ms')}: a bundle delay needs a "
+                f"conduction block; {conduction.name} has none (use lbbb, rbbb, lafb or lpfb)"
+            )
         keep = np.ones(len(cands), dtype=bool) if partial else ~hit
         if not keep.any():
             raise ConfigError(f"{where(conduction.source, 'block')}: {conduction.block} leaves no candidate root")
@@ -168,19 +179,17 @@ class HeartProblem(Problem):
     def speeds(self, theta: torch.Tensor) -> torch.Tensor:
         """(B, 5) speeds in SPEED_NAMES order (mm/ms) from θ (autograd flows through)."""
         b = theta.shape[0]
-        base = torch.tensor([self.fixed.get(n, math.nan) for n in SPEED_NAMES],
-                            dtype=theta.dtype).expand(b, -1).clone()
-        cont = self.layout.continuous_part(theta)[:, :len(self.speed_index)]
+        base = torch.tensor([self.fixed.get(n, math.nan) for n in SPEED_NAMES], dtype=theta.dtype).expand(b, -1).clone()
+        cont = self.layout.continuous_part(theta)[:, : len(self.speed_index)]
         return base.index_copy(1, self.speed_index, cont)
 
     def roots(self, theta: torch.Tensor):
         """Padded (B, R) root nodes (mesh indices, -1 padding) and their times (B, R) ms (with an
         inferred bundle delay added to the roots behind a partially blocked bundle)."""
-        nodes, times = indicator_to_padded(self.layout.roots_part(theta), self.candidates,
-                                           self.candidate_times)
+        nodes, times = indicator_to_padded(self.layout.roots_part(theta), self.candidates, self.candidate_times)
         if self.infers_delay:
             col = self._delay_col
-            delay = self.layout.continuous_part(theta)[:, col:col + 1].detach().to(torch.float64)
+            delay = self.layout.continuous_part(theta)[:, col : col + 1].detach().to(torch.float64)
             times = times + delay * self._delayed_node[nodes.clamp(min=0)] * (nodes >= 0)
         return nodes, times
 
@@ -195,8 +204,9 @@ class HeartProblem(Problem):
 
     def theta_from(self, speeds: dict, root_nodes) -> torch.Tensor:
         """θ (1, D+K) from a dict of inferred speeds and a list of candidate mesh nodes."""
-        cont = torch.tensor([[float(speeds[n]) for n in self.layout.continuous]],
-                            dtype=torch.float64)  # bundle_delay_ms, if inferred, rides in speeds
+        cont = torch.tensor(
+            [[float(speeds[n]) for n in self.layout.continuous]], dtype=torch.float64
+        )  # bundle_delay_ms, if inferred, rides in speeds
         return self.layout.join(cont, padded_to_indicator([list(root_nodes)], self.candidates))
 
     # ------------------------------------------------------------------ simulation
@@ -207,8 +217,7 @@ class HeartProblem(Problem):
         sim = self.simulator.simulate(speeds, nodes, times.to(torch.float32), self.electrodes(theta))
         t = sim.ecg.samples
         fs = self.simulator.sampling_hz
-        lengths = torch.clamp(torch.round(sim.qrs_duration_ms.detach().to(torch.float64)
-                                          * fs / 1000.0).long() + 1, 2, t)
+        lengths = torch.clamp(torch.round(sim.qrs_duration_ms.detach().to(torch.float64) * fs / 1000.0).long() + 1, 2, t)
         return sim, lengths
 
     def activation(self, theta_row: torch.Tensor) -> Activation:
@@ -219,8 +228,7 @@ class HeartProblem(Problem):
         keep = nodes[0] >= 0
         el = self.electrodes(theta)
         electrodes = {} if el is None else {ELECTRODE_PARAMS[i]: float(el[0, i]) for i in self.electrode_slots.tolist()}
-        return Activation(dict(zip(SPEED_NAMES, speeds)), nodes[0][keep].numpy(),
-                          times[0][keep].numpy(), electrodes)
+        return Activation(dict(zip(SPEED_NAMES, speeds)), nodes[0][keep].numpy(), times[0][keep].numpy(), electrodes)
 
     def simulate_batch(self, theta):
         """(normalised simulated ECG, QRS lengths (B,) samples) of θ (B, D+K): what the
@@ -239,7 +247,7 @@ class HeartProblem(Problem):
         step = self.batch_size or theta.shape[0]
         with torch.no_grad():
             for a in range(0, theta.shape[0], step):
-                ecg, lengths = self.simulate_batch(theta[a:a + step])
+                ecg, lengths = self.simulate_batch(theta[a : a + step])
                 # the "pcc" discrepancy is 1 - lead-averaged PCC
                 out.append(1.0 - self._pcc(ecg, lengths=lengths).to(torch.float64))
         return torch.cat(out)

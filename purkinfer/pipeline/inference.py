@@ -49,10 +49,21 @@ class InferenceResult:
         return self.activation(self.posterior.best_index())
 
 
-def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Path | None = None,
-                  *, seed=None, resume: bool = False, progress: str = "auto",
-                  subject_name: str = "", system=None, extra_summary: dict | None = None,
-                  client=None) -> InferenceResult:
+def run_inference(
+    heart,
+    target: ECG,
+    recipe: Recipe,
+    conduction,
+    out: str | Path | None = None,
+    *,
+    seed=None,
+    resume: bool = False,
+    progress: str = "auto",
+    subject_name: str = "",
+    system=None,
+    extra_summary: dict | None = None,
+    client=None,
+) -> InferenceResult:
     """Run one inference; with ``out``, checkpoint into it and write its files. ``client``: a
     ``distributed.Client`` whose workers simulate the batches (the heart is sent once per worker;
     same posterior as in-process, see :mod:`.distributed`); None: in-process."""
@@ -65,17 +76,26 @@ def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Pat
     problem = HeartProblem(heart, target, recipe, conduction, system=system)
     setup_s = time.perf_counter() - start
     sampler = recipe.make_sampler()
-    identity = {"recipe": repr({k: v for k, v in recipe.sampler_spec().items() if k != "stop"}),
-                "conduction": conduction.name,
-                "target": float(torch.as_tensor(problem.target.data).double().abs().sum())}
+    identity = {
+        "recipe": repr({k: v for k, v in recipe.sampler_spec().items() if k != "stop"}),
+        "conduction": conduction.name,
+        "target": float(torch.as_tensor(problem.target.data).double().abs().sum()),
+    }
     mapper = None
     if client is not None:
         from .distributed import dask_batches
 
         mapper = problem.map_batches = dask_batches(client)
     try:
-        posterior = run(problem, sampler, seed, checkpoint=None if out is None else
-                        out / "checkpoint.pt", resume=resume, progress=progress, identity=identity)
+        posterior = run(
+            problem,
+            sampler,
+            seed,
+            checkpoint=None if out is None else out / "checkpoint.pt",
+            resume=resume,
+            progress=progress,
+            identity=identity,
+        )
     finally:
         if mapper is not None:
             problem.map_batches = None
@@ -104,8 +124,7 @@ def run_inference(heart, target: ECG, recipe: Recipe, conduction, out: str | Pat
         "best_pcc": float(pcc[best]),
         "population_pcc_mean": float(pcc.mean()),
         "population_pcc_std": float(pcc.std(unbiased=False)),
-        "best_speeds": dict(zip(problem.layout.continuous,
-                                posterior.continuous[best].tolist())),
+        "best_speeds": dict(zip(problem.layout.continuous, posterior.continuous[best].tolist())),
         "posterior_mean_speeds": posterior.mean(),
         "best_roots": [int(n) for n in posterior.root_nodes_of(best)],
         "best_root_times_ms": [float(t) for t in posterior.root_times_of(best)],
@@ -145,7 +164,7 @@ def plot_best_ecg(problem: HeartProblem, posterior, path, summary=None):
     from ..plotting import plot_ecgs
 
     best = posterior.best_index()
-    ecg, lengths = problem.simulate_batch(posterior.theta[best:best + 1])
+    ecg, lengths = problem.simulate_batch(posterior.theta[best : best + 1])
     n = int(lengths[0])
     sim = ECG(ecg.data[:, :, :n].detach(), ecg.leads, ecg.sampling_hz, "best particle")
     title = "best particle"
@@ -176,9 +195,20 @@ def root_segment_density(problem: HeartProblem, posterior):
     return out
 
 
-def infer(subject, recipe=None, conduction=None, *, target=None, seed=None, out=None,
-          stop: dict | None = None, resume: bool = False, progress: str = "auto",
-          extra_summary: dict | None = None, client=None) -> InferenceResult:
+def infer(
+    subject,
+    recipe=None,
+    conduction=None,
+    *,
+    target=None,
+    seed=None,
+    out=None,
+    stop: dict | None = None,
+    resume: bool = False,
+    progress: str = "auto",
+    extra_summary: dict | None = None,
+    client=None,
+) -> InferenceResult:
     """Infer root nodes and conduction speeds of a subject from its ECG.
 
     Args:
@@ -214,15 +244,27 @@ def infer(subject, recipe=None, conduction=None, *, target=None, seed=None, out=
         subject = load_subject(subject)
     target = target if target is not None else subject.ecg
     if target is None:
-        raise ConfigError(f"{where(subject.name, 'ecg')}: the subject has no target ECG; pass "
-                          "a target (--target-ecg ECG.csv, e.g. the ecg.csv `purkinfer "
-                          "simulate` writes)")
+        raise ConfigError(
+            f"{where(subject.name, 'ecg')}: the subject has no target ECG; pass "
+            "a target (--target-ecg ECG.csv, e.g. the ecg.csv `purkinfer "
+            "simulate` writes)"
+        )
     from .distributed import batch_client
 
     with batch_client(client) as dask_client:
-        return run_inference(subject.heart, target, recipe, conduction, out, seed=seed,
-                             resume=resume, progress=progress, subject_name=subject.name,
-                             extra_summary=extra_summary, client=dask_client)
+        return run_inference(
+            subject.heart,
+            target,
+            recipe,
+            conduction,
+            out,
+            seed=seed,
+            resume=resume,
+            progress=progress,
+            subject_name=subject.name,
+            extra_summary=extra_summary,
+            client=dask_client,
+        )
 
 
 def announce(out: Path, resume: bool, overwrite: bool) -> None:
@@ -239,8 +281,7 @@ def announce(out: Path, resume: bool, overwrite: bool) -> None:
         it = int(load_checkpoint(ckpt)["state"]["iteration"])
         print(f"purkinfer: resuming {ckpt} at iteration {it}", file=sys.stderr)
     elif resume:
-        print(f"purkinfer: nothing to resume in {out} (no checkpoint.pt): starting a fresh run",
-              file=sys.stderr)
+        print(f"purkinfer: nothing to resume in {out} (no checkpoint.pt): starting a fresh run", file=sys.stderr)
     else:
         print(f"purkinfer: starting a fresh run in {out}", file=sys.stderr)
 
@@ -263,9 +304,20 @@ def load_target(path) -> tuple[ECG, dict]:
     return ecg, {}
 
 
-def infer_to_folder(subject, out, *, recipe=None, conduction=None, target_ecg=None,
-                    seed: int | None = None, resume: bool = False, overwrite: bool = False,
-                    progress: str = "auto", scheduler=None, workers: int | None = None) -> dict:
+def infer_to_folder(
+    subject,
+    out,
+    *,
+    recipe=None,
+    conduction=None,
+    target_ecg=None,
+    seed: int | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: str = "auto",
+    scheduler=None,
+    workers: int | None = None,
+) -> dict:
     """The ``purkinfer infer`` job: recipe, conduction, target (``target_ecg``: a QRS CSV or a
     raw record, see :func:`load_target`) and the output folder ``out`` are checked before the
     subject (a spec or a :class:`~purkinfer.subjects.Subject`) loads; a folder holding a
@@ -283,9 +335,22 @@ def infer_to_folder(subject, out, *, recipe=None, conduction=None, target_ecg=No
     out = output_folder(out, finished="summary.json", overwrite=overwrite, resume=resume)
     announce(out, resume, overwrite)
     with batch_client(scheduler, workers) as client:
-        result = infer(subject, recipe, conduction, target=target, seed=seed, out=out,
-                       resume=resume, progress=progress, extra_summary=prepared, client=client)
+        result = infer(
+            subject,
+            recipe,
+            conduction,
+            target=target,
+            seed=seed,
+            out=out,
+            resume=resume,
+            progress=progress,
+            extra_summary=prepared,
+            client=client,
+        )
     if result.summary["time_capped"]:
-        print(f"purkinfer: note: the time cap ended this run ({result.summary['stop_reason']}); "
-              "its result depends on machine speed and is not reproducible", file=sys.stderr)
+        print(
+            f"purkinfer: note: the time cap ended this run ({result.summary['stop_reason']}); "
+            "its result depends on machine speed and is not reproducible",
+            file=sys.stderr,
+        )
     return result.summary

@@ -20,13 +20,20 @@ def subject_info(subject) -> dict:
         "rv_endocardium_nodes": int(heart.rv_endocardium.sum()),
         "volume_ml": round(heart.volume_ml, 3) if heart.tetrahedra is not None else None,
         "electrodes": list(heart.electrodes),
-        "ecg": None if ecg is None else {
-            "leads": list(ecg.leads), "samples": ecg.samples, "sampling_hz": float(ecg.sampling_hz),
+        "ecg": None
+        if ecg is None
+        else {
+            "leads": list(ecg.leads),
+            "samples": ecg.samples,
+            "sampling_hz": float(ecg.sampling_hz),
         },
         "mesh": subject.info.get("mesh"),  # quality report when the loader built the tetrahedra
         "quality": mesh_quality(heart),
-        **{k: subject.info[k] for k in ("elements", "joined", "fibres", "fibre_agreement_with_rule_based_deg",
-                                        "landmarks", "regions") if k in subject.info},
+        **{
+            k: subject.info[k]
+            for k in ("elements", "joined", "fibres", "fibre_agreement_with_rule_based_deg", "landmarks", "regions")
+            if k in subject.info
+        },
     }
 
 
@@ -37,5 +44,4 @@ def export_heart(subject, out: str | Path) -> str:
 
     heart = subject.heart
     path = write_heart_vtu(heart, out)
-    return (f"wrote {path}: {heart.n_nodes} nodes, {heart.n_tetrahedra} tetrahedra, "
-            f"point fields {' '.join(HEART_POINT_FIELDS)}")
+    return f"wrote {path}: {heart.n_nodes} nodes, {heart.n_tetrahedra} tetrahedra, point fields {' '.join(HEART_POINT_FIELDS)}"

@@ -32,27 +32,32 @@ SOURCE = "compare-models"
 def _check_inputs(configurations, recipe: Recipe, seeds, epsilon) -> tuple[list, list, list]:
     """(specs, names, seeds) checked before any work."""
     if isinstance(configurations, (str, Path)) or not hasattr(configurations, "__iter__"):
-        raise ConfigError(f"{where(SOURCE, 'conduction')}: expected a list of configurations "
-                          f"(names or TOMLs), got {configurations!r}")
+        raise ConfigError(
+            f"{where(SOURCE, 'conduction')}: expected a list of configurations (names or TOMLs), got {configurations!r}"
+        )
     specs = list(configurations)
     if len(specs) < 2:
-        raise ConfigError(f"{where(SOURCE, 'conduction')}: expected at least 2 configurations to "
-                          f"compare, got {len(specs)} ({[str(s) for s in specs]})")
+        raise ConfigError(
+            f"{where(SOURCE, 'conduction')}: expected at least 2 configurations to "
+            f"compare, got {len(specs)} ({[str(s) for s in specs]})"
+        )
     names, stems = [], []
     for i, spec in enumerate(specs):
         if not isinstance(spec, (str, Path)):
-            raise ConfigError(f"{where(SOURCE, f'conduction[{i}]')}: expected a shipped name or a "
-                              f"TOML path, got {type(spec).__name__}")
+            raise ConfigError(
+                f"{where(SOURCE, f'conduction[{i}]')}: expected a shipped name or a TOML path, got {type(spec).__name__}"
+            )
         names.append(load_conduction(spec, recipe).name)
         stems.append(Path(str(spec)).stem)
     for label, values in (("names", names), ("file names", stems)):
         if len(set(values)) != len(values):
-            raise ConfigError(f"{where(SOURCE, 'conduction')}: configurations must have distinct "
-                              f"{label}, got {values}")
+            raise ConfigError(f"{where(SOURCE, 'conduction')}: configurations must have distinct {label}, got {values}")
     if recipe.sampler not in EVIDENCE_SAMPLERS:
-        raise ConfigError(f"{where(recipe.source, 'sampler.name')}: model choice needs one of "
-                          f"{list(EVIDENCE_SAMPLERS)} (their history carries the evidence), got "
-                          f"{recipe.sampler!r}")
+        raise ConfigError(
+            f"{where(recipe.source, 'sampler.name')}: model choice needs one of "
+            f"{list(EVIDENCE_SAMPLERS)} (their history carries the evidence), got "
+            f"{recipe.sampler!r}"
+        )
     seeds = [recipe.seed] if seeds is None else list(seeds)
     if not seeds:
         raise ConfigError(f"{where(SOURCE, 'seeds')}: expected at least one seed")
@@ -64,9 +69,19 @@ def _check_inputs(configurations, recipe: Recipe, seeds, epsilon) -> tuple[list,
     return specs, names, seeds
 
 
-def compare_models(subject, configurations, recipe=None, *, target=None, seeds=None, out=None,
-                   epsilon=None, model_prior: dict | None = None, stop: dict | None = None,
-                   progress: str = "auto") -> dict:
+def compare_models(
+    subject,
+    configurations,
+    recipe=None,
+    *,
+    target=None,
+    seeds=None,
+    out=None,
+    epsilon=None,
+    model_prior: dict | None = None,
+    stop: dict | None = None,
+    progress: str = "auto",
+) -> dict:
     """Posterior probabilities of conduction configurations for one target.
 
     Args:
@@ -98,12 +113,11 @@ def compare_models(subject, configurations, recipe=None, *, target=None, seeds=N
     with tempfile.TemporaryDirectory(prefix="purkinfer-models-") as scratch:
         root = Path(scratch) if out is None else Path(out)
         for seed in seeds:
-            compare_conduction(subject, specs, recipe, target=target, seed=seed,
-                               out=root / f"seed-{seed}", stop=stop, progress=progress)
-        folders = {n: [root / f"seed-{seed}" / Path(str(spec)).stem for seed in seeds]
-                   for n, spec in zip(names, specs)}
-        summary = model_choice_from_folders(folders, epsilon=epsilon, model_prior=model_prior,
-                                            extra={"recipe": recipe.source})
+            compare_conduction(
+                subject, specs, recipe, target=target, seed=seed, out=root / f"seed-{seed}", stop=stop, progress=progress
+            )
+        folders = {n: [root / f"seed-{seed}" / Path(str(spec)).stem for seed in seeds] for n, spec in zip(names, specs)}
+        summary = model_choice_from_folders(folders, epsilon=epsilon, model_prior=model_prior, extra={"recipe": recipe.source})
         if out is None:
             summary["runs"] = {}
         else:
@@ -117,8 +131,7 @@ def _mean(values) -> float | None:
     return float(np.mean(values)) if values else None
 
 
-def model_choice_from_folders(folders, *, epsilon=None, model_prior: dict | None = None,
-                              extra: dict | None = None) -> dict:
+def model_choice_from_folders(folders, *, epsilon=None, model_prior: dict | None = None, extra: dict | None = None) -> dict:
     """Model choice from finished inference folders (as ``purkinfer infer`` or
     ``compare-conduction`` write them): ``folders`` maps a configuration name to its folders,
     one per independent repeat (seed). The runs must share the recipe (its sampler ``smc-abc``
@@ -128,8 +141,10 @@ def model_choice_from_folders(folders, *, epsilon=None, model_prior: dict | None
     from ..infer.posterior import Posterior
 
     if not hasattr(folders, "items") or len(folders) < 2:
-        raise ConfigError(f"{where(SOURCE, 'conduction')}: expected at least 2 configurations to "
-                          f"compare, got {len(folders) if hasattr(folders, '__len__') else folders!r}")
+        raise ConfigError(
+            f"{where(SOURCE, 'conduction')}: expected at least 2 configurations to "
+            f"compare, got {len(folders) if hasattr(folders, '__len__') else folders!r}"
+        )
     names = [str(n) for n in folders]
     check_model_prior(model_prior, names, SOURCE)
     runs, summaries = {}, {}
@@ -140,23 +155,28 @@ def model_choice_from_folders(folders, *, epsilon=None, model_prior: dict | None
         for path, post in zip(paths, runs[name]):
             file = path / "summary.json"
             if not file.is_file():
-                raise ConfigError(f"{where(str(file), 'summary')}: file not found; is {path} a "
-                                  "finished inference folder?")
-            summaries[name].append({**json.loads(file.read_text()),
-                                    "median_discrepancy": float(post.discrepancy.median())})
+                raise ConfigError(f"{where(str(file), 'summary')}: file not found; is {path} a finished inference folder?")
+            summaries[name].append({**json.loads(file.read_text()), "median_discrepancy": float(post.discrepancy.median())})
     for key in ("subject", "window_ms", "leads_fitted"):
         values = {json.dumps(s.get(key)) for n in names for s in summaries[n]}
         if len(values) > 1:
-            raise SimulationError(f"{where(SOURCE, key)}: the runs differ in {key} ({sorted(values)}), "
-                                  "so their discrepancies (and evidence) are not comparable")
+            raise SimulationError(
+                f"{where(SOURCE, key)}: the runs differ in {key} ({sorted(values)}), "
+                "so their discrepancies (and evidence) are not comparable"
+            )
     choice = model_probabilities(runs, epsilon=epsilon, prior=model_prior, source=SOURCE)
     return {**_summary(choice, summaries, names), **(extra or {})}
 
 
 def _summary(choice, summaries, names) -> dict:
     first = summaries[names[0]][0]
-    delay = {n: {k: _mean([s["activation"][k]["lv_rv_delay_ms"] for s in summaries[n]])
-                 for k in ("best", "posterior_mean", "posterior_std")} for n in names}
+    delay = {
+        n: {
+            k: _mean([s["activation"][k]["lv_rv_delay_ms"] for s in summaries[n]])
+            for k in ("best", "posterior_mean", "posterior_std")
+        }
+        for n in names
+    }
     return {
         "subject": first["subject"],
         "sampler": first["sampler"],
@@ -165,18 +185,25 @@ def _summary(choice, summaries, names) -> dict:
         "probabilities": choice.probabilities,
         "mc_error": choice.mc_error,
         "mc_error_method": choice.mc_error_method,
-        "mc_error_note": ("binomial: the within-run error of the surviving fractions, a lower bound (it ignores "
-                          "the correlation MCMC copies leave); repeats: the spread over seeds, which was the "
-                          "larger one on real hearts. Give two or more seeds when the error matters."),
+        "mc_error_note": (
+            "binomial: the within-run error of the surviving fractions, a lower bound (it ignores "
+            "the correlation MCMC copies leave); repeats: the spread over seeds, which was the "
+            "larger one on real hearts. Give two or more seeds when the error matters."
+        ),
         "preferred": max(choice.probabilities, key=choice.probabilities.get),
         "model_prior": choice.prior,
         "epsilon": choice.epsilon,
         "epsilon_rule": choice.epsilon_rule,
-        "evidence": {n: {"evidence": choice.evidence[n], "log_evidence": choice.log_evidence_mean[n],
-                         "mc_error": choice.evidence_mc_error[n],
-                         "log_evidence_per_seed": choice.to_dict()["log_evidence"][n]} for n in names},
-        "final_tolerances": {n: [t if math.isfinite(t) else None for t in v]
-                             for n, v in choice.final_tolerances.items()},
+        "evidence": {
+            n: {
+                "evidence": choice.evidence[n],
+                "log_evidence": choice.log_evidence_mean[n],
+                "mc_error": choice.evidence_mc_error[n],
+                "log_evidence_per_seed": choice.to_dict()["log_evidence"][n],
+            }
+            for n in names
+        },
+        "final_tolerances": {n: [t if math.isfinite(t) else None for t in v] for n, v in choice.final_tolerances.items()},
         "best_pcc": {n: max(s["best_pcc"] for s in summaries[n]) for n in names},
         "mean_pcc": {n: _mean([s["population_pcc_mean"] for s in summaries[n]]) for n in names},
         "best_discrepancy": {n: min(s["best_discrepancy"] for s in summaries[n]) for n in names},
@@ -186,9 +213,9 @@ def _summary(choice, summaries, names) -> dict:
         "simulations": {n: [s["simulations"] for s in summaries[n]] for n in names},
         "window_ms": first["window_ms"],
         "method": "ABC evidence Z(eps) = P(D <= eps | configuration) from separate SMC-ABC runs "
-                  "(product of surviving fractions), at a common eps; probabilities ∝ prior × Z; "
-                  "Monte Carlo error by the delta method from the larger of the spread over seeds "
-                  "and the binomial error of the surviving fractions",
+        "(product of surviving fractions), at a common eps; probabilities ∝ prior × Z; "
+        "Monte Carlo error by the delta method from the larger of the spread over seeds "
+        "and the binomial error of the surviving fractions",
     }
 
 
@@ -214,8 +241,7 @@ def plot_probabilities(summary: dict, path) -> Path:
     x = np.arange(len(names))
     ax.bar(x, p, yerr=err, capsize=6, color="tab:blue", alpha=0.8)
     for i, n in enumerate(names):
-        ax.text(x[i], min(p[i] + err[i], 1.0) + 0.02, f"best PCC {summary['best_pcc'][n]:.2f}",
-                ha="center", fontsize=8)
+        ax.text(x[i], min(p[i] + err[i], 1.0) + 0.02, f"best PCC {summary['best_pcc'][n]:.2f}", ha="center", fontsize=8)
     ax.set_xticks(x, names)
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("posterior probability (± 1 MC error)")
@@ -239,8 +265,7 @@ def _parse_prior(items) -> dict | None:
         except ValueError:
             out[name] = None
         if out[name] is None:
-            raise ConfigError(f"{where(SOURCE, '--model-prior')}: expected NAME=PROBABILITY, got "
-                              f"{item!r}")
+            raise ConfigError(f"{where(SOURCE, '--model-prior')}: expected NAME=PROBABILITY, got {item!r}")
     return out
 
 
@@ -251,13 +276,22 @@ def _parse_epsilon(value):
     try:
         return float(value)
     except (TypeError, ValueError):
-        raise ConfigError(f"{where(SOURCE, '--epsilon')}: expected a positive number, 'max' or "
-                          f"'min', got {value!r}") from None
+        raise ConfigError(f"{where(SOURCE, '--epsilon')}: expected a positive number, 'max' or 'min', got {value!r}") from None
 
 
-def compare_models_to_folder(subject, configurations, out, *, recipe="quick", seeds=None,
-                             target_ecg=None, epsilon=None, model_prior=None, overwrite: bool = False,
-                             progress: str = "auto") -> dict:
+def compare_models_to_folder(
+    subject,
+    configurations,
+    out,
+    *,
+    recipe="quick",
+    seeds=None,
+    target_ecg=None,
+    epsilon=None,
+    model_prior=None,
+    overwrite: bool = False,
+    progress: str = "auto",
+) -> dict:
     """The ``purkinfer compare-models`` job: every input checked before the subject loads, then
     :func:`compare_models` into ``out`` (``summary.json``, ``probabilities.png``; a finished
     folder is refused unless ``overwrite``).
@@ -276,6 +310,15 @@ def compare_models_to_folder(subject, configurations, out, *, recipe="quick", se
     check_model_prior(prior, names, SOURCE)
     target, _ = load_target(target_ecg) if target_ecg else (None, {})
     out = output_folder(out, finished="summary.json", overwrite=overwrite)
-    summary = compare_models(load_subject(subject), specs, recipe, target=target, seeds=seeds,
-                             out=out, epsilon=epsilon, model_prior=prior, progress=progress)
+    summary = compare_models(
+        load_subject(subject),
+        specs,
+        recipe,
+        target=target,
+        seeds=seeds,
+        out=out,
+        epsilon=epsilon,
+        model_prior=prior,
+        progress=progress,
+    )
     return {k: summary[k] for k in ("probabilities", "mc_error", "preferred", "epsilon", "best_pcc")}

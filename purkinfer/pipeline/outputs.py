@@ -16,14 +16,14 @@ def _check_writable(folder: Path, field: str) -> None:
     try:
         fd, probe = tempfile.mkstemp(dir=folder, prefix=".purkinfer-write-test-")
     except OSError as exc:
-        raise OutputError(f"{folder}: field {field!r}: cannot write into this folder "
-                          f"({exc.strerror or exc})") from None
+        raise OutputError(f"{folder}: field {field!r}: cannot write into this folder ({exc.strerror or exc})") from None
     os.close(fd)
     os.unlink(probe)
 
 
-def output_folder(path, *, field: str = "--out", finished: str | None = None,
-                  overwrite: bool = False, resume: bool = False) -> Path:
+def output_folder(
+    path, *, field: str = "--out", finished: str | None = None, overwrite: bool = False, resume: bool = False
+) -> Path:
     """Create (if needed) and check the output folder ``path`` before any work.
 
     ``finished``: a file whose presence marks a finished result (e.g. ``summary.json``); such a
@@ -31,18 +31,18 @@ def output_folder(path, *, field: str = "--out", finished: str | None = None,
     """
     path = Path(path)
     if path.exists() and not path.is_dir():
-        raise OutputError(f"{path}: field {field!r}: exists and is a file; expected a folder "
-                          "(give a new or existing folder)")
+        raise OutputError(f"{path}: field {field!r}: exists and is a file; expected a folder (give a new or existing folder)")
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{path}: field {field!r}: cannot create this folder "
-                          f"({exc.strerror or exc})") from None
+        raise OutputError(f"{path}: field {field!r}: cannot create this folder ({exc.strerror or exc})") from None
     _check_writable(path, field)
     if finished and (path / finished).exists() and not (overwrite or resume):
-        raise OutputError(f"{path}: field {field!r}: holds a finished result ({finished}); pass "
-                          "--overwrite to replace it, --resume to continue it, or choose "
-                          "another folder")
+        raise OutputError(
+            f"{path}: field {field!r}: holds a finished result ({finished}); pass "
+            "--overwrite to replace it, --resume to continue it, or choose "
+            "another folder"
+        )
     return path
 
 
@@ -53,8 +53,7 @@ def output_file(path, *, field: str = "OUT", suffixes: tuple[str, ...] = ()) -> 
     if path.is_dir():
         raise OutputError(f"{path}: field {field!r}: is a folder; expected a file name")
     if suffixes and path.suffix.lower() not in suffixes:
-        raise OutputError(f"{path}: field {field!r}: expected a file ending in "
-                          f"{' or '.join(suffixes)}")
+        raise OutputError(f"{path}: field {field!r}: expected a file ending in {' or '.join(suffixes)}")
     output_folder(path.parent if str(path.parent) else Path("."), field=field)
     return path
 

@@ -41,10 +41,8 @@ def activations(post, index) -> list[Activation]:
     out = []
     for i in np.asarray(index):
         speeds = dict(post.fixed)
-        speeds.update({n: float(v) for n, v in zip(post.layout.continuous, post.continuous[i].tolist())
-                       if n in ALL_SPEEDS})
-        electrodes = {n: float(v) for n, v in zip(post.layout.continuous, post.continuous[i].tolist())
-                      if n in ELECTRODE_PARAMS}
+        speeds.update({n: float(v) for n, v in zip(post.layout.continuous, post.continuous[i].tolist()) if n in ALL_SPEEDS})
+        electrodes = {n: float(v) for n, v in zip(post.layout.continuous, post.continuous[i].tolist()) if n in ELECTRODE_PARAMS}
         out.append(Activation(speeds, post.root_nodes_of(i), post.root_times_of(i), electrodes))
     return out
 
@@ -72,8 +70,9 @@ def weighted_quantiles(x: np.ndarray, q, weights=None, axis: int = 0) -> np.ndar
     return out.reshape((len(np.atleast_1d(q)),) + xs.shape[1:])
 
 
-def predictive(heart, post, target: ECG | None = None, *, particles: int | None = None, seed: int = 0,
-               batch_size: int = 512) -> dict:
+def predictive(
+    heart, post, target: ECG | None = None, *, particles: int | None = None, seed: int = 0, batch_size: int = 512
+) -> dict:
     """Posterior predictive of ``post`` on ``heart``: ECGs normalised as in the inference (the
     target's polarities) and LAT maps of K particles, and their summaries.
 
@@ -90,7 +89,7 @@ def predictive(heart, post, target: ECG | None = None, *, particles: int | None 
     sim = Simulator(heart, target=target, duration_ms=duration)
     ecgs, lats, lengths = [], [], []
     for a in range(0, len(acts), batch_size):
-        run = sim.simulate(*batch(acts[a:a + batch_size]), electrode_batch(acts[a:a + batch_size]))
+        run = sim.simulate(*batch(acts[a : a + batch_size]), electrode_batch(acts[a : a + batch_size]))
         ecgs.append(run.ecg.data.detach().cpu().numpy())
         lats.append(run.lat.detach().cpu().numpy().astype(np.float64))
         lengths.append(run.qrs_duration_ms.detach().cpu().numpy())
@@ -99,8 +98,9 @@ def predictive(heart, post, target: ECG | None = None, *, particles: int | None 
     n_t = ecg.shape[2]
     end = np.minimum(np.round(np.concatenate(lengths)).astype(int) + 1, n_t)
     t = np.arange(n_t)
-    held = np.where(t[None, None, :] < end[:, None, None], ecg,
-                    np.take_along_axis(ecg, (end - 1)[:, None, None].repeat(ecg.shape[1], 1), 2))
+    held = np.where(
+        t[None, None, :] < end[:, None, None], ecg, np.take_along_axis(ecg, (end - 1)[:, None, None].repeat(ecg.shape[1], 1), 2)
+    )
     if particles is None:  # weighted population
         w = post.weights.numpy().astype(np.float64)
         qe = weighted_quantiles(held, [0.05, 0.5, 0.95], w)
@@ -114,10 +114,21 @@ def predictive(heart, post, target: ECG | None = None, *, particles: int | None 
         d = lat - lat[:1]
         mean, std = lat[0] + d.mean(0), d.std(0)
     w_all = post.weights.numpy().astype(np.float64)
-    return {"index": index, "ecg": held, "leads": sim.leads, "sampling_hz": sim.sampling_hz, "lat": lat,
-            "ecg_quantiles": qe, "lat_mean": mean, "lat_std": std, "lat_q05": ql[0], "lat_q95": ql[1],
-            "root_probability": (w_all[:, None] * post.roots.numpy()).sum(0), "ess": post.ess(),
-            "target": sim.target}
+    return {
+        "index": index,
+        "ecg": held,
+        "leads": sim.leads,
+        "sampling_hz": sim.sampling_hz,
+        "lat": lat,
+        "ecg_quantiles": qe,
+        "lat_mean": mean,
+        "lat_std": std,
+        "lat_q05": ql[0],
+        "lat_q95": ql[1],
+        "root_probability": (w_all[:, None] * post.roots.numpy()).sum(0),
+        "ess": post.ess(),
+        "target": sim.target,
+    }
 
 
 def run_predict(subject, folder, out, *, particles: int | None = None, seed: int = 0) -> dict:
@@ -131,8 +142,7 @@ def run_predict(subject, folder, out, *, particles: int | None = None, seed: int
     heart = subject.heart
     post = Posterior.load(folder)
     if post.candidate_nodes is None:
-        raise ConfigError(f"{where(str(folder), 'posterior.npz')}: the posterior has no candidate nodes: "
-                          "not a heart inference")
+        raise ConfigError(f"{where(str(folder), 'posterior.npz')}: the posterior has no candidate nodes: not a heart inference")
     target = None
     summary_in = Path(folder) / "summary.json"
     target_csv = Path(folder) / "target_ecg.csv"
@@ -145,30 +155,41 @@ def run_predict(subject, folder, out, *, particles: int | None = None, seed: int
     out.mkdir(parents=True, exist_ok=True)
     _write_band(out / "ecg_band.csv", pred)
     _plot_band(out / "ecg_band.png", pred)
-    write_vtu(out / "lat_uncertainty.vtu", heart.nodes, heart.tetrahedra,
-              {k: pred[k] for k in ("lat_mean", "lat_std", "lat_q05", "lat_q95")})
+    write_vtu(
+        out / "lat_uncertainty.vtu",
+        heart.nodes,
+        heart.tetrahedra,
+        {k: pred[k] for k in ("lat_mean", "lat_std", "lat_q05", "lat_q95")},
+    )
     _plot_endocardial(out / "lat_std.png", heart, pred["lat_std"], "LAT std (ms)")
     cands = np.asarray(post.candidate_nodes)
-    write_vtp(out / "root_probability.vtp", heart.nodes[cands],
-              {"probability": (pred["root_probability"], "Float64"), "node": (cands, "Int64")},
-              verts=[np.array([i]) for i in range(len(cands))])
+    write_vtp(
+        out / "root_probability.vtp",
+        heart.nodes[cands],
+        {"probability": (pred["root_probability"], "Float64"), "node": (cands, "Int64")},
+        verts=[np.array([i]) for i in range(len(cands))],
+    )
     from ..conduction import bullseye_segments
 
     seg = bullseye_segments(np.asarray(heart.ab)[cands], np.asarray(heart.rt)[cands])
     tv = np.asarray(heart.tv)[cands] > 0.5
     roots = post.roots.numpy()
     w = post.weights.numpy()
-    dens = {name: np.array([float((w * roots[:, (seg == s) & (tv == code)].any(1)).sum())
-                            for s in range(1, 18)]) for code, name in ((False, "lv"), (True, "rv"))}
+    dens = {
+        name: np.array([float((w * roots[:, (seg == s) & (tv == code)].any(1)).sum()) for s in range(1, 18)])
+        for code, name in ((False, "lv"), (True, "rv"))
+    }
     plot_bullseyes(dens, out / "roots.png")
     _plot_speeds(out / "speeds.png", post)
     counts = roots.sum(1)
     count_pmf = {int(c): float(w[counts == c].sum()) for c in np.unique(counts)}
     summary = {
-        "posterior": str(folder), "particles": len(pred["index"]),
-        "weighted_population": particles is None, "ess": float(pred["ess"]),
-        "leads": list(pred["leads"]), "lat_std_ms": {"mean": float(pred["lat_std"].mean()),
-                                                      "max": float(pred["lat_std"].max())},
+        "posterior": str(folder),
+        "particles": len(pred["index"]),
+        "weighted_population": particles is None,
+        "ess": float(pred["ess"]),
+        "leads": list(pred["leads"]),
+        "lat_std_ms": {"mean": float(pred["lat_std"].mean()), "max": float(pred["lat_std"].max())},
         "root_count_probability": count_pmf,
         "speed_quantiles": {k: v.tolist() for k, v in post.quantiles([0.05, 0.5, 0.95]).items()},
         "inference_summary": str(summary_in) if summary_in.is_file() else None,
@@ -207,7 +228,7 @@ def _plot_band(path: Path, pred) -> None:
             ax.plot(np.arange(len(y)) * 1000.0 / target.sampling_hz, y, "k", lw=1.0, label="target")
         ax.set_title(lead, loc="left", fontsize=10, fontweight="bold")
         ax.grid(True, color="0.92", lw=0.5)
-    for ax in axes[len(leads):]:
+    for ax in axes[len(leads) :]:
         ax.axis("off")
     for ax in axes[::cols]:
         ax.set_ylabel("normalised amplitude")
@@ -228,8 +249,7 @@ def _plot_endocardial(path: Path, heart, values: np.ndarray, label: str) -> None
     vmax = float(np.nanmax(values)) or 1.0
     for ax, (mask, name) in zip(axes, ((heart.lv_endocardium, "LV"), (heart.rv_endocardium, "RV"))):
         m = np.asarray(mask)
-        sc = ax.scatter(np.asarray(heart.rt)[m], np.asarray(heart.ab)[m], c=values[m], s=6, cmap="magma",
-                        vmin=0, vmax=vmax)
+        sc = ax.scatter(np.asarray(heart.rt)[m], np.asarray(heart.ab)[m], c=values[m], s=6, cmap="magma", vmin=0, vmax=vmax)
         ax.set_title(f"{name} endocardium")
         ax.set_xlabel("rotational coordinate rt (septum ~0.85)")
     axes[0].set_ylabel("apex (0) - base (1), ab")

@@ -50,16 +50,8 @@ def prepare_ecg_to_file(
     if out.suffix.lower() != ".csv":
         raise InputFileError(f"{out}: field 'out': expected a .csv path for the target QRS")
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig_path = (
-        out.with_name(out.stem + "_median_beat.png")
-        if figure is True
-        else (Path(figure) if figure else None)
-    )
-    rep_path = (
-        out.with_name(out.stem + "_report.json")
-        if report is True
-        else (Path(report) if report else None)
-    )
+    fig_path = out.with_name(out.stem + "_median_beat.png") if figure is True else (Path(figure) if figure else None)
+    rep_path = out.with_name(out.stem + "_report.json") if report is True else (Path(report) if report else None)
     qrs, summary = prepare_ecg(record, leads, target_hz, figure=fig_path, **options)
     qrs.to_csv(out)
     summary = {

@@ -48,9 +48,11 @@ def read_roots(path: str | Path, n_nodes: int) -> np.ndarray:
         except ConfigError as exc:
             raise InputFileError(str(exc)) from None
     if not isinstance(roots, list) or not roots:
-        raise InputFileError(f'{path}: field \'roots\': expected {{"roots": [{{"node": i, '
-                             f'"time": t_ms}}, ...]}} (or {{"roots": [node, ...]}}) with at '
-                             'least one node')
+        raise InputFileError(
+            f'{path}: field \'roots\': expected {{"roots": [{{"node": i, '
+            f'"time": t_ms}}, ...]}} (or {{"roots": [node, ...]}}) with at '
+            "least one node"
+        )
     if not all(isinstance(r, int) and not isinstance(r, bool) for r in roots):
         raise InputFileError(f"{path}: field 'roots': expected integer node indices, got {roots!r}")
     arr = np.asarray(roots, dtype=np.int64)
@@ -77,8 +79,9 @@ def posterior_activation(folder, particle="best") -> Activation:
         except ValueError:
             i = -1
         if not 0 <= i < post.n_particles:
-            raise ConfigError(f"{folder}: field '--particle': expected 'best' or an index in "
-                              f"[0, {post.n_particles}), got {particle!r}")
+            raise ConfigError(
+                f"{folder}: field '--particle': expected 'best' or an index in [0, {post.n_particles}), got {particle!r}"
+            )
     return activations(post, [i])[0]
 
 
@@ -100,9 +103,18 @@ def read_lat(path, n_nodes: int) -> np.ndarray:
     return lat
 
 
-def run_purkinje(heart, config: ConductionConfig, out: str | Path,
-                 roots_path: str | Path | None = None, *, full: bool = False,
-                 full_config=None, lat_path=None, posterior=None, particle="best") -> dict:
+def run_purkinje(
+    heart,
+    config: ConductionConfig,
+    out: str | Path,
+    roots_path: str | Path | None = None,
+    *,
+    full: bool = False,
+    full_config=None,
+    lat_path=None,
+    posterior=None,
+    particle="best",
+) -> dict:
     """Build the system, write the files, return the summary (also written to ``summary.json``).
 
     ``full``: also grow the full network (:func:`purkinfer.conduction.grow_full_network`) towards
@@ -134,9 +146,13 @@ def run_purkinje(heart, config: ConductionConfig, out: str | Path,
     else:
         roots = system.candidates
         network = system.minimal_network(np.arange(system.n_candidates), config)
-    write_points_vtp(heart.nodes[system.candidates], out / "candidates.vtp",
-                     lat=(times, "Float64"), ventricle=(system.candidate_ventricle, "Int8"),
-                     node=(system.candidates, "Int64"))
+    write_points_vtp(
+        heart.nodes[system.candidates],
+        out / "candidates.vtp",
+        lat=(times, "Float64"),
+        ventricle=(system.candidate_ventricle, "Int8"),
+        node=(system.candidates, "Int64"),
+    )
     write_network_vtp(network, out / "network.vtp")
     write_network_text(network, out / "network.txt")
     if config.simultaneous:
@@ -170,8 +186,7 @@ def _full_network(heart, system, minimal, out: Path, full_config, lat_path, acti
     from ..conduction.export import write_full_network_vtp, write_monoalg3d_network, write_monoalg3d_pmjs
 
     if full_config is None or isinstance(full_config, (str, Path)):
-        full_config = (FullNetworkConfig() if full_config is None else
-                       FullNetworkConfig.from_toml(full_config))
+        full_config = FullNetworkConfig() if full_config is None else FullNetworkConfig.from_toml(full_config)
     if lat_path is not None:
         lat = read_lat(lat_path, heart.n_nodes)
     else:

@@ -54,10 +54,18 @@ from .electrode_prior import parse_electrode_prior
 from .root_prior import DEFAULT_ROOTS, parse_root_prior
 
 #: The paper's speed prior, mm/ms: ranges are inferred, numbers are fixed (Taggart et al. 2000).
-DEFAULT_SPEEDS = {"fibre": 0.65, "sheet": (0.25, 0.60), "normal": 0.48,
-                  "endo_dense": (1.00, 1.90), "endo_sparse": (0.70, 1.50)}
-SIMULATOR_KEYS = {"duration_ms", "batch_size", "backend", "lowpass_hz", "filter_order",
-                  "zero_align", "eikonal_options", "lead_field_method", "normalise"}
+DEFAULT_SPEEDS = {"fibre": 0.65, "sheet": (0.25, 0.60), "normal": 0.48, "endo_dense": (1.00, 1.90), "endo_sparse": (0.70, 1.50)}
+SIMULATOR_KEYS = {
+    "duration_ms",
+    "batch_size",
+    "backend",
+    "lowpass_hz",
+    "filter_order",
+    "zero_align",
+    "eikonal_options",
+    "lead_field_method",
+    "normalise",
+}
 DEMO_KEYS = {"spacing_mm", "speeds", "roots_lv", "roots_rv", "seed"}
 TOP_KEYS = {"sampler", "stop", "prior", "discrepancy", "simulator", "conduction", "demo", "seed"}
 
@@ -128,8 +136,7 @@ class Recipe:
         roots = dict(prior.pop("roots", {}))
         for name, value in speeds.items():
             if name not in SPEED_NAMES:
-                raise ConfigError(f"{where(source, 'prior.speeds.' + name)}: unknown speed; "
-                                  f"expected some of {list(SPEED_NAMES)}")
+                raise ConfigError(f"{where(source, 'prior.speeds.' + name)}: unknown speed; expected some of {list(SPEED_NAMES)}")
             recipe.speeds[name] = _speed(value, f"prior.speeds.{name}", source)
         if not recipe.inferred:
             raise ConfigError(f"{where(source, 'prior.speeds')}: no speed is inferred")
@@ -160,8 +167,10 @@ def _check_discrepancy(spec: dict, source: str, field_name: str) -> None:
     from ..discrepancy import available_discrepancies as available
 
     if spec.get("name") not in available():
-        raise ConfigError(f"{where(source, field_name + '.name')}: unknown discrepancy "
-                          f"{spec.get('name')!r}; expected one of {list(available())}")
+        raise ConfigError(
+            f"{where(source, field_name + '.name')}: unknown discrepancy "
+            f"{spec.get('name')!r}; expected one of {list(available())}"
+        )
     for k, term in enumerate(spec.get("terms", []) if spec["name"] == "sum" else []):
         if not isinstance(term, dict):
             raise ConfigError(f"{where(source, f'{field_name}.terms[{k}]')}: expected a table")
@@ -181,19 +190,14 @@ def _interval(value, field_name, source, unit, low=None):
 
 def _speed(value, field_name, source):
     if isinstance(value, (list, tuple)):
-        if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                      for v in value):
-            raise ConfigError(f"{where(source, field_name)}: expected [low, high] in mm/ms, got "
-                              f"{value!r}")
+        if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f"{where(source, field_name)}: expected [low, high] in mm/ms, got {value!r}")
         lo, hi = float(value[0]), float(value[1])
         if not (0 < lo < hi and math.isfinite(hi)):
-            raise ConfigError(f"{where(source, field_name)}: expected 0 < low < high (mm/ms), got "
-                              f"{value!r}")
+            raise ConfigError(f"{where(source, field_name)}: expected 0 < low < high (mm/ms), got {value!r}")
         return (lo, hi)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and value > 0):
-        raise ConfigError(f"{where(source, field_name)}: expected a positive speed (mm/ms) or "
-                          f"[low, high], got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{where(source, field_name)}: expected a positive speed (mm/ms) or [low, high], got {value!r}")
     return float(value)
 
 
@@ -204,8 +208,7 @@ DEFAULT_RECIPE = "quick"
 def load_recipe(spec: str | Path | None = None) -> Recipe:
     """A recipe from a TOML path or a shipped recipe's name (``"quick"``, ``"smc-abc"``, ...);
     None: the shipped ``quick`` recipe."""
-    return Recipe.from_toml(resources.resolve("recipes", DEFAULT_RECIPE if spec is None else spec,
-                                              "recipe"))
+    return Recipe.from_toml(resources.resolve("recipes", DEFAULT_RECIPE if spec is None else spec, "recipe"))
 
 
 def load_conduction(spec, recipe: Recipe | None = None):

@@ -61,16 +61,21 @@ def parse_root_prior(table: dict, source: str) -> dict:
     for v in VENTRICLES:
         if v not in table:
             other = next(w for w in VENTRICLES if w in table)
-            raise ConfigError(f"{where(source, 'prior.roots.' + v)}: missing; with [prior.roots.{other}] "
-                              f"every ventricle needs its count table ({', '.join(VENTRICLES)})")
+            raise ConfigError(
+                f"{where(source, 'prior.roots.' + v)}: missing; with [prior.roots.{other}] "
+                f"every ventricle needs its count table ({', '.join(VENTRICLES)})"
+            )
     for key in ("count_mean", "count_std"):
         if key in table:
-            raise ConfigError(f"{where(source, 'prior.roots.' + key)}: with per-ventricle counts the count "
-                              f"distribution is set per ventricle; move {key} into [prior.roots.lv] and "
-                              "[prior.roots.rv] (the top level may only bound the total: count_min, count_max)")
-    roots = {"count_min": number(table.get("count_min", 1), source, "prior.roots.count_min", integer=True, low=1),
-             "count_max": number(table.get("count_max"), source, "prior.roots.count_max", integer=True, low=1,
-                                 allow_none=True)}
+            raise ConfigError(
+                f"{where(source, 'prior.roots.' + key)}: with per-ventricle counts the count "
+                f"distribution is set per ventricle; move {key} into [prior.roots.lv] and "
+                "[prior.roots.rv] (the top level may only bound the total: count_min, count_max)"
+            )
+    roots = {
+        "count_min": number(table.get("count_min", 1), source, "prior.roots.count_min", integer=True, low=1),
+        "count_max": number(table.get("count_max"), source, "prior.roots.count_max", integer=True, low=1, allow_none=True),
+    }
     if roots["count_max"] is not None and roots["count_min"] > roots["count_max"]:
         raise ConfigError(f"{where(source, 'prior.roots')}: count_min > count_max")
     for v in VENTRICLES:
@@ -78,27 +83,34 @@ def parse_root_prior(table: dict, source: str) -> dict:
     lows = sum(roots[v]["count_min"] for v in VENTRICLES)
     highs = sum(roots[v]["count_max"] for v in VENTRICLES)
     if roots["count_max"] is not None and lows > roots["count_max"]:
-        raise ConfigError(f"{where(source, 'prior.roots.count_max')}: {roots['count_max']} is below the "
-                          f"ventricles' minimum counts, which sum to {lows}")
+        raise ConfigError(
+            f"{where(source, 'prior.roots.count_max')}: {roots['count_max']} is below the "
+            f"ventricles' minimum counts, which sum to {lows}"
+        )
     if highs < roots["count_min"]:
-        raise ConfigError(f"{where(source, 'prior.roots.count_min')}: {roots['count_min']} is above the "
-                          f"ventricles' maximum counts, which sum to {highs}")
+        raise ConfigError(
+            f"{where(source, 'prior.roots.count_min')}: {roots['count_min']} is above the "
+            f"ventricles' maximum counts, which sum to {highs}"
+        )
     return roots
 
 
 def _group(table, source: str, prefix: str) -> dict:
     if not isinstance(table, dict):
-        raise ConfigError(f"{where(source, prefix[:-1])}: expected a table with count_min, count_max "
-                          f"(and optionally count_mean, count_std), got {table!r}")
+        raise ConfigError(
+            f"{where(source, prefix[:-1])}: expected a table with count_min, count_max "
+            f"(and optionally count_mean, count_std), got {table!r}"
+        )
     check_keys(table, COUNT_KEYS, source, prefix=prefix, required=("count_min", "count_max"))
     out = {k: number(table[k], source, prefix + k, integer=True, low=0) for k in ("count_min", "count_max")}
     if out["count_min"] > out["count_max"]:
-        raise ConfigError(f"{where(source, prefix[:-1])}: count_min {out['count_min']} > count_max "
-                          f"{out['count_max']}")
+        raise ConfigError(f"{where(source, prefix[:-1])}: count_min {out['count_min']} > count_max {out['count_max']}")
     if ("count_mean" in table) != ("count_std" in table):
         missing = "count_std" if "count_mean" in table else "count_mean"
-        raise ConfigError(f"{where(source, prefix + missing)}: give count_mean and count_std together "
-                          "(or neither, for a uniform count on [count_min, count_max])")
+        raise ConfigError(
+            f"{where(source, prefix + missing)}: give count_mean and count_std together "
+            "(or neither, for a uniform count on [count_min, count_max])"
+        )
     if "count_mean" in table:
         out["count_mean"] = number(table["count_mean"], source, prefix + "count_mean")
         out["count_std"] = number(table["count_std"], source, prefix + "count_std", positive=True)
@@ -118,8 +130,10 @@ def root_set_prior(roots: dict, ventricle, source: str, heart_name: str = "the h
     k = len(ventricle)
     if not any(v in roots for v in VENTRICLES):
         if roots["count_max"] > k:
-            raise ConfigError(f"{where(source, 'prior.roots.count_max')}: {roots['count_max']} roots but "
-                              f"{heart_name} has only {k} candidate roots under this conduction configuration")
+            raise ConfigError(
+                f"{where(source, 'prior.roots.count_max')}: {roots['count_max']} roots but "
+                f"{heart_name} has only {k} candidate roots under this conduction configuration"
+            )
         return RootSetPrior(k, **{key: roots[key] for key in COUNT_KEYS})
     counts = []
     for label, v in enumerate(VENTRICLES):
@@ -128,9 +142,11 @@ def root_set_prior(roots: dict, ventricle, source: str, heart_name: str = "the h
         if have == 0:  # the configuration blocks this ventricle's bundle: no roots of its own
             spec = {"count_min": 0, "count_max": 0}
         if spec["count_min"] > have:
-            raise ConfigError(f"{where(source, f'prior.roots.{v}.count_min')}: {spec['count_min']} roots but "
-                              f"{heart_name} has only {have} {v.upper()} candidate roots under this conduction "
-                              "configuration")
+            raise ConfigError(
+                f"{where(source, f'prior.roots.{v}.count_min')}: {spec['count_min']} roots but "
+                f"{heart_name} has only {have} {v.upper()} candidate roots under this conduction "
+                "configuration"
+            )
         spec["count_max"] = min(spec["count_max"], have)
         counts.append(spec)
     total_max = k if roots["count_max"] is None else min(roots["count_max"], k)

@@ -44,19 +44,26 @@ def simulated_qrs(heart, activation: Activation, **simulator_options):
     qrs = float(run.qrs_duration_ms[0])
     if qrs > sim.duration_ms:
         if "duration_ms" in simulator_options:
-            raise ECGError(f"{where('simulated_qrs', 'duration_ms')}: the QRS lasts {qrs:.0f} ms, longer "
-                           f"than the {sim.duration_ms:.0f} ms window; raise duration_ms or leave it out")
+            raise ECGError(
+                f"{where('simulated_qrs', 'duration_ms')}: the QRS lasts {qrs:.0f} ms, longer "
+                f"than the {sim.duration_ms:.0f} ms window; raise duration_ms or leave it out"
+            )
         sim = Simulator(heart, normalise=False, duration_ms=float(np.ceil(qrs)) + 10.0, **simulator_options)
         run = sim.simulate(*batch([activation.check_nodes(heart.n_nodes)]), electrode_batch([activation]))
-    n = int(min(round(float(run.qrs_duration_ms[0]) * sim.sampling_hz / 1000.0) + 1,
-                run.ecg.samples))
-    return ECG(run.ecg.data[:, :, :n].detach().numpy().astype(np.float64), run.ecg.leads,
-               run.ecg.sampling_hz, "simulated")
+    n = int(min(round(float(run.qrs_duration_ms[0]) * sim.sampling_hz / 1000.0) + 1, run.ecg.samples))
+    return ECG(run.ecg.data[:, :, :n].detach().numpy().astype(np.float64), run.ecg.leads, run.ecg.sampling_hz, "simulated")
 
 
-def simulate_to_folder(subject, params_path, out, *, backend: str = "auto",
-                       duration_ms: float = 200.0, lowpass_hz: float | None = None,
-                       normalise: bool = True) -> dict:
+def simulate_to_folder(
+    subject,
+    params_path,
+    out,
+    *,
+    backend: str = "auto",
+    duration_ms: float = 200.0,
+    lowpass_hz: float | None = None,
+    normalise: bool = True,
+) -> dict:
     """Run one simulation from an activation JSON and write DIR/activation.vtu (node field
     ``lat``, ms), DIR/ecg.csv (the whole window), DIR/qrs.csv (the same ECG cut at the end of its
     QRS: the target to infer from), DIR/ecg.png (12-lead clinical layout, with the subject's ECG
@@ -78,16 +85,22 @@ def simulate_to_folder(subject, params_path, out, *, backend: str = "auto",
     electrodes = electrode_batch([Activation.read(params_path)])  # a displacement of V1-V6, if given
     leads = available_leads(heart)
     if not leads:
-        raise ECGError(f"{where(heart.source, 'electrodes')}: the heart has no RA/LA/LL "
-                       "electrodes")
+        raise ECGError(f"{where(heart.source, 'electrodes')}: the heart has no RA/LA/LL electrodes")
     target = subject.ecg
     if target is not None:
         target = complete_limb_leads(target)
         if any(name not in target.leads for name in leads):
             target = None  # it cannot give every lead's polarity: use each lead's own
-    sim = Simulator(heart, leads, target, duration_ms=duration_ms,
-                    sampling_hz=target.sampling_hz if target is not None else 1000.0,
-                    backend=backend, lowpass_hz=lowpass_hz, normalise=normalise)
+    sim = Simulator(
+        heart,
+        leads,
+        target,
+        duration_ms=duration_ms,
+        sampling_hz=target.sampling_hz if target is not None else 1000.0,
+        backend=backend,
+        lowpass_hz=lowpass_hz,
+        normalise=normalise,
+    )
     run = sim.simulate(speeds[None], nodes[None], times[None], electrodes)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -96,15 +109,18 @@ def simulate_to_folder(subject, params_path, out, *, backend: str = "auto",
     run.ecg.to_csv(out / "ecg.csv")
     qrs_ms = float(run.qrs_duration_ms[0])
     n_qrs = int(min(round(qrs_ms * sim.sampling_hz / 1000.0) + 1, run.ecg.samples))
-    ECG(run.ecg.data[:, :, :n_qrs], run.ecg.leads, run.ecg.sampling_hz,
-        run.ecg.source).to_csv(out / "qrs.csv")
+    ECG(run.ecg.data[:, :, :n_qrs], run.ecg.leads, run.ecg.sampling_hz, run.ecg.source).to_csv(out / "qrs.csv")
     ecgs, labels = [run.ecg], ["simulated"]
     if sim.target is not None:
         ecgs.append(sim.target)
         labels.append(f"{subject.name} (clinical)")
-    plot_ecgs(ecgs, labels, out / "ecg.png", title=f"{subject.name}: pseudo-ECG"
-              + (" (normalised)" if normalise else ""),
-              ylabel="normalised amplitude" if normalise else "amplitude (lead-field units)")
+    plot_ecgs(
+        ecgs,
+        labels,
+        out / "ecg.png",
+        title=f"{subject.name}: pseudo-ECG" + (" (normalised)" if normalise else ""),
+        ylabel="normalised amplitude" if normalise else "amplitude (lead-field units)",
+    )
     finite = np.isfinite(lat)
     summary = {
         "subject": subject.name,

@@ -27,8 +27,10 @@ def activation_statistics(heart, lat) -> dict:
     rt = np.asarray(heart.rt)
     septal = lv & (np.abs((rt - SEPTUM_RT + 0.5) % 1.0 - 0.5) <= SEPTUM_HALF_WIDTH)
     out = {
-        "lv_first_ms": lat[:, lv].min(1), "rv_first_ms": lat[:, rv].min(1),
-        "lv_mean_ms": lat[:, lv].mean(1), "rv_mean_ms": lat[:, rv].mean(1),
+        "lv_first_ms": lat[:, lv].min(1),
+        "rv_first_ms": lat[:, rv].min(1),
+        "lv_mean_ms": lat[:, lv].mean(1),
+        "rv_mean_ms": lat[:, rv].mean(1),
         "septal_breakthrough_ms": lat[:, septal].min(1) if septal.any() else np.full(len(lat), np.nan),
     }
     out["lv_rv_delay_ms"] = out["lv_mean_ms"] - out["rv_mean_ms"]
@@ -42,12 +44,11 @@ def activation_summary(problem, posterior) -> dict:
     step = problem.batch_size or posterior.n_particles
     with torch.no_grad():
         for a in range(0, posterior.n_particles, step):
-            sim, _ = problem.simulate_full(posterior.theta[a:a + step])
+            sim, _ = problem.simulate_full(posterior.theta[a : a + step])
             lats.append(sim.lat.detach().cpu())
     stats = activation_statistics(problem.heart, torch.cat(lats))
     w = posterior.weights.numpy()
     best = posterior.best_index()
     mean = {k: float(np.sum(w * v)) for k, v in stats.items()}
     std = {k: float(np.sqrt(np.sum(w * (v - mean[k]) ** 2))) for k, v in stats.items()}
-    return {"best": {k: float(v[best]) for k, v in stats.items()}, "posterior_mean": mean,
-            "posterior_std": std}
+    return {"best": {k: float(v[best]) for k, v in stats.items()}, "posterior_mean": mean, "posterior_std": std}

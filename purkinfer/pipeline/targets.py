@@ -39,8 +39,7 @@ def prepare_target(ecg: ECG, sampling_hz: float = 1000.0) -> tuple[ECG, dict]:
     from ..signals.qrs import extract_qrs
     from ..signals.resample import resample_ecg
 
-    data = np.asarray(ecg.data[:1].detach().cpu() if hasattr(ecg.data, "detach")
-                      else ecg.data[:1], dtype=np.float64)
+    data = np.asarray(ecg.data[:1].detach().cpu() if hasattr(ecg.data, "detach") else ecg.data[:1], dtype=np.float64)
     if not np.isfinite(data).all():
         raise ECGError(f"{where(ecg.source, 'data')}: the target ECG holds NaN or inf values")
     report = {"target_samples_given": int(data.shape[2]), "source_rate_hz": float(ecg.sampling_hz)}
@@ -49,10 +48,11 @@ def prepare_target(ecg: ECG, sampling_hz: float = 1000.0) -> tuple[ECG, dict]:
         try:
             out = extract_qrs(out)
         except ECGError:
-            raise ECGError(f"{where(ecg.source, 'data')}: the target lasts {out.duration_ms:.0f} "
-                           f"ms, longer than one QRS ({MAX_QRS_MS:.0f} ms), and no QRS complex "
-                           "was found in it; crop it to its QRS (purkinfer prepare-ecg does)") \
-                from None
+            raise ECGError(
+                f"{where(ecg.source, 'data')}: the target lasts {out.duration_ms:.0f} "
+                f"ms, longer than one QRS ({MAX_QRS_MS:.0f} ms), and no QRS complex "
+                "was found in it; crop it to its QRS (purkinfer prepare-ecg does)"
+            ) from None
         report["qrs_detected"] = True
     end = flat_tail_start(np.asarray(out.data[0], dtype=np.float64))
     if end < 3:

@@ -23,8 +23,7 @@ import numpy as np
 from ..errors import GeometryError
 from .outputs import write_json, write_text
 
-__all__ = ["make_virtual_cohort", "prior_truth", "random_heart", "recovery_summary",
-           "recovery_table", "write_virtual_subject"]
+__all__ = ["make_virtual_cohort", "prior_truth", "random_heart", "recovery_summary", "recovery_table", "write_virtual_subject"]
 
 
 def random_heart(rng: np.random.Generator, spread: float = 0.1, spacing_mm: float = 4.0):
@@ -37,17 +36,18 @@ def random_heart(rng: np.random.Generator, spread: float = 0.1, spacing_mm: floa
 
     base = BiventricleShape()
     for _ in range(100):
-        kw = {f.name: float(getattr(base, f.name) * rng.uniform(1 - spread, 1 + spread))
-              for f in fields(base) if f.name != "rv_endo_axes"}
-        kw["rv_endo_axes"] = tuple(float(a * rng.uniform(1 - spread, 1 + spread))
-                                   for a in base.rv_endo_axes)
+        kw = {
+            f.name: float(getattr(base, f.name) * rng.uniform(1 - spread, 1 + spread))
+            for f in fields(base)
+            if f.name != "rv_endo_axes"
+        }
+        kw["rv_endo_axes"] = tuple(float(a * rng.uniform(1 - spread, 1 + spread)) for a in base.rv_endo_axes)
         shape = BiventricleShape(**kw)
         try:
             return shape, synthetic_biventricle(spacing_mm=spacing_mm, shape=shape)
         except GeometryError:
             continue
-    raise GeometryError(f"random_heart: field 'spread': no valid shape in 100 draws with spread "
-                        f"{spread}; use a smaller spread")
+    raise GeometryError(f"random_heart: field 'spread': no valid shape in 100 draws with spread {spread}; use a smaller spread")
 
 
 def prior_truth(heart, recipe, conduction, generator, system=None):
@@ -68,10 +68,13 @@ def prior_truth(heart, recipe, conduction, generator, system=None):
     times = np.asarray(system.root_times(conduction), dtype=np.float64)
     names = recipe.inferred
     layout = ParameterLayout(names, len(cands))
-    box = BoxPrior([recipe.speeds[n][0] for n in names], [recipe.speeds[n][1] for n in names],
-                   [parse_ordering(t, list(names), recipe.source) for t in recipe.orderings], names)
-    prior = JointPrior(layout, box, root_set_prior(recipe.roots, system.candidate_ventricle, recipe.source,
-                                                   heart.name))
+    box = BoxPrior(
+        [recipe.speeds[n][0] for n in names],
+        [recipe.speeds[n][1] for n in names],
+        [parse_ordering(t, list(names), recipe.source) for t in recipe.orderings],
+        names,
+    )
+    prior = JointPrior(layout, box, root_set_prior(recipe.roots, system.candidate_ventricle, recipe.source, heart.name))
     theta = prior.sample((1,), generator=generator)[0].to(torch.float64)
     speeds = dict(recipe.fixed)
     speeds.update({n: float(v) for n, v in zip(names, layout.continuous_part(theta[None])[0])})
@@ -85,10 +88,12 @@ def _write_vtx(path: Path, mask) -> None:
 
 
 def _subject_toml(name: str, folder: Path, with_ecg: bool, description: str) -> str:
-    text = (f'name = "{name}"\ndescription = "{description}"\nformat = "vtk"\n'
-            f'data = "{folder.resolve().as_posix()}"\nunits = "mm"\n\n[files]\nmesh = "heart.vtu"\n'
-            'lv_endocardium = "lv_endocardium.vtx"\nrv_endocardium = "rv_endocardium.vtx"\n'
-            'electrodes = "electrodes.json"\n')
+    text = (
+        f'name = "{name}"\ndescription = "{description}"\nformat = "vtk"\n'
+        f'data = "{folder.resolve().as_posix()}"\nunits = "mm"\n\n[files]\nmesh = "heart.vtu"\n'
+        'lv_endocardium = "lv_endocardium.vtx"\nrv_endocardium = "rv_endocardium.vtx"\n'
+        'electrodes = "electrodes.json"\n'
+    )
     if with_ecg:
         text += '\n[ecg]\nfile = "qrs.csv"\nlayout = "table"\ntime_column = "time_ms"\n'
     return text
@@ -108,26 +113,31 @@ def write_virtual_subject(folder, name: str, shape, heart, recipe, conduction, g
     write_heart_vtu(heart, folder / "heart.vtu")
     _write_vtx(folder / "lv_endocardium.vtx", heart.lv_endocardium)
     _write_vtx(folder / "rv_endocardium.vtx", heart.rv_endocardium)
-    write_json(folder / "electrodes.json", {k: [float(x) for x in v] for k, v in heart.electrodes.items()},
-               indent=1)
+    write_json(folder / "electrodes.json", {k: [float(x) for x in v] for k, v in heart.electrodes.items()}, indent=1)
     write_json(folder / "shape.json", asdict(shape), indent=1)
     toml = folder / "subject.toml"
     desc = "virtual subject: synthetic biventricle of a random shape (shape.json, mm)"
     write_text(toml, _subject_toml(name, folder, False, desc))
     loaded = load_subject_toml(toml).heart
-    truth = prior_truth(loaded, recipe, conduction, generator,
-                        system=conduction_system(loaded, conduction))
-    target = simulated_qrs(loaded, truth,
-                           **{k: v for k, v in recipe.simulator.items() if k != "batch_size"})
+    truth = prior_truth(loaded, recipe, conduction, generator, system=conduction_system(loaded, conduction))
+    target = simulated_qrs(loaded, truth, **{k: v for k, v in recipe.simulator.items() if k != "batch_size"})
     target.to_csv(folder / "qrs.csv")
     truth.write(folder / "truth.json")
     write_text(toml, _subject_toml(name, folder, True, desc))  # the target last: a finished folder
     return toml
 
 
-def make_virtual_cohort(n_subjects: int, out, *, recipe="quick", conduction="pk200",
-                        seeds=(1,), spacing_mm: float = 4.0, spread: float = 0.1,
-                        seed: int = 0) -> Path:
+def make_virtual_cohort(
+    n_subjects: int,
+    out,
+    *,
+    recipe="quick",
+    conduction="pk200",
+    seeds=(1,),
+    spacing_mm: float = 4.0,
+    spread: float = 0.1,
+    seed: int = 0,
+) -> Path:
     """Write ``n_subjects`` virtual subjects ``OUT/virtual-001 ...`` and ``OUT/cohort.toml``
     (every subject × ``conduction`` × ``seeds`` with ``recipe``, the recipe and configuration the
     truths were drawn under). Deterministic in ``seed``; a subject folder that already holds its
@@ -154,11 +164,12 @@ def make_virtual_cohort(n_subjects: int, out, *, recipe="quick", conduction="pk2
         write_virtual_subject(out / name, name, shape, heart, rec, cond, generator)
     recipe_spec = str(Path(rec.source).resolve()) if Path(str(recipe)).is_file() else str(recipe)
     cond_spec = str(Path(conduction).resolve()) if Path(str(conduction)).is_file() else str(conduction)
-    text = (f'description = "virtual cohort: {n} synthetic subjects, truths from the prior of '
-            f'{Path(rec.source).stem}"\nrecipe = "{recipe_spec}"\nconductions = ["{cond_spec}"]\n'
-            f"seeds = {[int(s) for s in seeds]}\n"
-            + "".join(f'\n[[subjects]]\nsubject = "{name}/subject.toml"\nname = "{name}"\n'
-                      for name in names))
+    text = (
+        f'description = "virtual cohort: {n} synthetic subjects, truths from the prior of '
+        f'{Path(rec.source).stem}"\nrecipe = "{recipe_spec}"\nconductions = ["{cond_spec}"]\n'
+        f"seeds = {[int(s) for s in seeds]}\n"
+        + "".join(f'\n[[subjects]]\nsubject = "{name}/subject.toml"\nname = "{name}"\n' for name in names)
+    )
     return write_text(out / "cohort.toml", text)
 
 
@@ -190,8 +201,13 @@ def recovery_table(cohort_toml, runs):
         post = Posterior.load(folder)
         summary = json.loads((folder / "summary.json").read_text())
         q, mean = post.quantiles(INTERVAL), post.mean()
-        row = {"job": job.id, "subject": job.subject, "configuration": job.configuration,
-               "seed": job.seed, "best_pcc": summary["best_pcc"]}
+        row = {
+            "job": job.id,
+            "subject": job.subject,
+            "configuration": job.configuration,
+            "seed": job.seed,
+            "best_pcc": summary["best_pcc"],
+        }
         for name in post.layout.continuous:
             t = float(truth.speeds[name])
             row[f"{name}_true"] = t
@@ -199,8 +215,12 @@ def recovery_table(cohort_toml, runs):
             row[f"{name}_error"] = float(mean[name]) - t
             row[f"{name}_covered"] = bool(q[name][0] <= t <= q[name][1])
         err = root_errors_mm(heart, np.asarray(truth.root_nodes), summary["best_roots"])
-        row.update(root_true_to_found=err["true_to_found"], root_found_to_true=err["found_to_true"],
-                   roots_true=len(truth.root_nodes), roots_best=len(summary["best_roots"]))
+        row.update(
+            root_true_to_found=err["true_to_found"],
+            root_found_to_true=err["found_to_true"],
+            roots_true=len(truth.root_nodes),
+            roots_best=len(summary["best_roots"]),
+        )
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -214,8 +234,11 @@ def recovery_summary(table) -> dict:
     for col in [c for c in table.columns if c.endswith("_covered")]:
         name = col[: -len("_covered")]
         e = table[f"{name}_error"].astype(float)
-        out[name] = {"coverage_90": float(table[col].mean()), "mean_error": float(e.mean()),
-                     "rms_error": float(np.sqrt((e ** 2).mean()))}
+        out[name] = {
+            "coverage_90": float(table[col].mean()),
+            "mean_error": float(e.mean()),
+            "rms_error": float(np.sqrt((e**2).mean())),
+        }
     out["root_true_to_found_median_mm"] = float(table["root_true_to_found"].median())
     out["root_found_to_true_median_mm"] = float(table["root_found_to_true"].median())
     out["root_count_abs_error_mean"] = float((table["roots_best"] - table["roots_true"]).abs().mean())

@@ -20,7 +20,16 @@ from .readers import read_ecg_record, read_ecg_rows, read_ecg_table, read_wfdb
 from .resample import resample_ecg
 
 __all__ = [
-    "ECG", "LIMB_LEADS", "PRECORDIAL_LEADS", "STANDARD_ELECTRODES", "STANDARD_LEADS",
-    "canonical_lead", "prepare_ecg", "read_ecg_record", "read_ecg_rows", "read_ecg_table",
-    "read_wfdb", "resample_ecg",
+    "ECG",
+    "LIMB_LEADS",
+    "PRECORDIAL_LEADS",
+    "STANDARD_ELECTRODES",
+    "STANDARD_LEADS",
+    "canonical_lead",
+    "prepare_ecg",
+    "read_ecg_record",
+    "read_ecg_rows",
+    "read_ecg_table",
+    "read_wfdb",
+    "resample_ecg",
 ]

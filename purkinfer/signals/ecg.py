@@ -17,7 +17,18 @@ from ..errors import ECGError
 
 #: The 12 standard leads in clinical order.
 STANDARD_LEADS: tuple[str, ...] = (
-    "I", "II", "III", "aVR", "aVL", "aVF", "V1", "V2", "V3", "V4", "V5", "V6",
+    "I",
+    "II",
+    "III",
+    "aVR",
+    "aVL",
+    "aVF",
+    "V1",
+    "V2",
+    "V3",
+    "V4",
+    "V5",
+    "V6",
 )
 LIMB_LEADS: tuple[str, ...] = STANDARD_LEADS[:6]
 PRECORDIAL_LEADS: tuple[str, ...] = STANDARD_LEADS[6:]
@@ -32,8 +43,7 @@ def canonical_lead(name: str, source: str | None = None) -> str:
     key = str(name).strip().lower()
     if key not in _CANON:
         raise ECGError(
-            f"{source or '<in memory>'}: field 'leads': unknown lead {name!r}; "
-            f"expected some of {list(STANDARD_LEADS)}"
+            f"{source or '<in memory>'}: field 'leads': unknown lead {name!r}; expected some of {list(STANDARD_LEADS)}"
         )
     return _CANON[key]
 
@@ -56,16 +66,12 @@ class ECG:
             shape = (1, *shape)
         if len(shape) != 3 or shape[1] != len(leads):
             raise ECGError(
-                f"{self.source or '<in memory>'}: field 'data': expected shape "
-                f"(batch, {len(leads)} leads, time), got {shape}"
+                f"{self.source or '<in memory>'}: field 'data': expected shape (batch, {len(leads)} leads, time), got {shape}"
             )
         if len(set(leads)) != len(leads):
             raise ECGError(f"{self.source or '<in memory>'}: field 'leads': duplicates in {leads}")
         if not (self.sampling_hz > 0):
-            raise ECGError(
-                f"{self.source or '<in memory>'}: field 'sampling_hz': expected > 0, "
-                f"got {self.sampling_hz}"
-            )
+            raise ECGError(f"{self.source or '<in memory>'}: field 'sampling_hz': expected > 0, got {self.sampling_hz}")
         finite = np.isfinite(np.asarray(_to_numpy(self.data))).all()
         if not finite:
             raise ECGError(f"{self.source or '<in memory>'}: field 'data': contains NaN or inf")
@@ -92,10 +98,7 @@ class ECG:
         wanted = [canonical_lead(name, self.source) for name in leads]
         missing = [name for name in wanted if name not in self.leads]
         if missing:
-            raise ECGError(
-                f"{self.source or '<in memory>'}: field 'leads': missing {missing}; "
-                f"this ECG has {list(self.leads)}"
-            )
+            raise ECGError(f"{self.source or '<in memory>'}: field 'leads': missing {missing}; this ECG has {list(self.leads)}")
         index = [self.leads.index(name) for name in wanted]
         return ECG(self.data[:, index], tuple(wanted), self.sampling_hz, self.source)
 

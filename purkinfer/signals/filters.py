@@ -24,8 +24,7 @@ def _filtfilt_matrix(n_samples: int, cutoff_hz: float, sampling_hz: float, order
     return filtfilt(b, a, np.eye(n_samples), axis=0).T.copy()  # y = x @ F for rows x
 
 
-def zero_phase_lowpass(data, cutoff_hz: float = PAPER_LOWPASS_HZ, sampling_hz: float = 1000.0,
-                       order: int = 4):
+def zero_phase_lowpass(data, cutoff_hz: float = PAPER_LOWPASS_HZ, sampling_hz: float = 1000.0, order: int = 4):
     """Zero-phase Butterworth low-pass along the last axis (scipy ``butter`` + ``filtfilt``).
 
     Works on numpy arrays or torch tensors of shape (..., T), batched as one matmul with the
@@ -33,10 +32,7 @@ def zero_phase_lowpass(data, cutoff_hz: float = PAPER_LOWPASS_HZ, sampling_hz: f
     """
     n = int(data.shape[-1])
     if not 0 < cutoff_hz < sampling_hz / 2:
-        raise ECGError(
-            f"{where(None, 'lowpass_hz')}: expected 0 < cut-off < Nyquist ({sampling_hz / 2} Hz), "
-            f"got {cutoff_hz}"
-        )
+        raise ECGError(f"{where(None, 'lowpass_hz')}: expected 0 < cut-off < Nyquist ({sampling_hz / 2} Hz), got {cutoff_hz}")
     if n <= 3 * (order + 1):
         raise ECGError(f"{where(None, 'data')}: {n} samples is too short to filter (order {order})")
     f = _filtfilt_matrix(n, float(cutoff_hz), float(sampling_hz), int(order))
@@ -45,5 +41,3 @@ def zero_phase_lowpass(data, cutoff_hz: float = PAPER_LOWPASS_HZ, sampling_hz: f
 
         return data @ torch.as_tensor(f, dtype=data.dtype, device=data.device)
     return np.asarray(data) @ f
-
-

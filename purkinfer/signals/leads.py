@@ -15,8 +15,7 @@ import numpy as np
 from ..errors import ECGError, where
 from .ecg import ECG, LIMB_LEADS, PRECORDIAL_LEADS, canonical_lead
 
-__all__ = ["LIMB_COMBINATIONS", "complete_limb_leads", "electrodes_for_leads", "lead_basis",
-           "lead_matrix"]
+__all__ = ["LIMB_COMBINATIONS", "complete_limb_leads", "electrodes_for_leads", "lead_basis", "lead_matrix"]
 
 LIMB_ELECTRODES = ("RA", "LA", "LL")
 #: Limb lead -> electrode coefficients (Einthoven and Goldberger).
@@ -70,7 +69,7 @@ def lead_basis(leads: Sequence[str]) -> tuple[tuple[str, ...], np.ndarray]:
     """
     leads = [canonical_lead(name) for name in leads]
     limb = [name for name in leads if name in LIMB_LEADS]
-    basis = (("I", "II") if len(limb) > 2 or (limb and set(limb) - {"I", "II"}) else tuple(limb))
+    basis = ("I", "II") if len(limb) > 2 or (limb and set(limb) - {"I", "II"}) else tuple(limb)
     basis = tuple(basis) + tuple(name for name in leads if name in PRECORDIAL_LEADS)
     x = np.zeros((len(leads), len(basis)))
     for i, name in enumerate(leads):

@@ -46,16 +46,11 @@ def remove_baseline(ecg: ECG, cutoff_hz: float = 0.5) -> ECG:
 
     fs = float(ecg.sampling_hz)
     if not 0 < cutoff_hz < 0.5 * fs:
-        raise ECGError(
-            f"{where(ecg.source, 'baseline_hz')}: expected 0 < cutoff < {0.5 * fs} Hz, "
-            f"got {cutoff_hz}"
-        )
+        raise ECGError(f"{where(ecg.source, 'baseline_hz')}: expected 0 < cutoff < {0.5 * fs} Hz, got {cutoff_hz}")
     data = np.asarray(ecg.data, dtype=np.float64)
     sos = butter(2, cutoff_hz / (0.5 * fs), btype="highpass", output="sos")
     if data.shape[-1] <= 3 * (2 * len(sos) + 1):
-        raise ECGError(
-            f"{where(ecg.source, 'data')}: {data.shape[-1]} samples is too short to filter"
-        )
+        raise ECGError(f"{where(ecg.source, 'data')}: {data.shape[-1]} samples is too short to filter")
     return ECG(sosfiltfilt(sos, data, axis=-1), ecg.leads, fs, ecg.source)
 
 
@@ -130,10 +125,7 @@ def median_beat(
         pre, post = a * 1000.0 / fs, b * 1000.0 / fs
         keep = peaks if a >= round(0.08 * fs) and b >= round(0.15 * fs) else keep
     if len(keep) == 0:
-        raise ECGError(
-            f"{where(ecg.source, 'data')}: no complete beat of {pre:.0f} + {post:.0f} ms "
-            "around an R peak"
-        )
+        raise ECGError(f"{where(ecg.source, 'data')}: no complete beat of {pre:.0f} + {post:.0f} ms around an R peak")
     stack = np.stack([x[:, p - a : p + b] for p in keep])  # (n, L, W)
     template = np.median(stack, axis=0)
     shifts = np.zeros(len(keep), dtype=np.int64)
@@ -149,12 +141,7 @@ def median_beat(
         stack = np.stack([x[:, p + d - a : p + d + b] for p, d in zip(keep, shifts)])
         template = np.median(stack, axis=0)
     flat_t = (template - template.mean(axis=1, keepdims=True)).ravel()
-    corr = np.array(
-        [
-            np.corrcoef((beat - beat.mean(axis=1, keepdims=True)).ravel(), flat_t)[0, 1]
-            for beat in stack
-        ]
-    )
+    corr = np.array([np.corrcoef((beat - beat.mean(axis=1, keepdims=True)).ravel(), flat_t)[0, 1] for beat in stack])
     good = corr >= min_correlation
     if not good.any():
         raise ECGError(
@@ -235,14 +222,11 @@ def prepare_ecg(
     clean = resample_ecg(remove_baseline(ecg, baseline_hz), target_hz)
     fs = float(clean.sampling_hz)
     peaks = detect_r_peaks(clean, min_rr_ms=min_rr_ms)
-    beat, fiducial, info = median_beat(
-        clean, peaks, pre_ms=pre_ms, post_ms=post_ms, min_correlation=min_correlation
-    )
+    beat, fiducial, info = median_beat(clean, peaks, pre_ms=pre_ms, post_ms=post_ms, min_correlation=min_correlation)
     marks = detect_qrs(beat, fs, min_rr_ms=min_rr_ms, threshold=threshold)
     if len(marks) == 0:
         raise ECGError(
-            f"{where(ecg.source, 'data')}: no QRS onset/offset found on the median beat "
-            f"of {info['beats_averaged']} beats"
+            f"{where(ecg.source, 'data')}: no QRS onset/offset found on the median beat of {info['beats_averaged']} beats"
         )
     t_fid = fiducial * 1000.0 / fs
     k = int(np.argmin(np.abs(marks.mean(axis=1) - t_fid)))
@@ -260,10 +244,7 @@ def prepare_ecg(
         "leads": list(clean.leads),
         "duration_s": round(ecg.duration_ms / 1000.0, 3),
         "baseline_hz": baseline_hz,
-        **{
-            k_: info[k_]
-            for k_ in ("beats_found", "beats_averaged", "beats_rejected", "beats_cut", "rr_ms")
-        },
+        **{k_: info[k_] for k_ in ("beats_found", "beats_averaged", "beats_rejected", "beats_cut", "rr_ms")},
         "qrs_onset_ms": round(float(onset - t_fid), 3),
         "qrs_offset_ms": round(float(offset - t_fid), 3),
         "qrs_duration_ms": round(float(offset - onset), 3),

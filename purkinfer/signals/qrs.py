@@ -33,9 +33,16 @@ def _as_lt(ecg, sampling_hz, item):
     return x, float(fs)
 
 
-def detect_qrs(ecg, sampling_hz: float | None = None, *, item: int = 0, threshold: float = 0.05,
-               band_hz: tuple[float, float] = (0.5, 40.0), smooth_ms: float = 4.0,
-               min_rr_ms: float = 300.0) -> np.ndarray:
+def detect_qrs(
+    ecg,
+    sampling_hz: float | None = None,
+    *,
+    item: int = 0,
+    threshold: float = 0.05,
+    band_hz: tuple[float, float] = (0.5, 40.0),
+    smooth_ms: float = 4.0,
+    min_rr_ms: float = 300.0,
+) -> np.ndarray:
     """Global (all-lead) QRS onsets and offsets of a clinical recording.
 
     Method: zero-phase band-pass (2nd-order Butterworth, ``band_hz``) of every lead; spatial
@@ -64,8 +71,7 @@ def detect_qrs(ecg, sampling_hz: float | None = None, *, item: int = 0, threshol
     sv = np.convolve(sv, np.ones(k) / k, mode="same")
     if not sv.max() > 0:
         return np.zeros((0, 2))
-    peaks, _ = find_peaks(sv, height=0.3 * np.percentile(sv, 99.5),
-                          distance=max(1, int(min_rr_ms * fs / 1000.0)))
+    peaks, _ = find_peaks(sv, height=0.3 * np.percentile(sv, 99.5), distance=max(1, int(min_rr_ms * fs / 1000.0)))
     out = []
     for p in peaks:
         lo_i, hi_i = max(0, p - int(0.25 * fs)), min(len(sv), p + int(0.35 * fs))
@@ -83,8 +89,7 @@ def detect_qrs(ecg, sampling_hz: float | None = None, *, item: int = 0, threshol
     return np.asarray(out, dtype=float).reshape(-1, 2) * (1000.0 / fs)
 
 
-def extract_qrs(ecg: ECG, beat: int | None = None, *, item: int = 0, pad_ms: float = 0.0,
-                **detect_options) -> ECG:
+def extract_qrs(ecg: ECG, beat: int | None = None, *, item: int = 0, pad_ms: float = 0.0, **detect_options) -> ECG:
     """The QRS window [onset - pad, offset + pad] of one beat as a new :class:`ECG`.
 
     ``beat`` indexes the detected beats (default: the one nearest the middle of the recording).
@@ -100,4 +105,4 @@ def extract_qrs(ecg: ECG, beat: int | None = None, *, item: int = 0, pad_ms: flo
     dt = 1000.0 / ecg.sampling_hz
     i0 = max(0, int(np.floor((on - pad_ms) / dt)))
     i1 = min(ecg.samples, int(np.ceil((off + pad_ms) / dt)) + 1)
-    return ECG(ecg.data[item:item + 1, :, i0:i1], ecg.leads, ecg.sampling_hz, ecg.source)
+    return ECG(ecg.data[item : item + 1, :, i0:i1], ecg.leads, ecg.sampling_hz, ecg.source)

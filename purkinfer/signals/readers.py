@@ -57,8 +57,7 @@ def read_ecg_rows(path: Path, leads: Sequence[str], sampling_hz: float) -> ECG:
         raise InputFileError(f"{path}: field 'ecg': not a table of numbers ({exc})") from None
     if data.shape[0] != len(leads):
         raise ECGError(
-            f"{path}: field 'leads': the file has {data.shape[0]} lead rows but {len(leads)} leads "
-            f"were declared ({list(leads)})"
+            f"{path}: field 'leads': the file has {data.shape[0]} lead rows but {len(leads)} leads were declared ({list(leads)})"
         )
     return ECG(data, tuple(leads), float(sampling_hz), str(path))
 
@@ -98,9 +97,7 @@ def read_ecg_table(
     t = values[:, header.index(time_column)] * (1000.0 if time_unit == "s" else 1.0)
     dt = np.diff(t)
     if dt[0] <= 0 or not np.allclose(dt, dt[0], rtol=1e-4):
-        raise ECGError(
-            f"{path}: field '{time_column}': expected uniform increasing times ({time_unit})"
-        )
+        raise ECGError(f"{path}: field '{time_column}': expected uniform increasing times ({time_unit})")
     wanted_raw = None if leads is None else [canonical_lead(name, str(path)) for name in leads]
     lead_cols = {}
     for k, name in enumerate(names):
@@ -145,9 +142,7 @@ def read_wfdb(record: str | Path, leads: Sequence[str] | None = None) -> ECG:
     try:
         import wfdb
     except ImportError:
-        raise InputFileError(
-            f"{record}: field 'ecg': reading WFDB needs the 'wfdb' package (pip install wfdb)"
-        ) from None
+        raise InputFileError(f"{record}: field 'ecg': reading WFDB needs the 'wfdb' package (pip install wfdb)") from None
     path = Path(record)
     if path.suffix.lower() in (".hea", ".dat"):
         path = path.with_suffix("")
@@ -157,19 +152,14 @@ def read_wfdb(record: str | Path, leads: Sequence[str] | None = None) -> ECG:
     try:
         head = wfdb.rdheader(str(path))
     except Exception as exc:  # noqa: BLE001 -- wfdb raises many types on bad headers
-        raise InputFileError(
-            f"{header}: field 'header': not a WFDB header ({type(exc).__name__}: {exc})"
-        ) from None
+        raise InputFileError(f"{header}: field 'header': not a WFDB header ({type(exc).__name__}: {exc})") from None
     files = sorted(set(head.file_name or []))
     absent = [name for name in files if not (path.parent / name).is_file()]
     try:
         if absent:
             own = path.with_suffix(".dat")
             if len(files) != 1 or not own.is_file():
-                raise InputFileError(
-                    f"{header}: field 'file_name': signal file(s) {absent} not found "
-                    f"next to the header"
-                )
+                raise InputFileError(f"{header}: field 'file_name': signal file(s) {absent} not found next to the header")
             with tempfile.TemporaryDirectory() as tmp:
                 shutil.copy(header, Path(tmp) / header.name)
                 shutil.copy(own, Path(tmp) / files[0])
@@ -180,16 +170,13 @@ def read_wfdb(record: str | Path, leads: Sequence[str] | None = None) -> ECG:
     except InputFileError:
         raise
     except Exception as exc:  # noqa: BLE001
-        raise InputFileError(
-            f"{header}: field 'ecg': wfdb cannot read the record ({type(exc).__name__}: {exc})"
-        ) from None
+        raise InputFileError(f"{header}: field 'ecg': wfdb cannot read the record ({type(exc).__name__}: {exc})") from None
     signal = rec.p_signal
     if signal is None:
         raise ECGError(f"{header}: field 'p_signal': the record has no physical signals")
     units = [str(u).lower() for u in (rec.units or [])]
     scale = np.array(
-        [1000.0 if u in ("v", "volt") else 0.001 if u in ("uv", "µv") else 1.0 for u in units]
-        or [1.0] * signal.shape[1]
+        [1000.0 if u in ("v", "volt") else 0.001 if u in ("uv", "µv") else 1.0 for u in units] or [1.0] * signal.shape[1]
     )
     available = {}
     for k, name in enumerate(rec.sig_name):
@@ -199,17 +186,12 @@ def read_wfdb(record: str | Path, leads: Sequence[str] | None = None) -> ECG:
     wanted = list(available) if leads is None else [canonical_lead(n, str(header)) for n in leads]
     missing = [name for name in wanted if name not in available]
     if missing or not wanted:
-        raise ECGError(
-            f"{header}: field 'leads': missing {missing or 'all leads'}; the record has "
-            f"{list(rec.sig_name)}"
-        )
+        raise ECGError(f"{header}: field 'leads': missing {missing or 'all leads'}; the record has {list(rec.sig_name)}")
     cols = [available[name] for name in wanted]
     data = (signal[:, cols] * scale[cols]).T
     if not np.isfinite(data).all():
         bad = int(np.argwhere(~np.isfinite(data))[0][1])
-        raise ECGError(
-            f"{header}: field 'p_signal': NaN samples (first at sample {bad}); the record has gaps"
-        )
+        raise ECGError(f"{header}: field 'p_signal': NaN samples (first at sample {bad}); the record has gaps")
     return ECG(np.ascontiguousarray(data), tuple(wanted), float(rec.fs), str(header) + note)
 
 
@@ -236,6 +218,5 @@ def read_ecg_record(path: str | Path, leads: Sequence[str] | None = None) -> ECG
             "supported: no maintained Python reader is available; export WFDB or CSV"
         )
     raise ECGError(
-        f"{path}: field 'ecg': unknown ECG file type {suffix!r}; expected a WFDB record "
-        "(.hea) or a CSV with a time column"
+        f"{path}: field 'ecg': unknown ECG file type {suffix!r}; expected a WFDB record (.hea) or a CSV with a time column"
     )

@@ -16,19 +16,14 @@ from .ecg import ECG
 __all__ = ["rational_ratio", "resample_ecg"]
 
 
-def rational_ratio(
-    source_hz: float, target_hz: float, max_denominator: int = 1000, source: str | None = None
-) -> tuple[int, int]:
+def rational_ratio(source_hz: float, target_hz: float, max_denominator: int = 1000, source: str | None = None) -> tuple[int, int]:
     """(up, down) with ``source_hz * up / down == target_hz`` (relative 1e-9), smallest terms.
 
     Raises :class:`ECGError` when no ratio with ``down <= max_denominator`` is exact enough (e.g.
     a rate of 1000.3 Hz to 1000 Hz): pick a target the source rate divides.
     """
     if not (source_hz > 0 and target_hz > 0 and np.isfinite(source_hz) and np.isfinite(target_hz)):
-        raise ECGError(
-            f"{where(source, 'sampling_hz')}: expected positive finite rates, got "
-            f"{source_hz} -> {target_hz} Hz"
-        )
+        raise ECGError(f"{where(source, 'sampling_hz')}: expected positive finite rates, got {source_hz} -> {target_hz} Hz")
     ratio = Fraction(float(target_hz) / float(source_hz)).limit_denominator(max_denominator)
     if abs(source_hz * ratio.numerator / ratio.denominator - target_hz) > 1e-9 * target_hz:
         raise ECGError(
@@ -55,7 +50,5 @@ def resample_ecg(ecg: ECG, target_hz: float, *, window: tuple | str = ("kaiser",
     data = ecg.data.detach().cpu().numpy() if hasattr(ecg.data, "detach") else np.asarray(ecg.data)
     if data.shape[-1] < 2:
         raise ECGError(f"{where(ecg.source, 'data')}: {data.shape[-1]} samples cannot be resampled")
-    out = resample_poly(
-        np.asarray(data, dtype=np.float64), up, down, axis=-1, window=window, padtype="line"
-    )
+    out = resample_poly(np.asarray(data, dtype=np.float64), up, down, axis=-1, window=window, padtype="line")
     return ECG(out, ecg.leads, float(ecg.sampling_hz) * up / down, ecg.source)

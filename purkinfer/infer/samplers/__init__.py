@@ -8,5 +8,4 @@ from .rejection import Rejection
 from .smc_abc import SMCABC
 from .smc_mala import SMCMALA
 
-__all__ = ["ABCPMC", "SAMPLERS", "SMCABC", "SMCMALA", "Rejection", "Sampler", "StopRule",
-           "make_sampler", "register", "run"]
+__all__ = ["ABCPMC", "SAMPLERS", "SMCABC", "SMCMALA", "Rejection", "Sampler", "StopRule", "make_sampler", "register", "run"]

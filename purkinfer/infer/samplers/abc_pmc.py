@@ -31,10 +31,18 @@ class ABCPMC(Sampler):
 
     name = "abc-pmc"
 
-    def __init__(self, stop: StopRule, particles: int = 512, quantile: float = 0.5,
-                 covariance_scale: float = 2.0, root_stay: float = 0.5,
-                 root_moves: dict | None = None, population_informed: float = 0.5,
-                 max_batch: int = 8, min_acceptance: float = 0.0):
+    def __init__(
+        self,
+        stop: StopRule,
+        particles: int = 512,
+        quantile: float = 0.5,
+        covariance_scale: float = 2.0,
+        root_stay: float = 0.5,
+        root_moves: dict | None = None,
+        population_informed: float = 0.5,
+        max_batch: int = 8,
+        min_acceptance: float = 0.0,
+    ):
         super().__init__(stop)
         src = f"sampler {self.name}"
         self.particles = _positive(particles, "particles", src, integer=True)
@@ -44,18 +52,20 @@ class ABCPMC(Sampler):
         self.covariance_scale = _positive(covariance_scale, "covariance_scale", src)
         self.root_stay = _fraction(root_stay, "root_stay", src, open_right=True)
         self.root_moves = dict(root_moves or {})
-        self.population_informed = _fraction(population_informed, "population_informed", src,
-                                             open_right=True)
+        self.population_informed = _fraction(population_informed, "population_informed", src, open_right=True)
         self.max_batch = _positive(max_batch, "max_batch", src, integer=True)
         self.min_acceptance = _fraction(min_acceptance, "min_acceptance", src)
 
     def initial_state(self, problem: Problem, generator) -> dict:
         theta = problem.prior.sample((self.particles,), generator=generator)
         d = problem.discrepancies(theta, generator)
-        return {"theta": theta, "discrepancy": d, "tolerance": float(d.max()),
-                "weights": torch.full((self.particles,), 1.0 / self.particles,
-                                      dtype=torch.float64),
-                "acceptance": 1.0}
+        return {
+            "theta": theta,
+            "discrepancy": d,
+            "tolerance": float(d.max()),
+            "weights": torch.full((self.particles,), 1.0 / self.particles, dtype=torch.float64),
+            "acceptance": 1.0,
+        }
 
     def current_tolerance(self, state) -> float:
         return state["tolerance"]
@@ -68,8 +78,7 @@ class ABCPMC(Sampler):
     def _next_tolerance(self, d, w):
         order = torch.sort(d).indices
         cdf = torch.cumsum(w[order], 0)
-        k = int(torch.searchsorted(cdf, torch.tensor(self.quantile * float(cdf[-1]),
-                                                     dtype=torch.float64)))
+        k = int(torch.searchsorted(cdf, torch.tensor(self.quantile * float(cdf[-1]), dtype=torch.float64)))
         return float(d[order][min(k, len(d) - 1)])
 
     def iterate(self, problem: Problem, state: dict, generator) -> dict:
@@ -83,8 +92,7 @@ class ABCPMC(Sampler):
             chol = safe_cholesky(cov)
         kernel = self.root_kernel(problem, self.root_moves)
         if kernel is not None:
-            kernel = kernel.with_weights(population_weights(layout.roots_part(theta),
-                                                            self.population_informed))
+            kernel = kernel.with_weights(population_weights(layout.roots_part(theta), self.population_informed))
         need = self.particles
         acc_theta, acc_d = [], []
         proposed = 0
@@ -120,22 +128,27 @@ class ABCPMC(Sampler):
                 break
         if need > 0:  # budget exhausted mid-generation: keep the previous generation
             state["acceptance"] = rate
-            return {"tolerance": state["tolerance"], "acceptance": rate, "complete": False,
-                    "ess": float(1 / (w ** 2).sum()),
-                    "best_discrepancy": float(d.min())}
+            return {
+                "tolerance": state["tolerance"],
+                "acceptance": rate,
+                "complete": False,
+                "ess": float(1 / (w**2).sum()),
+                "best_discrepancy": float(d.min()),
+            }
         new_theta = torch.cat(acc_theta)
         new_d = torch.cat(acc_d)
         log_k = torch.zeros(new_theta.shape[0], theta.shape[0], dtype=torch.float64)
         if dc:
-            log_k = log_k + gaussian_log_density(new_theta[:, None, :dc], theta[None, :, :dc],
-                                                 chol)
+            log_k = log_k + gaussian_log_density(new_theta[:, None, :dc], theta[None, :, :dc], chol)
         if kernel is not None:
-            log_k = log_k + kernel.log_transition(layout.roots_part(new_theta),
-                                                  layout.roots_part(theta), self.root_stay)
-        log_w = problem.prior.log_prob(new_theta) - torch.logsumexp(
-            torch.log(w)[None, :] + log_k, dim=1)
+            log_k = log_k + kernel.log_transition(layout.roots_part(new_theta), layout.roots_part(theta), self.root_stay)
+        log_w = problem.prior.log_prob(new_theta) - torch.logsumexp(torch.log(w)[None, :] + log_k, dim=1)
         new_w = torch.softmax(log_w, 0)
-        state.update(theta=new_theta, discrepancy=new_d, weights=new_w, tolerance=eps,
-                     acceptance=self.particles / proposed)
-        return {"tolerance": eps, "acceptance": self.particles / proposed, "complete": True,
-                "ess": float(1 / (new_w ** 2).sum()), "best_discrepancy": float(new_d.min())}
+        state.update(theta=new_theta, discrepancy=new_d, weights=new_w, tolerance=eps, acceptance=self.particles / proposed)
+        return {
+            "tolerance": eps,
+            "acceptance": self.particles / proposed,
+            "complete": True,
+            "ess": float(1 / (new_w**2).sum()),
+            "best_discrepancy": float(new_d.min()),
+        }

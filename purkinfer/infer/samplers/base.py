@@ -31,16 +31,16 @@ def register(cls):
 def make_sampler(name: str, options: dict | None = None, source: str = "recipe") -> Sampler:
     """Build a registered sampler from a name and an options dict (validated)."""
     if name not in SAMPLERS:
-        raise ConfigError(f"{where(source, 'sampler.name')}: unknown sampler {name!r}; "
-                          f"expected one of {sorted(SAMPLERS)}")
+        raise ConfigError(f"{where(source, 'sampler.name')}: unknown sampler {name!r}; expected one of {sorted(SAMPLERS)}")
     cls = SAMPLERS[name]
     options = dict(options or {})
     stop = options.pop("stop", None)
     allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "stop"}
     unknown = set(options) - allowed
     if unknown:
-        raise ConfigError(f"{where(source, 'sampler')}: unknown option(s) {sorted(unknown)} for "
-                          f"{name!r}; allowed: {sorted(allowed)}")
+        raise ConfigError(
+            f"{where(source, 'sampler')}: unknown option(s) {sorted(unknown)} for {name!r}; allowed: {sorted(allowed)}"
+        )
     stop_rule = stop if isinstance(stop, StopRule) else StopRule.from_dict(stop or {}, source)
     return cls(stop=stop_rule, **options)
 
@@ -52,8 +52,7 @@ def _positive(value, name, source, integer=False, allow_none=False):
 def _fraction(value, name, source, open_right=False):
     ok = isinstance(value, (int, float)) and 0 <= value <= 1 and not (open_right and value == 1)
     if not ok:
-        raise ConfigError(f"{where(source, name)}: expected a number in [0, 1"
-                          f"{')' if open_right else ']'}, got {value!r}")
+        raise ConfigError(f"{where(source, name)}: expected a number in [0, 1{')' if open_right else ']'}, got {value!r}")
     return float(value)
 
 
@@ -77,12 +76,12 @@ class StopRule:
         allowed = set(cls.__dataclass_fields__)
         unknown = set(d) - allowed
         if unknown:
-            raise ConfigError(f"{where(source, 'stop')}: unknown key(s) {sorted(unknown)}; "
-                              f"allowed: {sorted(allowed)}")
+            raise ConfigError(f"{where(source, 'stop')}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
         rule = cls(**d)
         src = f"{source} [stop]"
         if rule.target_discrepancy is not None and not (
-                isinstance(rule.target_discrepancy, (int, float)) and rule.target_discrepancy >= 0):
+            isinstance(rule.target_discrepancy, (int, float)) and rule.target_discrepancy >= 0
+        ):
             raise ConfigError(f"{where(src, 'target_discrepancy')}: expected >= 0")
         if rule.min_unique_fraction is not None:
             _fraction(rule.min_unique_fraction, "min_unique_fraction", src)
@@ -90,8 +89,7 @@ class StopRule:
         _positive(rule.max_time_s, "max_time_s", src, allow_none=True)
         _positive(rule.max_simulations, "max_simulations", src, integer=True, allow_none=True)
         if all(v is None for v in asdict(rule).values()):
-            raise ConfigError(f"{where(src, 'stop')}: no stopping rule set; the run would never "
-                              "end")
+            raise ConfigError(f"{where(src, 'stop')}: no stopping rule set; the run would never end")
         return rule
 
     def reason(self, state: dict, tolerance: float, unique: float) -> str | None:
@@ -122,8 +120,7 @@ class Sampler:
     name = ""
 
     def __init__(self, stop: StopRule | dict):
-        self.stop = stop if isinstance(stop, StopRule) else StopRule.from_dict(dict(stop or {}),
-                                                                               self.name)
+        self.stop = stop if isinstance(stop, StopRule) else StopRule.from_dict(dict(stop or {}), self.name)
 
     def options(self) -> dict:
         """The sampler's settings (recorded in checkpoints and summaries)."""
@@ -143,8 +140,7 @@ class Sampler:
         return float(state.get("tolerance", math.inf))
 
     def stop_reason(self, state: dict) -> str | None:
-        return self.stop.reason(state, self.current_tolerance(state),
-                                unique_fraction(state["theta"]))
+        return self.stop.reason(state, self.current_tolerance(state), unique_fraction(state["theta"]))
 
     def root_kernel(self, problem: Problem, probabilities: dict | None) -> RootKernel | None:
         if problem.layout.n_roots == 0:
@@ -155,16 +151,23 @@ class Sampler:
         w = state.get("weights")
         n = state["theta"].shape[0]
         w = torch.full((n,), 1.0 / n, dtype=torch.float64) if w is None else w / w.sum()
-        return Posterior(layout=problem.layout, theta=state["theta"].clone(),
-                         discrepancy=state["discrepancy"].clone(), weights=w.clone(),
-                         history=list(state["history"]), sampler=self.name,
-                         simulations=int(state["simulations"]), iterations=int(state["iteration"]),
-                         wall_time_s=float(state["elapsed_s"]),
-                         stop_reason=state.get("stop_reason", ""),
-                         tolerance=float(state.get("tolerance", math.inf)),
-                         candidate_nodes=problem.root_labels, candidate_times=problem.root_times,
-                         fixed=dict(problem.fixed),
-                         non_finite_initial=int(state.get("non_finite_initial", 0)))
+        return Posterior(
+            layout=problem.layout,
+            theta=state["theta"].clone(),
+            discrepancy=state["discrepancy"].clone(),
+            weights=w.clone(),
+            history=list(state["history"]),
+            sampler=self.name,
+            simulations=int(state["simulations"]),
+            iterations=int(state["iteration"]),
+            wall_time_s=float(state["elapsed_s"]),
+            stop_reason=state.get("stop_reason", ""),
+            tolerance=float(state.get("tolerance", math.inf)),
+            candidate_nodes=problem.root_labels,
+            candidate_times=problem.root_times,
+            fixed=dict(problem.fixed),
+            non_finite_initial=int(state.get("non_finite_initial", 0)),
+        )
 
 
 def population_weights(roots: torch.Tensor, informed: float) -> torch.Tensor:
@@ -178,10 +181,17 @@ def population_weights(roots: torch.Tensor, informed: float) -> torch.Tensor:
     return (1.0 - informed) * uniform + informed * counts / counts.sum()
 
 
-def run(problem: Problem, sampler: Sampler, seed: int = 0, *, checkpoint: str | Path | None = None,
-        resume: bool = False, progress: str = "auto",
-        callback: Callable[[dict], None] | None = None, identity: dict | None = None
-        ) -> Posterior:
+def run(
+    problem: Problem,
+    sampler: Sampler,
+    seed: int = 0,
+    *,
+    checkpoint: str | Path | None = None,
+    resume: bool = False,
+    progress: str = "auto",
+    callback: Callable[[dict], None] | None = None,
+    identity: dict | None = None,
+) -> Posterior:
     """Run ``sampler`` on ``problem`` until a stopping rule fires.
 
     ``checkpoint``: file written atomically after the initial population and after every
@@ -198,8 +208,13 @@ def run(problem: Problem, sampler: Sampler, seed: int = 0, *, checkpoint: str | 
     is.
     """
     options = {k: v for k, v in sampler.options().items() if k != "stop"}
-    ident = {"sampler": sampler.name, "options": repr(options), "seed": int(seed),
-             "layout": repr(problem.layout), **(identity or {})}
+    ident = {
+        "sampler": sampler.name,
+        "options": repr(options),
+        "seed": int(seed),
+        "layout": repr(problem.layout),
+        **(identity or {}),
+    }
     generator = torch.Generator().manual_seed(int(seed))
     state = None
     if resume:
@@ -232,15 +247,22 @@ def run(problem: Problem, sampler: Sampler, seed: int = 0, *, checkpoint: str | 
             state["iteration"] += 1
             state["simulations"] += problem.simulations - sims0
             state["elapsed_s"] += time.perf_counter() - start
-            entry = {"iteration": state["iteration"], **entry,
-                     "unique_fraction": unique_fraction(state["theta"]),
-                     "simulations": int(state["simulations"]),
-                     "wall_time_s": float(state["elapsed_s"])}
+            entry = {
+                "iteration": state["iteration"],
+                **entry,
+                "unique_fraction": unique_fraction(state["theta"]),
+                "simulations": int(state["simulations"]),
+                "wall_time_s": float(state["elapsed_s"]),
+            }
             state["history"].append(entry)
             _save(checkpoint, ident, state, generator)
-            bar.update(1, eps=f"{entry.get('tolerance', math.nan):.4g}",
-                       acc=f"{entry.get('acceptance', math.nan):.2f}",
-                       uniq=f"{entry['unique_fraction']:.2f}", sims=entry["simulations"])
+            bar.update(
+                1,
+                eps=f"{entry.get('tolerance', math.nan):.4g}",
+                acc=f"{entry.get('acceptance', math.nan):.2f}",
+                uniq=f"{entry['unique_fraction']:.2f}",
+                sims=entry["simulations"],
+            )
             if callback is not None:
                 callback(state)
     finally:
@@ -257,17 +279,18 @@ def _check_population(d: torch.Tensor, name: str) -> int:
         raise SimulationError(
             f"{where(name, 'discrepancy')}: every particle of the initial population has a "
             f"non-finite discrepancy ({d.numel()} of {d.numel()}): the target cannot be compared "
-            "with the simulations; check its sampling rate, its leads and the simulation window")
+            "with the simulations; check its sampling rate, its leads and the simulation window"
+        )
     if d.numel() > 1 and bool((d[finite] == d[finite][0]).all()) and bool(finite.all()):
         raise SimulationError(
             f"{where(name, 'discrepancy')}: every particle of the initial population has the same "
             f"discrepancy {float(d[0]):.6g}: the target carries no information the discrepancy "
-            "can use (is it flat, or cut outside its QRS?)")
+            "can use (is it flat, or cut outside its QRS?)"
+        )
     return int((~finite).sum())
 
 
 def _save(checkpoint, ident, state, generator):
     if checkpoint is None:
         return
-    save_checkpoint(checkpoint, {"identity": ident, "state": state,
-                                 "generator": generator.get_state()})
+    save_checkpoint(checkpoint, {"identity": ident, "state": state, "generator": generator.get_state()})

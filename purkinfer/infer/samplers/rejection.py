@@ -22,8 +22,7 @@ class Rejection(Sampler):
 
     name = "rejection"
 
-    def __init__(self, stop: StopRule, particles: int = 512, batch_size: int = 1024,
-                 tolerance: float | None = None):
+    def __init__(self, stop: StopRule, particles: int = 512, batch_size: int = 1024, tolerance: float | None = None):
         super().__init__(stop)
         src = f"sampler {self.name}"
         self.particles = _positive(particles, "particles", src, integer=True)
@@ -60,5 +59,4 @@ class Rejection(Sampler):
         state["discrepancy"] = torch.cat([state["discrepancy"], d])
         self._keep(state)
         accepted = float((d <= before).to(torch.float64).mean()) if math.isfinite(before) else 1.0
-        return {"tolerance": state["tolerance"], "acceptance": accepted,
-                "best_discrepancy": float(state["discrepancy"].min())}
+        return {"tolerance": state["tolerance"], "acceptance": accepted, "best_discrepancy": float(state["discrepancy"].min())}

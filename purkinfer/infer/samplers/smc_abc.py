@@ -46,10 +46,18 @@ class SMCABC(Sampler):
 
     name = "smc-abc"
 
-    def __init__(self, stop: StopRule, particles: int = 512, keep_fraction: float = 0.5,
-                 max_mcmc_steps: int = 100, move_probability: float = 0.95,
-                 moves: str = "alternate", root_moves: dict | None = None,
-                 population_informed: float = 0.5, covariance_scale: float | None = None):
+    def __init__(
+        self,
+        stop: StopRule,
+        particles: int = 512,
+        keep_fraction: float = 0.5,
+        max_mcmc_steps: int = 100,
+        move_probability: float = 0.95,
+        moves: str = "alternate",
+        root_moves: dict | None = None,
+        population_informed: float = 0.5,
+        covariance_scale: float | None = None,
+    ):
         super().__init__(stop)
         src = f"sampler {self.name}"
         self.particles = _positive(particles, "particles", src, integer=True)
@@ -58,17 +66,13 @@ class SMCABC(Sampler):
         self.keep_fraction = _fraction(keep_fraction, "keep_fraction", src, open_right=True)
         self.n_keep = max(1, min(self.particles - 1, round(self.particles * self.keep_fraction)))
         self.max_mcmc_steps = _positive(max_mcmc_steps, "max_mcmc_steps", src, integer=True)
-        self.move_probability = _fraction(move_probability, "move_probability", src,
-                                          open_right=True)
+        self.move_probability = _fraction(move_probability, "move_probability", src, open_right=True)
         if moves not in ("alternate", "joint"):
-            raise ConfigError(f"{where(src, 'moves')}: expected 'alternate' or 'joint', got "
-                              f"{moves!r}")
+            raise ConfigError(f"{where(src, 'moves')}: expected 'alternate' or 'joint', got {moves!r}")
         self.moves = moves
         self.root_moves = dict(root_moves or {})
-        self.population_informed = _fraction(population_informed, "population_informed", src,
-                                             open_right=True)
-        self.covariance_scale = (None if covariance_scale is None else
-                                 _positive(covariance_scale, "covariance_scale", src))
+        self.population_informed = _fraction(population_informed, "population_informed", src, open_right=True)
+        self.covariance_scale = None if covariance_scale is None else _positive(covariance_scale, "covariance_scale", src)
 
     # ------------------------------------------------------------------ state
     def initial_state(self, problem: Problem, generator) -> dict:
@@ -122,8 +126,7 @@ class SMCABC(Sampler):
             chol = safe_cholesky(cov)
         kernel = self.root_kernel(problem, self.root_moves)
         if kernel is not None:
-            kernel = kernel.with_weights(
-                population_weights(layout.roots_part(kept), self.population_informed))
+            kernel = kernel.with_weights(population_weights(layout.roots_part(kept), self.population_informed))
         moved_any = torch.zeros(len(pick), dtype=torch.bool)
         stats = {"root_proposed": 0, "root_accepted": 0, "cont_proposed": 0, "cont_accepted": 0}
         moved = self._mcmc_step(problem, sub, eps, chol, kernel, generator, stats)
@@ -136,18 +139,22 @@ class SMCABC(Sampler):
             state[key] = torch.cat([state[key][:n_keep], sub[key]])
         state["tolerance"] = eps
         rate = lambda a, b: (stats[a] / stats[b]) if stats[b] else float("nan")
-        return {"tolerance": eps, "acceptance": p, "mcmc_steps": steps,
-                "moved_fraction": float(moved_any.to(torch.float64).mean()),
-                "root_acceptance": rate("root_accepted", "root_proposed"),
-                "continuous_acceptance": rate("cont_accepted", "cont_proposed"),
-                "best_discrepancy": float(state["discrepancy"].min()), **evidence}
+        return {
+            "tolerance": eps,
+            "acceptance": p,
+            "mcmc_steps": steps,
+            "moved_fraction": float(moved_any.to(torch.float64).mean()),
+            "root_acceptance": rate("root_accepted", "root_proposed"),
+            "continuous_acceptance": rate("cont_accepted", "cont_proposed"),
+            "best_discrepancy": float(state["discrepancy"].min()),
+            **evidence,
+        }
 
     def _population_keys(self):
         return ("theta", "discrepancy")
 
     def _scale(self, layout):
-        return (2.38 ** 2 / layout.n_continuous if self.covariance_scale is None
-                else self.covariance_scale)
+        return 2.38**2 / layout.n_continuous if self.covariance_scale is None else self.covariance_scale
 
     def _mcmc_step(self, problem, sub, eps, chol, kernel, generator, stats) -> torch.Tensor:
         """One ABC-MCMC step on the replenished particles ``sub`` (in place); returns moved."""
@@ -164,8 +171,7 @@ class SMCABC(Sampler):
             if do_cont:
                 proposal, lr = self._cont_proposal(problem, proposal, chol, generator)
                 log_ratio = log_ratio + lr
-            moved |= self._accept(problem, sub, proposal, log_ratio, eps, generator, stats,
-                                  "cont")
+            moved |= self._accept(problem, sub, proposal, log_ratio, eps, generator, stats, "cont")
             return moved
         if do_roots:
             proposal, log_ratio = self._root_proposal(layout, theta, kernel, generator)
@@ -178,13 +184,12 @@ class SMCABC(Sampler):
     def _root_proposal(self, layout, theta, kernel, generator):
         new_roots, log_ratio, _ = kernel.propose(layout.roots_part(theta), generator)
         proposal = theta.clone()
-        proposal[:, layout.n_continuous:] = new_roots.to(torch.float64)
+        proposal[:, layout.n_continuous :] = new_roots.to(torch.float64)
         return proposal, log_ratio
 
     def _cont_proposal(self, problem, theta, chol, generator):
         layout = problem.layout
-        z = torch.randn(theta.shape[0], layout.n_continuous, dtype=torch.float64,
-                        generator=generator)
+        z = torch.randn(theta.shape[0], layout.n_continuous, dtype=torch.float64, generator=generator)
         proposal = theta.clone()
         proposal[:, : layout.n_continuous] = layout.continuous_part(theta) + small_matvec(z, chol)
         return proposal, _prior_ratio(problem, proposal, theta)
@@ -215,8 +220,11 @@ def _evidence_record(d: torch.Tensor, eps: float) -> dict:
     [ε_t, ε_{t-1}] (see :mod:`purkinfer.infer.model_choice`)."""
     survivors = int((d <= eps).sum())
     dropped = d[survivors:]
-    return {"population": int(d.numel()), "survivors": survivors,
-            "dropped_discrepancies": dropped[torch.isfinite(dropped)].tolist()}
+    return {
+        "population": int(d.numel()),
+        "survivors": survivors,
+        "dropped_discrepancies": dropped[torch.isfinite(dropped)].tolist(),
+    }
 
 
 def _prior_ratio(problem, proposal, theta):

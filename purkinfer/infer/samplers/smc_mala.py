@@ -33,14 +33,28 @@ class SMCMALA(SMCABC):
 
     name = "smc-mala"
 
-    def __init__(self, stop: StopRule, particles: int = 512, keep_fraction: float = 0.5,
-                 max_mcmc_steps: int = 100, move_probability: float = 0.95,
-                 root_moves: dict | None = None, population_informed: float = 0.5,
-                 step_scale: float = 1.0, drift_scale: float = 1.0):
-        super().__init__(stop, particles=particles, keep_fraction=keep_fraction,
-                         max_mcmc_steps=max_mcmc_steps, move_probability=move_probability,
-                         moves="alternate", root_moves=root_moves,
-                         population_informed=population_informed)
+    def __init__(
+        self,
+        stop: StopRule,
+        particles: int = 512,
+        keep_fraction: float = 0.5,
+        max_mcmc_steps: int = 100,
+        move_probability: float = 0.95,
+        root_moves: dict | None = None,
+        population_informed: float = 0.5,
+        step_scale: float = 1.0,
+        drift_scale: float = 1.0,
+    ):
+        super().__init__(
+            stop,
+            particles=particles,
+            keep_fraction=keep_fraction,
+            max_mcmc_steps=max_mcmc_steps,
+            move_probability=move_probability,
+            moves="alternate",
+            root_moves=root_moves,
+            population_informed=population_informed,
+        )
         src = f"sampler {self.name}"
         self.step_scale = _positive(step_scale, "step_scale", src)
         if not (isinstance(drift_scale, (int, float)) and drift_scale >= 0):
@@ -52,8 +66,7 @@ class SMCMALA(SMCABC):
 
     def initial_state(self, problem: Problem, generator) -> dict:
         if not problem.differentiable:
-            raise ConfigError(f"{where(problem.name, 'differentiable')}: smc-mala needs a "
-                              "differentiable simulator")
+            raise ConfigError(f"{where(problem.name, 'differentiable')}: smc-mala needs a differentiable simulator")
         theta = problem.prior.sample((self.particles,), generator=generator)
         d, g = problem.discrepancies_and_grad(theta, generator)
         return {"theta": theta, "discrepancy": d, "grad": g, "tolerance": math.inf}
@@ -126,4 +139,4 @@ class SMCMALA(SMCABC):
         return accepted
 
     def _scale(self, layout):
-        return 2.38 ** 2 / layout.n_continuous * self.step_scale
+        return 2.38**2 / layout.n_continuous * self.step_scale

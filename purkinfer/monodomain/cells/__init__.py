@@ -19,10 +19,18 @@ MODELS = {
     "tor_ord": (ToRORd, True),
     "trovato2020": (Trovato2020, False),
 }
-ALIASES = {"ms": "mitchell_schaeffer", "bo": "bueno_orovio", "minimal": "bueno_orovio",
-           "tt06": "tentusscher2006", "tentusscher": "tentusscher2006",
-           "torord": "tor_ord", "tor-ord": "tor_ord", "tomek2019": "tor_ord",
-           "trovato": "trovato2020", "purkinje": "trovato2020"}
+ALIASES = {
+    "ms": "mitchell_schaeffer",
+    "bo": "bueno_orovio",
+    "minimal": "bueno_orovio",
+    "tt06": "tentusscher2006",
+    "tentusscher": "tentusscher2006",
+    "torord": "tor_ord",
+    "tor-ord": "tor_ord",
+    "tomek2019": "tor_ord",
+    "trovato": "trovato2020",
+    "purkinje": "trovato2020",
+}
 
 
 def get_cell_model(spec: str, **kwargs) -> CellModel:
@@ -30,8 +38,10 @@ def get_cell_model(spec: str, **kwargs) -> CellModel:
     name, _, celltype = str(spec).lower().partition(":")
     name = ALIASES.get(name, name)
     if name not in MODELS:
-        raise ConfigError(f"{where('cell model', 'name')}: unknown {spec!r}; expected one of "
-                          f"{sorted(MODELS) + sorted(ALIASES)} (optionally ':epi', ':endo', ':m')")
+        raise ConfigError(
+            f"{where('cell model', 'name')}: unknown {spec!r}; expected one of "
+            f"{sorted(MODELS) + sorted(ALIASES)} (optionally ':epi', ':endo', ':m')"
+        )
     cls, typed = MODELS[name]
     if celltype:
         if not typed:
@@ -50,8 +60,7 @@ def cell_family(spec: str) -> str | None:
     name = str(spec).lower().partition(":")[0]
     name = ALIASES.get(name, name)
     if name not in MODELS:
-        raise ConfigError(f"{where('cell model', 'name')}: unknown {spec!r}; expected one of "
-                          f"{sorted(MODELS) + sorted(ALIASES)}")
+        raise ConfigError(f"{where('cell model', 'name')}: unknown {spec!r}; expected one of {sorted(MODELS) + sorted(ALIASES)}")
     return name if MODELS[name][1] else None
 
 

@@ -74,13 +74,11 @@ class CellModel(ABC):
         """Raise SimulationError when ``state`` has the wrong shape or a non-finite entry."""
         src = source or self.name
         if state.ndim != 2 or state.shape[0] != self.n_states:
-            raise SimulationError(f"{where(src, 'state')}: expected shape ({self.n_states}, n_cells), "
-                                  f"got {tuple(state.shape)}")
+            raise SimulationError(f"{where(src, 'state')}: expected shape ({self.n_states}, n_cells), got {tuple(state.shape)}")
         bad = ~torch.isfinite(state)
         if bad.any():
             s, c = (int(v) for v in torch.nonzero(bad)[0])
-            raise SimulationError(f"{where(src, 'state')}: non-finite value in state "
-                                  f"{self.state_names[s]!r} of cell {c}")
+            raise SimulationError(f"{where(src, 'state')}: non-finite value in state {self.state_names[s]!r} of cell {c}")
 
     def __repr__(self):
         return f"{type(self).__name__}({self.name})"

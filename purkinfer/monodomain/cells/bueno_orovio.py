@@ -48,13 +48,51 @@ class BOParameters:
 
 
 EPI = BOParameters()
-ENDO = replace(EPI, u_u=1.56, theta_vm=0.2, tau_v1m=75.0, tau_v2m=10.0, tau_w1m=6.0, tau_w2m=140.0,
-               k_wm=200.0, u_wm=0.016, tau_wp=280.0, tau_fi=0.1, tau_o1=470.0, tau_so1=40.0,
-               tau_so2=1.2, k_so=2.0, tau_s2=2.0, tau_si=2.9013, tau_winf=0.0273, w_infstar=0.78)
-M = replace(EPI, u_u=1.61, theta_vm=0.1, theta_o=0.005, tau_v1m=80.0, tau_v2m=1.4506, tau_w1m=70.0,
-            tau_w2m=8.0, k_wm=200.0, u_wm=0.016, tau_wp=280.0, tau_fi=0.078, tau_o1=410.0, tau_o2=7.0,
-            tau_so1=91.0, tau_so2=0.8, k_so=2.1, u_so=0.6, tau_s2=4.0, tau_si=3.3849, tau_winf=0.01,
-            w_infstar=0.5)
+ENDO = replace(
+    EPI,
+    u_u=1.56,
+    theta_vm=0.2,
+    tau_v1m=75.0,
+    tau_v2m=10.0,
+    tau_w1m=6.0,
+    tau_w2m=140.0,
+    k_wm=200.0,
+    u_wm=0.016,
+    tau_wp=280.0,
+    tau_fi=0.1,
+    tau_o1=470.0,
+    tau_so1=40.0,
+    tau_so2=1.2,
+    k_so=2.0,
+    tau_s2=2.0,
+    tau_si=2.9013,
+    tau_winf=0.0273,
+    w_infstar=0.78,
+)
+M = replace(
+    EPI,
+    u_u=1.61,
+    theta_vm=0.1,
+    theta_o=0.005,
+    tau_v1m=80.0,
+    tau_v2m=1.4506,
+    tau_w1m=70.0,
+    tau_w2m=8.0,
+    k_wm=200.0,
+    u_wm=0.016,
+    tau_wp=280.0,
+    tau_fi=0.078,
+    tau_o1=410.0,
+    tau_o2=7.0,
+    tau_so1=91.0,
+    tau_so2=0.8,
+    k_so=2.1,
+    u_so=0.6,
+    tau_s2=4.0,
+    tau_si=3.3849,
+    tau_winf=0.01,
+    w_infstar=0.5,
+)
 PARAMETER_SETS = {"epi": EPI, "endo": ENDO, "m": M}
 
 V_SCALE = 85.7
@@ -69,8 +107,7 @@ class BuenoOrovio(CellModel):
     def __init__(self, celltype: str = "epi", **overrides):
         key = str(celltype).lower()
         if key not in PARAMETER_SETS:
-            raise ConfigError(f"{where('bueno_orovio', 'celltype')}: expected one of "
-                              f"{sorted(PARAMETER_SETS)}, got {celltype!r}")
+            raise ConfigError(f"{where('bueno_orovio', 'celltype')}: expected one of {sorted(PARAMETER_SETS)}, got {celltype!r}")
         self.celltype = key
         self.p = replace(PARAMETER_SETS[key], **overrides)
         self.name = f"bueno_orovio_{key}"
@@ -103,8 +140,11 @@ class BuenoOrovio(CellModel):
         v_inf = torch.where(h_v, 0.0, _sel(u < p.theta_vm, 1.0, 0.0, u))
         w_tgt = torch.where(h_w, 0.0, w_inf)
         s_inf = 0.5 * (1 + torch.tanh(p.k_s * (u - p.u_s)))
-        return torch.stack([
-            state[0] + dt * (-V_SCALE * (j_fi + j_so + j_si) + i_stim),
-            v_inf + (v - v_inf) * torch.exp(-dt / torch.where(h_v, p.tau_vp, tau_vm)),
-            w_tgt + (w - w_tgt) * torch.exp(-dt / torch.where(h_w, p.tau_wp, tau_wm)),
-            s_inf + (s - s_inf) * torch.exp(-dt / tau_s)])
+        return torch.stack(
+            [
+                state[0] + dt * (-V_SCALE * (j_fi + j_so + j_si) + i_stim),
+                v_inf + (v - v_inf) * torch.exp(-dt / torch.where(h_v, p.tau_vp, tau_vm)),
+                w_tgt + (w - w_tgt) * torch.exp(-dt / torch.where(h_w, p.tau_wp, tau_wm)),
+                s_inf + (s - s_inf) * torch.exp(-dt / tau_s),
+            ]
+        )

@@ -31,11 +31,19 @@ class VoltageTable:
     are contiguous.
     """
 
-    def __init__(self, rates: Callable[[torch.Tensor], Sequence[torch.Tensor]], name: str,
-                 v_min: float = V_MIN, v_max: float = V_MAX, dv: float = DV, variable: str = "V"):
+    def __init__(
+        self,
+        rates: Callable[[torch.Tensor], Sequence[torch.Tensor]],
+        name: str,
+        v_min: float = V_MIN,
+        v_max: float = V_MAX,
+        dv: float = DV,
+        variable: str = "V",
+    ):
         if not (v_max > v_min and dv > 0):
-            raise ConfigError(f"{where(name, 'lookup table')}: expected v_max > v_min and dv > 0, got "
-                              f"[{v_min}, {v_max}] mV step {dv}")
+            raise ConfigError(
+                f"{where(name, 'lookup table')}: expected v_max > v_min and dv > 0, got [{v_min}, {v_max}] mV step {dv}"
+            )
         self.rates, self.name, self.variable = rates, name, variable
         self.v_min, self.dv = float(v_min), float(dv)
         self.rows = round((v_max - v_min) / dv) + 1
@@ -51,8 +59,9 @@ class VoltageTable:
             tab = torch.stack(cols, dim=1)
             if not torch.isfinite(tab).all():
                 row, col = (int(i) for i in torch.nonzero(~torch.isfinite(tab))[0])
-                raise ConfigError(f"{where(self.name, 'lookup table')}: rate {col} is not finite at "
-                                  f"{self.variable} = {float(v[row]):.4g} mV")
+                raise ConfigError(
+                    f"{where(self.name, 'lookup table')}: rate {col} is not finite at {self.variable} = {float(v[row]):.4g} mV"
+                )
             self._tables[key] = tab.to(dtype=dtype, device=device).contiguous()
         return self._tables[key]
 
@@ -89,8 +98,7 @@ class TabulatedVoltageFunctions:
         key = float(dt)
         return self._lookup(key, lambda x: self.v_functions(x, key), v, self._tabulated())
 
-    def _lookup(self, key, rates, x, tabulated: bool, v_min: float = V_MIN, v_max: float = V_MAX,
-                variable: str = "V"):
+    def _lookup(self, key, rates, x, tabulated: bool, v_min: float = V_MIN, v_max: float = V_MAX, variable: str = "V"):
         """``rates(x)``, interpolated from the table cached under ``key`` when ``tabulated``."""
         if not tabulated:
             return rates(x)

@@ -16,25 +16,59 @@ from ...errors import ConfigError, where
 from .base import CellModel, rush_larsen
 from .lookup import TabulatedVoltageFunctions
 
-STATE_NAMES = ("V", "Xr1", "Xr2", "Xs", "m", "h", "j", "d", "f", "f2", "fCass", "s", "r",
-               "Cai", "R_prime", "Ca_SR", "Ca_ss", "Nai", "Ki")
+STATE_NAMES = (
+    "V",
+    "Xr1",
+    "Xr2",
+    "Xs",
+    "m",
+    "h",
+    "j",
+    "d",
+    "f",
+    "f2",
+    "fCass",
+    "s",
+    "r",
+    "Cai",
+    "R_prime",
+    "Ca_SR",
+    "Ca_ss",
+    "Nai",
+    "Ki",
+)
 
 #: Initial state used by the Niederer-benchmark reproductions (cbcbeat / fenicsx-beat, from CellML).
 BENCHMARK_INITIAL = {
-    "V": -85.23, "Xr1": 0.00621, "Xr2": 0.4712, "Xs": 0.0095, "m": 0.00172, "h": 0.7444,
-    "j": 0.7045, "d": 3.373e-5, "f": 0.7888, "f2": 0.9755, "fCass": 0.9953, "s": 0.999998,
-    "r": 2.42e-8, "Cai": 1.26e-4, "R_prime": 0.9073, "Ca_SR": 3.64, "Ca_ss": 3.6e-4,
-    "Nai": 8.604, "Ki": 136.89,
+    "V": -85.23,
+    "Xr1": 0.00621,
+    "Xr2": 0.4712,
+    "Xs": 0.0095,
+    "m": 0.00172,
+    "h": 0.7444,
+    "j": 0.7045,
+    "d": 3.373e-5,
+    "f": 0.7888,
+    "f2": 0.9755,
+    "fCass": 0.9953,
+    "s": 0.999998,
+    "r": 2.42e-8,
+    "Cai": 1.26e-4,
+    "R_prime": 0.9073,
+    "Ca_SR": 3.64,
+    "Ca_ss": 3.6e-4,
+    "Nai": 8.604,
+    "Ki": 136.89,
 }
 
 
 @dataclass(frozen=True)
 class TT06Parameters:
-    R: float = 8314.472     # mJ/(K·mol)
-    T: float = 310.0        # K
-    F: float = 96485.3415   # C/mol
-    Cm: float = 0.185       # µF
-    V_c: float = 0.016404   # µm³ (×1e-... in the model's consistent units)
+    R: float = 8314.472  # mJ/(K·mol)
+    T: float = 310.0  # K
+    F: float = 96485.3415  # C/mol
+    Cm: float = 0.185  # µF
+    V_c: float = 0.016404  # µm³ (×1e-... in the model's consistent units)
     V_sr: float = 0.001094
     V_ss: float = 0.00005468
     K_o: float = 5.4
@@ -97,8 +131,9 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
     def __init__(self, celltype: str = "epi", initial: dict | None = None, lookup: bool = True, **overrides):
         key = str(celltype).lower()
         if key not in PARAMETER_SETS:
-            raise ConfigError(f"{where('tentusscher2006', 'celltype')}: expected one of "
-                              f"{sorted(PARAMETER_SETS)}, got {celltype!r}")
+            raise ConfigError(
+                f"{where('tentusscher2006', 'celltype')}: expected one of {sorted(PARAMETER_SETS)}, got {celltype!r}"
+            )
         self.celltype = key
         self.p = replace(PARAMETER_SETS[key], **overrides)
         self.name = f"tentusscher2006_{key}"
@@ -113,8 +148,7 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         self._tables: dict = {}
 
     def initial_state(self, n_cells, dtype=None, device=None):
-        vals = torch.tensor([self.initial[k] for k in STATE_NAMES], dtype=dtype or self.default_dtype,
-                            device=device)
+        vals = torch.tensor([self.initial[k] for k in STATE_NAMES], dtype=dtype or self.default_dtype, device=device)
         return vals[:, None].repeat(1, n_cells)
 
     def v_functions(self, V, dt):
@@ -137,17 +171,29 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         tau_xs = 1400.0 / torch.sqrt(1.0 + torch.exp((5.0 - V) / 6.0)) * sig((V - 35.0) / 15.0) + 80.0
         tau_m = sig((-60.0 - V) / 5.0) * (0.1 * sig((V + 35.0) / 5.0) + 0.1 * sig((V - 50.0) / 200.0))
         a_h = torch.where(low, 0.057 * torch.exp(-(V + 80.0) / 6.8), zero)
-        b_h = torch.where(low, 2.7 * torch.exp(0.079 * V) + 3.1e5 * torch.exp(0.3485 * V),
-                          0.77 / (0.13 * (1.0 + torch.exp((V + 10.66) / -11.1))))
-        a_j = torch.where(low, (-2.5428e4 * torch.exp(0.2444 * V) - 6.948e-6 * torch.exp(-0.04391 * V))
-                          * (V + 37.78) * sig(0.311 * (V + 79.23)), zero)
-        b_j = torch.where(low, 0.02424 * torch.exp(-0.01052 * V) * sig(-0.1378 * (V + 40.14)),
-                          0.6 * torch.exp(0.057 * V) * sig(-0.1 * (V + 32.0)))
+        b_h = torch.where(
+            low,
+            2.7 * torch.exp(0.079 * V) + 3.1e5 * torch.exp(0.3485 * V),
+            0.77 / (0.13 * (1.0 + torch.exp((V + 10.66) / -11.1))),
+        )
+        a_j = torch.where(
+            low,
+            (-2.5428e4 * torch.exp(0.2444 * V) - 6.948e-6 * torch.exp(-0.04391 * V)) * (V + 37.78) * sig(0.311 * (V + 79.23)),
+            zero,
+        )
+        b_j = torch.where(
+            low,
+            0.02424 * torch.exp(-0.01052 * V) * sig(-0.1378 * (V + 40.14)),
+            0.6 * torch.exp(0.057 * V) * sig(-0.1 * (V + 32.0)),
+        )
         tau_d = (1.4 * sig((-35.0 - V) / 13.0) + 0.25) * 1.4 * sig((V + 5.0) / 5.0) + sig((50.0 - V) / 20.0)
-        tau_f = 1102.5 * torch.exp(-((V + 27.0) ** 2) / 225.0) + 200.0 * sig((13.0 - V) / 10.0) \
-            + 180.0 * sig((V + 30.0) / 10.0) + 20.0
-        tau_f2 = 562.0 * torch.exp(-((V + 27.0) ** 2) / 240.0) + 31.0 * sig((25.0 - V) / 10.0) \
-            + 80.0 * sig((V + 30.0) / 10.0)
+        tau_f = (
+            1102.5 * torch.exp(-((V + 27.0) ** 2) / 225.0)
+            + 200.0 * sig((13.0 - V) / 10.0)
+            + 180.0 * sig((V + 30.0) / 10.0)
+            + 20.0
+        )
+        tau_f2 = 562.0 * torch.exp(-((V + 27.0) ** 2) / 240.0) + 31.0 * sig((25.0 - V) / 10.0) + 80.0 * sig((V + 30.0) / 10.0)
         if p.endo_s_gate:
             s_inf = sig((V + 28.0) / 5.0)
             tau_s = 1000.0 * torch.exp(-((V + 67.0) ** 2) / 1000.0) + 8.0
@@ -159,20 +205,35 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         vv = V - 15.0
         vv = torch.where(torch.abs(vv) < 1e-4, torch.full_like(vv, 1e-4), vv)
         e2 = torch.exp(2.0 * vv * frt)
-        return (sig((-26.0 - V) / 7.0), rl(tau_xr1),
-                sig((V + 88.0) / 24.0), rl(tau_xr2),
-                sig((-5.0 - V) / 14.0), rl(tau_xs),
-                sig((-56.86 - V) / 9.03) ** 2, rl(tau_m),
-                sig((V + 71.55) / 7.43) ** 2, torch.exp(-dt * (a_h + b_h)), torch.exp(-dt * (a_j + b_j)),
-                sig((-8.0 - V) / 7.5), rl(tau_d),
-                sig((V + 20.0) / 7.0), rl(tau_f),
-                0.67 * sig((V + 35.0) / 7.0) + 0.33, rl(tau_f2),
-                s_inf, rl(tau_s),
-                sig((20.0 - V) / 6.0), rl(tau_r),
-                sig((25.0 - V) / 5.98),
-                1.0 / (1.0 + 0.1245 * torch.exp(-0.1 * V * frt) + 0.0353 * torch.exp(-V * frt)),
-                torch.exp(p.gamma_naca * V * frt), torch.exp((p.gamma_naca - 1.0) * V * frt),
-                frt * vv * e2 / (e2 - 1.0), frt * vv / (e2 - 1.0))
+        return (
+            sig((-26.0 - V) / 7.0),
+            rl(tau_xr1),
+            sig((V + 88.0) / 24.0),
+            rl(tau_xr2),
+            sig((-5.0 - V) / 14.0),
+            rl(tau_xs),
+            sig((-56.86 - V) / 9.03) ** 2,
+            rl(tau_m),
+            sig((V + 71.55) / 7.43) ** 2,
+            torch.exp(-dt * (a_h + b_h)),
+            torch.exp(-dt * (a_j + b_j)),
+            sig((-8.0 - V) / 7.5),
+            rl(tau_d),
+            sig((V + 20.0) / 7.0),
+            rl(tau_f),
+            0.67 * sig((V + 35.0) / 7.0) + 0.33,
+            rl(tau_f2),
+            s_inf,
+            rl(tau_s),
+            sig((20.0 - V) / 6.0),
+            rl(tau_r),
+            sig((25.0 - V) / 5.98),
+            1.0 / (1.0 + 0.1245 * torch.exp(-0.1 * V * frt) + 0.0353 * torch.exp(-V * frt)),
+            torch.exp(p.gamma_naca * V * frt),
+            torch.exp((p.gamma_naca - 1.0) * V * frt),
+            frt * vv * e2 / (e2 - 1.0),
+            frt * vv / (e2 - 1.0),
+        )
 
     def currents(self, state, fv=None):
         """Dict of the ionic currents (µA/µF) at ``state``; ``fv``: :meth:`v_functions` at its V
@@ -189,7 +250,8 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         sq_ko = (p.K_o / 5.4) ** 0.5
         a_k1 = 0.1 / (1.0 + torch.exp(0.06 * (V - E_K - 200.0)))
         b_k1 = (3.0 * torch.exp(0.0002 * (V - E_K + 100.0)) + torch.exp(0.1 * (V - E_K - 10.0))) / (
-            1.0 + torch.exp(-0.5 * (V - E_K)))
+            1.0 + torch.exp(-0.5 * (V - E_K))
+        )
         i_k1 = p.g_K1 * sq_ko * a_k1 / (a_k1 + b_k1) * (V - E_K)
         i_to = p.g_to * r * s * (V - E_K)
         i_kr = p.g_Kr * sq_ko * Xr1 * Xr2 * (V - E_K)
@@ -201,24 +263,63 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         i_pk = p.g_pK * (V - E_K) * pk
         i_pca = p.g_pCa * Cai / (Cai + p.K_pCa)
         i_nak = p.P_NaK * p.K_o / (p.K_o + p.K_mk) * Nai / (Nai + p.K_mNa) * nak
-        i_naca = p.K_NaCa * (eg * Nai ** 3 * p.Ca_o - eg1 * p.Na_o ** 3 * Cai * p.alpha_naca) / (
-            (p.Km_Nai ** 3 + p.Na_o ** 3) * (p.Km_Ca + p.Ca_o) * (1.0 + p.k_sat * eg1))
-        return {"i_k1": i_k1, "i_to": i_to, "i_kr": i_kr, "i_ks": i_ks, "i_na": i_na, "i_bna": i_bna, "i_cal": i_cal,
-                    "i_bca": i_bca, "i_pk": i_pk, "i_pca": i_pca, "i_nak": i_nak, "i_naca": i_naca}
+        i_naca = (
+            p.K_NaCa
+            * (eg * Nai**3 * p.Ca_o - eg1 * p.Na_o**3 * Cai * p.alpha_naca)
+            / ((p.Km_Nai**3 + p.Na_o**3) * (p.Km_Ca + p.Ca_o) * (1.0 + p.k_sat * eg1))
+        )
+        return {
+            "i_k1": i_k1,
+            "i_to": i_to,
+            "i_kr": i_kr,
+            "i_ks": i_ks,
+            "i_na": i_na,
+            "i_bna": i_bna,
+            "i_cal": i_cal,
+            "i_bca": i_bca,
+            "i_pk": i_pk,
+            "i_pca": i_pca,
+            "i_nak": i_nak,
+            "i_naca": i_naca,
+        }
 
     def step(self, state, i_stim, dt):
         p = self.p
         (V, Xr1, Xr2, Xs, m, h, j, d, f, f2, fCass, s, r, Cai, Rp, CaSR, Cass, Nai, Ki) = state
         fv = self._v_values(V, dt)
         c = self.currents(state, fv)
-        i_ion = (c["i_k1"] + c["i_to"] + c["i_kr"] + c["i_ks"] + c["i_cal"] + c["i_nak"] + c["i_na"]
-                 + c["i_bna"] + c["i_naca"] + c["i_bca"] + c["i_pk"] + c["i_pca"])
+        i_ion = (
+            c["i_k1"]
+            + c["i_to"]
+            + c["i_kr"]
+            + c["i_ks"]
+            + c["i_cal"]
+            + c["i_nak"]
+            + c["i_na"]
+            + c["i_bna"]
+            + c["i_naca"]
+            + c["i_bca"]
+            + c["i_pk"]
+            + c["i_pca"]
+        )
         # ----- gates (Rush–Larsen: x_inf + (x − x_inf)·exp(−dt/τ))
-        (xr1_i, xr1_e, xr2_i, xr2_e, xs_i, xs_e, m_i, m_e, h_i, h_e, j_e, d_i, d_e, f_i, f_e, f2_i, f2_e,
-         s_i, s_e, r_i, r_e) = fv[:21]
-        gates = [x_inf + (x - x_inf) * e for x, x_inf, e in (
-            (Xr1, xr1_i, xr1_e), (Xr2, xr2_i, xr2_e), (Xs, xs_i, xs_e), (m, m_i, m_e), (h, h_i, h_e),
-            (j, h_i, j_e), (d, d_i, d_e), (f, f_i, f_e), (f2, f2_i, f2_e))]
+        (xr1_i, xr1_e, xr2_i, xr2_e, xs_i, xs_e, m_i, m_e, h_i, h_e, j_e, d_i, d_e, f_i, f_e, f2_i, f2_e, s_i, s_e, r_i, r_e) = (
+            fv[:21]
+        )
+        gates = [
+            x_inf + (x - x_inf) * e
+            for x, x_inf, e in (
+                (Xr1, xr1_i, xr1_e),
+                (Xr2, xr2_i, xr2_e),
+                (Xs, xs_i, xs_e),
+                (m, m_i, m_e),
+                (h, h_i, h_e),
+                (j, h_i, j_e),
+                (d, d_i, d_e),
+                (f, f_i, f_e),
+                (f2, f2_i, f2_e),
+            )
+        ]
         cr = (Cass / 0.05) ** 2
         gates.append(rush_larsen(fCass, 0.6 / (1.0 + cr) + 0.4, 80.0 / (1.0 + cr) + 2.0, dt))
         gates += [s_i + (s - s_i) * s_e, r_i + (r - r_i) * r_e]
@@ -235,16 +336,25 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         buf_sr = 1.0 / (1.0 + p.Buf_sr * p.K_buf_sr / (CaSR + p.K_buf_sr) ** 2)
         buf_ss = 1.0 / (1.0 + p.Buf_ss * p.K_buf_ss / (Cass + p.K_buf_ss) ** 2)
         cm_f = p.Cm / p.F
-        d_cai = buf_c * ((i_leak - i_up) * p.V_sr / p.V_c + i_xfer
-                         - (c["i_bca"] + c["i_pca"] - 2.0 * c["i_naca"]) * cm_f / (2.0 * p.V_c))
+        d_cai = buf_c * (
+            (i_leak - i_up) * p.V_sr / p.V_c + i_xfer - (c["i_bca"] + c["i_pca"] - 2.0 * c["i_naca"]) * cm_f / (2.0 * p.V_c)
+        )
         d_casr = buf_sr * (i_up - i_rel - i_leak)
-        d_cass = buf_ss * (-c["i_cal"] * cm_f / (2.0 * p.V_ss) + i_rel * p.V_sr / p.V_ss
-                           - i_xfer * p.V_c / p.V_ss)
+        d_cass = buf_ss * (-c["i_cal"] * cm_f / (2.0 * p.V_ss) + i_rel * p.V_sr / p.V_ss - i_xfer * p.V_c / p.V_ss)
         d_rp = -k2 * Cass * Rp + p.k4 * (1.0 - Rp)
         d_nai = -(c["i_na"] + c["i_bna"] + 3.0 * c["i_nak"] + 3.0 * c["i_naca"]) * cm_f / p.V_c
         # The stimulus is carried by K⁺ (charge-conserving convention); i_stim depolarises, so it
         # enters as an inward (negative) current.
-        d_ki = -(c["i_k1"] + c["i_to"] + c["i_kr"] + c["i_ks"] - 2.0 * c["i_nak"] + c["i_pk"] - i_stim) \
-            * cm_f / p.V_c
-        return torch.stack([V + dt * (-i_ion + i_stim), *gates, Cai + dt * d_cai, Rp + dt * d_rp,
-                            CaSR + dt * d_casr, Cass + dt * d_cass, Nai + dt * d_nai, Ki + dt * d_ki])
+        d_ki = -(c["i_k1"] + c["i_to"] + c["i_kr"] + c["i_ks"] - 2.0 * c["i_nak"] + c["i_pk"] - i_stim) * cm_f / p.V_c
+        return torch.stack(
+            [
+                V + dt * (-i_ion + i_stim),
+                *gates,
+                Cai + dt * d_cai,
+                Rp + dt * d_rp,
+                CaSR + dt * d_casr,
+                Cass + dt * d_cass,
+                Nai + dt * d_nai,
+                Ki + dt * d_ki,
+            ]
+        )

@@ -52,6 +52,25 @@ from .schema import Job
 from .study import Cohort, load_cohort, read_cohort, run
 from .table import INTERVAL, SEGMENTS, cohort_markdown, cohort_summary, cohort_table, pcc_summary, result_row
 
-__all__ = ["CACHE_SUBJECTS", "INTERVAL", "SEGMENTS", "Cohort", "Job", "cached_subject", "cached_system",
-           "cohort_markdown", "cohort_summary", "cohort_table", "jobqueue_cluster", "load_cohort", "pcc_summary",
-           "plan_job", "plot_cohort", "read_cohort", "result_row", "run", "run_job", "write_cohort_files"]
+__all__ = [
+    "CACHE_SUBJECTS",
+    "INTERVAL",
+    "SEGMENTS",
+    "Cohort",
+    "Job",
+    "cached_subject",
+    "cached_system",
+    "cohort_markdown",
+    "cohort_summary",
+    "cohort_table",
+    "jobqueue_cluster",
+    "load_cohort",
+    "pcc_summary",
+    "plan_job",
+    "plot_cohort",
+    "read_cohort",
+    "result_row",
+    "run",
+    "run_job",
+    "write_cohort_files",
+]

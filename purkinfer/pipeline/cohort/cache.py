@@ -43,6 +43,5 @@ def cached_system(spec: str, heart, config):
     configurations with the same rules and candidate spacings, e.g. pk200 and pk400)."""
     from ..heart_problem import conduction_system
 
-    key = ("system", spec, repr(config.rules), float(config.lv_spacing_mm),
-           float(config.rv_spacing_mm))
+    key = ("system", spec, repr(config.rules), float(config.lv_spacing_mm), float(config.rv_spacing_mm))
     return _cached(key, lambda: conduction_system(heart, config))

@@ -21,11 +21,9 @@ def plot_cohort(table, path) -> None:
     ok = table[table["status"].isin(["done", "skipped"])]
     for i, c in enumerate(configs):
         pos = x - 0.4 + width * (i + 0.5)
-        ax.bar(pos, np.nan_to_num(mean[i]), width * 0.9, yerr=np.nan_to_num(std[i]), capsize=3,
-               label=c)
+        ax.bar(pos, np.nan_to_num(mean[i]), width * 0.9, yerr=np.nan_to_num(std[i]), capsize=3, label=c)
         for j, s in enumerate(subjects):
-            v = ok.loc[(ok["configuration"] == c) & (ok["subject"] == s),
-                       "population_pcc_mean"].astype(float)
+            v = ok.loc[(ok["configuration"] == c) & (ok["subject"] == s), "population_pcc_mean"].astype(float)
             ax.plot(np.full(len(v), pos[j]), v, "k.", ms=3)
     ax.set_xticks(x, subjects)
     ax.set_ylabel("PCC (population mean)")

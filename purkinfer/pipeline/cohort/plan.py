@@ -29,23 +29,26 @@ def plan_job(job, out: Path):
     finished = (folder / "summary.json").is_file()
     if meta is None:
         if finished:
-            raise OutputError(f"{folder}: field 'job.json': the folder holds a finished result "
-                              "but no job.json saying which job it is; remove it or choose "
-                              "another output folder")
+            raise OutputError(
+                f"{folder}: field 'job.json': the folder holds a finished result "
+                "but no job.json saying which job it is; remove it or choose "
+                "another output folder"
+            )
         return "run", None
     identity = job.identity()
     if meta.get("identity") != identity:
         if finished:
             saved = meta.get("identity") or {}
             diff = next((k for k in identity if saved.get(k) != identity[k]), "identity")
-            raise OutputError(f"{folder / 'job.json'}: field {diff!r}: the folder holds a "
-                              f"finished job with {diff} {saved.get(diff)!r}, not "
-                              f"{identity[diff]!r}; remove the folder or choose another output "
-                              "folder")
+            raise OutputError(
+                f"{folder / 'job.json'}: field {diff!r}: the folder holds a "
+                f"finished job with {diff} {saved.get(diff)!r}, not "
+                f"{identity[diff]!r}; remove the folder or choose another output "
+                "folder"
+            )
         return "run", None
     row = read_json(folder / "row.json")
-    if finished and row is not None and meta.get("status") == "done" and \
-            meta.get("stop") == job.stop():
+    if finished and row is not None and meta.get("status") == "done" and meta.get("stop") == job.stop():
         row = dict(row, status="skipped")
         return "skip", row
     return "run", None

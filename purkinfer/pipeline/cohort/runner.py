@@ -29,8 +29,7 @@ def _one_line(exc: BaseException) -> str:
     return text if isinstance(exc, PurkinferError) else f"{type(exc).__name__}: {text}"
 
 
-def run_job(job: Job, out: str | Path, *, threads: int | None = None,
-            progress: str = "off") -> dict:
+def run_job(job: Job, out: str | Path, *, threads: int | None = None, progress: str = "off") -> dict:
     """Run (or resume) one cohort job into ``out/<job.id>`` and return its table row.
 
     The folder gets the ``purkinfer infer`` files, ``job.json`` (identity, attempts, status,
@@ -61,9 +60,17 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
                     (folder / name).unlink(missing_ok=True)
             attempts = int(meta.get("attempts", 0)) + 1 if same else 1
             stop = job.stop()
-            write_json(folder / "job.json", {"job": asdict(job), "identity": identity, "stop": stop,
-                                             "attempts": attempts, "status": "running",
-                                             "error": None})
+            write_json(
+                folder / "job.json",
+                {
+                    "job": asdict(job),
+                    "identity": identity,
+                    "stop": stop,
+                    "attempts": attempts,
+                    "status": "running",
+                    "error": None,
+                },
+            )
             row["attempts"] = attempts
             recipe = load_recipe(job.recipe)
             conduction = load_conduction(job.conduction, recipe)
@@ -71,20 +78,32 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None,
             subject = cached_subject(job.subject_spec)
             target = target if target is not None else subject.ecg
             if target is None:
-                raise ConfigError(f"{where(job.source, 'target')}: subject {job.subject!r} has no "
-                                  "target ECG of its own; give target = \"ECG.csv\" for it")
+                raise ConfigError(
+                    f"{where(job.source, 'target')}: subject {job.subject!r} has no "
+                    'target ECG of its own; give target = "ECG.csv" for it'
+                )
             system = cached_system(job.subject_spec, subject.heart, conduction)
             resume = ckpt.is_file()
-            row["resumed_from_iteration"] = (int(load_checkpoint(ckpt)["state"]["iteration"])
-                                             if resume else None)
-            result = run_inference(subject.heart, target, recipe, conduction, folder, seed=job.seed,
-                                   resume=resume, progress=progress, subject_name=subject.name,
-                                   system=system)
+            row["resumed_from_iteration"] = int(load_checkpoint(ckpt)["state"]["iteration"]) if resume else None
+            result = run_inference(
+                subject.heart,
+                target,
+                recipe,
+                conduction,
+                folder,
+                seed=job.seed,
+                resume=resume,
+                progress=progress,
+                subject_name=subject.name,
+                system=system,
+            )
             row.update(result_row(job, result))
             row["job_time_s"] = time.perf_counter() - start
             write_json(folder / "row.json", row)
-            write_json(folder / "job.json", {"job": asdict(job), "identity": identity, "stop": stop,
-                                             "attempts": attempts, "status": "done", "error": None})
+            write_json(
+                folder / "job.json",
+                {"job": asdict(job), "identity": identity, "stop": stop, "attempts": attempts, "status": "done", "error": None},
+            )
         except Exception as exc:  # noqa: BLE001 -- fault isolation: a job's failure is its row
             row.update(status="failed", error=_one_line(exc), job_time_s=time.perf_counter() - start)
             try:
@@ -113,10 +132,20 @@ def write_cohort_files(table, out) -> None:
         plot_cohort(table, tmp)
 
 
-def run_jobs(jobs: list[Job], out, client=None, *, scheduler: str | None = None,
-             workers: int | None = None, threads_per_worker: int = 1, job_threads: int = 1,
-             cluster: dict | None = None, progress: str = "auto", retries: int = 1,
-             source: str = "<in memory>"):
+def run_jobs(
+    jobs: list[Job],
+    out,
+    client=None,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    threads_per_worker: int = 1,
+    job_threads: int = 1,
+    cluster: dict | None = None,
+    progress: str = "auto",
+    retries: int = 1,
+    source: str = "<in memory>",
+):
     """Run ``jobs`` (distinct ids) on Dask into ``out`` and write the table files; returns the
     table. The arguments are those of :func:`~.study.run`; ``source`` names the cohort in errors.
     Finished jobs are skipped without starting Dask (:func:`~.plan.plan_job`)."""
@@ -139,9 +168,16 @@ def run_jobs(jobs: list[Job], out, client=None, *, scheduler: str | None = None,
     bar = Progress(progress, desc="cohort", total=len(jobs), unit="job", initial=len(rows))
     try:
         if pending:
-            with dask_session(client, scheduler, workers=workers, threads_per_worker=tpw,
-                              task_threads=jt, tasks=len(pending), cluster=cluster or {},
-                              source=source) as c:
+            with dask_session(
+                client,
+                scheduler,
+                workers=workers,
+                threads_per_worker=tpw,
+                task_threads=jt,
+                tasks=len(pending),
+                cluster=cluster or {},
+                source=source,
+            ) as c:
                 _run_pending(c, pending, out, rows, bar, retries, jt)
     finally:
         bar.close()
@@ -159,8 +195,7 @@ def _run_pending(client, pending, out, rows, bar, retries, job_threads):
     token = uuid.uuid4().hex[:8]
     futures = {}
     for job in pending:
-        fut = client.submit(_dask_job, job, str(out), job_threads, key=f"{job.id}-{token}", pure=False,
-                            retries=retries)
+        fut = client.submit(_dask_job, job, str(out), job_threads, key=f"{job.id}-{token}", pure=False, retries=retries)
         futures[fut] = job
     done = failed = 0
     for fut in as_completed(list(futures)):

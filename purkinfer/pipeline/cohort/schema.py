@@ -51,14 +51,17 @@ class Job:
         from ..recipes import load_recipe
 
         settings = repr(replace(load_recipe(self.recipe), stop={}, source=""))
-        return {"subject": self.subject_spec, "subject_sha256": _digest(self.subject_spec),
-                "recipe": self.recipe,
-                "recipe_settings_sha256": hashlib.sha256(settings.encode()).hexdigest(),
-                "conduction": self.conduction,
-                "conduction_sha256": _digest(resources.resolve("conduction", self.conduction,
-                                                               "conduction")),
-                "seed": int(self.seed), "target": self.target,
-                "target_sha256": _digest(self.target)}
+        return {
+            "subject": self.subject_spec,
+            "subject_sha256": _digest(self.subject_spec),
+            "recipe": self.recipe,
+            "recipe_settings_sha256": hashlib.sha256(settings.encode()).hexdigest(),
+            "conduction": self.conduction,
+            "conduction_sha256": _digest(resources.resolve("conduction", self.conduction, "conduction")),
+            "seed": int(self.seed),
+            "target": self.target,
+            "target_sha256": _digest(self.target),
+        }
 
     def stop(self) -> dict:
         """The recipe's stop rule (a finished job with another rule is resumed and extended)."""
@@ -81,8 +84,7 @@ def _label(text: str) -> str:
 
 def _string(value, source, field_name) -> str:
     if not isinstance(value, str) or not value:
-        raise ConfigError(f"{where(source, field_name)}: expected a non-empty string, got "
-                          f"{value!r}")
+        raise ConfigError(f"{where(source, field_name)}: expected a non-empty string, got {value!r}")
     return value
 
 
@@ -90,17 +92,14 @@ def _strings(value, source, field_name) -> list[str]:
     if isinstance(value, str):
         value = [value]
     if not isinstance(value, list) or not value:
-        raise ConfigError(f"{where(source, field_name)}: expected a non-empty list of names or "
-                          f"paths, got {value!r}")
+        raise ConfigError(f"{where(source, field_name)}: expected a non-empty list of names or paths, got {value!r}")
     return [_string(v, source, f"{field_name}[{k}]") for k, v in enumerate(value)]
 
 
 def _seeds(value, source, field_name) -> list[int]:
     if not isinstance(value, list) or not value:
-        raise ConfigError(f"{where(source, field_name)}: expected a non-empty list of seeds "
-                          f"(integers >= 0), got {value!r}")
-    return [number(v, source, f"{field_name}[{k}]", integer=True, low=0)
-            for k, v in enumerate(value)]
+        raise ConfigError(f"{where(source, field_name)}: expected a non-empty list of seeds (integers >= 0), got {value!r}")
+    return [number(v, source, f"{field_name}[{k}]", integer=True, low=0) for k, v in enumerate(value)]
 
 
 def _subject_spec(spec: str, base: Path, source: str, field_name: str) -> tuple[str, str]:
@@ -114,14 +113,18 @@ def _subject_spec(spec: str, base: Path, source: str, field_name: str) -> tuple[
         except ValueError:
             ok = False
         if not ok:
-            raise ConfigError(f"{where(source, field_name)}: expected synthetic:SPACING with a "
-                              f"positive spacing in mm (e.g. synthetic:3), got {spec!r}")
+            raise ConfigError(
+                f"{where(source, field_name)}: expected synthetic:SPACING with a "
+                f"positive spacing in mm (e.g. synthetic:3), got {spec!r}"
+            )
         return spec, _label(spec)
     path = (base / spec).expanduser()
     if path.is_file():
         if path.suffix != ".toml":
-            raise ConfigError(f"{where(source, field_name)}: {path} is not a subject TOML "
-                              "(expected a .toml file, a data folder or a shipped name)")
+            raise ConfigError(
+                f"{where(source, field_name)}: {path} is not a subject TOML "
+                "(expected a .toml file, a data folder or a shipped name)"
+            )
         name = read_subject_toml(path)["name"]
         return str(path.resolve()), _label(name)
     if path.is_dir():
@@ -129,9 +132,11 @@ def _subject_spec(spec: str, base: Path, source: str, field_name: str) -> tuple[
     shipped = subject_tomls()
     if spec in shipped:
         return spec, _label(spec)
-    raise ConfigError(f"{where(source, field_name)}: subject {spec!r} not found: no file or "
-                      f"folder {path} and no shipped subject of that name (shipped: "
-                      f"{sorted(shipped)}; or synthetic:SPACING)")
+    raise ConfigError(
+        f"{where(source, field_name)}: subject {spec!r} not found: no file or "
+        f"folder {path} and no shipped subject of that name (shipped: "
+        f"{sorted(shipped)}; or synthetic:SPACING)"
+    )
 
 
 def _resource(kind: str, spec: str, base: Path, source: str, field_name: str) -> str:
@@ -143,8 +148,10 @@ def _resource(kind: str, spec: str, base: Path, source: str, field_name: str) ->
     if spec in resources.shipped(kind):
         return spec
     what = "recipe" if kind == "recipes" else "conduction configuration"
-    raise ConfigError(f"{where(source, field_name)}: {what} {spec!r} not found: no file {path} "
-                      f"and no shipped one of that name (shipped: {sorted(resources.shipped(kind))})")
+    raise ConfigError(
+        f"{where(source, field_name)}: {what} {spec!r} not found: no file {path} "
+        f"and no shipped one of that name (shipped: {sorted(resources.shipped(kind))})"
+    )
 
 
 def _target(spec, base: Path, source: str, field_name: str) -> str | None:
@@ -166,8 +173,7 @@ class _Resolver:
     def recipe(self, spec, field_name) -> str:
         from ..recipes import load_recipe
 
-        resolved = _resource("recipes", _string(spec, self.source, field_name), self.base,
-                             self.source, field_name)
+        resolved = _resource("recipes", _string(spec, self.source, field_name), self.base, self.source, field_name)
         if resolved not in self.labels:
             load_recipe(resolved)  # errors name the recipe file and its field
             self.labels[resolved] = Path(resolved).stem
@@ -176,8 +182,7 @@ class _Resolver:
     def conduction(self, spec, field_name) -> tuple[str, str]:
         from ..recipes import load_conduction
 
-        resolved = _resource("conduction", _string(spec, self.source, field_name), self.base,
-                             self.source, field_name)
+        resolved = _resource("conduction", _string(spec, self.source, field_name), self.base, self.source, field_name)
         if resolved not in self.labels:
             self.labels[resolved] = _label(load_conduction(resolved).name)
         return resolved, self.labels[resolved]
@@ -193,16 +198,18 @@ def parse_cohort(data: dict, base: Path, source: str) -> dict:
     a :class:`~.study.Cohort`: ``jobs`` (:class:`Job` list), ``cluster`` and ``description``.
     """
     if not isinstance(data, dict):
-        raise ConfigError(f"{where(source, 'cohort')}: expected a table of the cohort's keys "
-                          f"({', '.join(TOP_KEYS)}), got {type(data).__name__}")
+        raise ConfigError(
+            f"{where(source, 'cohort')}: expected a table of the cohort's keys ({', '.join(TOP_KEYS)}), got {type(data).__name__}"
+        )
     check_keys(data, TOP_KEYS, source)
     res = _Resolver(base, source)
     if "subjects" not in data and "jobs" not in data:
         raise ConfigError(f"{where(source, 'subjects')}: required key is missing (or give [[jobs]])")
     raw_subjects = data.get("subjects", [])
     if not isinstance(raw_subjects, list):
-        raise ConfigError(f"{where(source, 'subjects')}: expected a list of subject specs or "
-                          f"[[subjects]] tables, got {raw_subjects!r}")
+        raise ConfigError(
+            f"{where(source, 'subjects')}: expected a list of subject specs or [[subjects]] tables, got {raw_subjects!r}"
+        )
     default_recipe = data.get("recipe")
     default_conductions = data.get("conductions")
     default_seeds = data.get("seeds")
@@ -212,19 +219,22 @@ def parse_cohort(data: dict, base: Path, source: str) -> dict:
         if isinstance(entry, str):
             entry = {"subject": entry}
         if not isinstance(entry, dict):
-            raise ConfigError(f"{where(source, f)}: expected a subject spec or a table, got "
-                              f"{entry!r}")
+            raise ConfigError(f"{where(source, f)}: expected a subject spec or a table, got {entry!r}")
         check_keys(entry, SUBJECT_KEYS, source, prefix=f + ".", required=("subject",))
-        spec, label = _subject_spec(_string(entry["subject"], source, f + ".subject"), base,
-                                    source, f + ".subject")
+        spec, label = _subject_spec(_string(entry["subject"], source, f + ".subject"), base, source, f + ".subject")
         label = _label(_string(entry["name"], source, f + ".name")) if "name" in entry else label
         if label in subjects:
-            raise ConfigError(f"{where(source, f + '.name')}: subject label {label!r} is used "
-                              "twice; give each [[subjects]] entry its own name")
-        subjects[label] = {"spec": spec, "target": _target(entry.get("target"), base, source,
-                                                            f + ".target"),
-                           "recipe": entry.get("recipe"), "conductions": entry.get("conductions"),
-                           "seeds": entry.get("seeds"), "field": f}
+            raise ConfigError(
+                f"{where(source, f + '.name')}: subject label {label!r} is used twice; give each [[subjects]] entry its own name"
+            )
+        subjects[label] = {
+            "spec": spec,
+            "target": _target(entry.get("target"), base, source, f + ".target"),
+            "recipe": entry.get("recipe"),
+            "conductions": entry.get("conductions"),
+            "seeds": entry.get("seeds"),
+            "field": f,
+        }
     jobs = []
     if "jobs" in data:
         raw_jobs = data["jobs"]
@@ -234,8 +244,7 @@ def parse_cohort(data: dict, base: Path, source: str) -> dict:
             f = f"jobs[{k}]"
             if not isinstance(entry, dict):
                 raise ConfigError(f"{where(source, f)}: expected a table, got {entry!r}")
-            check_keys(entry, JOB_KEYS, source, prefix=f + ".",
-                       required=("subject", "conduction", "seed"))
+            check_keys(entry, JOB_KEYS, source, prefix=f + ".", required=("subject", "conduction", "seed"))
             name = _string(entry["subject"], source, f + ".subject")
             if name in subjects:
                 subj = subjects[name]
@@ -245,51 +254,59 @@ def parse_cohort(data: dict, base: Path, source: str) -> dict:
                 subj = {"target": None, "recipe": None}
             recipe_spec = entry.get("recipe", subj["recipe"] or default_recipe)
             if recipe_spec is None:
-                raise ConfigError(f"{where(source, f + '.recipe')}: no recipe (give one here or a "
-                                  "top-level recipe = ...)")
+                raise ConfigError(f"{where(source, f + '.recipe')}: no recipe (give one here or a top-level recipe = ...)")
             recipe = res.recipe(recipe_spec, f + ".recipe" if "recipe" in entry else "recipe")
             conduction, config = res.conduction(entry["conduction"], f + ".conduction")
             seed = number(entry["seed"], source, f + ".seed", integer=True, low=0)
-            target = (_target(entry["target"], base, source, f + ".target") if "target" in entry
-                      else subj["target"])
-            job_id = _label(_string(entry["id"], source, f + ".id")) if "id" in entry else \
-                f"{label}-{config}-s{seed}"
-            jobs.append((Job(job_id, label, spec, config, conduction, recipe, seed, target, source),
-                         f + ".id"))
+            target = _target(entry["target"], base, source, f + ".target") if "target" in entry else subj["target"]
+            job_id = _label(_string(entry["id"], source, f + ".id")) if "id" in entry else f"{label}-{config}-s{seed}"
+            jobs.append((Job(job_id, label, spec, config, conduction, recipe, seed, target, source), f + ".id"))
     else:
         for label, subj in subjects.items():
             f = subj["field"]
             recipe_spec = subj["recipe"] if subj["recipe"] is not None else default_recipe
             if recipe_spec is None:
-                raise ConfigError(f"{where(source, 'recipe')}: required key is missing (a recipe "
-                                  "name or TOML for every job)")
+                raise ConfigError(f"{where(source, 'recipe')}: required key is missing (a recipe name or TOML for every job)")
             recipe = res.recipe(recipe_spec, f + ".recipe" if subj["recipe"] else "recipe")
             cond_field = f + ".conductions" if subj["conductions"] is not None else "conductions"
             conds = subj["conductions"] if subj["conductions"] is not None else default_conductions
             if conds is None:
-                raise ConfigError(f"{where(source, 'conductions')}: required key is missing "
-                                  "(e.g. conductions = [\"pk200\"])")
+                raise ConfigError(f'{where(source, "conductions")}: required key is missing (e.g. conductions = ["pk200"])')
             seeds_field = f + ".seeds" if subj["seeds"] is not None else "seeds"
             seeds = subj["seeds"] if subj["seeds"] is not None else default_seeds
             if seeds is None:
-                raise ConfigError(f"{where(source, 'seeds')}: required key is missing "
-                                  "(e.g. seeds = [1, 2, 3])")
+                raise ConfigError(f"{where(source, 'seeds')}: required key is missing (e.g. seeds = [1, 2, 3])")
             seeds = _seeds(seeds, source, seeds_field)
             for j, spec in enumerate(_strings(conds, source, cond_field)):
                 conduction, config = res.conduction(spec, f"{cond_field}[{j}]")
                 for seed in seeds:
-                    jobs.append((Job(f"{label}-{config}-s{seed}", label, subj["spec"], config,
-                                     conduction, recipe, seed, subj["target"], source), f))
+                    jobs.append(
+                        (
+                            Job(
+                                f"{label}-{config}-s{seed}",
+                                label,
+                                subj["spec"],
+                                config,
+                                conduction,
+                                recipe,
+                                seed,
+                                subj["target"],
+                                source,
+                            ),
+                            f,
+                        )
+                    )
     seen = {}
     for job, f in jobs:
         if job.id in seen:
-            raise ConfigError(f"{where(source, f)}: job id {job.id!r} is used twice (also by "
-                              f"{seen[job.id]}); give the jobs distinct ids, subjects or seeds")
+            raise ConfigError(
+                f"{where(source, f)}: job id {job.id!r} is used twice (also by "
+                f"{seen[job.id]}); give the jobs distinct ids, subjects or seeds"
+            )
         seen[job.id] = f
     cluster = data.get("cluster", {})
     if not isinstance(cluster, dict):
         raise ConfigError(f"{where(source, 'cluster')}: expected a table, got {cluster!r}")
     allowed = set(CLUSTER_KEYS["common"]) | set(CLUSTER_KEYS["slurm"]) | set(CLUSTER_KEYS["pbs"])
     check_keys(cluster, allowed, source, prefix="cluster.")
-    return {"jobs": [j for j, _ in jobs], "cluster": dict(cluster),
-            "description": str(data.get("description", ""))}
+    return {"jobs": [j for j, _ in jobs], "cluster": dict(cluster), "description": str(data.get("description", ""))}

@@ -37,8 +37,7 @@ class Cohort:
         self.jobs = list(self.jobs)
         for k, job in enumerate(self.jobs):
             if not isinstance(job, Job):
-                raise ConfigError(f"{where(self.source, f'jobs[{k}]')}: expected a Job, got "
-                                  f"{type(job).__name__}")
+                raise ConfigError(f"{where(self.source, f'jobs[{k}]')}: expected a Job, got {type(job).__name__}")
         ids = [j.id for j in self.jobs]
         if len(set(ids)) != len(ids):
             dup = next(i for i in ids if ids.count(i) > 1)
@@ -62,11 +61,20 @@ class Cohort:
         data = read_toml(path, "cohort")
         return cls(**parse_cohort(data, path.resolve().parent, str(path)), source=str(path))
 
-    def run(self, out, *, scheduler: str | None = None, workers: int | None = None,
-            threads_per_worker: int = 1, progress: str = "auto", client=None):
+    def run(
+        self,
+        out,
+        *,
+        scheduler: str | None = None,
+        workers: int | None = None,
+        threads_per_worker: int = 1,
+        progress: str = "auto",
+        client=None,
+    ):
         """Run the cohort into ``out`` (see :func:`run`); returns its table (a DataFrame)."""
-        return run(self, out, client, scheduler=scheduler, workers=workers,
-                   threads_per_worker=threads_per_worker, progress=progress)
+        return run(
+            self, out, client, scheduler=scheduler, workers=workers, threads_per_worker=threads_per_worker, progress=progress
+        )
 
 
 def read_cohort(path: str | Path) -> Cohort:
@@ -83,9 +91,20 @@ def load_cohort(path: str | Path) -> list[Job]:
     return read_cohort(path).jobs
 
 
-def run(jobs, out, client=None, *, scheduler: str | None = None, workers: int | None = None,
-        threads_per_worker: int = 1, job_threads: int = 1, cluster: dict | None = None,
-        progress: str = "auto", retries: int = 1, source: str = "<in memory>"):
+def run(
+    jobs,
+    out,
+    client=None,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    threads_per_worker: int = 1,
+    job_threads: int = 1,
+    cluster: dict | None = None,
+    progress: str = "auto",
+    retries: int = 1,
+    source: str = "<in memory>",
+):
     """Run a cohort's jobs on Dask and write its table; returns it as a pandas DataFrame.
 
     Args:
@@ -113,7 +132,16 @@ def run(jobs, out, client=None, *, scheduler: str | None = None, workers: int | 
     if isinstance(jobs, (str, Path)):
         jobs = Cohort.from_toml(jobs)
     cohort = jobs if isinstance(jobs, Cohort) else Cohort(jobs, source=source)
-    return run_jobs(cohort.jobs, out, client, scheduler=scheduler, workers=workers,
-                    threads_per_worker=threads_per_worker, job_threads=job_threads,
-                    cluster=cluster or cohort.cluster, progress=progress, retries=retries,
-                    source=cohort.source)
+    return run_jobs(
+        cohort.jobs,
+        out,
+        client,
+        scheduler=scheduler,
+        workers=workers,
+        threads_per_worker=threads_per_worker,
+        job_threads=job_threads,
+        cluster=cluster or cohort.cluster,
+        progress=progress,
+        retries=retries,
+        source=cohort.source,
+    )

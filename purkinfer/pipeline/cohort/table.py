@@ -6,8 +6,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["INTERVAL", "SEGMENTS", "base_row", "cohort_markdown", "cohort_summary", "cohort_table",
-           "pcc_summary", "result_row", "write_table"]
+__all__ = [
+    "INTERVAL",
+    "SEGMENTS",
+    "base_row",
+    "cohort_markdown",
+    "cohort_summary",
+    "cohort_table",
+    "pcc_summary",
+    "result_row",
+    "write_table",
+]
 
 #: Bull's-eye segments per ventricle (AHA 17).
 SEGMENTS = 17
@@ -18,9 +27,16 @@ INTERVAL = (0.05, 0.95)
 def base_row(job) -> dict:
     """The row of a :class:`~.schema.Job` before (or without) a result: its labels and
     ``status = "failed"``."""
-    return {"job": job.id, "subject": job.subject, "configuration": job.configuration,
-            "seed": int(job.seed), "recipe": Path(job.recipe).stem, "target": job.target,
-            "status": "failed", "error": None}
+    return {
+        "job": job.id,
+        "subject": job.subject,
+        "configuration": job.configuration,
+        "seed": int(job.seed),
+        "recipe": Path(job.recipe).stem,
+        "target": job.target,
+        "status": "failed",
+        "error": None,
+    }
 
 
 def result_row(job, result) -> dict:
@@ -33,10 +49,23 @@ def result_row(job, result) -> dict:
 
     s, post = result.summary, result.posterior
     row = base_row(job)
-    row.update({k: s[k] for k in ("simulations", "iterations", "wall_time_s", "best_pcc",
-                                  "population_pcc_mean", "population_pcc_std",
-                                  "best_discrepancy", "stop_reason", "time_capped",
-                                  "particles")})
+    row.update(
+        {
+            k: s[k]
+            for k in (
+                "simulations",
+                "iterations",
+                "wall_time_s",
+                "best_pcc",
+                "population_pcc_mean",
+                "population_pcc_std",
+                "best_discrepancy",
+                "stop_reason",
+                "time_capped",
+                "particles",
+            )
+        }
+    )
     row["status"] = "done"
     mean = post.mean()
     q = post.quantiles(INTERVAL)
@@ -46,14 +75,12 @@ def result_row(job, result) -> dict:
         row[f"{name}_q95"] = float(q[name][1])
     heart, system = result.problem.heart, result.problem.system
     roots = np.asarray(s["best_roots"], dtype=np.int64)
-    vent = dict(zip(np.asarray(system.candidates).tolist(),
-                    np.asarray(system.candidate_ventricle).tolist()))
+    vent = dict(zip(np.asarray(system.candidates).tolist(), np.asarray(system.candidate_ventricle).tolist()))
     seg = bullseye_segments(np.asarray(heart.ab)[roots], np.asarray(heart.rt)[roots])
     row["roots_best"] = len(roots)
     for code, name in ((0, "lv"), (1, "rv")):
         for k in range(1, SEGMENTS + 1):
-            row[f"roots_{name}_{k:02d}"] = int(sum(1 for n, g in zip(roots.tolist(), seg.tolist())
-                                                   if g == k and vent[n] == code))
+            row[f"roots_{name}_{k:02d}"] = int(sum(1 for n, g in zip(roots.tolist(), seg.tolist()) if g == k and vent[n] == code))
     return row
 
 
@@ -61,16 +88,34 @@ def cohort_table(rows):
     """A tidy DataFrame from job rows (columns in a fixed order; missing values NaN/None)."""
     import pandas as pd
 
-    first = ["job", "subject", "configuration", "seed", "recipe", "status", "error", "attempts",
-             "resumed_from_iteration", "simulations", "iterations", "wall_time_s", "job_time_s",
-             "best_pcc", "population_pcc_mean", "population_pcc_std", "best_discrepancy",
-             "particles", "stop_reason", "time_capped", "roots_best"]
+    first = [
+        "job",
+        "subject",
+        "configuration",
+        "seed",
+        "recipe",
+        "status",
+        "error",
+        "attempts",
+        "resumed_from_iteration",
+        "simulations",
+        "iterations",
+        "wall_time_s",
+        "job_time_s",
+        "best_pcc",
+        "population_pcc_mean",
+        "population_pcc_std",
+        "best_discrepancy",
+        "particles",
+        "stop_reason",
+        "time_capped",
+        "roots_best",
+    ]
     df = pd.DataFrame(list(rows))
     for col in first:
         if col not in df:
             df[col] = None
-    speeds = sorted(c for c in df.columns if c.endswith(("_mean", "_q05", "_q95"))
-                    and c not in first)
+    speeds = sorted(c for c in df.columns if c.endswith(("_mean", "_q05", "_q95")) and c not in first)
     segs = sorted(c for c in df.columns if c.startswith(("roots_lv_", "roots_rv_")))
     rest = [c for c in df.columns if c not in first + speeds + segs]
     return df[first + speeds + segs + rest]
@@ -94,8 +139,13 @@ def cohort_summary(table, out) -> dict:
     all jobs and the paths of the table and its markdown summary in ``out``."""
     counts = {k: int((table["status"] == k).sum()) for k in ("done", "skipped", "failed")}
     out = Path(out)
-    return {"jobs": len(table), **counts, "simulations": int(table["simulations"].fillna(0).sum()),
-            "table": str(out / "cohort.parquet"), "summary": str(out / "cohort.md")}
+    return {
+        "jobs": len(table),
+        **counts,
+        "simulations": int(table["simulations"].fillna(0).sum()),
+        "table": str(out / "cohort.parquet"),
+        "summary": str(out / "cohort.md"),
+    }
 
 
 def pcc_summary(table, column: str = "population_pcc_mean"):
@@ -124,11 +174,9 @@ def cohort_markdown(table) -> str:
     configuration (rows) × subject (columns), for the population-mean and the best PCC, plus
     the job counts."""
     parts = []
-    for column, what in (("population_pcc_mean", "population-mean PCC"),
-                         ("best_pcc", "best-particle PCC")):
+    for column, what in (("population_pcc_mean", "population-mean PCC"), ("best_pcc", "best-particle PCC")):
         configs, subjects, mean, std, n = pcc_summary(table, column)
-        lines = [f"| {what}, mean (± std) over seeds | " + " | ".join(subjects) + " |",
-                 "|---|" + "---|" * len(subjects)]
+        lines = [f"| {what}, mean (± std) over seeds | " + " | ".join(subjects) + " |", "|---|" + "---|" * len(subjects)]
         for i, c in enumerate(configs):
             cells = []
             for j in range(len(subjects)):
@@ -144,13 +192,14 @@ def cohort_markdown(table) -> str:
     failed = table[table["status"] == "failed"]
     text = "\n\n".join(parts) + (
         "\n\nPCC between the target and the simulated 12-lead QRS; std is the corrected "
-        "standard deviation over seeds. Jobs: " + ", ".join(f"{v} {k}" for k, v in
-                                                             sorted(counts.items())) + ".\n")
+        "standard deviation over seeds. Jobs: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) + ".\n"
+    )
     capped = table[table["time_capped"].eq(True)]  # None (unknown) counts as not capped
     if len(capped):
-        text += ("\nStopped by the recipe's time cap (results depend on machine speed, not "
-                 "reproducible): " + ", ".join(f"`{j}`" for j in capped["job"]) + ".\n")
+        text += (
+            "\nStopped by the recipe's time cap (results depend on machine speed, not "
+            "reproducible): " + ", ".join(f"`{j}`" for j in capped["job"]) + ".\n"
+        )
     if len(failed):
-        text += "\nFailed jobs:\n\n" + "\n".join(f"- `{r.job}`: {r.error}"
-                                                  for r in failed.itertuples()) + "\n"
+        text += "\nFailed jobs:\n\n" + "\n".join(f"- `{r.job}`: {r.error}" for r in failed.itertuples()) + "\n"
     return text

@@ -45,6 +45,19 @@ from .options import CONFIGURATIONS, TwinOptions, calibration_cell_model
 from .result import ConfigurationResult
 from .search import balanced_factor_search, endo_factor_search
 
-__all__ = ["CONFIGURATIONS", "ConfigurationResult", "Twin", "TwinOptions", "balanced_factor_search", "build",
-           "cache_folder", "calibration_cell_model", "eikonal_fast_layer", "endo_factor_search", "largest_component",
-           "run_twin", "rv_layer_cells", "transmural_axis"]
+__all__ = [
+    "CONFIGURATIONS",
+    "ConfigurationResult",
+    "Twin",
+    "TwinOptions",
+    "balanced_factor_search",
+    "build",
+    "cache_folder",
+    "calibration_cell_model",
+    "eikonal_fast_layer",
+    "endo_factor_search",
+    "largest_component",
+    "run_twin",
+    "rv_layer_cells",
+    "transmural_axis",
+]

@@ -61,10 +61,10 @@ def pmj_spheres(grid, domain, purkinje_lat: np.ndarray, options: TwinOptions, co
     term = domain.pmj_elements
     fired = np.isfinite(purkinje_lat[term])
     if not fired.any():
-        raise SimulationError(f"{where('twin ' + configuration, 'purkinje')}: the His pulse reached no PMJ "
-                              "of the network")
-    return spheres(grid, domain.points[term[fired]], purkinje_lat[term[fired]] + options.pmj_delay_ms,
-                   radius=options.stimulus_radius_mm)
+        raise SimulationError(f"{where('twin ' + configuration, 'purkinje')}: the His pulse reached no PMJ of the network")
+    return spheres(
+        grid, domain.points[term[fired]], purkinje_lat[term[fired]] + options.pmj_delay_ms, radius=options.stimulus_radius_mm
+    )
 
 
 def resampled_network(network, options: TwinOptions, sigma: float):
@@ -80,8 +80,9 @@ def network_activation(domain, options: TwinOptions, t_end_ms: float) -> np.ndar
     from ...monodomain import CoupledSolver, get_cell_model, his_stimulus
 
     o = options
-    solver = CoupledSolver(None, None, None, domain, get_cell_model(o.purkinje_model),
-                           purkinje_stimuli=[his_stimulus(domain)], dt=o.dt)
+    solver = CoupledSolver(
+        None, None, None, domain, get_cell_model(o.purkinje_model), purkinje_stimuli=[his_stimulus(domain)], dt=o.dt
+    )
     return solver.run(t_end_ms, stop_when_activated=True, threads=o.threads).purkinje_activation
 
 
@@ -90,8 +91,9 @@ def tissue_solver(grid, model, sigma, stimuli, options: TwinOptions):
     :data:`COMPILE_MIN_CELLS` cells on)."""
     from ...monodomain import MonodomainSolver
 
-    return MonodomainSolver(grid, model, sigma, stimuli, dt=options.dt, threads=options.threads,
-                            compile=grid.n_cells >= COMPILE_MIN_CELLS)
+    return MonodomainSolver(
+        grid, model, sigma, stimuli, dt=options.dt, threads=options.threads, compile=grid.n_cells >= COMPILE_MIN_CELLS
+    )
 
 
 def coupled_solver(grid, model, sigma, domain, options: TwinOptions, pmj: dict):
@@ -101,13 +103,24 @@ def coupled_solver(grid, model, sigma, domain, options: TwinOptions, pmj: dict):
     from ...monodomain import CoupledSolver, get_cell_model, his_stimulus
 
     o = options
-    return CoupledSolver(grid, model, sigma, domain, get_cell_model(o.purkinje_model), r_pmj=pmj["r_pmj"],
-                         n_pmj=pmj["n_pmj"], purkinje_stimuli=[his_stimulus(domain)], dt=o.dt,
-                         coupling="semi-implicit", compile=grid.n_cells >= COMPILE_MIN_CELLS)
+    return CoupledSolver(
+        grid,
+        model,
+        sigma,
+        domain,
+        get_cell_model(o.purkinje_model),
+        r_pmj=pmj["r_pmj"],
+        n_pmj=pmj["n_pmj"],
+        purkinje_stimuli=[his_stimulus(domain)],
+        dt=o.dt,
+        coupling="semi-implicit",
+        compile=grid.n_cells >= COMPILE_MIN_CELLS,
+    )
 
 
-def run_solver(solver, t_end_ms: float, options: TwinOptions, *, domain=None, purkinje_lat=None,
-               progress: bool = False, checkpoint=None) -> dict:
+def run_solver(
+    solver, t_end_ms: float, options: TwinOptions, *, domain=None, purkinje_lat=None, progress: bool = False, checkpoint=None
+) -> dict:
     """One monodomain run until ``t_end_ms`` or until no tissue cell has activated for
     :data:`QUIET_MS`, with Vm frames every ``frame_ms``. ``domain``: the Purkinje domain (None for
     the roots); ``purkinje_lat``: the network's LAT of a one-way coupled run (the solver is then the
@@ -120,22 +133,31 @@ def run_solver(solver, t_end_ms: float, options: TwinOptions, *, domain=None, pu
 
     o = options
     if isinstance(solver, CoupledSolver):
-        res = solver.run(t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress,
-                         threads=o.threads, checkpoint=checkpoint)
+        res = solver.run(
+            t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress, threads=o.threads, checkpoint=checkpoint
+        )
         tissue, purk, frames = res.tissue_activation, res.purkinje_activation, res.vm_tissue
     else:
-        res = solver.run(t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress,
-                         checkpoint=checkpoint)
+        res = solver.run(t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress, checkpoint=checkpoint)
         tissue, purk, frames = res.activation_times, purkinje_lat, res.vm
     finite = np.isfinite(tissue)
     fraction = float(finite.mean())
     onset = float(tissue[finite].min()) if finite.any() else math.nan
     quiet = finite.any() and res.t_end < t_end_ms - 1e-9  # stopped because no front was left
     qrs = float(tissue[finite].max() - onset) if quiet and fraction >= MIN_ACTIVATED else math.inf
-    return {"qrs_duration_ms": qrs, "activated_fraction": fraction, "onset_ms": onset,
-            "wall_time_s": float(res.wall_s), "steps": int(res.steps), "tissue_lat": tissue, "purkinje_lat": purk,
-            "frames": frames, "frame_times": np.asarray(res.vm_times), "domain": domain,
-            "pmj": res.pmj_delays() if hasattr(res, "pmj_delays") else None}
+    return {
+        "qrs_duration_ms": qrs,
+        "activated_fraction": fraction,
+        "onset_ms": onset,
+        "wall_time_s": float(res.wall_s),
+        "steps": int(res.steps),
+        "tissue_lat": tissue,
+        "purkinje_lat": purk,
+        "frames": frames,
+        "frame_times": np.asarray(res.vm_times),
+        "domain": domain,
+        "pmj": res.pmj_delays() if hasattr(res, "pmj_delays") else None,
+    }
 
 
 __all__ = [

@@ -113,9 +113,11 @@ def _toml_entry(text: str, inputs: dict) -> tuple[str, dict]:
     """The TOML cache entry of the calibration TOML ``text`` (tables only, no top-level keys)
     computed for ``inputs``, and its tables as they read back."""
     tables = tomllib.loads(text)
-    head = ("# A calibration cache entry: [cache] holds the inputs it was computed for (JSON), [checksum] the\n"
-            "# sha256 of the canonical JSON of those inputs and the tables between them.\n"
-            f"[cache]\ninputs = {json.dumps(_canonical(inputs), ensure_ascii=False)}\n\n")
+    head = (
+        "# A calibration cache entry: [cache] holds the inputs it was computed for (JSON), [checksum] the\n"
+        "# sha256 of the canonical JSON of those inputs and the tables between them.\n"
+        f"[cache]\ninputs = {json.dumps(_canonical(inputs), ensure_ascii=False)}\n\n"
+    )
     return f'{head}{text}\n[checksum]\nsha256 = "{entry_checksum(tables, inputs)}"\n', tables
 
 
@@ -143,8 +145,14 @@ def conductivity_calibration(options: TwinOptions, speeds: dict, cache: Path) ->
 
     o = options
     model = calibration_cell_model(o)
-    key = {"cell_model": model, "purkinje_model": o.purkinje_model, "dx": o.dx, "dt": o.dt,
-           "purkinje_dx": o.purkinje_dx, "speeds": {k: round(float(v), 5) for k, v in sorted(speeds.items())}}
+    key = {
+        "cell_model": model,
+        "purkinje_model": o.purkinje_model,
+        "dx": o.dx,
+        "dt": o.dt,
+        "purkinje_dx": o.purkinje_dx,
+        "speeds": {k: round(float(v), 5) for k, v in sorted(speeds.items())},
+    }
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     path = Path(cache) / f"{model.replace(':', '-')}_dx{o.dx}_dt{o.dt}_{digest}.toml"
     data = _reusable(path, key, _read_toml_entry)
@@ -157,10 +165,15 @@ def conductivity_calibration(options: TwinOptions, speeds: dict, cache: Path) ->
         path.parent.mkdir(parents=True, exist_ok=True)
         write_text(path, text)
         calibration_s = time.perf_counter() - t0
-    return {"conductivity": dict(data["conductivity"]), "measured": dict(data.get("measured", {})),
-            "target": dict(data.get("target", {})), "cached": cached, "path": str(path),
-            "iterations": int(data["calibration"].get("iterations", 0)),
-            "wall_time_s": 0.0 if cached else calibration_s}
+    return {
+        "conductivity": dict(data["conductivity"]),
+        "measured": dict(data.get("measured", {})),
+        "target": dict(data.get("target", {})),
+        "cached": cached,
+        "path": str(path),
+        "iterations": int(data["calibration"].get("iterations", 0)),
+        "wall_time_s": 0.0 if cached else calibration_s,
+    }
 
 
 def transmural_calibration(options: TwinOptions, speeds: dict, axis: str, conductivity: dict, path: Path) -> dict:
@@ -181,8 +194,14 @@ def transmural_calibration(options: TwinOptions, speeds: dict, axis: str, conduc
     side = Path(path).with_suffix(f".transmural_{axis}_{layer}cubes.json")
     c = conductivity
     tissue = {"fibre": c["fibre"], "sheet": c["sheet"], "normal": c["normal"], "endo_factor": c.get("endo_factor", 1.0)}
-    args = {"fibre_speed": speeds["fibre"], "transmural_speed": speeds[axis], "dx": o.dx, "dt": o.dt,
-            "layer_mm": layer * o.dx, "axis": axis}
+    args = {
+        "fibre_speed": speeds["fibre"],
+        "transmural_speed": speeds[axis],
+        "dx": o.dx,
+        "dt": o.dt,
+        "layer_mm": layer * o.dx,
+        "axis": axis,
+    }
     inputs = {"cell_model": calibration_cell_model(o), "conductivity": tissue, **args}
     found = _reusable(side, inputs, _read_json_entry)
     if found is not None:
@@ -191,8 +210,14 @@ def transmural_calibration(options: TwinOptions, speeds: dict, axis: str, conduc
     t0 = time.perf_counter()
     with thread_limits(o.threads):
         scale, measured, rows = calibrate_transmural(get_cell_model(inputs["cell_model"]), sigma, **args)
-    out = {"axis": axis, "scale": scale, **measured, "runs": len(rows), "calibrated": True,
-           "wall_time_s": time.perf_counter() - t0}
+    out = {
+        "axis": axis,
+        "scale": scale,
+        **measured,
+        "runs": len(rows),
+        "calibrated": True,
+        "wall_time_s": time.perf_counter() - t0,
+    }
     _write_json_entry(side, out, inputs)
     return {**out, "cached": False}
 
@@ -223,14 +248,29 @@ def pmj_calibration(options: TwinOptions, factor: float, n_pmj: int, conductivit
     o = options
     layer = o.endo_layer_cubes
     slab = (max(6.0, 4 * o.dx),) * 2 + (max(3.0, (layer + 3) * o.dx),)
-    side = Path(path).with_suffix(f".pmj{n_pmj}_{o.pmj_delay_ms:g}ms_{o.cell_model.replace(':', '-')}"
-                                  f"_layer{layer}_k{factor:.6g}.json")
+    side = Path(path).with_suffix(
+        f".pmj{n_pmj}_{o.pmj_delay_ms:g}ms_{o.cell_model.replace(':', '-')}_layer{layer}_k{factor:.6g}.json"
+    )
     c = conductivity
     tissue = {"fibre": c["fibre"], "sheet": c["sheet"], "normal": c["normal"], "endo_factor": factor}
-    args = {"target_ms": o.pmj_delay_ms, "n_pmj": n_pmj, "r_low": 1.0, "r_high": 5000.0, "tol_ms": PMJ_DELAY_TOL_MS,
-            "tissue_model": calibration_cell_model(o), "purkinje_model": o.purkinje_model,
-            "purkinje_sigma": c["purkinje"], "dx": o.dx, "purkinje_dx": o.purkinje_dx, "slab": slab, "endo_layer": layer,
-            "coupling": "semi-implicit", "dt": o.dt, "t_end": 60.0, "block_margin": PMJ_BLOCK_MARGIN}
+    args = {
+        "target_ms": o.pmj_delay_ms,
+        "n_pmj": n_pmj,
+        "r_low": 1.0,
+        "r_high": 5000.0,
+        "tol_ms": PMJ_DELAY_TOL_MS,
+        "tissue_model": calibration_cell_model(o),
+        "purkinje_model": o.purkinje_model,
+        "purkinje_sigma": c["purkinje"],
+        "dx": o.dx,
+        "purkinje_dx": o.purkinje_dx,
+        "slab": slab,
+        "endo_layer": layer,
+        "coupling": "semi-implicit",
+        "dt": o.dt,
+        "t_end": 60.0,
+        "block_margin": PMJ_BLOCK_MARGIN,
+    }
     inputs = {"conductivity": tissue, **args}
     found = _reusable(side, inputs, _read_json_entry)
     if found is not None:
@@ -238,8 +278,13 @@ def pmj_calibration(options: TwinOptions, factor: float, n_pmj: int, conductivit
     sigma = Conductivity(**tissue, endo_isotropic=True)
     with thread_limits(o.threads):
         r, res, _ = calibrate_pmj_resistance(conductivity=sigma, **args)
-    out = {"r_pmj": float(r), "n_pmj": int(n_pmj), "delay_ms": float(res.delay_ms), "endo_factor": factor,
-           "target_met": abs(res.delay_ms - o.pmj_delay_ms) <= PMJ_DELAY_TOL_MS}
+    out = {
+        "r_pmj": float(r),
+        "n_pmj": int(n_pmj),
+        "delay_ms": float(res.delay_ms),
+        "endo_factor": factor,
+        "target_met": abs(res.delay_ms - o.pmj_delay_ms) <= PMJ_DELAY_TOL_MS,
+    }
     _write_json_entry(side, out, inputs)
     return {**out, "cached": False}
 

@@ -53,8 +53,21 @@ class Twin:
     name -> :class:`ConfigurationResult`).
     """
 
-    def __init__(self, heart, activation: Activation, target: ECG, conduction, options: TwinOptions | None = None,
-                 *, out=None, cache=None, system=None, name: str = "", progress: bool = False, resume: bool = False):
+    def __init__(
+        self,
+        heart,
+        activation: Activation,
+        target: ECG,
+        conduction,
+        options: TwinOptions | None = None,
+        *,
+        out=None,
+        cache=None,
+        system=None,
+        name: str = "",
+        progress: bool = False,
+        resume: bool = False,
+    ):
         from ...forward import Simulator
         from ...forward.activation import batch
         from ..heart_problem import conduction_system
@@ -64,9 +77,11 @@ class Twin:
         self.options = options or TwinOptions()
         self.activation = activation.check_nodes(heart.n_nodes, name or heart.name)
         if np.any(self.activation.electrode_vector() != 0):
-            raise ConfigError(f"{where(name or heart.name, 'electrodes')}: this particle moves the electrodes "
-                              "(inferred electrode positions); the twin's ECGs use the heart's own electrodes, "
-                              "so move them in the subject's electrode file and pass the particle without them")
+            raise ConfigError(
+                f"{where(name or heart.name, 'electrodes')}: this particle moves the electrodes "
+                "(inferred electrode positions); the twin's ECGs use the heart's own electrodes, "
+                "so move them in the subject's electrode file and pass the particle without them"
+            )
         self.name = name or heart.name
         self.out = None if out is None else Path(out)
         self.cache = cache_folder(cache)
@@ -77,8 +92,12 @@ class Twin:
         self.simulator = Simulator(heart, self.target.leads, self.target, duration_ms=window)
         sim = self.simulator.simulate(*batch([self.activation]))
         eik_len = int(min(round(float(sim.qrs_duration_ms[0])) + 1, sim.ecg.samples))
-        self.eikonal = {"lat": sim.lat[0].double().numpy(), "ecg": sim.ecg, "length": eik_len,
-                        "qrs_duration_ms": float(sim.qrs_duration_ms[0])}
+        self.eikonal = {
+            "lat": sim.lat[0].double().numpy(),
+            "ecg": sim.ecg,
+            "length": eik_len,
+            "qrs_duration_ms": float(sim.qrs_duration_ms[0]),
+        }
         self._grid = self._calibration = self._rv_layer = None
         self._pmj = {}  # endocardial factor -> PMJ calibration
         self._purkinje_times: dict[str, np.ndarray] = {}
@@ -98,7 +117,7 @@ class Twin:
     def eikonal_qrs(self) -> ECG:
         """The Eikonal QRS of the particle (normalised, cropped to its QRS duration)."""
         eik = self.eikonal["ecg"]
-        return ECG(eik.data[:, :, :self.eikonal["length"]], eik.leads, eik.sampling_hz, "eikonal")
+        return ECG(eik.data[:, :, : self.eikonal["length"]], eik.leads, eik.sampling_hz, "eikonal")
 
     @property
     def purkinje_speed(self) -> float | None:
@@ -148,8 +167,9 @@ class Twin:
         if self.purkinje_speed is not None:
             speeds["purkinje"] = self.purkinje_speed
         cal = conductivity_calibration(self.options, speeds, self.cache)
-        cal["transmural"] = transmural_calibration(self.options, sp, transmural_axis(self.heart), cal["conductivity"],
-                                                   Path(cal["path"]))
+        cal["transmural"] = transmural_calibration(
+            self.options, sp, transmural_axis(self.heart), cal["conductivity"], Path(cal["path"])
+        )
         self._calibration = cal
         return cal
 
@@ -163,8 +183,7 @@ class Twin:
         cal = self.calibration()
         factor = float(cal["conductivity"]["endo_factor"] if factor is None else factor)
         if factor not in self._pmj:
-            self._pmj[factor] = pmj_calibration(self.options, factor, self.n_pmj, self.tissue_conductivity(),
-                                                Path(cal["path"]))
+            self._pmj[factor] = pmj_calibration(self.options, factor, self.n_pmj, self.tissue_conductivity(), Path(cal["path"]))
         return self._pmj[factor]
 
     def junction(self, factor: float, rv_ratio: float = 1.0) -> dict:
@@ -199,9 +218,11 @@ class Twin:
         from ...conduction import FullNetworkConfig, grow_full_network
 
         if self.purkinje_speed is None:
-            raise ConfigError(f"{where(self.conduction.source or self.conduction.name, 'simultaneous')}: the "
-                              f"{configuration} network needs a Purkinje speed; {self.conduction.name} fires its "
-                              "roots simultaneously (use the roots configuration, or a pk200/pk400 inference)")
+            raise ConfigError(
+                f"{where(self.conduction.source or self.conduction.name, 'simultaneous')}: the "
+                f"{configuration} network needs a Purkinje speed; {self.conduction.name} fires its "
+                "roots simultaneously (use the roots configuration, or a pk200/pk400 inference)"
+            )
         config = replace(self.conduction, purkinje_speed=self.purkinje_speed)
         minimal = self.system.network_for_nodes(self.activation.root_nodes, config)
         if configuration == "minimal":
@@ -261,9 +282,15 @@ class Twin:
         if ckpt is not None and not self.resume:
             ckpt.unlink(missing_ok=True)  # a fresh twin does not continue another's run
         one_way = domain is not None and self.pmj_coupling == "one-way"
-        run = run_solver(solver, self.t_end_ms, self.options, domain=domain,
-                                  purkinje_lat=self.purkinje_times(configuration, domain) if one_way else None,
-                                  progress=self.progress, checkpoint=ckpt)
+        run = run_solver(
+            solver,
+            self.t_end_ms,
+            self.options,
+            domain=domain,
+            purkinje_lat=self.purkinje_times(configuration, domain) if one_way else None,
+            progress=self.progress,
+            checkpoint=ckpt,
+        )
         return {"factor": float(factor), "rv_ratio": float(rv_ratio), **run}
 
     def run(self, configuration: str) -> ConfigurationResult:
@@ -280,10 +307,16 @@ class Twin:
         o = self.options
         k0 = float(self.calibration()["conductivity"].get("endo_factor", 1.0))
         balance = o.balance_ventricles and self.rv_layer.any()
-        found, best = balanced_factor_search(lambda k, r: self._simulate(configuration, k, network, r),
-                                             self.clinical_qrs_ms, k0, o.endo_factor_bounds, o.qrs_tolerance_ms,
-                                             o.max_runs, lags=self.layer_lags if balance else None,
-                                             log=self._log(configuration))
+        found, best = balanced_factor_search(
+            lambda k, r: self._simulate(configuration, k, network, r),
+            self.clinical_qrs_ms,
+            k0,
+            o.endo_factor_bounds,
+            o.qrs_tolerance_ms,
+            o.max_runs,
+            lags=self.layer_lags if balance else None,
+            log=self._log(configuration),
+        )
         result = self._compare(configuration, best, found, network, time.perf_counter() - t0)
         self.results[configuration] = result
         if self.out is not None:
@@ -304,8 +337,9 @@ class Twin:
         summary = self.summary(skipped)
         if self.out is not None:
             if self.results:
-                write_figures(self.out, self.name, self.heart, self.simulator.target, self.eikonal_qrs,
-                              self.eikonal["lat"], self.results)
+                write_figures(
+                    self.out, self.name, self.heart, self.simulator.target, self.eikonal_qrs, self.eikonal["lat"], self.results
+                )
             write_summary(self.out, summary, self.simulator.target, self.eikonal_qrs)
         return summary
 
@@ -336,17 +370,31 @@ class Twin:
                 return write_opencarp(folder, grid, sigma, stimuli=stims, **common)
             return write_monoalg3d(folder, grid, sigma, stimuli=stims, purkinje_model=o.purkinje_model, **common)
         if kind == "opencarp":
-            raise ConfigError(f"{where('twin export', '--export')}: openCARP input carries no Purkinje network; "
-                              f"export the roots configuration, or {configuration} to monoalg3d")
+            raise ConfigError(
+                f"{where('twin export', '--export')}: openCARP input carries no Purkinje network; "
+                f"export the roots configuration, or {configuration} to monoalg3d"
+            )
         network = self.network(configuration)
         domain = self.purkinje_domain(network)
-        pmj = self.junction(c["endo_factor"], result.rv_layer_ratio) if self.pmj_coupling == "two-way" \
+        pmj = (
+            self.junction(c["endo_factor"], result.rv_layer_ratio)
+            if self.pmj_coupling == "two-way"
             else {"r_pmj": 500.0, "n_pmj": self.n_pmj}
+        )
         n_pmj = min(pmj["n_pmj"], self.grid.n_cells // max(1, int(network.is_pmj.sum())))
-        return write_monoalg3d(folder, grid, sigma, network=network, purkinje_sigma=c["purkinje"],
-                               r_pmj=pmj["r_pmj"], n_pmj=n_pmj,
-                               his=his_stimulus(domain), purkinje_model=o.purkinje_model,
-                               purkinje_dx=o.purkinje_dx, **common)
+        return write_monoalg3d(
+            folder,
+            grid,
+            sigma,
+            network=network,
+            purkinje_sigma=c["purkinje"],
+            r_pmj=pmj["r_pmj"],
+            n_pmj=n_pmj,
+            his=his_stimulus(domain),
+            purkinje_model=o.purkinje_model,
+            purkinje_dx=o.purkinje_dx,
+            **common,
+        )
 
     def summary(self, skipped: dict | None = None) -> dict:
         """The twin's ``summary.json``: subject, conduction, activation, options, grid, calibration,
@@ -357,11 +405,17 @@ class Twin:
             "conduction": self.conduction.name,
             "activation": self.activation.to_dict(),
             "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.options).items()},
-            "grid": {"cells": int(self.grid.n_cells), "endocardial_cells": int(self.grid.endocardium.sum()),
-                     "dx_mm": self.grid.dx, "myocardial_volume_ml": self.grid.n_cells * self.grid.cell_volume / 1000.0,
-                     "mesh_volume_ml": float(self.heart.volume_ml) if self.heart.tetrahedra is not None else None},
-            "calibration": {k: cal[k] for k in ("conductivity", "measured", "target", "cached", "path", "iterations",
-                                                "wall_time_s", "transmural")},
+            "grid": {
+                "cells": int(self.grid.n_cells),
+                "endocardial_cells": int(self.grid.endocardium.sum()),
+                "dx_mm": self.grid.dx,
+                "myocardial_volume_ml": self.grid.n_cells * self.grid.cell_volume / 1000.0,
+                "mesh_volume_ml": float(self.heart.volume_ml) if self.heart.tetrahedra is not None else None,
+            },
+            "calibration": {
+                k: cal[k]
+                for k in ("conductivity", "measured", "target", "cached", "path", "iterations", "wall_time_s", "transmural")
+            },
             "pmj": list(self._pmj.values()),
             "eikonal_qrs_duration_ms": self.eikonal["qrs_duration_ms"],
             "qrs_duration_clinical_ms": self.clinical_qrs_ms,
@@ -374,8 +428,9 @@ class Twin:
     def _compare(self, configuration, best: dict, found: list, network, wall: float) -> ConfigurationResult:
         """The kept run ``best`` of the search ``found`` compared with the clinical QRS and the Eikonal."""
         qrs = best["qrs_duration_ms"]
-        ecg = monodomain_qrs(best, configuration, simulator=self.simulator, grid=self.grid, heart=self.heart,
-                                     frame_ms=self.options.frame_ms)
+        ecg = monodomain_qrs(
+            best, configuration, simulator=self.simulator, grid=self.grid, heart=self.heart, frame_ms=self.options.frame_ms
+        )
         target, eik = self.simulator.target, self.eikonal
         per_lead, pcc_eik = ecg_agreement(ecg, qrs, target, eik)
         lat = run_lat(best, self.grid, self.heart)
@@ -398,26 +453,40 @@ class Twin:
             "endo_lag_rv_ms": lags["rv"],
             "qrs_matched": abs(qrs - self.clinical_qrs_ms) <= self.options.qrs_tolerance_ms,
             "monodomain_runs": len(found),
-            "search": [{k: r[k] for k in ("factor", "rv_ratio", "qrs_duration_ms", "activated_fraction", "wall_time_s")}
-                       for r in found],
+            "search": [
+                {k: r[k] for k in ("factor", "rv_ratio", "qrs_duration_ms", "activated_fraction", "wall_time_s")} for r in found
+            ],
             "wall_time_s": wall,
-            "conductivities": {"fibre": cal["fibre"], "sheet": cal["sheet"], "normal": cal["normal"],
-                               "endo_factor": best["factor"], "rv_endo_factor": best["factor"] * best["rv_ratio"],
-                               "purkinje": cal.get("purkinje") if network else None},
+            "conductivities": {
+                "fibre": cal["fibre"],
+                "sheet": cal["sheet"],
+                "normal": cal["normal"],
+                "endo_factor": best["factor"],
+                "rv_endo_factor": best["factor"] * best["rv_ratio"],
+                "purkinje": cal.get("purkinje") if network else None,
+            },
             "tissue_activated_fraction": best["activated_fraction"],
         }
         if best["domain"] is not None:
-            m.update({"purkinje_elements": int(best["domain"].n_elements), "pmj_coupling": self.pmj_coupling,
-                      "pmjs": int(best["domain"].is_pmj.sum())})
+            m.update(
+                {
+                    "purkinje_elements": int(best["domain"].n_elements),
+                    "pmj_coupling": self.pmj_coupling,
+                    "pmjs": int(best["domain"].is_pmj.sum()),
+                }
+            )
             if self.pmj_coupling == "two-way":
-                m["pmj_calibration"] = {k: v for k, v in self.junction(best["factor"], best["rv_ratio"]).items()
-                                        if k != "cached"}
+                m["pmj_calibration"] = {k: v for k, v in self.junction(best["factor"], best["rv_ratio"]).items() if k != "cached"}
         if best["pmj"] is not None:
             pmj = best["pmj"]
             delay = pmj["delay"][pmj["direction"] == "anterograde"]
-            m.update({"pmj_anterograde": int((pmj["direction"] == "anterograde").sum()),
-                      "pmj_blocked": int(pmj["blocked"].sum()),
-                      "pmj_delay_median_ms": float(np.median(delay)) if delay.size else None})
+            m.update(
+                {
+                    "pmj_anterograde": int((pmj["direction"] == "anterograde").sum()),
+                    "pmj_blocked": int(pmj["blocked"].sum()),
+                    "pmj_delay_median_ms": float(np.median(delay)) if delay.size else None,
+                }
+            )
         return ConfigurationResult(configuration, m, ecg, lat, best["purkinje_lat"], best["domain"], network, found)
 
     def _log(self, configuration):
@@ -427,9 +496,13 @@ class Twin:
 
         def log(row):
             rv = f" (RV x{row['rv_ratio']:.3g})" if row.get("rv_ratio", 1.0) != 1.0 else ""
-            print(f"purkinfer twin {configuration}: run {row['run']}: endocardial factor {row['factor']:.3g}{rv} -> "
-                  f"QRS {row['qrs_duration_ms']:.1f} ms (clinical {self.clinical_qrs_ms:.1f} ms), "
-                  f"{row['wall_time_s']:.0f} s", file=sys.stderr)
+            print(
+                f"purkinfer twin {configuration}: run {row['run']}: endocardial factor {row['factor']:.3g}{rv} -> "
+                f"QRS {row['qrs_duration_ms']:.1f} ms (clinical {self.clinical_qrs_ms:.1f} ms), "
+                f"{row['wall_time_s']:.0f} s",
+                file=sys.stderr,
+            )
+
         return log
 
 

@@ -12,9 +12,20 @@ from .core import Twin
 from .options import TwinOptions
 
 
-def build(subject, posterior=None, *, particle="best", params=None, conduction=None, target=None,
-          options: TwinOptions | None = None, out=None, cache=None, progress: bool = False,
-          resume: bool = False) -> Twin:
+def build(
+    subject,
+    posterior=None,
+    *,
+    particle="best",
+    params=None,
+    conduction=None,
+    target=None,
+    options: TwinOptions | None = None,
+    out=None,
+    cache=None,
+    progress: bool = False,
+    resume: bool = False,
+) -> Twin:
     """A :class:`Twin` of ``subject`` from an inference folder ``posterior`` (particle ``"best"``
     or an index) or an activation ``params`` (an :class:`Activation` or the ``purkinfer simulate``
     JSON). ``conduction``: a ConductionConfig, shipped name or TOML (default: the inference's, from
@@ -45,15 +56,27 @@ def build(subject, posterior=None, *, particle="best", params=None, conduction=N
     try:
         conduction = load_conduction(conduction)
     except ConfigError as exc:
-        raise ConfigError(f"twin: field '--conduction': the inference used {conduction!r}, which is not a "
-                          f"shipped configuration; pass its TOML ({exc})") from None
+        raise ConfigError(
+            f"twin: field '--conduction': the inference used {conduction!r}, which is not a "
+            f"shipped configuration; pass its TOML ({exc})"
+        ) from None
     if isinstance(target, (str, Path)):
         target = ECG.from_csv(target)
     target = target if target is not None else subj.ecg
     if target is None:
         raise ConfigError(f"{where(subj.name, 'ecg')}: the subject has no clinical ECG; pass --target-ecg")
-    return Twin(subj.heart, activation, target, conduction, options, out=out, cache=cache, name=subj.name,
-                progress=progress, resume=resume)
+    return Twin(
+        subj.heart,
+        activation,
+        target,
+        conduction,
+        options,
+        out=out,
+        cache=cache,
+        name=subj.name,
+        progress=progress,
+        resume=resume,
+    )
 
 
 __all__ = ["build"]

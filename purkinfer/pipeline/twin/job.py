@@ -10,13 +10,34 @@ from .factory import build
 from .options import CONFIGURATIONS, TwinOptions
 
 #: The metrics of each configuration in :func:`run_twin`'s digest.
-DIGEST_METRICS = ("pcc_clinical", "qrs_duration_ms", "qrs_duration_clinical_ms", "pcc_eikonal", "lat_mae_ms",
-                  "endo_scaling_factor", "monodomain_runs")
+DIGEST_METRICS = (
+    "pcc_clinical",
+    "qrs_duration_ms",
+    "qrs_duration_clinical_ms",
+    "pcc_eikonal",
+    "lat_mae_ms",
+    "endo_scaling_factor",
+    "monodomain_runs",
+)
 
 
-def run_twin(subject, *, out, posterior=None, params=None, particle="best", particles: int | None = None,
-             conduction_system: str = "all", conduction=None, target_ecg=None, options: TwinOptions | None = None,
-             calibration_cache=None, export=(), resume: bool = False, progress: bool = False) -> dict:
+def run_twin(
+    subject,
+    *,
+    out,
+    posterior=None,
+    params=None,
+    particle="best",
+    particles: int | None = None,
+    conduction_system: str = "all",
+    conduction=None,
+    target_ecg=None,
+    options: TwinOptions | None = None,
+    calibration_cache=None,
+    export=(),
+    resume: bool = False,
+    progress: bool = False,
+) -> dict:
     """Build and run the twin(s) of ``subject`` into the folder ``out``.
 
     The activation comes from an inference folder ``posterior`` (its ``particle``: ``"best"`` or an
@@ -44,8 +65,19 @@ def run_twin(subject, *, out, posterior=None, params=None, particle="best", part
         targets = [(particle, out)]
     digest = {}
     for which, folder in targets:
-        twin = build(subject, posterior, particle=which, params=params, conduction=conduction, target=target_ecg,
-                     options=options, out=folder, cache=calibration_cache, progress=progress, resume=resume)
+        twin = build(
+            subject,
+            posterior,
+            particle=which,
+            params=params,
+            conduction=conduction,
+            target=target_ecg,
+            options=options,
+            out=folder,
+            cache=calibration_cache,
+            progress=progress,
+            resume=resume,
+        )
         summary = twin.run_all(configs)
         for kind in export:
             for name in twin.results:

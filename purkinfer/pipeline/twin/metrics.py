@@ -52,9 +52,11 @@ def monodomain_qrs(run: dict, configuration: str, *, simulator, grid, heart, fra
     from ...monodomain.outputs import pseudo_ecg
 
     if not math.isfinite(run["qrs_duration_ms"]):
-        raise SimulationError(f"{where('twin ' + configuration, 'activation')}: only "
-                              f"{100 * run['activated_fraction']:.1f} % of the tissue activated in every run "
-                              "of the endocardial-factor search; check the conduction system and conductivities")
+        raise SimulationError(
+            f"{where('twin ' + configuration, 'activation')}: only "
+            f"{100 * run['activated_fraction']:.1f} % of the tissue activated in every run "
+            "of the endocardial-factor search; check the conduction system and conductivities"
+        )
     qrs = run["qrs_duration_ms"]
     times, frames = run["frame_times"], run["frames"]
     i0 = int(np.searchsorted(times, run["onset_ms"], side="right")) - 1
@@ -78,8 +80,7 @@ def ecg_agreement(ecg: ECG, qrs_ms: float, target: ECG, eikonal: dict) -> tuple[
 
     length = int(min(round(qrs_ms) + 1, ecg.samples))
     clinical = pcc_per_lead(ecg.data, target.data, lengths=[length]).double().numpy()[0]
-    eik = pcc_per_lead(ecg.data, eikonal["ecg"].data[0], lengths=[length],
-                       target_length=eikonal["length"]).double().numpy()[0]
+    eik = pcc_per_lead(ecg.data, eikonal["ecg"].data[0], lengths=[length], target_length=eikonal["length"]).double().numpy()[0]
     return clinical, eik
 
 

@@ -26,8 +26,7 @@ from ..outputs import atomic, write_json
 from .result import ConfigurationResult
 
 _RUN_SCALARS = ("factor", "rv_ratio", "qrs_duration_ms", "activated_fraction", "onset_ms", "wall_time_s", "steps")
-_PMJ_KEYS = ("terminal", "purkinje_lat", "upstream_lat", "tissue_lat", "first_tissue_lat", "delay", "direction",
-             "blocked")
+_PMJ_KEYS = ("terminal", "purkinje_lat", "upstream_lat", "tissue_lat", "first_tissue_lat", "delay", "direction", "blocked")
 
 
 def _ecg_csv(path: Path, ecg: ECG) -> None:
@@ -48,8 +47,7 @@ def write_run(path: Path, run: dict) -> None:
     """One finished search run (:meth:`Twin._simulate`'s dict, less its domain) as ``path`` (.npz);
     Vm frames in float32."""
     arrays = {k: np.asarray(run[k]) for k in _RUN_SCALARS}
-    arrays.update(tissue_lat=run["tissue_lat"], frames=np.asarray(run["frames"], np.float32),
-                  frame_times=run["frame_times"])
+    arrays.update(tissue_lat=run["tissue_lat"], frames=np.asarray(run["frames"], np.float32), frame_times=run["frame_times"])
     if run["purkinje_lat"] is not None:
         arrays["purkinje_lat"] = run["purkinje_lat"]
     if run["pmj"] is not None:
@@ -65,9 +63,13 @@ def read_run(path: Path) -> dict:
     with np.load(path) as z:
         run = {k: z[k].item() for k in _RUN_SCALARS if k != "rv_ratio"}
         run["rv_ratio"] = z["rv_ratio"].item() if "rv_ratio" in z else 1.0
-        run.update(tissue_lat=z["tissue_lat"], frames=z["frames"].astype(np.float64), frame_times=z["frame_times"],
-                   purkinje_lat=z.get("purkinje_lat"),
-                   pmj={k: z[f"pmj_{k}"] for k in _PMJ_KEYS} if "pmj_delay" in z else None)
+        run.update(
+            tissue_lat=z["tissue_lat"],
+            frames=z["frames"].astype(np.float64),
+            frame_times=z["frame_times"],
+            purkinje_lat=z.get("purkinje_lat"),
+            pmj={k: z[f"pmj_{k}"] for k in _PMJ_KEYS} if "pmj_delay" in z else None,
+        )
     return run
 
 
@@ -86,9 +88,16 @@ def write_configuration(out: Path, result: ConfigurationResult, best: dict, hear
         np.savez(fh, lat=result.lat, purkinje_lat=np.zeros(0) if result.purkinje_lat is None else result.purkinje_lat)
     eik = eikonal_lat
     with atomic(Path(out) / f"activation_{name}.vtu") as tmp:
-        write_vtu(Path(str(tmp)), heart.nodes, heart.tetrahedra,
-                  {"lat_monodomain": np.where(np.isfinite(result.lat), result.lat, -1.0),
-                   "lat_eikonal": eik, "lat_difference": np.where(np.isfinite(result.lat), result.lat - eik, 0.0)})
+        write_vtu(
+            Path(str(tmp)),
+            heart.nodes,
+            heart.tetrahedra,
+            {
+                "lat_monodomain": np.where(np.isfinite(result.lat), result.lat, -1.0),
+                "lat_eikonal": eik,
+                "lat_difference": np.where(np.isfinite(result.lat), result.lat - eik, 0.0),
+            },
+        )
     if result.domain is not None:
         plat = result.purkinje_lat - best["onset_ms"]
         write_purkinje_vtp(Path(out) / f"network_{name}.vtp", result.domain, np.where(np.isfinite(plat), plat, -1.0))

@@ -73,8 +73,16 @@ def endo_factor_search(simulate, target_ms: float, k0: float, bounds, tol: float
     return runs, best
 
 
-def balanced_factor_search(simulate: Callable[[float, float], dict], target_ms: float, k0: float, bounds, tol: float,
-                           max_runs: int, lags: Callable[[dict], dict] | None = None, log=None) -> tuple[list, dict]:
+def balanced_factor_search(
+    simulate: Callable[[float, float], dict],
+    target_ms: float,
+    k0: float,
+    bounds,
+    tol: float,
+    max_runs: int,
+    lags: Callable[[dict], dict] | None = None,
+    log=None,
+) -> tuple[list, dict]:
     """The endocardial factor k (:func:`endo_factor_search` on the QRS duration, ``target_ms`` ±
     ``tol``, from ``k0`` within ``bounds``) and, given ``lags``, the RV layer's ratio r.
 
