@@ -44,6 +44,7 @@ def plot_ecgs(
         path: output image (PNG/PDF/SVG by extension); parent folders are created.
         sharey: one amplitude scale for all panels (default), as on clinical paper.
         ylabel: amplitude axis label (``"mV"`` for raw signals).
+
     Returns:
         the path written.
     """

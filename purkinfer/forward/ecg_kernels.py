@@ -219,6 +219,7 @@ def ecg_from_lat(
             upstroke on the same dt; ``template[template_onset]`` aligns with the LAT (default:
             the sample after the largest rise), the first value is rest, the last is held.
         expand: optional (L, K) matrix applied to the K signals (e.g. I, II -> limb leads).
+
     Returns:
         (B, K, T) torch (or (B, L, T) with ``expand``), dtype of ``weights``.
     """
@@ -267,6 +268,7 @@ def ecg_from_vm(weights: torch.Tensor, vm) -> torch.Tensor:
 
     Args:
         weights: (K, N). vm: (T, N) or (B, T, N) mV (numpy or torch).
+
     Returns:
         (B, K, T) torch.
     """

@@ -101,7 +101,7 @@ MAX_MOVING = 8
 
 @numba.njit(fastmath=True, cache=True)
 def _rows_nb(px, py, pz, index, coef, ex, ey, ez, acc):  # pragma: no cover - compiled
-    """acc (N, E) += lead rows of electrodes at (ex, ey, ez) (E,) mm; points (px, py, pz) (P,);
+    """Acc (N, E) += lead rows of electrodes at (ex, ey, ez) (E,) mm; points (px, py, pz) (P,);
     the last coefficient of each point is taken as minus the sum of the others."""
     n_e = ex.shape[0]
     n_p = px.shape[0]

@@ -36,6 +36,7 @@ def p1_lead_field(nodes: np.ndarray, tetrahedra: np.ndarray, electrodes: np.ndar
 
     Args:
         nodes: (N, 3) mm. tetrahedra: (M, 4) node indices. electrodes: (E, 3) mm.
+
     Returns:
         (E, N) float64 weights (mm, arbitrary scale) with ``phi_e = L[e] @ Vm``.
     """
@@ -93,6 +94,7 @@ def lsq_lead_field(
     Args:
         nodes: (N, 3) mm. electrodes: (E, 3) mm. node_volumes: (N,) mm³ or None (estimated by
             :func:`cloud_node_volumes`). neighbours: k.
+
     Returns:
         (E, N) float64 weights.
     """
@@ -138,6 +140,7 @@ def lead_field(
         method: ``"p1"`` (tetrahedra), ``"lsq"`` (least-squares gradients) or ``"auto"``
             (P1 if the heart has tetrahedra, else LSQ).
         node_volumes: (N,) mm³ for ``"lsq"`` (default: the mesh's lumped volumes, else estimated).
+
     Returns:
         (E, N) float64, ``phi_e(t) = L[e] @ Vm(t)``.
     """

@@ -79,6 +79,7 @@ def normalise_qrs(data, leads: Sequence[str], positive, *, zero_align_mode: str 
         data: (B, L, T) torch or numpy. leads: the L lead names.
         positive: (L,) bool polarity from the reference (:func:`lead_polarity`), or (B, L).
         window: amplitudes from the first ``window`` samples only (default all).
+
     Returns:
         Same type and shape; a group whose amplitudes are all zero (a flat ECG) stays zero.
     """

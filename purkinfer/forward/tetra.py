@@ -254,7 +254,7 @@ def build_tetra_mesh(heart, endo_ab_max: float = 0.9, fast_endocardium: bool = T
 # ---------------------------------------------------------------------------- local solvers
 @njit(cache=True, inline="always")
 def _segment(tp, tq, g00, g01, g11):
-    """min over mu in [0, 1] of tp + mu (tq - tp) + sqrt(g00 - 2 mu g01 + mu^2 g11) (metric Gram of
+    """Min over mu in [0, 1] of tp + mu (tq - tp) + sqrt(g00 - 2 mu g01 + mu^2 g11) (metric Gram of
     e0 = x - p, e1 = q - p) where it is attained inside the segment; inf if the minimum is at an
     end point (that is a vertex update, which the graph's edges already make) or a time is unknown."""
     if tp == np.inf or tq == np.inf or g11 <= 0.0:
@@ -273,7 +273,7 @@ def _segment(tp, tq, g00, g01, g11):
 
 @njit(cache=True, inline="always")
 def _triangle(ta, tb, tc, g00, g01, g02, g11, g12, g22):
-    """min over the triangle (a, b, c) of t(y) + |x - y|_M, Gram of e0 = x - a, e1 = b - a, e2 = c - a,
+    """Min over the triangle (a, b, c) of t(y) + |x - y|_M, Gram of e0 = x - a, e1 = b - a, e2 = c - a,
     where attained off the vertices (inf otherwise: the vertex updates are the graph's edges)."""
     if ta < np.inf and tb < np.inf and tc < np.inf:
         det = g11 * g22 - g12 * g12

@@ -61,7 +61,7 @@ class BiventricleShape:
         return self.rv_endo + self.rv_wall
 
     def surfaces(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """name -> (centre (3,), semi-axes (3,)) of the four ellipsoids."""
+        """Name -> (centre (3,), semi-axes (3,)) of the four ellipsoids."""
         return {
             "lv_endo": (self.center, self.lv_endo),
             "lv_epi": (self.center, self.lv_epi),

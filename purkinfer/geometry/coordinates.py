@@ -373,7 +373,7 @@ def _check_base_reaches_both(m: _Mesh, base, v, detected: bool, source) -> None:
 
 
 def _stage_septal_regions(m: _Mesh, lv, rv, base, epi, faces, v, apex, source) -> dict:
-    """tm Laplace (epi/septal surface 0 -> endo 1), the septal region vs free walls (ridge Laplace),
+    """Tm Laplace (epi/septal surface 0 -> endo 1), the septal region vs free walls (ridge Laplace),
     heart axes, the apex point on the septal curve and the anterior/posterior ridge labels."""
     tets, n, nodes = m.tets, m.n, m.nodes
     endo, septal = lv | rv, v["septal"]

@@ -174,7 +174,7 @@ class RootKernel:
         return p["add"] * (free_w <= 0) + p["remove"] * (k == 0) + p["move"] * stuck + p["swap"] * ((k == 0) | (free_w <= 0))
 
     def log_transition(self, new: torch.Tensor, old: torch.Tensor, p_stay: float = 0.0) -> torch.Tensor:
-        """log K(new | old) for all pairs: ``new`` (M, K), ``old`` (N, K) bool -> (M, N).
+        """Log K(new | old) for all pairs: ``new`` (M, K), ``old`` (N, K) bool -> (M, N).
 
         K is "stay with probability p_stay, otherwise one proposal (a proposal that cannot be
         made also stays)". Used for importance weights (ABC-PMC).
@@ -247,7 +247,7 @@ def small_matvec(x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
 
 
 def gaussian_log_density(x: torch.Tensor, mean: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
-    """log N(x; mean, L Lᵀ) for broadcastable (..., D) x and mean."""
+    """Log N(x; mean, L Lᵀ) for broadcastable (..., D) x and mean."""
     d = x.shape[-1]
     inv = torch.linalg.solve_triangular(chol, torch.eye(d, dtype=chol.dtype), upper=False)
     z = small_matvec(x - mean, inv)

@@ -299,7 +299,7 @@ class RootSetPrior(dist.TorchDistribution):
 
 
 def _log_binom(k: int, n: torch.Tensor) -> torch.Tensor:
-    """log C(k, n) (float64) for integer tensors 0 <= n <= k."""
+    """Log C(k, n) (float64) for integer tensors 0 <= n <= k."""
     n = n.to(torch.float64)
     return torch.lgamma(torch.tensor(k + 1.0, dtype=torch.float64)) - torch.lgamma(n + 1) - torch.lgamma(k - n + 1)
 

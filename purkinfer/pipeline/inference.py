@@ -225,6 +225,7 @@ def infer(
         client: simulate the batches on Dask: a ``distributed.Client``, ``"local"`` (a
             LocalCluster here, one worker per core) or a scheduler address; the same posterior
             as in-process (None) for the same seed.
+
     Returns:
         :class:`InferenceResult` (``.posterior``, ``.best()``, ``.activation(i)``, ``.summary``).
     """

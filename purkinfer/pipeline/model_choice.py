@@ -97,6 +97,7 @@ def compare_models(
         epsilon: the common tolerance (discrepancy units), ``"max"`` (default) or ``"min"`` of
             the runs' final tolerances. model_prior: configuration name -> prior probability
             (default uniform). stop: replaces the recipe's stop rule.
+
     Returns:
         the ``summary.json`` fields: ``probabilities`` and ``mc_error`` (name -> value),
         ``evidence``, ``final_tolerances``, ``epsilon``, ``best_pcc``, ``mean_pcc``,

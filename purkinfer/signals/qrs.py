@@ -54,6 +54,7 @@ def detect_qrs(
 
     Args:
         ecg: an :class:`ECG` (batch item ``item``) or an (L, T) array with ``sampling_hz``.
+
     Returns:
         (n_beats, 2) float array of [onset, offset] in ms from the first sample.
     """

@@ -125,6 +125,7 @@ def run(
             errors are rows; a dead worker's job is rescheduled by the scheduler and resumes
             from its checkpoint).
         source: the name errors give a job list (a Cohort and a TOML name their own).
+
     Returns:
         DataFrame, one row per job (see :func:`~.table.result_row`), ``status`` in done /
         skipped / failed.
