@@ -621,6 +621,16 @@ COMMANDS = {
 
 
 def main(argv=None) -> int:
+    """Run the ``purkinfer`` command line: parse ``argv`` and dispatch to the sub-command.
+
+    Args:
+        argv: arguments without the program name; None reads ``sys.argv[1:]``.
+
+    Returns:
+        The exit status: 0 on success, 2 when the command raises a
+        :class:`~purkinfer.errors.PurkinferError` (its message goes to stderr as
+        ``purkinfer <command>: error: ...``).
+    """
     from importlib.metadata import PackageNotFoundError, version
 
     try:

@@ -42,6 +42,8 @@ def plot_ecgs(
         ecgs: an :class:`ECG` or a list of them (any leads; time axis in ms from each start).
         labels: one legend label per ECG (default "ECG 1", ...).
         path: output image (PNG/PDF/SVG by extension); parent folders are created.
+        item: the batch item of every ECG that is drawn.
+        title: figure title, top left (None: no title).
         sharey: one amplitude scale for all panels (default), as on clinical paper.
         ylabel: amplitude axis label (``"mV"`` for raw signals).
 

@@ -57,6 +57,7 @@ class Progress:
                 print(line, file=sys.stderr, flush=True)
 
     def close(self) -> None:
+        """Close the bar (nothing to do in log and off modes); calling it again is harmless."""
         if self._bar is not None:
             self._bar.close()
             self._bar = None

@@ -84,6 +84,7 @@ class ConductionConfig:
 
     @property
     def simultaneous(self) -> bool:
+        """True when every root fires at 0 ms (``mode = "simultaneous"``), whatever its path length."""
         return self.mode == "simultaneous"
 
     def blocked_candidates(self, ventricle, ab, rt) -> np.ndarray:

@@ -118,6 +118,9 @@ def limited_dijkstra(indptr, indices, weights, state, source, limit, dist, pred,
 
 @njit(cache=True)
 def reset_scratch(dist, pred, done, touched, n_touched):
+    """Restore the scratch arrays of a :func:`limited_dijkstra` (dist inf, pred -1, done False) at the
+    first ``n_touched`` nodes of ``touched``, so the next search starts clean without an O(n) reset.
+    """
     for i in range(n_touched):
         u = touched[i]
         dist[u] = np.inf
@@ -198,6 +201,19 @@ class NetworkBuilder:
             self.children[int(p)].append(int(c))
 
     def add(self, xyz, heart_node, parent, ventricle, kind, generation) -> int:
+        """Append one network node as a child of ``parent`` and return its index.
+
+        Its path length from the His points is the parent's plus the straight segment between them (mm);
+        it is not a PMJ and belongs to branch number :attr:`n_branches` (the branch being added).
+
+        Args:
+            xyz: (3,) position, mm.
+            heart_node: Heart node behind it.
+            parent: index of its parent network node.
+            ventricle: 0 LV, 1 RV.
+            kind: ``MINIMAL``, ``INTERMEDIATE`` or ``ACTIVE``.
+            generation: branch generation (the minimal network's nodes are 0).
+        """
         i = len(self.heart_node)
         self.points.append(np.asarray(xyz, dtype=np.float64))
         self.heart_node.append(int(heart_node))

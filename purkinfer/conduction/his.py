@@ -30,14 +30,17 @@ class Bundle:
 
     @property
     def his(self) -> int:
+        """Local node index of the His point (``path[0]``)."""
         return int(self.path[0])
 
     @property
     def apex(self) -> int:
+        """Local node index of the apex point (``path[-1]``)."""
         return int(self.path[-1])
 
     @property
     def length_mm(self) -> float:
+        """Bundle length from the His point to the apex point, mm."""
         return float(self.distance_mm[-1])
 
 

@@ -56,6 +56,7 @@ class PurkinjeNetwork:
 
     @property
     def n_nodes(self) -> int:
+        """Number of network nodes M (the junction included)."""
         return len(self.points)
 
     @property
@@ -124,6 +125,11 @@ def build_network(
         heart_xyz: (N, 3) Heart node positions, mm.
         roots: iterable of ``(ventricle code, local node)`` pairs.
         config: times for this configuration.
+        merge_tolerance_ms: largest shift of a root's time (ms, converted to mm with the Purkinje
+            speed) that joining an existing prefix may cause; for simultaneous roots (infinite
+            speed) a positive value sets no limit.
+        merge_tolerance_rel: largest shift of a root's path length, as a fraction of that length; the
+            smaller of the two tolerances applies.
     """
     his = {code: int(tree.graph.nodes[tree.bundle.his]) for code, tree in trees.items()}
     mid = 0.5 * (heart_xyz[his[0]] + heart_xyz[his[1]])

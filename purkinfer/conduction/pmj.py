@@ -54,6 +54,9 @@ def sample_pmj_candidates(
         graph: the ventricle's endocardial surface graph (mm).
         eligible: (n,) bool nodes where a PMJ may sit (main component, ``ab <= max_ab``).
         dense: (n,) bool dense-region flag.
+        dense_spacing_mm: geodesic spacing of the dense candidates, mm.
+        sparse_spacing_mm: geodesic spacing of the sparse candidates, mm.
+        exclude: (n,) bool nodes to drop from the result, or None.
     """
     eligible = np.asarray(eligible, bool) & graph.main
     dense = np.asarray(dense, bool)

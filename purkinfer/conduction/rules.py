@@ -160,6 +160,7 @@ class RuleTable:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Rule names, in table order."""
         return self._names
 
     def for_ventricle(self, ventricle: str) -> list[tuple[int, Rule]]:

@@ -52,6 +52,7 @@ class VentricleGraph:
 
     @property
     def n(self) -> int:
+        """Number of local nodes n."""
         return len(self.nodes)
 
     @cached_property

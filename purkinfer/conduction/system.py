@@ -118,14 +118,17 @@ class PurkinjeSystem:
     # ----------------------------------------------------------------- sizes
     @property
     def n_candidates(self) -> int:
+        """Number of candidate roots K (both ventricles)."""
         return int(self.candidates.size)
 
     @property
     def n_lv(self) -> int:
+        """Number of LV candidate roots."""
         return int((self.candidate_ventricle == 0).sum())
 
     @property
     def n_rv(self) -> int:
+        """Number of RV candidate roots."""
         return int((self.candidate_ventricle == 1).sum())
 
     # ----------------------------------------------------------------- times

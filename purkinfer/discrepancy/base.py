@@ -122,6 +122,7 @@ class Discrepancy:
 
     @property
     def n_leads(self) -> int:
+        """Number of target leads L."""
         return int(self.target.shape[1])
 
     # ------------------------------------------------------------------ inputs
@@ -176,9 +177,28 @@ class Discrepancy:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """Discrepancy per particle of prepared simulated ECGs; each subclass implements it.
+
+        Args:
+            x: (B, L, T) simulated ECGs in the target's lead order (as :meth:`prepare` returns them).
+            lengths: (B,) long, the valid samples of each particle (2..T).
+
+        Returns:
+            (B,) tensor, lower is better.
+        """
         raise NotImplementedError
 
     def __call__(self, simulated, lengths=None) -> torch.Tensor:
+        """Discrepancy of ``simulated`` against the target: :meth:`prepare`, then :meth:`evaluate`.
+
+        Args:
+            simulated: :class:`~purkinfer.signals.ECG` (data (B, L, T)) or tensor / array (B, L, T) or (L, T).
+            lengths: (B,) valid samples per particle; None takes them from trailing NaN padding (no
+                padding: the full length T).
+
+        Returns:
+            (B,) tensor, lower is better.
+        """
         x, n = self.prepare(simulated, lengths)
         return self.evaluate(x, n)
 
@@ -234,6 +254,7 @@ class WeightedSum(Discrepancy):
         self.target_length, self.source = first.target_length, first.source
 
     def __call__(self, simulated, lengths=None) -> torch.Tensor:
+        """Σ_k w_k · term_k(simulated, lengths), (B,); each term prepares the input against its own target."""
         total = None
         for weight, term in self.terms:
             value = weight * term(simulated, lengths)
@@ -241,6 +262,9 @@ class WeightedSum(Discrepancy):
         return total
 
     def evaluate(self, x, lengths):
+        """Σ_k w_k · term_k.evaluate(x, lengths), (B,), on an input already prepared (see
+        :meth:`Discrepancy.evaluate`); every term reads it as is, so the terms share one lead order.
+        """
         total = None
         for weight, term in self.terms:
             value = weight * term.evaluate(x, lengths)

@@ -40,6 +40,7 @@ class SoftDTWDiscrepancy(_SoftDTWBase):
     """Lead-averaged soft-DTW against the target, (B,); differentiable in the simulated ECG."""
 
     def evaluate(self, x, lengths):
+        """See :meth:`Discrepancy.evaluate`: the mean over leads of soft-DTW(x, target), (B,)."""
         return soft_dtw(x, self.target_like(x), self.gamma, self.band, self.backend, self._lengths(x, lengths)).mean(1)
 
 
@@ -53,6 +54,9 @@ class SoftDTWDivergenceDiscrepancy(_SoftDTWBase):
             self._yy = soft_dtw(self.target, self.target, self.gamma, self.band, self.backend)
 
     def evaluate(self, x, lengths):
+        """See :meth:`Discrepancy.evaluate`: the mean over leads of
+        sdtw(x, target) - (sdtw(x, x) + sdtw(target, target)) / 2, (B,).
+        """
         n = self._lengths(x, lengths)
         xy = soft_dtw(x, self.target_like(x), self.gamma, self.band, self.backend, n)
         xx = soft_dtw(x, x, self.gamma, self.band, self.backend, n, n)
@@ -87,6 +91,9 @@ class PaperDTWDiscrepancy(Discrepancy):
             raise ECGError(f"{where(self.name, 'target')}: the band needs >= 3 samples")
 
     def evaluate(self, x, lengths):
+        """See :meth:`Discrepancy.evaluate`: the paper's DTW per particle, (B,) float64 on ``x``'s device
+        (computed on ``x`` detached, so no gradient flows).
+        """
         return paper_dtw(x.detach(), self.target, lengths, **self.options).to(x.device)
 
 
@@ -101,6 +108,7 @@ class PCCDiscrepancy(Discrepancy):
         self.pad = pad
 
     def evaluate(self, x, lengths):
+        """See :meth:`Discrepancy.evaluate`: 1 - the mean over leads of the PCC, (B,)."""
         return 1.0 - pcc_per_lead(x, self.target_like(x), lengths, pad=self.pad).mean(1)
 
 
@@ -111,6 +119,7 @@ class RMSEDiscrepancy(Discrepancy):
     differentiable = True
 
     def evaluate(self, x, lengths):
+        """See :meth:`Discrepancy.evaluate`: the mean over leads of the RMSE over the common length, (B,)."""
         return rmse_per_lead(x, self.target_like(x), lengths).mean(1)
 
 
@@ -128,6 +137,7 @@ class RMSEPCCDiscrepancy(Discrepancy):
             raise ECGError(f"{where(self.name, 'target')}: max(target) is 0; the RMSE term divides by it")
 
     def evaluate(self, x, lengths):
+        """See :meth:`Discrepancy.evaluate`: 100·mean_l (1 - PCC_l)² + 2·mean_l RMSE_l / abs(max target), (B,)."""
         y = self.target_like(x)
         pcc = pcc_per_lead(x, y, lengths, pad=self.pad)
         return 100.0 * ((1.0 - pcc) ** 2).mean(1) + 2.0 * rmse_per_lead(x, y, lengths).mean(1) / self.scale
@@ -143,4 +153,7 @@ class QRSDurationDiscrepancy(Discrepancy):
             raise ConfigError(f"{where(self.name, 'sampling_hz')}: give a target ECG or sampling_hz=")
 
     def evaluate(self, x, lengths):
+        """See :meth:`Discrepancy.evaluate`: abs(N - M) / f_s in ms, (B,), from the lengths alone (the signal
+        values are not read).
+        """
         return qrs_duration_difference(lengths, self.target_length, self.sampling_hz).abs().to(device=x.device)

@@ -116,6 +116,7 @@ class PseudoECG:
 
     @property
     def n_nodes(self) -> int:
+        """Number of heart nodes N the lead weights cover."""
         return int(self.weights.shape[1])
 
     @property

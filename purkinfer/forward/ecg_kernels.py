@@ -214,10 +214,12 @@ def ecg_from_lat(
         weights: (K, N) lead weights (e.g. ``lead_matrix @ lead_field``), torch.
         lat: (B, N) or (N,) activation times, ms (nodes with LAT ≥ n_samples·dt never activate
             in the window; LAT ≤ 0 are active from sample 0). Differentiable.
-        n_samples: T. dt_ms: sampling interval, ms.
+        n_samples: T.
+        dt_ms: sampling interval, ms.
         template: None for the step upstroke ``A = H`` (``A(0) = 1``), or (M,) samples of the
-            upstroke on the same dt; ``template[template_onset]`` aligns with the LAT (default:
-            the sample after the largest rise), the first value is rest, the last is held.
+            upstroke on the same dt; the first value is rest, the last is held.
+        template_onset: index of the template sample that aligns with the LAT (default: the
+            sample after the largest rise); ignored without a template.
         expand: optional (L, K) matrix applied to the K signals (e.g. I, II -> limb leads).
 
     Returns:
@@ -267,7 +269,8 @@ def ecg_from_vm(weights: torch.Tensor, vm) -> torch.Tensor:
     """Signals from a Vm sequence: ``weights @ Vm(t)``.
 
     Args:
-        weights: (K, N). vm: (T, N) or (B, T, N) mV (numpy or torch).
+        weights: (K, N) lead weights.
+        vm: (T, N) or (B, T, N) transmembrane potential, mV (numpy or torch).
 
     Returns:
         (B, K, T) torch.

@@ -193,6 +193,7 @@ class Eikonal:
 
     # ------------------------------------------------------------------ public
     def __call__(self, speeds, root_nodes, root_times) -> torch.Tensor:
+        """LAT (B, N) float32 ms on the device of ``speeds``: :meth:`solve` without the active roots."""
         return self.solve(speeds, root_nodes, root_times).lat
 
     def solve(self, speeds, root_nodes, root_times) -> EikonalResult:

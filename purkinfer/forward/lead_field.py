@@ -35,7 +35,9 @@ def p1_lead_field(nodes: np.ndarray, tetrahedra: np.ndarray, electrodes: np.ndar
     """Gima–Rudy lead field with P1 gradients on tetrahedra.
 
     Args:
-        nodes: (N, 3) mm. tetrahedra: (M, 4) node indices. electrodes: (E, 3) mm.
+        nodes: (N, 3) mm.
+        tetrahedra: (M, 4) node indices (zero-volume slivers are skipped).
+        electrodes: (E, 3) mm.
 
     Returns:
         (E, N) float64 weights (mm, arbitrary scale) with ``phi_e = L[e] @ Vm``.
@@ -92,8 +94,10 @@ def lsq_lead_field(
     A_i = Σ_j w_ij d_ij d_ijᵀ over the k nearest neighbours; phi_e = Σ_i vol_i ∇Vm_i · g_e(x_i).
 
     Args:
-        nodes: (N, 3) mm. electrodes: (E, 3) mm. node_volumes: (N,) mm³ or None (estimated by
-            :func:`cloud_node_volumes`). neighbours: k.
+        nodes: (N, 3) mm.
+        electrodes: (E, 3) mm.
+        node_volumes: (N,) mm³ or None (estimated by :func:`cloud_node_volumes`).
+        neighbours: k, the nearest nodes each gradient fit uses (at most N - 1).
 
     Returns:
         (E, N) float64 weights.
@@ -140,6 +144,7 @@ def lead_field(
         method: ``"p1"`` (tetrahedra), ``"lsq"`` (least-squares gradients) or ``"auto"``
             (P1 if the heart has tetrahedra, else LSQ).
         node_volumes: (N,) mm³ for ``"lsq"`` (default: the mesh's lumped volumes, else estimated).
+        neighbours: k nearest nodes of each least-squares gradient fit (``"lsq"`` only).
 
     Returns:
         (E, N) float64, ``phi_e(t) = L[e] @ Vm(t)``.

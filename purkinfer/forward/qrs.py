@@ -55,6 +55,7 @@ def lead_polarity(reference, window: int | None = None, zero_align_mode: str | N
     Args:
         reference: an :class:`ECG` (first batch item used) or (L, T) / (1, L, T) array.
         window: only the first ``window`` samples are searched (default all).
+        zero_align_mode: per-lead offset removed before the search (see :func:`zero_align`).
     """
     x = reference.data if isinstance(reference, ECG) else reference
     x = np.asarray(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x, np.float64)
@@ -76,8 +77,10 @@ def normalise_qrs(data, leads: Sequence[str], positive, *, zero_align_mode: str 
     """Normalise a batch of ECGs keeping R-wave progression (see module docstring).
 
     Args:
-        data: (B, L, T) torch or numpy. leads: the L lead names.
+        data: (B, L, T) torch or numpy.
+        leads: the L lead names (they split the leads into the limb and precordial groups).
         positive: (L,) bool polarity from the reference (:func:`lead_polarity`), or (B, L).
+        zero_align_mode: per-lead offset removed before scaling (see :func:`zero_align`).
         window: amplitudes from the first ``window`` samples only (default all).
 
     Returns:
@@ -152,8 +155,9 @@ def qrs_duration(lat, root_nodes=None, root_times=None):
     """(B,) simulated QRS duration, ms: max finite LAT minus the earliest root time.
 
     Args:
-        lat: (B, N) or (N,) ms. root_nodes: (B, R) int, padded with -1 (padding ignored).
-        root_times: (B, R) ms. Without roots, the earliest LAT is used instead.
+        lat: (B, N) or (N,) ms.
+        root_nodes: (B, R) int, padded with -1 (padding ignored); None: every root time counts.
+        root_times: (B, R) ms. Without root times, the earliest finite LAT is used instead.
     """
     lat = torch.as_tensor(lat)
     if lat.dim() == 1:

@@ -151,6 +151,7 @@ class Simulator:
 
     @property
     def duration_ms(self) -> float:
+        """Length of the simulated ECG window, ms (``n_samples`` at ``sampling_hz``)."""
         return 1000.0 * self.n_samples / self.sampling_hz
 
     def _check(self, speeds, root_nodes, root_times):

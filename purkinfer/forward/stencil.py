@@ -336,7 +336,9 @@ def build_graph(
             edges away plus the third-ring nodes within ``reach`` local edge lengths. ``"mesh"``:
             mesh edges only.
         endo_ab_max: the fast endocardial layer covers endocardial nodes with ``ab < endo_ab_max``.
-        stretch, radius: shape of the ``"ellipsoid"`` stencil.
+        stretch: ``"ellipsoid"`` only: ratio of the ellipsoid's semi-axis along the fibre to the one
+            across it (>= 1).
+        radius: ``"ellipsoid"`` only: the semi-axis across the fibre, in local median edge lengths.
         reach: ``"rings"`` only: the third-ring radius (local median edge lengths, the mean of the
             two nodes'); None: second ring only.
         prune: drop pairs that a two-edge path of the graph covers within this relative excess
@@ -391,11 +393,26 @@ def graph_from_arrays(
     """Eikonal graph from raw arrays (used by :func:`build_graph`; handy for test meshes).
 
     Args:
-        nodes: (N, 3) mm. edges: (E, 2) int undirected mesh edges (either orientation).
-        fibre, sheet, normal: (N, 3) orthonormal frame per node.
-        lv_fast, rv_fast: (N,) bool nodes of the fast LV / RV endocardial layer (None: no layer).
-        dense: (N,) bool nodes of the dense region (only read on fast edges).
-        stencil, stretch, radius, reach, prune: neighbourhood options, as in :func:`build_graph`.
+        nodes: (N, 3) mm.
+        edges: (E, 2) int undirected mesh edges (either orientation; duplicates are merged).
+        fibre: (N, 3) fibre direction per node.
+        sheet: (N, 3) sheet direction per node (orthonormal to ``fibre``).
+        normal: (N, 3) sheet-normal direction per node, completing the orthonormal frame.
+        lv_fast: (N,) bool nodes of the fast LV endocardial layer (None: no LV layer); an edge is
+            fast when both its nodes lie in the same ventricle's layer.
+        rv_fast: (N,) bool nodes of the fast RV endocardial layer (None: no RV layer).
+        dense: (N,) bool nodes of the dense region (only read on fast edges: a fast edge is dense
+            when both its nodes are).
+        stencil: ``"ellipsoid"``, ``"rings"`` or ``"mesh"``, as in :func:`build_graph`.
+        stretch: ``"ellipsoid"`` only: fibre-to-cross-fibre semi-axis ratio, as in :func:`build_graph`.
+        radius: ``"ellipsoid"`` only: cross-fibre semi-axis in local median edge lengths.
+        reach: ``"rings"`` only: third-ring radius in local median edge lengths; None: second ring only.
+        prune: relative excess within which a two-edge path makes a pair redundant (0 keeps all;
+            not applied to ``"mesh"``).
+        reorder: renumber nodes internally by reverse Cuthill-McKee for memory locality.
+        source: where the arrays come from (for error messages and :attr:`EikonalGraph.source`).
+        options: further build options to record in :attr:`EikonalGraph.options`, next to the
+            neighbourhood options this function adds.
     """
     if stencil not in STENCILS:
         raise GeometryError(f"{where(source, 'stencil')}: expected one of {STENCILS}, got {stencil!r}")

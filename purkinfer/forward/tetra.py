@@ -82,6 +82,7 @@ class TetraMesh:
 
     @property
     def n_nodes(self) -> int:
+        """Number of mesh nodes N (those of :attr:`graph`)."""
         return self.graph.n_nodes
 
 
@@ -125,14 +126,26 @@ def tetra_mesh_from_arrays(
     """:class:`TetraMesh` from raw arrays.
 
     Args:
-        nodes: (N, 3) mm. tets: (T, 4) int node indices. fibre, sheet, normal: (N, 3) frames.
-        lv_fast, rv_fast, dense: (N,) bool fast-layer masks as in
-            :func:`~purkinfer.forward.stencil.graph_from_arrays`.
-        stencil, reach, prune, reorder: options of the edge graph (default: the second ring plus
-            third-ring pairs within 1.8 edge lengths, the graph this solver was measured with).
-            Face updates alone (``stencil="mesh"``) are exact for plane waves but a point source's
-            cone is poorly interpolated on the first faces (+2.7 % structured, +3.3 % unstructured
-            box); the second ring's long edges carry it (+1.3 %).
+        nodes: (N, 3) mm.
+        tets: (T, 4) int node indices; their edges are the graph's mesh edges.
+        fibre: (N, 3) fibre direction per node.
+        sheet: (N, 3) sheet direction per node.
+        normal: (N, 3) sheet-normal direction per node.
+        lv_fast: (N,) bool fast LV endocardial layer, as in
+            :func:`~purkinfer.forward.stencil.graph_from_arrays`; tetrahedron faces with all three
+            nodes in it also get segment updates.
+        rv_fast: (N,) bool fast RV endocardial layer, likewise.
+        dense: (N,) bool dense region: fast edges and triangles whose nodes are all dense are dense.
+        stencil: stencil of the edge graph (default ``"rings"``: the second ring plus third-ring
+            pairs within ``reach``, the graph this solver was measured with). Face updates alone
+            (``stencil="mesh"``) are exact for plane waves but a point source's cone is poorly
+            interpolated on the first faces (+2.7 % structured, +3.3 % unstructured box); the
+            second ring's long edges carry it (+1.3 %).
+        reach: third-ring radius of the edge graph, local median edge lengths.
+        prune: relative excess of the edge graph's collinear pruning (0 keeps every pair).
+        reorder: renumber nodes internally by reverse Cuthill-McKee for memory locality.
+        source: where the arrays come from (for error messages).
+        options: further build options to record in the graph's :attr:`EikonalGraph.options`.
     """
     nodes = np.asarray(nodes, dtype=np.float64)
     n = len(nodes)

@@ -54,7 +54,9 @@ def mesh_implicit(
     Args:
         phi: (P, 3) -> (P,) signed function, negative inside, ~distance (mm) near the boundary.
         project: (P, 3) -> (P, 3) projection of points near the boundary onto ``phi == 0``.
-        lower, upper: (3,) box corners (mm) enclosing the solid with at least one cube of margin.
+        lower: (3,) lowest corner of the box (mm); the box encloses the solid with at least one
+            cube of margin.
+        upper: (3,) highest corner of the box (mm).
         cube: BCC cube side (mm); the mean edge length is about ``BCC_MEAN_EDGE * cube``.
         origin: (3,) a point that is a lattice corner (e.g. on a planar face of the solid, so that
             the face is a lattice plane); defaults to ``lower``.

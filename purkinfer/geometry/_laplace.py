@@ -84,7 +84,8 @@ def solve_dirichlet(
     Args:
         matrix: (N, N) symmetric positive semi-definite (e.g. :func:`stiffness_matrix`).
         rhs: (N,) right-hand side, or None for zero (Laplace).
-        fixed: (K,) int node indices with prescribed values; values: (K,) or scalar.
+        fixed: (K,) int node indices with prescribed values.
+        values: (K,) or scalar, the prescribed values at ``fixed``.
         active: (N,) bool nodes that take part (default: all); the others come back NaN and
             are the caller's to fill (e.g. nodes of another sub-mesh).
         what: name used in error messages.
@@ -152,6 +153,7 @@ def trajectory_distance(
         sources: (K,) node indices where the distance is 0.
         stiffness: (N, N) stiffness matrix of ``tets`` (for the regulariser).
         active: (N,) bool nodes of the sub-mesh (default: nodes used by ``tets``).
+        what: name used in error messages.
     """
     g, vol = grads
     n = stiffness.shape[0]

@@ -35,7 +35,8 @@ def complete_frame(
     """Fibre, sheet and normal ((N, 3) unit vectors each) from what is given, and what was computed.
 
     Args:
-        nodes: (N, 3) mm; tetrahedra: (M, 4) node indices.
+        nodes: (N, 3) mm.
+        tetrahedra: (M, 4) node indices (the rule-based frame takes its gradients on them).
         coordinates: ``{"ab", "tm", ...: (N,)}`` ventricular coordinates (the rule-based frame
             needs ``ab`` and ``tm``).
         fibre: (N, 3) unit fibres at the nodes, or None (then the whole frame is rule-based).

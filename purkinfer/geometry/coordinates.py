@@ -214,10 +214,12 @@ def ventricular_coordinates(
     """Cobiveco ventricular coordinates of every node (see the module docstring).
 
     Args:
-        nodes: (N, 3) mm; tetrahedra: (M, 4) int, every node in at least one element, one
-            node-connected mesh (separate LV/RV grids must be joined first:
+        nodes: (N, 3) mm.
+        tetrahedra: (M, 4) int, every node in at least one element, one node-connected mesh
+            (separate LV/RV grids must be joined first:
             :func:`purkinfer.geometry.join.join_coincident_nodes`).
-        lv_endocardium, rv_endocardium: (N,) bool boundary nodes of the two cavities (disjoint).
+        lv_endocardium: (N,) bool boundary nodes of the LV cavity.
+        rv_endocardium: (N,) bool boundary nodes of the RV cavity (disjoint from the LV's).
         base: (N,) bool basal nodes, default :func:`detect_base` (planar bases). Either way it must
             reach both ventricles, else :class:`GeometryError` says which one it misses.
         epicardium: (N,) bool, default: the remaining boundary nodes.

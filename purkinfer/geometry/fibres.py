@@ -37,7 +37,9 @@ def rule_based_fibres(
             (a left-handed subendocardial helix instead of the physiological right-handed one).
         apicobasal: (N, 3) direction from apex to base (need not be orthogonal to ``transmural``).
         tm: (N,) transmural coordinate, 1 at the endocardium and 0 at the epicardium.
-        helix_endo_deg, helix_epi_deg: helix angles (degrees) at endo- and epicardium.
+        helix_endo_deg: helix angle at the endocardium (tm = 1), degrees.
+        helix_epi_deg: helix angle at the epicardium (tm = 0), degrees; in between the angle is
+            linear in ``tm``.
     """
     t = _unit(np.asarray(transmural, dtype=float), "transmural")
     a = np.asarray(apicobasal, dtype=float)

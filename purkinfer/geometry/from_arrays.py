@@ -96,19 +96,25 @@ def heart_from_arrays(
         nodes: (N, 3) positions, mm.
         elements: (M, k) node indices (k = 4 tetra, 5 pyramid, 6 wedge, 8 hexahedron; VTK node
             order) or blocks ``{type: (C, k)}`` / ``[(type, (C, k)), ...]`` of a mixed mesh.
-        lv_endocardium, rv_endocardium: (N,) bool masks or 0-based node indices.
+        lv_endocardium: (N,) bool mask or 0-based node indices of the LV endocardium.
+        rv_endocardium: (N,) bool mask or 0-based node indices of the RV endocardium.
         electrodes: ``{name: (3,) mm}`` (RA LA LL V1-V6 for a 12-lead ECG); optional.
         fibres: (N, 3) per node or (C, 3) per cell (cells counted over the blocks in order);
             need not be unit length (zero rows are an error). Default: rule-based.
         sheets: like ``fibres`` (same location); default: transmural direction.
         fibres_on: ``"nodes"``, ``"elements"`` or ``"auto"`` (by row count; ambiguous if N = C).
         coordinates: ``{"ab", "rt", "tm", "tv": (N,)}`` if known; otherwise computed.
-        base, apex, epicardium: landmark masks (bool or indices) for the coordinate solver.
+        base: basal nodes (bool mask or indices) for the coordinate solver; default detected
+            (:func:`~purkinfer.geometry.coordinates.detect_base`). Used only when ``coordinates``
+            are computed, as are ``apex`` and ``epicardium``.
+        apex: apical nodes (bool mask or indices); default from the septal ridges.
+        epicardium: epicardial nodes (bool mask or indices); default the rest of the boundary.
         join_tolerance_mm: merge nodes closer than this (separate LV/RV grids); the masks, node
             fibres and coordinates of merged nodes come from each group's lowest-index node (masks:
             any of the group).
         septum: coordinate convention (see ``ventricular_coordinates``).
-        name, source: labels; ``source`` appears in error messages.
+        name: the heart's name (:attr:`Heart.name`).
+        source: where the arrays come from; it appears in error messages (default ``"<arrays>"``).
         return_report: also return a JSON-ready dict of what was split, joined, mapped, computed.
 
     Returns:

@@ -127,10 +127,12 @@ class Heart:
     # ------------------------------------------------------------------ basic sizes
     @property
     def n_nodes(self) -> int:
+        """Number of nodes N."""
         return len(self.nodes)
 
     @property
     def n_tetrahedra(self) -> int:
+        """Number of tetrahedra M (0 for a node cloud)."""
         return 0 if self.tetrahedra is None else len(self.tetrahedra)
 
     @property

@@ -73,6 +73,7 @@ def join_coincident_nodes(
         nodes: (N, 3) mm.
         cells: (M, k) int array or a list of ``(type, (C, k))`` blocks; remapped on return.
         tolerance_mm: merge distance, mm (> 0).
+        source: where the mesh comes from (for error messages).
 
     Returns:
         ``(nodes (N', 3), cells remapped, old_to_new (N,) int, report)``. Each merged group keeps

@@ -112,12 +112,19 @@ def load_camps_csv(
 
     Args:
         folder: the layout's root (holding ``geometric_data/`` and ``clinical_data/``).
-        subject: subject folder name (default: the only one there); resolution: e.g. ``"coarse"``.
+        subject: subject folder name (default: the only one there).
+        resolution: mesh resolution in the file names ``<subject>_<resolution>_*.csv``, e.g.
+            ``"coarse"``.
         units: length unit of positions and electrodes (converted to mm).
         index_base: base of the endocardial node indices (1 for DTI004).
-        electrodes_file, ecg_file: override the default paths (relative to ``folder`` or absolute).
-            A missing default ECG gives ``ecg=None``; a missing named one is an error.
-        electrode_order: names of the electrode rows. ecg_leads: names of the ECG rows.
+        electrodes_file: electrode positions file, overriding
+            ``geometric_data/<subject>/<subject>_electrode_xyz.csv`` (relative to ``folder`` or
+            absolute).
+        electrode_order: names of the electrode rows.
+        ecg_file: ECG file, overriding ``clinical_data/<subject>_clinical_qrs_ecg.csv`` (relative
+            to ``folder`` or absolute). A missing default ECG gives ``ecg=None``; a missing named
+            one is an error.
+        ecg_leads: names of the ECG rows.
         ecg_sampling_hz: sampling rate of the ECG (Hz).
         mesh_options: keyword arguments for :func:`tetrahedralise_node_cloud`.
         return_report: also return a dict with the unit conversion, timings and mesh report.

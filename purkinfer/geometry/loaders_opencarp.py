@@ -141,10 +141,13 @@ def load_opencarp_heart(
     Args:
         folder: data folder; file arguments are relative to it.
         mesh: base name: ``<mesh>.pts``, ``<mesh>.elem`` and (unless ``fibres``) ``<mesh>.lon``.
-        lv_endocardium, rv_endocardium: ``.vtx`` files.
+        lv_endocardium: ``.vtx`` file of the LV endocardial nodes.
+        rv_endocardium: ``.vtx`` file of the RV endocardial nodes.
         electrodes: JSON file of electrode positions in ``units`` (optional).
         fibres: another ``.lon`` file (openCARP's ``orthoname``).
-        base, apex, epicardium: optional ``.vtx`` landmark lists for the coordinate solver.
+        base: optional ``.vtx`` list of basal nodes for the coordinate solver.
+        apex: optional ``.vtx`` list of apical nodes for the coordinate solver.
+        epicardium: optional ``.vtx`` list of epicardial nodes for the coordinate solver.
         units: length unit of the ``.pts`` and electrodes (openCARP: ``"um"``).
         myocardium_tags: keep only elements with these region tags.
         join_tolerance_mm: merge coincident nodes of separate sub-meshes (mm).

@@ -61,10 +61,14 @@ def read_surface_geometry(
 
     Args:
         folder: data folder; ``surface`` and ``electrodes`` are relative to it.
-        label_field: integer point field with the labels; labels: name -> value, default Cobiveco's
-            (keys ``base``, ``epicardium``, ``lv_endocardium``, ``rv_endocardium``).
-        units: length unit of the files; max_size: largest interior element size (mm), default
-            from the surface's edge lengths.
+        surface: the closed labelled surface, a ``.vtp`` or meshio-readable file with triangles.
+        label_field: integer point field with the labels.
+        labels: mask name -> label value, default Cobiveco's (keys ``base``, ``epicardium``,
+            ``lv_endocardium``, ``rv_endocardium``); ``lv_endocardium`` and ``rv_endocardium`` are
+            required, and every label must occur on some vertex.
+        electrodes: JSON file of electrode positions in ``units`` (optional).
+        units: length unit of the files (converted to mm).
+        max_size: largest interior element size (mm), default from the surface's edge lengths.
     """
     t0 = time.perf_counter()
     folder = Path(folder)

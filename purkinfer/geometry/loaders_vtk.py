@@ -281,11 +281,15 @@ def load_vtk_heart(folder: str | Path, *, return_report: bool = False, **files):
 
     Args:
         folder: data folder; the file arguments are relative to it.
-        mesh, lv_endocardium, rv_endocardium, electrodes: file names (required).
-        fibres, fibre_field: side file with the fibre vector field (normalised on reading).
-        coordinates: optional file with point fields ``ab rt tm tv`` (matched by position).
-        units: length unit of all files; match_tolerance: position matching tolerance in mm.
         return_report: also return a JSON-ready dict of what was read, converted and computed.
+        **files: the file names and reading options of :func:`read_vtk_geometry`: ``mesh``,
+            ``lv_endocardium``, ``rv_endocardium``, ``electrodes`` (file names, required; the
+            heart is named after the mesh file's stem); ``fibres`` and ``fibre_field`` (side file
+            with the fibre vector field, normalised on reading); ``coordinates`` (optional file
+            with point fields ``ab rt tm tv``, matched by position); ``base``, ``apex``,
+            ``epicardium`` (optional landmark node sets for the coordinate solver); ``units``
+            (length unit of all files); ``match_tolerance`` (position matching tolerance, mm);
+            ``join_tolerance_mm`` (merge coincident nodes of separate sub-meshes, mm).
 
     Returns:
         ``heart`` or ``(heart, report)``.

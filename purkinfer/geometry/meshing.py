@@ -176,8 +176,9 @@ def tetrahedralise_node_cloud(
             (elements mixing LV and RV nodes).
         tm: (N,) transmural coordinate (endo 1 -> epi 0). Only used when the endocardial masks are
             not given: nodes with ``tm >= 0.99`` are then taken as endocardial.
-        lv_endocardium, rv_endocardium: (N,) bool masks; elements with all four nodes on one of
-            them are cavity elements and are removed.
+        lv_endocardium: (N,) bool LV endocardial nodes; elements with all four nodes on it are
+            cavity elements and are removed.
+        rv_endocardium: (N,) bool RV endocardial nodes, likewise.
         radius_factor: keep elements whose circumradius is below this many local spacings.
         edge_factor: keep elements whose longest edge is below this many local spacings.
         neighbours: local spacing of a node = mean distance to this many nearest nodes; the
@@ -296,8 +297,9 @@ def tetrahedralise_surface(
     """Fill a closed triangle surface with tetrahedra (gmsh), keeping the surface triangulation.
 
     Args:
-        vertices: (V, 3) surface vertices (mm); triangles: (F, 3) 0-based vertex indices of a
-            closed, consistently connected 2-manifold (each edge shared by exactly two triangles).
+        vertices: (V, 3) surface vertices (mm).
+        triangles: (F, 3) 0-based vertex indices of a closed, consistently connected 2-manifold
+            (each edge shared by exactly two triangles).
         max_size: largest element size inside (mm); default: gmsh grows sizes from the surface.
         algorithm: gmsh 3D algorithm, ``"delaunay"`` (robust) or ``"hxt"`` (parallel).
         threads: threads gmsh may use.

@@ -46,6 +46,7 @@ class ParameterLayout:
 
     @property
     def n_continuous(self) -> int:
+        """Number D of continuous parameters."""
         return len(self.continuous)
 
     @property

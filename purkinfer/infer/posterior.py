@@ -53,6 +53,7 @@ class Posterior:
 
     @property
     def n_particles(self) -> int:
+        """Number of particles N."""
         return int(self.theta.shape[0])
 
     @property

@@ -95,6 +95,7 @@ class BoxPrior(dist.TorchDistribution):
 
     @property
     def support(self):
+        """The box ``[low, high]`` (D,) as a pyro constraint (the orderings are not part of it)."""
         return tc.independent(tc.interval(self.low, self.high), 1)
 
     def inside(self, x: torch.Tensor) -> torch.Tensor:
@@ -105,6 +106,7 @@ class BoxPrior(dist.TorchDistribution):
         return ok
 
     def log_prob(self, x):
+        """Log density of ``x`` (..., D): ``-log(volume)`` inside the constrained box, ``-inf`` outside."""
         x = torch.as_tensor(x, dtype=torch.float64)
         inside = self.inside(x)
         return torch.where(
@@ -114,6 +116,16 @@ class BoxPrior(dist.TorchDistribution):
         )
 
     def sample(self, sample_shape=(), generator: torch.Generator | None = None):
+        """Uniform draws (*sample_shape, D) float64 inside the constrained box, by rejection of box
+        draws that break an ordering.
+
+        Args:
+            sample_shape: leading shape of the draws.
+            generator: the random source (None: torch's global generator).
+
+        Raises:
+            ConfigError: when 10 000 rounds leave draws that still break an ordering.
+        """
         shape = torch.Size(sample_shape)
         n = int(math.prod(shape)) if len(shape) else 1
         d = self.low.numel()
@@ -273,6 +285,9 @@ class RootSetPrior(dist.TorchDistribution):
         return p.sum(dim=[d for d in range(self.n_groups) if d != group]) if self.n_groups > 1 else p
 
     def log_prob(self, x):
+        """Log probability of root sets ``x`` (..., K): ``log p(n(S)) - Σ_g log C(K_g, n_g(S))``, and
+        ``-inf`` for non-0/1 indicators or counts outside the support.
+        """
         x = torch.as_tensor(x)
         binary = ((x == 0) | (x == 1)).all(-1)
         counts = self.group_counts(x)
@@ -283,6 +298,13 @@ class RootSetPrior(dist.TorchDistribution):
         return torch.where(binary & inside, lp, torch.full_like(lp, -math.inf))
 
     def sample(self, sample_shape=(), generator: torch.Generator | None = None):
+        """Root sets (*sample_shape, K) as float64 0/1 indicators: a count vector drawn from the joint
+        count pmf, then a uniform subset of that size within each group.
+
+        Args:
+            sample_shape: leading shape of the draws.
+            generator: the random source (None: torch's global generator).
+        """
         shape = torch.Size(sample_shape)
         n = int(math.prod(shape)) if len(shape) else 1
         u = torch.rand(n, dtype=torch.float64, generator=generator)
@@ -325,9 +347,20 @@ class JointPrior(dist.TorchDistribution):
 
     @property
     def support(self):
+        """The whole real space of ``theta`` (D + K,); :meth:`log_prob` gives ``-inf`` outside the prior's support."""
         return tc.independent(tc.real, 1)
 
     def sample(self, sample_shape=(), generator: torch.Generator | None = None):
+        """Particles ``theta`` (*sample_shape, D + K) float64: continuous draws, then root sets.
+
+        A continuous prior whose ``sample`` takes no ``generator`` (a plain pyro distribution) draws in
+        a forked torch RNG state seeded from ``generator``, so the result still follows from it and the
+        process-wide generator is left as it was.
+
+        Args:
+            sample_shape: leading shape of the draws.
+            generator: the random source (None: torch's global generator).
+        """
         shape = torch.Size(sample_shape)
         n = int(math.prod(shape)) if len(shape) else 1
         try:
@@ -345,6 +378,9 @@ class JointPrior(dist.TorchDistribution):
         return torch.cat([cont, roots], -1).reshape(*shape, self.layout.width)
 
     def log_prob(self, theta):
+        """Log prior of ``theta`` (..., D + K): the continuous prior's log density plus the root-set
+        prior's log probability.
+        """
         theta = torch.as_tensor(theta, dtype=torch.float64)
         d = self.layout.n_continuous
         lp = self.continuous.log_prob(theta[..., :d]).to(torch.float64)

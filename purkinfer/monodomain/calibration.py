@@ -160,6 +160,9 @@ class CalibrationResult:
     purkinje_model: str | None = None
 
     def to_toml(self) -> str:
+        """The text of the result's TOML calibration file: sections ``[calibration]`` (model, dx mm, dt ms,
+        iterations), ``[target]`` and ``[measured]`` (m/s) and ``[conductivity]`` (S/m).
+        """
         lines = [
             "# Monodomain conductivities calibrated by `purkinfer calibrate` (finite volumes on cubes).",
             "# Conductivities in S/m (= mS/mm; MonoAlg3D's mS/um x 1000), speeds in m/s.",
@@ -180,6 +183,7 @@ class CalibrationResult:
         return "\n".join(lines) + "\n"
 
     def write(self, path) -> Path:
+        """Write :meth:`to_toml` to ``path`` (creating its folder); returns the path."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(self.to_toml())

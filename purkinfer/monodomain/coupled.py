@@ -88,6 +88,7 @@ class PMJLinks:
 
     @property
     def n(self) -> int:
+        """Number of PMJs P."""
         return len(self.terminal)
 
     @property
@@ -96,6 +97,7 @@ class PMJLinks:
         return 1.0 / self.r_pmj[self.pmj]
 
     def cells_of(self, k: int) -> np.ndarray:
+        """(n_k,) tissue cells linked to PMJ ``k``."""
         return self.cell[self.pmj == k]
 
 
@@ -104,6 +106,8 @@ def link_pmjs(domain: PurkinjeDomain, grid: VoxelGrid, r_pmj=R_PMJ, n_pmj=N_PMJ,
     (each tissue cell belongs to one PMJ, as MonoAlg3D since 2022).
 
     Args:
+        domain: the resampled Purkinje tree whose terminals are linked.
+        grid: the tissue voxel grid (its cell centres, mm, give the nearest cells).
         r_pmj: kΩ, scalar or (P,) per PMJ (default 500, paper).
         n_pmj: scalar or (P,) per PMJ (default 60, paper).
         terminals: (P,) elements to couple (default ``domain.pmj_elements``).
@@ -168,13 +172,14 @@ class CoupledResult:
 
     @property
     def cell_steps_per_s(self) -> float:
+        """Throughput: (tissue cells + Purkinje elements) × steps per second of wall time."""
         n = self.tissue_state.shape[1] + self.purkinje_state.shape[1]
         return n * self.steps / max(self.wall_s, 1e-12)
 
     def pmj_delays(self, purkinje: PurkinjeDomain | None = None) -> dict[str, np.ndarray]:
-        """Per PMJ (as MonoAlg3D's ``pmj_delay.csv``), arrays of length P:
+        """Per-PMJ activation times and delays (as MonoAlg3D's ``pmj_delay.csv``), arrays of length P.
 
-        ``terminal`` element; ``purkinje_lat`` (terminal element, ms); ``upstream_lat`` (its parent
+        Keys: ``terminal`` element; ``purkinje_lat`` (terminal element, ms); ``upstream_lat`` (its parent
         element, ms — the Purkinje arrival at the junction: a strongly loaded terminal may only
         fire after its tissue); ``tissue_lat`` (mean over the linked cells, nan unless all fired);
         ``first_tissue_lat``; ``direction``: 'anterograde' (the branch fired before its tissue),
@@ -415,6 +420,9 @@ class CoupledSolver:
             )
 
     def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Resting states ``(tissue (S_t, n_t), Purkinje (S_p, n_p))`` of the two cell models, in the
+        solver's dtype and device.
+        """
         st = self.tissue_model.initial_state(self.n_tissue, dtype=self.dtype, device=self.device)
         sp_ = self.purkinje_model.initial_state(self.n_purkinje, dtype=self.dtype, device=self.device)
         return st, sp_

@@ -230,16 +230,26 @@ def write_monoalg3d(
     (``ini``, ``mesh``, ``fibres``, ``stim_<k>`` and with a network ``network``, ``pmjs``).
 
     Args:
-        grid, conductivity: the tissue (mm) and its conductivities (S/m) and endocardial factor.
+        folder: output folder (created if missing; it must be writable).
+        grid: the tissue voxel grid (mm).
+        conductivity: the tissue's conductivities (S/m) and endocardial factor.
         network: Purkinje tree (mm); needs ``purkinje_sigma`` (S/m).
-        r_pmj: PMJ resistance, kΩ (scalar or one per PMJ); n_pmj: tissue cells per PMJ (N_PMJ).
+        purkinje_sigma: the Purkinje cable's conductivity, S/m (needed with ``network``).
+        r_pmj: PMJ resistance, kΩ (scalar or one per PMJ).
+        n_pmj: tissue cells per PMJ (N_PMJ; scalar or one per PMJ; each PMJ gets its own cells).
         stimuli: tissue pulses (cells, start ms, duration ms, amplitude µA/µF, positive depolarises).
         his: a Purkinje pulse (e.g. :func:`~purkinfer.monodomain.his_stimulus`); its cell count,
             start, duration and amplitude are written (needs ``network``).
         tissue_model: purkinfer name, e.g. ``"tor_ord"`` (transmural: the mixed endo/mid/epi
-            library) or ``"tor_ord:endo"``, ``"bueno_orovio"``, ``"tt06:epi"``; purkinje_model: ``"trovato2020"``.
-        dt, t_end: time step and simulated time, ms (PDE and ODE steps are both ``dt``).
+            library) or ``"tor_ord:endo"``, ``"bueno_orovio"``, ``"tt06:epi"``.
+        purkinje_model: purkinfer name of the Purkinje cell model, e.g. ``"trovato2020"``.
+        dt: time step, ms (the PDE and ODE steps are both ``dt``).
+        t_end: simulated time, ms.
         purkinje_dx: Purkinje element length MonoAlg3D resamples the network with, mm.
+        print_rate: MonoAlg3D's ``print_rate``: results are saved every this many steps.
+        use_gpu: run the tissue's linear and ODE solvers on the GPU (the Purkinje solvers run on
+            the CPU either way).
+        name: base name of the written files (``<name>.ini``, ``<name>_tissue.alg``, ...).
     """
     func = "write_monoalg3d"
     dt, t_end, stimuli = _check_common(grid, conductivity, stimuli, dt, t_end, func)
@@ -570,10 +580,13 @@ def write_opencarp(
     docstring); returns ``{role: path}``: ``pts``, ``elem``, ``lon``, ``par`` and ``vtx_<k>``.
 
     Args:
-        grid, conductivity: tissue (mm) and conductivities (S/m, endocardial region × endo_factor).
+        folder: output folder (created if missing; it must be writable).
+        grid: the tissue voxel grid (mm).
+        conductivity: its conductivities (S/m, endocardial region × endo_factor).
         stimuli: tissue pulses (start ms, duration ms, amplitude µA/µF, positive depolarises).
         tissue_model: purkinfer cell model name (``"tt06:epi"``, ``"tor_ord"``, ...).
-        dt, t_end: ms (written as ``dt`` µs and ``tend`` ms).
+        dt: time step, ms (written as ``dt`` in µs).
+        t_end: simulated time, ms (written as ``tend``).
         stem: base name of the mesh files.
     """
     func = "write_opencarp"

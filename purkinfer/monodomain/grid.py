@@ -75,6 +75,7 @@ class VoxelGrid:
     # ---------------------------------------------------------------- sizes and positions
     @property
     def n_cells(self) -> int:
+        """Number of active cells n."""
         return len(self.ijk)
 
     @property

@@ -61,9 +61,13 @@ class Conductivity:
 
     @classmethod
     def isotropic(cls, sigma: float, endo_factor: float = 1.0) -> Conductivity:
+        """Equal conductivity ``sigma`` (S/m) along fibre, sheet and normal, with the endocardial factor."""
         return cls(sigma, sigma, sigma, endo_factor)
 
     def with_(self, **changes) -> Conductivity:
+        """A copy with the given fields (``fibre``, ``sheet``, ``normal``, ``endo_factor``,
+        ``endo_isotropic``) replaced, validated again.
+        """
         values = {
             "fibre": self.fibre,
             "sheet": self.sheet,
@@ -107,6 +111,9 @@ class DiffusionOperator:
         return _csr_add(eye, a, dt)
 
     def to(self, device=None, dtype=None) -> DiffusionOperator:
+        """The operator with its matrix and diagonal moved to ``device`` and cast to ``dtype`` (None keeps
+        each as it is).
+        """
         m = self.matrix.to(device=device, dtype=dtype)
         return DiffusionOperator(
             m,
@@ -217,6 +224,8 @@ def build_operator(
         sigma: conductivities in S/m (with the endocardial factor).
         chi: surface-to-volume ratio, mm⁻¹ (default 140 = 0.14 µm⁻¹).
         cm: membrane capacitance, µF/mm² (default 0.01 = 1 µF/cm²).
+        dtype: torch dtype of the matrix and its diagonal.
+        device: torch device to move the operator to (None: it stays on the CPU).
     """
     for name, value in (("chi", chi), ("cm", cm)):
         if not (np.isfinite(value) and value > 0):

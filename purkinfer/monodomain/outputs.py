@@ -167,10 +167,14 @@ def heart_to_grid_map(grid: VoxelGrid, heart) -> np.ndarray:
 def pseudo_ecg(ecg_operator, grid: VoxelGrid, heart, vm: np.ndarray, vm_times: np.ndarray):
     """:class:`purkinfer.signals.ECG` from voxel Vm frames through the Eikonal's lead field.
 
+    Vm is sampled at each heart node from its nearest voxel, then weighted by the same lead field.
+
     Args:
         ecg_operator: a :class:`purkinfer.forward.ecg.PseudoECG` built on ``heart``.
-        vm: (T, n_cells) mV; vm_times: (T,) ms, uniformly spaced.
-    Vm is sampled at each heart node from its nearest voxel, then weighted by the same lead field.
+        grid: the voxel grid the frames live on.
+        heart: the heart whose nodes sample the frames (the one ``ecg_operator`` was built on).
+        vm: (T, n_cells) mV.
+        vm_times: (T,) ms, uniformly spaced (their spacing sets the ECG's sampling rate).
     """
     vm = np.asarray(vm)
     times = np.asarray(vm_times, dtype=np.float64)

@@ -72,6 +72,7 @@ class PurkinjeDomain:
 
     @property
     def n_elements(self) -> int:
+        """Number of elements n."""
         return len(self.points)
 
     @property
@@ -87,6 +88,7 @@ class PurkinjeDomain:
 
     @property
     def length_mm(self) -> float:
+        """Total cable length, mm (the sum of the segment lengths)."""
         return float(self.lengths.sum())
 
     @cached_property

@@ -74,6 +74,7 @@ class MonodomainResult:
 
     @property
     def cell_steps_per_s(self) -> float:
+        """Throughput: cells × steps per second of wall time."""
         return self.state.shape[1] * self.steps / max(self.wall_s, 1e-12)
 
 
@@ -232,6 +233,7 @@ class MonodomainSolver:
             )
 
     def initial_state(self) -> torch.Tensor:
+        """(S, n_cells) resting state of the cell model, in the solver's dtype and device."""
         return self.model.initial_state(self.grid.n_cells, dtype=self.dtype, device=self.device)
 
     def run(
@@ -250,9 +252,12 @@ class MonodomainSolver:
         """Simulate ``t_end`` ms from ``state`` (default: the model's resting state).
 
         Args:
+            t_end: simulated time, ms (rounded to whole steps of ``dt``).
+            state: (S, n_cells) ionic state to start from (default: :meth:`initial_state`).
             vm_every: store full Vm frames every this many ms (for VTU snapshots and the ECG).
             trace_cells: cells whose Vm is recorded at every step.
             check_every: divergence check interval in steps (1 on CPU, 20 on GPUs by default).
+            progress: show a progress bar on a terminal (a log line every 100 steps otherwise).
             stop_when_activated: stop as soon as every cell has activated and stimuli are over.
             stop_when_quiet: stop once stimuli are over, some cell has activated, and none has for
                 this many ms (a whole heart with cells no front reaches).
@@ -261,6 +266,7 @@ class MonodomainSolver:
                 (atomically), a run that finds the file continues from it (bit-identical to an
                 uninterrupted run), and a finished run deletes it. The file must come from the same
                 solver set-up and arguments; a mismatch is an error naming the field.
+            checkpoint_every_s: wall time between checkpoint writes, s.
 
         The steps are driven by :func:`purkinfer.monodomain.timeloop.time_loop`, with torch's
         intra-op threads set to the solver's ``threads`` meanwhile.

@@ -71,6 +71,9 @@ def time_loop(
     """Run ``stepper`` (see the module docstring) for ``t_end`` ms in steps of ``dt`` ms.
 
     Args:
+        stepper: the solver's per-run state, with the methods the module docstring lists.
+        t_end: simulated time, ms (rounded to whole steps).
+        dt: time step, ms.
         owner: the run's name in error messages (e.g. ``"MonodomainSolver.run"``).
         vm_every: store a Vm frame every this many ms (and one at t = 0).
         progress: a bar on a terminal, a log line every 100 steps otherwise.
@@ -81,6 +84,7 @@ def time_loop(
             ``checkpoint_every_s`` s of wall time (atomically), a run that finds the file continues
             from it, and a finished run deletes it. A file from another set-up (its signature
             differs) is a :class:`ConfigError` naming the field.
+        checkpoint_every_s: wall time between checkpoint writes, s.
     """
     if not (math.isfinite(t_end) and t_end > 0):
         raise ConfigError(f"{where(owner, 't_end')}: expected a positive time in ms, got {t_end}")
@@ -160,6 +164,9 @@ class Quiet:
         self.n, self.count, self.since = n_cells, -1, 0.0
 
     def update(self, waiting: int, t: float) -> float:
+        """Record that ``waiting`` watched cells are still waiting at ``t`` ms; returns how long (ms) that
+        count has been unchanged (0 while no watched cell has activated).
+        """
         if waiting >= self.n:
             return 0.0
         if waiting != self.count:

@@ -87,6 +87,7 @@ class TransmuralCellModel(CellModel):
 
     @property
     def n_cells(self) -> int:
+        """Number of labelled cells."""
         return len(self.labels)
 
     def _index(self, device):
@@ -100,6 +101,9 @@ class TransmuralCellModel(CellModel):
             raise ConfigError(f"{where(self.name, 'labels')}: the model has {self.n_cells} labelled cells, the state {n}")
 
     def initial_state(self, n_cells, dtype=None, device=None):
+        """See :meth:`CellModel.initial_state`: each cell at its own type's resting state; ``n_cells``
+        must equal the number of labels.
+        """
         self._check_n(n_cells)
         dtype = dtype or self.default_dtype
         out = torch.empty(self.n_states, n_cells, dtype=dtype, device=device)
@@ -123,10 +127,14 @@ class TransmuralCellModel(CellModel):
         return self._per_cell[key]
 
     def prepare(self, dt, dtype, device):
+        """See :meth:`CellModel.prepare`: prepares the three cell-type models."""
         for model in self.models:
             model.prepare(dt, dtype, device)
 
     def step(self, state, i_stim, dt):
+        """See :meth:`CellModel.step`: each label's cells are stepped with its own model (Bueno-Orovio: one
+        pass over all cells with per-cell parameter tensors).
+        """
         if self._per_cell is not None:
             return self._one_pass_model(state).step(state, i_stim, dt)
         out = torch.empty_like(state)

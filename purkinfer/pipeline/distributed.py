@@ -249,6 +249,16 @@ class DaskBatches:
         self._future = None
 
     def __call__(self, fn, chunks) -> list:
+        """``[fn(chunk) for chunk in chunks]`` as one Dask task per chunk, gathered in chunk order.
+
+        Args:
+            fn: a bound method of the problem (its owner is scattered to the workers when it is not the
+                last call's) or any picklable callable.
+            chunks: the (b, D + K) theta tensors to map, each cloned into its task.
+
+        Raises:
+            SimulationError: when a task raises on a worker (naming the worker's exception).
+        """
         owner, method = (fn.__self__, fn.__name__) if inspect.ismethod(fn) else (fn, None)
         if self._future is None or owner is not self._owner:
             if self._future is not None:

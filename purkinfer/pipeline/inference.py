@@ -219,9 +219,14 @@ def infer(
         conduction: a ConductionConfig, a shipped name (``"pk200"``) or a TOML; None: the
             recipe's.
         target: the ECG to fit (an :class:`ECG` or a CSV path); None: the subject's own.
-        seed: None: the recipe's. out: folder for the checkpoint and result files (None: none).
+        seed: the sampler's seed; None: the recipe's.
+        out: folder for the checkpoint (``checkpoint.pt``) and the result files (posterior,
+            target, figures, ``summary.json``); None: nothing is written.
         stop: a stop rule replacing the recipe's (e.g. ``{"max_simulations": 2000}``); with
             ``resume`` a finished run in ``out`` is extended to it.
+        resume: continue from the checkpoint in ``out`` (a fresh run when there is none).
+        progress: ``"auto"``, ``"bar"``, ``"log"`` or ``"off"`` (see :class:`~purkinfer.progress.Progress`).
+        extra_summary: fields added to the result's summary (and ``summary.json``).
         client: simulate the batches on Dask: a ``distributed.Client``, ``"local"`` (a
             LocalCluster here, one worker per core) or a scheduler address; the same posterior
             as in-process (None) for the same seed.

@@ -89,14 +89,16 @@ def compare_models(
         configurations: two or more shipped names or conduction TOMLs.
         recipe: one recipe for every configuration (object, name or TOML; None: ``quick``); its
             sampler must be ``smc-abc`` or ``smc-mala``.
-        target: the ECG to fit (None: the subject's). seeds: independent repeats per
-            configuration (None: the recipe's seed); with two or more the Monte Carlo error
-            includes their spread.
+        target: the ECG to fit (None: the subject's).
+        seeds: distinct seeds, one independent run per seed and configuration (None: the
+            recipe's seed); with two or more the Monte Carlo error includes their spread.
         out: folder for the run folders, ``summary.json`` and ``probabilities.png`` (None: the
             runs go to a temporary folder and nothing is kept).
         epsilon: the common tolerance (discrepancy units), ``"max"`` (default) or ``"min"`` of
-            the runs' final tolerances. model_prior: configuration name -> prior probability
-            (default uniform). stop: replaces the recipe's stop rule.
+            the runs' final tolerances.
+        model_prior: configuration name -> prior probability (default uniform).
+        stop: a stop rule replacing the recipe's.
+        progress: ``"auto"``, ``"bar"``, ``"log"`` or ``"off"``, for each run.
 
     Returns:
         the ``summary.json`` fields: ``probabilities`` and ``mc_error`` (name -> value),

@@ -99,6 +99,7 @@ class Recipe:
 
     @property
     def fixed(self) -> dict:
+        """Speeds held fixed, name -> mm/ms (those the recipe gives as a number, not a [low, high] range)."""
         return {n: float(v) for n, v in self.speeds.items() if not isinstance(v, tuple)}
 
     def sampler_spec(self) -> dict:
@@ -106,10 +107,12 @@ class Recipe:
         return {**copy.deepcopy(self.sampler_options), "stop": dict(self.stop)}
 
     def make_sampler(self):
+        """The recipe's sampler with its options and stop rule (:func:`purkinfer.infer.make_sampler`)."""
         return make_sampler(self.sampler, self.sampler_spec(), self.source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Recipe:
+        """Recipe read from a TOML file (layout in the module docstring), validated as :meth:`from_dict`."""
         path = Path(path)
         src = str(path)
         data = read_toml(path, "recipe")
@@ -117,6 +120,18 @@ class Recipe:
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "<in memory>") -> Recipe:
+        """Recipe from the tables of a parsed TOML, on top of the built-in defaults, validated.
+
+        Args:
+            data: the top-level tables (``sampler``, ``stop``, ``prior``, ``discrepancy``, ``simulator``,
+                ``conduction``, ``demo``) and ``seed``; unknown keys are an error.
+            source: where the data come from (for error messages and :attr:`source`).
+
+        Raises:
+            ConfigError: for unknown keys or names, invalid values (speeds, intervals, orderings, the
+                root prior), no inferred speed, or sampler settings that
+                :func:`~purkinfer.infer.make_sampler` rejects.
+        """
         check_keys(data, TOP_KEYS, source, what="table")
         recipe = cls(source=source)
         sampler = dict(data.get("sampler", {}))

@@ -78,14 +78,17 @@ class ECG:
 
     @property
     def batch(self) -> int:
+        """Batch size B."""
         return int(self.data.shape[0])
 
     @property
     def samples(self) -> int:
+        """Samples per lead T."""
         return int(self.data.shape[2])
 
     @property
     def duration_ms(self) -> float:
+        """Length of the recording, ms (T samples at ``sampling_hz``)."""
         return 1000.0 * self.samples / self.sampling_hz
 
     @property

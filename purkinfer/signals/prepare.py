@@ -190,9 +190,14 @@ def prepare_ecg(
         threshold: onset/offset level of :func:`~purkinfer.signals.qrs.detect_qrs` as a fraction
             of the spatial-velocity peak; 0.03 on the (less noisy) median beat, where the single-
             beat default 0.05 marks LUDB record 1's onsets 7 ms late.
-        min_rr_ms, min_correlation, pre_ms, post_ms: beat detection and averaging (see
-            :func:`detect_r_peaks`, :func:`median_beat`).
-        start_s, duration_s: use only this stretch of the record (seconds).
+        min_rr_ms: shortest RR interval between detected beats, ms (:func:`detect_r_peaks`; also
+            the beat spacing of the QRS detection on the median beat).
+        min_correlation: beats correlating less with the median beat are left out of it
+            (:func:`median_beat`).
+        pre_ms: window of each beat before its R peak, ms (at most 0.4 × the median RR).
+        post_ms: window of each beat after its R peak, ms (at most 0.6 × the median RR).
+        start_s: start of the stretch of the record to use, s (default: its start).
+        duration_s: length of that stretch, s (default: to the record's end).
         figure: if given, a PNG of the median beat with the detected window on every lead.
 
     Returns:

@@ -54,6 +54,12 @@ def detect_qrs(
 
     Args:
         ecg: an :class:`ECG` (batch item ``item``) or an (L, T) array with ``sampling_hz``.
+        sampling_hz: sampling rate of a raw array, Hz (an ECG brings its own).
+        item: the batch item of an ECG (or of a (B, L, T) array).
+        threshold: onset/offset level as a fraction of the SV peak above its base.
+        band_hz: (low, high) band-pass corners, Hz (high capped at 0.45 × the sampling rate).
+        smooth_ms: width of the moving average over SV, ms.
+        min_rr_ms: shortest distance between two beats' SV peaks, ms.
 
     Returns:
         (n_beats, 2) float array of [onset, offset] in ms from the first sample.

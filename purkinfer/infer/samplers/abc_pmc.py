@@ -57,6 +57,9 @@ class ABCPMC(Sampler):
         self.min_acceptance = _fraction(min_acceptance, "min_acceptance", src)
 
     def initial_state(self, problem: Problem, generator) -> dict:
+        """Initial population: ``particles`` prior draws with equal weights; the tolerance is their
+        largest discrepancy.
+        """
         theta = problem.prior.sample((self.particles,), generator=generator)
         d = problem.discrepancies(theta, generator)
         return {
@@ -68,9 +71,13 @@ class ABCPMC(Sampler):
         }
 
     def current_tolerance(self, state) -> float:
+        """The tolerance ε_t of the current generation."""
         return state["tolerance"]
 
     def stop_reason(self, state):
+        """See :meth:`Sampler.stop_reason`; also stops once a generation's acceptance rate falls below
+        ``min_acceptance``.
+        """
         if state["iteration"] > 0 and state["acceptance"] < self.min_acceptance:
             return f"acceptance {state['acceptance']:.4f} < {self.min_acceptance}"
         return super().stop_reason(state)
@@ -82,6 +89,10 @@ class ABCPMC(Sampler):
         return float(d[order][min(k, len(d) - 1)])
 
     def iterate(self, problem: Problem, state: dict, generator) -> dict:
+        """See :meth:`Sampler.iterate`: one PMC generation at the weighted ``quantile`` of the current
+        discrepancies. When the simulation budget runs out before ``particles`` are accepted, the
+        previous generation is kept (history entry ``complete = False``).
+        """
         layout = problem.layout
         theta, w, d = state["theta"], state["weights"], state["discrepancy"]
         eps = self._next_tolerance(d, w)

@@ -73,6 +73,15 @@ class StopRule:
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "recipe") -> StopRule:
+        """Stopping rule from a recipe's ``[stop]`` table, validated.
+
+        Args:
+            d: rule fields (the dataclass's field names; the others are an error).
+            source: where the table comes from (for error messages).
+
+        Raises:
+            ConfigError: for unknown keys, out-of-range values, or when no rule is set.
+        """
         allowed = set(cls.__dataclass_fields__)
         unknown = set(d) - allowed
         if unknown:
@@ -93,6 +102,13 @@ class StopRule:
         return rule
 
     def reason(self, state: dict, tolerance: float, unique: float) -> str | None:
+        """Why the run stops now, or None to go on (the first rule that fires, in field order).
+
+        Args:
+            state: the sampler state (reads ``iteration``, ``elapsed_s`` in s and ``simulations``).
+            tolerance: the sampler's current tolerance (:meth:`Sampler.current_tolerance`).
+            unique: fraction of distinct particles (:func:`unique_fraction`).
+        """
         if self.target_discrepancy is not None and tolerance <= self.target_discrepancy:
             return f"tolerance {tolerance:.4g} <= target {self.target_discrepancy:.4g}"
         if self.min_unique_fraction is not None and unique < self.min_unique_fraction:
@@ -129,6 +145,17 @@ class Sampler:
         return out
 
     def initial_state(self, problem: Problem, generator: torch.Generator) -> dict:
+        """Draw the initial population; each sampler implements it.
+
+        Args:
+            problem: the inference problem (prior, simulator, discrepancy).
+            generator: the only random source the sampler may use.
+
+        Returns:
+            The state dict: at least ``theta`` (N, D + K) float64 and ``discrepancy`` (N,), plus what
+            the sampler carries between iterations (e.g. ``tolerance``, ``weights``). :func:`run` adds
+            ``iteration``, ``history``, ``simulations`` and ``elapsed_s``.
+        """
         raise NotImplementedError
 
     def iterate(self, problem: Problem, state: dict, generator: torch.Generator) -> dict:
@@ -140,14 +167,24 @@ class Sampler:
         return float(state.get("tolerance", math.inf))
 
     def stop_reason(self, state: dict) -> str | None:
+        """Why the run stops now, or None: :attr:`stop` applied to the current tolerance and unique fraction."""
         return self.stop.reason(state, self.current_tolerance(state), unique_fraction(state["theta"]))
 
     def root_kernel(self, problem: Problem, probabilities: dict | None) -> RootKernel | None:
+        """The root-set proposal kernel of ``problem`` (None when it infers no roots).
+
+        Args:
+            problem: gives the root-set prior and the candidates' neighbours (for the "move" proposal).
+            probabilities: add / remove / move / swap probabilities (None: the kernel's defaults).
+        """
         if problem.layout.n_roots == 0:
             return None
         return RootKernel(problem.prior.roots, problem.root_neighbours, probabilities)
 
     def posterior(self, problem: Problem, state: dict) -> Posterior:
+        """The :class:`Posterior` of ``state``: its particles, weights (uniform when the state has none;
+        normalised otherwise), history and run counters, with the problem's candidate labels and times.
+        """
         w = state.get("weights")
         n = state["theta"].shape[0]
         w = torch.full((n,), 1.0 / n, dtype=torch.float64) if w is None else w / w.sum()

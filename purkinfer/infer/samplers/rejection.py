@@ -30,6 +30,7 @@ class Rejection(Sampler):
         self.tolerance = None if tolerance is None else _positive(tolerance, "tolerance", src)
 
     def initial_state(self, problem: Problem, generator) -> dict:
+        """Initial population: ``particles`` prior draws; the tolerance is their largest discrepancy."""
         theta = problem.prior.sample((self.particles,), generator=generator)
         d = problem.discrepancies(theta, generator)
         return self._keep({"theta": theta, "discrepancy": d})
@@ -41,14 +42,21 @@ class Rejection(Sampler):
         return state
 
     def current_tolerance(self, state) -> float:
+        """The largest discrepancy of the kept draws."""
         return state["tolerance"]
 
     def stop_reason(self, state):
+        """See :meth:`Sampler.stop_reason`; also stops once every kept draw is at or below ``tolerance``
+        (when set).
+        """
         if self.tolerance is not None and state["tolerance"] <= self.tolerance:
             return f"{self.particles} draws below tolerance {self.tolerance:.4g}"
         return super().stop_reason(state)
 
     def iterate(self, problem: Problem, state: dict, generator) -> dict:
+        """See :meth:`Sampler.iterate`: ``batch_size`` more prior draws (fewer when the simulation budget
+        is nearly spent), keeping the ``particles`` best of all seen.
+        """
         n = self.batch_size
         if self.stop.max_simulations is not None:
             n = max(1, min(n, self.stop.max_simulations - int(state["simulations"])))

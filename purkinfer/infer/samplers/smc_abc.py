@@ -76,6 +76,7 @@ class SMCABC(Sampler):
 
     # ------------------------------------------------------------------ state
     def initial_state(self, problem: Problem, generator) -> dict:
+        """Initial population: ``particles`` prior draws, tolerance infinite."""
         theta = problem.prior.sample((self.particles,), generator=generator)
         d = self._evaluate(problem, theta, generator, init=True)
         state = {"theta": theta, "discrepancy": d, "tolerance": math.inf}
@@ -89,13 +90,16 @@ class SMCABC(Sampler):
         return problem.discrepancies(theta, generator)
 
     def next_tolerance(self, state) -> float:
+        """The tolerance the next iteration uses: the ``n_keep``-th smallest discrepancy of the population."""
         d = torch.sort(state["discrepancy"]).values
         return float(d[self.n_keep - 1])
 
     def current_tolerance(self, state) -> float:
+        """The tolerance the stopping rule compares: :meth:`next_tolerance`."""
         return self.next_tolerance(state)
 
     def stop_reason(self, state):
+        """See :meth:`Sampler.stop_reason`, with the tolerance of the next iteration (:meth:`next_tolerance`)."""
         return self.stop.reason(state, self.next_tolerance(state), unique_fraction(state["theta"]))
 
     def repeats(self, p: float) -> int:
@@ -109,6 +113,10 @@ class SMCABC(Sampler):
 
     # ------------------------------------------------------------------ one iteration
     def iterate(self, problem: Problem, state: dict, generator) -> dict:
+        """See :meth:`Sampler.iterate`: one replenishment step (sort, keep ``n_keep``, resample the rest
+        from the kept particles, R ABC-MCMC steps at the new tolerance). The history entry adds the
+        MCMC statistics and the evidence record.
+        """
         layout = problem.layout
         order = torch.sort(state["discrepancy"], stable=True).indices
         for key in self._population_keys():

@@ -65,6 +65,12 @@ class SMCMALA(SMCABC):
         return ("theta", "discrepancy", "grad")
 
     def initial_state(self, problem: Problem, generator) -> dict:
+        """See :meth:`SMCABC.initial_state`; also stores each particle's discrepancy gradient (``grad``)
+        for the MALA proposals.
+
+        Raises:
+            ConfigError: when the problem is not differentiable.
+        """
         if not problem.differentiable:
             raise ConfigError(f"{where(problem.name, 'differentiable')}: smc-mala needs a differentiable simulator")
         theta = problem.prior.sample((self.particles,), generator=generator)
@@ -72,6 +78,9 @@ class SMCMALA(SMCABC):
         return {"theta": theta, "discrepancy": d, "grad": g, "tolerance": math.inf}
 
     def iterate(self, problem, state, generator):
+        """See :meth:`SMCABC.iterate`; first sets the energy scale τ_t = ε_t − min D of the proposals'
+        U = D / τ_t.
+        """
         # U = D / tau with tau the spread of discrepancies inside the ABC region (scale-free, and
         # valid for discrepancies that can be negative, like plain soft-DTW).
         d = torch.sort(state["discrepancy"]).values

@@ -47,9 +47,11 @@ class CellModel(ABC):
 
     @property
     def n_states(self) -> int:
+        """Number S of state variables (rows of the state tensor)."""
         return len(self.state_names)
 
     def state_index(self, name: str) -> int:
+        """Row of the state variable ``name`` in the state tensor; a :class:`ConfigError` for an unknown name."""
         try:
             return self.state_names.index(name)
         except ValueError:

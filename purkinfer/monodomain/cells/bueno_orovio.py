@@ -17,6 +17,11 @@ from .base import CellModel, _sel
 
 @dataclass(frozen=True)
 class BOParameters:
+    """Parameters of the Bueno-Orovio model under the paper's names (defaults: the EPI set): time
+    constants ``tau_*`` in ms, thresholds and levels of u dimensionless (``tau_winf`` is a u scale:
+    w_inf = 1 − u/tau_winf below ``theta_o``), slopes ``k_*`` per unit u.
+    """
+
     u_o: float = 0.0
     u_u: float = 1.55
     theta_v: float = 0.3
@@ -100,6 +105,14 @@ V_OFFSET = -84.0
 
 
 class BuenoOrovio(CellModel):
+    """Bueno-Orovio–Cherry–Fenton minimal model (see the module docstring); state rows V (mV), v, w, s.
+
+    Args:
+        celltype: ``"epi"`` (default), ``"endo"`` or ``"m"``, the paper's Table 1 parameter set; the
+            model is named ``bueno_orovio_<celltype>``.
+        **overrides: fields of :class:`BOParameters` replacing the set's values.
+    """
+
     name = "bueno_orovio"
     state_names = ("V", "v", "w", "s")
     v_index = 0
@@ -113,6 +126,7 @@ class BuenoOrovio(CellModel):
         self.name = f"bueno_orovio_{key}"
 
     def initial_state(self, n_cells, dtype=None, device=None):
+        """See :meth:`CellModel.initial_state`: rest at V = −84 mV (u = 0), v = w = 1, s = 0."""
         s = torch.empty(4, n_cells, dtype=dtype or self.default_dtype, device=device)
         s[0] = V_OFFSET
         s[1] = 1.0
@@ -121,6 +135,7 @@ class BuenoOrovio(CellModel):
         return s
 
     def step(self, state, i_stim, dt):
+        """See :meth:`CellModel.step`: Rush–Larsen for v, w, s and forward Euler for V = 85.7·u − 84 mV."""
         p = self.p
         u = (state[0] - V_OFFSET) / V_SCALE
         v, w, s = state[1], state[2], state[3]

@@ -66,6 +66,9 @@ class VoltageTable:
         return self._tables[key]
 
     def __call__(self, v: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The Q tabulated functions at ``v`` (mV), each shaped like ``v``, by linear interpolation; NaN
+        where ``v`` lies outside [``v_min``, ``v_max``] or is NaN.
+        """
         tab = self.values(v.dtype, v.device)
         u = (v - self.v_min) * (1.0 / self.dv)
         inside = (u >= 0.0) & (u <= self.rows - 1)
@@ -107,5 +110,8 @@ class TabulatedVoltageFunctions:
         return self._tables[key](x)
 
     def prepare(self, dt, dtype, device):
+        """See :meth:`CellModel.prepare`: builds the table of ``v_functions`` for ``dt`` in ``dtype`` on
+        ``device`` (when tables are used).
+        """
         if self._tabulated():
             self._v_values(torch.zeros(1, dtype=dtype, device=device), dt)

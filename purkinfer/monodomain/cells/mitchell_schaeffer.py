@@ -16,6 +16,10 @@ from .base import CellModel, _sel
 
 @dataclass(frozen=True)
 class MSParameters:
+    """Parameters of the Mitchell–Schaeffer model: time constants ``tau_*`` in ms, the gate threshold
+    ``v_gate`` on the dimensionless v, and the mV scaling ``v_rest`` / ``v_peak`` of V.
+    """
+
     tau_in: float = 0.3
     tau_out: float = 6.0
     tau_open: float = 120.0
@@ -26,6 +30,13 @@ class MSParameters:
 
 
 class MitchellSchaeffer(CellModel):
+    """Mitchell–Schaeffer two-variable model (see the module docstring); state rows V (mV), h.
+
+    Args:
+        params: base parameters (default :class:`MSParameters`).
+        **overrides: fields of :class:`MSParameters` replacing those of ``params``.
+    """
+
     name = "mitchell_schaeffer"
     state_names = ("V", "h")
     v_index = 0
@@ -35,12 +46,14 @@ class MitchellSchaeffer(CellModel):
         self.p = MSParameters(**{**base.__dict__, **overrides})
 
     def initial_state(self, n_cells, dtype=None, device=None):
+        """See :meth:`CellModel.initial_state`: rest at V = ``v_rest`` mV with the gate open (h = 1)."""
         s = torch.empty(2, n_cells, dtype=dtype or self.default_dtype, device=device)
         s[0] = self.p.v_rest
         s[1] = 1.0
         return s
 
     def step(self, state, i_stim, dt):
+        """See :meth:`CellModel.step`: forward Euler for V, Rush–Larsen for h."""
         p = self.p
         amp = p.v_peak - p.v_rest
         v = (state[0] - p.v_rest) / amp

@@ -64,6 +64,11 @@ BENCHMARK_INITIAL = {
 
 @dataclass(frozen=True)
 class TT06Parameters:
+    """Constants of ten Tusscher & Panfilov 2006 under the paper's names and units (defaults: the
+    epicardial set; :data:`ENDO` and :data:`M` change ``g_to``, ``g_Ks`` and the s-gate);
+    ``endo_s_gate`` selects the endocardial s-gate kinetics.
+    """
+
     R: float = 8314.472  # mJ/(K·mol)
     T: float = 310.0  # K
     F: float = 96485.3415  # C/mol
@@ -123,6 +128,14 @@ PARAMETER_SETS = {"epi": EPI, "endo": ENDO, "m": M}
 
 
 class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
+    """ten Tusscher–Panfilov 2006, 19 states; ``celltype`` ``"epi"`` (default), ``"endo"`` or ``"m"``.
+
+    ``initial`` overrides entries of :data:`BENCHMARK_INITIAL` by name; ``lookup`` interpolates the
+    functions of V alone from tables (:class:`~purkinfer.monodomain.cells.lookup.VoltageTable`)
+    instead of evaluating them every step; keyword ``overrides`` replace fields of
+    :class:`TT06Parameters` (e.g. ``g_Ks=0.2``).
+    """
+
     name = "tentusscher2006"
     state_names = STATE_NAMES
     v_index = 0
@@ -148,6 +161,7 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         self._tables: dict = {}
 
     def initial_state(self, n_cells, dtype=None, device=None):
+        """See :meth:`CellModel.initial_state`: every cell at :attr:`initial` (the benchmark state by default)."""
         vals = torch.tensor([self.initial[k] for k in STATE_NAMES], dtype=dtype or self.default_dtype, device=device)
         return vals[:, None].repeat(1, n_cells)
 
@@ -284,6 +298,9 @@ class TenTusscher2006(TabulatedVoltageFunctions, CellModel):
         }
 
     def step(self, state, i_stim, dt):
+        """See :meth:`CellModel.step`: Rush–Larsen for the twelve gates, forward Euler for V, R̄ and the
+        concentrations (with the instantaneous-buffering factors).
+        """
         p = self.p
         (V, Xr1, Xr2, Xs, m, h, j, d, f, f2, fCass, s, r, Cai, Rp, CaSR, Cass, Nai, Ki) = state
         fv = self._v_values(V, dt)

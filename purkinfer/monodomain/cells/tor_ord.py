@@ -685,6 +685,9 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         self.gamma_mono_o = math.exp(-self.constA * dav_o)
 
     def initial_state(self, n_cells, dtype=None, device=None):
+        """See :meth:`CellModel.initial_state`: every cell at :attr:`initial` (the authors' 1 Hz steady
+        state of the cell type by default).
+        """
         vals = torch.tensor([self.initial[k] for k in STATE_NAMES], dtype=dtype or self.default_dtype, device=device)
         return vals[:, None].repeat(1, n_cells)
 
@@ -806,6 +809,9 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         return self._lookup("ik1", ik1_rectification, x, self.lookup, -400.0, 400.0, variable="V − E_K")
 
     def prepare(self, dt, dtype, device):
+        """See :meth:`CellModel.prepare`: builds the lookup tables in use (the functions of V for ``dt``
+        and the IK1 rectification) ahead of the run.
+        """
         super().prepare(dt, dtype, device)
         self._k1(torch.zeros(1, dtype=dtype, device=device))
 
@@ -1058,6 +1064,10 @@ class ToRORd(TabulatedVoltageFunctions, CellModel):
         return self._rates(state, 0.0, 1.0)[3]
 
     def step(self, state, i_stim, dt):
+        """See :meth:`CellModel.step`: Rush–Larsen for the gates, RyR release fluxes and n_Ca fractions,
+        the diagonal generalised Rush–Larsen step for the IKr Markov chain (projected back onto total
+        occupancy 1), forward Euler for V, CaMK and the concentrations.
+        """
         gates, markov, deriv, _ = self._rates(state, i_stim, dt)
         new = {}
         for k, (inf, factor) in gates.items():

@@ -254,6 +254,9 @@ class Trovato2020(CellModel):
         self.vnsr, self.vsl, self.vss = 0.04 * vcell, 0.15 * vcell, 0.02 * vcell
 
     def initial_state(self, n_cells, dtype=None, device=None):
+        """See :meth:`CellModel.initial_state`: every cell at :attr:`initial` (the authors' 1 Hz steady
+        state by default).
+        """
         vals = torch.tensor([self.initial[k] for k in STATE_NAMES], dtype=dtype or self.default_dtype, device=device)
         return vals[:, None].repeat(1, n_cells)
 
@@ -552,6 +555,9 @@ class Trovato2020(CellModel):
         return self._rates(state, 0.0)[2]
 
     def step(self, state, i_stim, dt):
+        """See :meth:`CellModel.step`: Rush–Larsen for the gates, RyR release fluxes and IP3-receptor
+        gate, forward Euler for V, CaMK and the concentrations.
+        """
         gates, deriv, _ = self._rates(state, i_stim)
         new = {}
         for k, (inf, tau) in gates.items():

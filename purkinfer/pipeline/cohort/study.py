@@ -112,11 +112,14 @@ def run(
             TOML path.
         out: output folder: ``out/<job id>/`` per job, ``out/cohort.{parquet,csv,png,md}``.
         client: a ``distributed.Client`` to use (not closed); None: one is started from
-            ``scheduler`` — None/"local": a LocalCluster of ``workers`` processes (default
-            cores // (threads_per_worker * job_threads)) with ``threads_per_worker`` threads; a
-            scheduler address (``tcp://host:8786``); ``"slurm"`` / ``"pbs"``: a dask_jobqueue
-            cluster from ``cluster`` (default: the cohort's [cluster] table) scaled to the
-            number of pending jobs.
+            ``scheduler``.
+        scheduler: without ``client``: None or ``"local"`` for a LocalCluster of ``workers``
+            processes with ``threads_per_worker`` threads each; a scheduler address
+            (``tcp://host:8786``); or ``"slurm"`` / ``"pbs"`` for a dask_jobqueue cluster from
+            ``cluster`` scaled to the number of pending jobs.
+        workers: processes of the LocalCluster (default cores // (threads_per_worker * job_threads)).
+        cluster: dask_jobqueue options for ``"slurm"`` / ``"pbs"`` (default: the cohort's
+            [cluster] table).
         threads_per_worker: jobs one worker process runs at once (they share its heart cache;
             with numba's non-thread-safe ``workqueue`` threading layer keep 1 and use processes).
         job_threads: torch / numba threads each job uses (default 1: one core per job).

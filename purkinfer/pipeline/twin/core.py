@@ -106,6 +106,7 @@ class Twin:
     # ------------------------------------------------------------------ inputs
     @property
     def clinical_qrs_ms(self) -> float:
+        """QRS duration of the clinical target, ms (as prepared for the fit)."""
         return float(self.target_report["qrs_duration_target_ms"])
 
     @property
