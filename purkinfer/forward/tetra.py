@@ -139,8 +139,8 @@ def tetra_mesh_from_arrays(
         stencil: stencil of the edge graph (default ``"rings"``: the second ring plus third-ring
             pairs within ``reach``, the graph this solver was measured with). Face updates alone
             (``stencil="mesh"``) are exact for plane waves but a point source's cone is poorly
-            interpolated on the first faces (+2.7 % structured, +3.3 % unstructured box); the
-            second ring's long edges carry it (+1.3 %).
+            interpolated on the first faces; the second ring's long edges carry it (the errors
+            are measured by ``experiments/eikonal_accuracy.py``).
         reach: third-ring radius of the edge graph, local median edge lengths.
         prune: relative excess of the edge graph's collinear pruning (0 keeps every pair).
         reorder: renumber nodes internally by reverse Cuthill-McKee for memory locality.

@@ -13,8 +13,8 @@ the layer's electrotonic current depolarises the myocardium ahead of the Eikonal
 tissue beneath activates almost with the layer. On a 60 × 12 × 4 mm slab at 1 mm with
 Bueno-Orovio cells, a two-cube layer at 1.11 mm/ms over tissue calibrated to 0.65 / 0.30 mm/ms
 gives 1.46 ms/mm against the Eikonal's 2.72 ms/mm. A whole heart then activates its endocardium
-later and its epicardium earlier than the Eikonal whose activation it translates (DTI004: 3 ms
-and 2 ms), which costs most of the QRS shape in V1–V3.
+later and its epicardium earlier than the Eikonal whose activation it translates, which costs
+most of the QRS shape in V1–V3.
 
 :func:`calibrate_transmural` therefore finds the factor s on the transmural conductivity for
 which the monodomain's slope beneath the layer equals the Eikonal head-wave slope for the target

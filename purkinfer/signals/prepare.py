@@ -189,7 +189,7 @@ def prepare_ecg(
         pad_ms: margin added on both sides of the detected QRS window, ms.
         threshold: onset/offset level of :func:`~purkinfer.signals.qrs.detect_qrs` as a fraction
             of the spatial-velocity peak; 0.03 on the (less noisy) median beat, where the single-
-            beat default 0.05 marks LUDB record 1's onsets 7 ms late.
+            beat default 0.05 marks onsets late.
         min_rr_ms: shortest RR interval between detected beats, ms (:func:`detect_r_peaks`; also
             the beat spacing of the QRS detection on the median beat).
         min_correlation: beats correlating less with the median beat are left out of it

@@ -1,7 +1,7 @@
 """Clinical QRS onset/offset detection and QRS-window extraction (numpy/scipy only).
 
-Moved here from :mod:`purkinfer.forward.qrs` (which re-exports them) so that raw-record preparation
-(:mod:`purkinfer.signals.prepare`) needs nothing above the signals layer. Times in ms.
+These live in the signals layer (:mod:`purkinfer.forward.qrs` re-exports them) so that raw-record
+preparation (:mod:`purkinfer.signals.prepare`) needs nothing above it. Times in ms.
 """
 
 from __future__ import annotations
