@@ -363,8 +363,13 @@ def test_rerun_does_no_work(folder, dask_run, monkeypatch, capsys):
     monkeypatch.setattr(cohort.runner, "dask_session", no_dask)
     monkeypatch.setattr(cohort.runner, "run_job", no_dask)
     again = cohort.run(finished, out, progress="off")
-    assert list(again["status"]) == ["skipped"] * len(finished)
-    assert list(cohort.Cohort(finished).run(out, progress="off")["status"]) == ["skipped"] * len(finished)
+    # the table still says the jobs are done; ``reused`` says this run took their earlier results
+    assert list(again["status"]) == ["done"] * len(finished) and again["reused"].all()
+    rerun = cohort.Cohort(finished).run(out, progress="off")
+    assert list(rerun["status"]) == ["done"] * len(finished) and rerun["reused"].all()
+    import pandas as pd
+
+    assert set(pd.read_csv(out / "cohort.csv")["status"]) == {"done"}
     for j in finished:
         s = json.loads((out / j.id / "summary.json").read_text())
         assert again.set_index("job").loc[j.id, "simulations"] == s["simulations"]
@@ -400,7 +405,7 @@ def test_identity_skip_extend_or_refuse(folder, tmp_path, tiny_recipe):
     (out / "j" / "job.json").write_text(json.dumps({"identity": job.identity(), "stop": job.stop(), "status": "done"}))
     (out / "j" / "summary.json").write_text("{}")
     (out / "j" / "row.json").write_text(json.dumps({"job": "j", "status": "done"}))
-    assert cohort.plan_job(job, out) == ("skip", {"job": "j", "status": "skipped"})
+    assert cohort.plan_job(job, out) == ("skip", {"job": "j", "status": "done", "reused": True})
     before = job.identity()
     recipe.write_text(tiny_recipe(40))
     assert job.identity() == before and cohort.plan_job(job, out) == ("run", None)

@@ -18,7 +18,7 @@ def plot_cohort(table, path) -> None:
     ax = fig.add_subplot()
     width = 0.8 / max(1, len(configs))
     x = np.arange(len(subjects))
-    ok = table[table["status"].isin(["done", "skipped"])]
+    ok = table[table["status"] == "done"]
     for i, c in enumerate(configs):
         pos = x - 0.4 + width * (i + 0.5)
         ax.bar(pos, np.nan_to_num(mean[i]), width * 0.9, yerr=np.nan_to_num(std[i]), capsize=3, label=c)

@@ -49,6 +49,6 @@ def plan_job(job, out: Path):
         return "run", None
     row = read_json(folder / "row.json")
     if finished and row is not None and meta.get("status") == "done" and meta.get("stop") == job.stop():
-        row = dict(row, status="skipped")
+        row = dict(row, status="done", reused=True)
         return "skip", row
     return "run", None

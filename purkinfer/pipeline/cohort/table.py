@@ -25,8 +25,9 @@ INTERVAL = (0.05, 0.95)
 
 
 def base_row(job) -> dict:
-    """The row of a :class:`~.schema.Job` before (or without) a result: its labels and
-    ``status = "failed"``."""
+    """The row of a :class:`~.schema.Job` before (or without) a result: its labels,
+    ``status = "failed"`` and ``reused = False`` (True marks a finished job whose earlier result
+    a later run of the cohort took over instead of running it again)."""
     return {
         "job": job.id,
         "subject": job.subject,
@@ -35,6 +36,7 @@ def base_row(job) -> dict:
         "recipe": Path(job.recipe).stem,
         "target": job.target,
         "status": "failed",
+        "reused": False,
         "error": None,
     }
 
@@ -135,9 +137,16 @@ def write_table(table, out) -> None:
 
 
 def cohort_summary(table, out) -> dict:
-    """What ``purkinfer cohort`` prints: job counts (done, skipped, failed), the simulations of
-    all jobs and the paths of the table and its markdown summary in ``out``."""
-    counts = {k: int((table["status"] == k).sum()) for k in ("done", "skipped", "failed")}
+    """What ``purkinfer cohort`` prints: job counts (done in this run, skipped because an earlier
+    run finished them, failed), the simulations of all jobs and the paths of the table and its
+    markdown summary in ``out``."""
+    done = table["status"] == "done"
+    reused = table["reused"].eq(True) if "reused" in table else done & False
+    counts = {
+        "done": int((done & ~reused).sum()),
+        "skipped": int(reused.sum()),
+        "failed": int((table["status"] == "failed").sum()),
+    }
     out = Path(out)
     return {
         "jobs": len(table),
@@ -153,7 +162,7 @@ def pcc_summary(table, column: str = "population_pcc_mean"):
     (subject, configuration); mean/std are (C, S) arrays, std the corrected one (NaN for n < 2)."""
     import numpy as np
 
-    ok = table[table["status"].isin(["done", "skipped"])]
+    ok = table[table["status"] == "done"]
     configs = list(dict.fromkeys(table["configuration"]))
     subjects = list(dict.fromkeys(table["subject"]))
     mean = np.full((len(configs), len(subjects)), np.nan)
