@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from ..forward.activation import Activation
 from ..infer import Posterior, run
 from ..signals import ECG
 from .heart_problem import HeartProblem
+from .outputs import run_lock
 from .recipes import Recipe, load_conduction, load_recipe
 from .summaries import activation_summary
 from .targets import prepare_target
@@ -70,78 +72,80 @@ def run_inference(
     out = None if out is None else Path(out)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    seed = recipe.seed if seed is None else int(seed)
-    start = time.perf_counter()
-    target, target_report = prepare_target(target, SIMULATION_HZ)
-    problem = HeartProblem(heart, target, recipe, conduction, system=system)
-    setup_s = time.perf_counter() - start
-    sampler = recipe.make_sampler()
-    identity = {
-        "recipe": repr({k: v for k, v in recipe.sampler_spec().items() if k != "stop"}),
-        "conduction": conduction.name,
-        "target": float(torch.as_tensor(problem.target.data).double().abs().sum()),
-    }
-    mapper = None
-    if client is not None:
-        from .distributed import dask_batches
+    # with out, a second job on this folder is refused, not raced
+    with nullcontext() if out is None else run_lock(out):
+        seed = recipe.seed if seed is None else int(seed)
+        start = time.perf_counter()
+        target, target_report = prepare_target(target, SIMULATION_HZ)
+        problem = HeartProblem(heart, target, recipe, conduction, system=system)
+        setup_s = time.perf_counter() - start
+        sampler = recipe.make_sampler()
+        identity = {
+            "recipe": repr({k: v for k, v in recipe.sampler_spec().items() if k != "stop"}),
+            "conduction": conduction.name,
+            "target": float(torch.as_tensor(problem.target.data).double().abs().sum()),
+        }
+        mapper = None
+        if client is not None:
+            from .distributed import dask_batches
 
-        mapper = problem.map_batches = dask_batches(client)
-    try:
-        posterior = run(
-            problem,
-            sampler,
-            seed,
-            checkpoint=None if out is None else out / "checkpoint.pt",
-            resume=resume,
-            progress=progress,
-            identity=identity,
-        )
-    finally:
-        if mapper is not None:
-            problem.map_batches = None
-            mapper.close()
-    t0 = time.perf_counter()
-    pcc = problem.mean_pcc(posterior.theta)
-    activation = activation_summary(problem, posterior)
-    report_s = time.perf_counter() - t0
-    best = posterior.best_index()
-    tolerance = float(posterior.tolerance)
-    summary = {
-        "subject": subject_name or heart.name,
-        "sampler": sampler.name,
-        "conduction": conduction.name,
-        "seed": seed,
-        "particles": posterior.n_particles,
-        "candidate_roots": int(problem.layout.n_roots),
-        "simulations": int(posterior.simulations),
-        "iterations": int(posterior.iterations),
-        "wall_time_s": float(posterior.wall_time_s),
-        "setup_time_s": setup_s,
-        "report_time_s": report_s,
-        "final_tolerance": tolerance if math.isfinite(tolerance) else None,  # None: none reached
-        "stop_reason": posterior.stop_reason,
-        "best_discrepancy": float(posterior.discrepancy[best]),
-        "best_pcc": float(pcc[best]),
-        "population_pcc_mean": float(pcc.mean()),
-        "population_pcc_std": float(pcc.std(unbiased=False)),
-        "best_speeds": dict(zip(problem.layout.continuous, posterior.continuous[best].tolist())),
-        "posterior_mean_speeds": posterior.mean(),
-        "best_roots": [int(n) for n in posterior.root_nodes_of(best)],
-        "best_root_times_ms": [float(t) for t in posterior.root_times_of(best)],
-        "fixed_speeds": dict(problem.fixed),
-        "lv_rv_delay_ms": activation["best"]["lv_rv_delay_ms"],
-        "activation": activation,
-        "leads_fitted": list(problem.target.leads),
-        "time_capped": posterior.stop_reason.startswith("time limit"),
-        "non_finite_initial": int(posterior.non_finite_initial),
-        "window_ms": float(problem.simulator.duration_ms),
-        **target_report,
-        **(extra_summary or {}),
-    }
-    result = InferenceResult(posterior, problem, summary)
-    if out is not None:
-        write_results(result, out)
-    return result
+            mapper = problem.map_batches = dask_batches(client)
+        try:
+            posterior = run(
+                problem,
+                sampler,
+                seed,
+                checkpoint=None if out is None else out / "checkpoint.pt",
+                resume=resume,
+                progress=progress,
+                identity=identity,
+            )
+        finally:
+            if mapper is not None:
+                problem.map_batches = None
+                mapper.close()
+        t0 = time.perf_counter()
+        pcc = problem.mean_pcc(posterior.theta)
+        activation = activation_summary(problem, posterior)
+        report_s = time.perf_counter() - t0
+        best = posterior.best_index()
+        tolerance = float(posterior.tolerance)
+        summary = {
+            "subject": subject_name or heart.name,
+            "sampler": sampler.name,
+            "conduction": conduction.name,
+            "seed": seed,
+            "particles": posterior.n_particles,
+            "candidate_roots": int(problem.layout.n_roots),
+            "simulations": int(posterior.simulations),
+            "iterations": int(posterior.iterations),
+            "wall_time_s": float(posterior.wall_time_s),
+            "setup_time_s": setup_s,
+            "report_time_s": report_s,
+            "final_tolerance": tolerance if math.isfinite(tolerance) else None,  # None: none reached
+            "stop_reason": posterior.stop_reason,
+            "best_discrepancy": float(posterior.discrepancy[best]),
+            "best_pcc": float(pcc[best]),
+            "population_pcc_mean": float(pcc.mean()),
+            "population_pcc_std": float(pcc.std(unbiased=False)),
+            "best_speeds": dict(zip(problem.layout.continuous, posterior.continuous[best].tolist())),
+            "posterior_mean_speeds": posterior.mean(),
+            "best_roots": [int(n) for n in posterior.root_nodes_of(best)],
+            "best_root_times_ms": [float(t) for t in posterior.root_times_of(best)],
+            "fixed_speeds": dict(problem.fixed),
+            "lv_rv_delay_ms": activation["best"]["lv_rv_delay_ms"],
+            "activation": activation,
+            "leads_fitted": list(problem.target.leads),
+            "time_capped": posterior.stop_reason.startswith("time limit"),
+            "non_finite_initial": int(posterior.non_finite_initial),
+            "window_ms": float(problem.simulator.duration_ms),
+            **target_report,
+            **(extra_summary or {}),
+        }
+        result = InferenceResult(posterior, problem, summary)
+        if out is not None:
+            write_results(result, out)
+        return result
 
 
 def write_results(result: InferenceResult, out: Path) -> None:
@@ -339,8 +343,8 @@ def infer_to_folder(
     conduction = load_conduction(conduction, recipe)
     target, prepared = load_target(target_ecg) if target_ecg else (None, {})
     out = output_folder(out, finished="summary.json", overwrite=overwrite, resume=resume)
-    announce(out, resume, overwrite)
-    with batch_client(scheduler, workers) as client:
+    with run_lock(out), batch_client(scheduler, workers) as client:  # refused before any word if taken
+        announce(out, resume, overwrite)
         result = infer(
             subject,
             recipe,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import socket
+import sys
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -106,3 +108,55 @@ def write_json(path, data, *, indent: int | None = 2) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_text(path, json.dumps(json_safe(data), indent=indent) + "\n")
+
+
+#: The lock file a running job holds in its output folder (see :func:`run_lock`).
+LOCK_NAME = ".purkinfer.lock"
+#: The folders (real paths) whose run lock this process holds.
+_HELD: set[str] = set()
+
+
+@contextmanager
+def run_lock(folder, *, field: str = "--out"):
+    """Hold ``folder``'s run lock inside the block, so that a second job started on the same
+    output folder is refused instead of racing the first one's checkpoints and result files.
+
+    The lock is an exclusive ``flock`` on ``folder/.purkinfer.lock``, which the kernel releases when
+    its process ends in any way (also ``kill -9``), so a crashed run never leaves it stuck. The file
+    records the holder's pid, host and command line for the message a refused job prints; it stays
+    in the folder after the run (removing a locked file would let two processes lock two inodes).
+    The lock is re-entrant within a process: a job that calls another on the same folder holds it once.
+
+    Raises:
+        OutputError: another process holds the lock (the message names its pid, host and command).
+    """
+    import fcntl
+
+    folder = Path(folder)
+    path = folder / LOCK_NAME
+    key = os.path.realpath(folder)
+    if key in _HELD:  # this process holds it already (a job inside a job on the same folder)
+        yield path
+        return
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise OutputError(f"{path}: field {field!r}: cannot create the run lock ({exc.strerror or exc})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip() or "an unknown process"
+        os.close(fd)
+        raise OutputError(
+            f"{folder}: field {field!r}: another purkinfer job is writing this folder ({holder}); wait for it to "
+            "finish, stop it, or choose another folder"
+        ) from None
+    try:
+        record = f"pid {os.getpid()} on {socket.gethostname()}: {' '.join(sys.argv)}"
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, record.encode(), 0)
+        _HELD.add(key)
+        yield path
+    finally:
+        _HELD.discard(key)
+        os.close(fd)  # closing the descriptor releases the flock

@@ -150,40 +150,41 @@ def run_jobs(
     table. The arguments are those of :func:`~.study.run`; ``source`` names the cohort in errors.
     Finished jobs are skipped without starting Dask (:func:`~.plan.plan_job`)."""
     from ...progress import Progress
-    from ..outputs import output_folder
+    from ..outputs import output_folder, run_lock
 
     if workers is not None:
         number(workers, "--workers", "--workers", integer=True, low=1)
     tpw = number(threads_per_worker, source, "--threads-per-worker", integer=True, low=1)
     jt = number(job_threads, source, "job_threads", integer=True, low=1)
     out = output_folder(out, field="--out")
-    rows: dict[str, dict] = {}
-    pending = []
-    for job in jobs:
-        action, row = plan_job(job, out)
-        if action == "skip":
-            rows[job.id] = row
-        else:
-            pending.append(job)
-    bar = Progress(progress, desc="cohort", total=len(jobs), unit="job", initial=len(rows))
-    try:
-        if pending:
-            with dask_session(
-                client,
-                scheduler,
-                workers=workers,
-                threads_per_worker=tpw,
-                task_threads=jt,
-                tasks=len(pending),
-                cluster=cluster or {},
-                source=source,
-            ) as c:
-                _run_pending(c, pending, out, rows, bar, retries, jt)
-    finally:
-        bar.close()
-    table = cohort_table([rows[j.id] for j in jobs])
-    write_cohort_files(table, out)
-    return table
+    with run_lock(out):  # a second run of a cohort into this folder is refused, not raced
+        rows: dict[str, dict] = {}
+        pending = []
+        for job in jobs:
+            action, row = plan_job(job, out)
+            if action == "skip":
+                rows[job.id] = row
+            else:
+                pending.append(job)
+        bar = Progress(progress, desc="cohort", total=len(jobs), unit="job", initial=len(rows))
+        try:
+            if pending:
+                with dask_session(
+                    client,
+                    scheduler,
+                    workers=workers,
+                    threads_per_worker=tpw,
+                    task_threads=jt,
+                    tasks=len(pending),
+                    cluster=cluster or {},
+                    source=source,
+                ) as c:
+                    _run_pending(c, pending, out, rows, bar, retries, jt)
+        finally:
+            bar.close()
+        table = cohort_table([rows[j.id] for j in jobs])
+        write_cohort_files(table, out)
+        return table
 
 
 def _run_pending(client, pending, out, rows, bar, retries, job_threads):

@@ -49,43 +49,44 @@ def run_twin(
     (default ones when None). ``export``: formats (``"monoalg3d"``, ``"opencarp"``) to write each
     finished configuration in as ``<folder>/<format>_<configuration>/`` (openCARP: the roots
     only). Returns a JSON-ready digest: folder -> configuration -> :data:`DIGEST_METRICS`."""
-    from ..outputs import output_folder
+    from ..outputs import output_folder, run_lock
 
     configs = CONFIGURATIONS if conduction_system == "all" else (conduction_system,)
     out = output_folder(out, finished="summary.json", resume=resume)
-    if particles is not None:
-        if posterior is None:
-            raise ConfigError(f"{where('twin', '--particles')}: needs --posterior (a population to draw from)")
-        from ...infer import Posterior
-        from ..predict import posterior_particles
+    with run_lock(out):  # a second twin on this folder is refused, not raced
+        if particles is not None:
+            if posterior is None:
+                raise ConfigError(f"{where('twin', '--particles')}: needs --posterior (a population to draw from)")
+            from ...infer import Posterior
+            from ..predict import posterior_particles
 
-        index = posterior_particles(Posterior.load(posterior), particles)
-        targets = [(str(int(i)), out / f"particle_{int(i)}") for i in dict.fromkeys(index.tolist())]
-    else:
-        targets = [(particle, out)]
-    digest = {}
-    for which, folder in targets:
-        twin = build(
-            subject,
-            posterior,
-            particle=which,
-            params=params,
-            conduction=conduction,
-            target=target_ecg,
-            options=options,
-            out=folder,
-            cache=calibration_cache,
-            progress=progress,
-            resume=resume,
-        )
-        summary = twin.run_all(configs)
-        for kind in export:
-            for name in twin.results:
-                if kind == "opencarp" and name != "roots":
-                    continue
-                twin.export(name, kind, Path(folder) / f"{kind}_{name}")
-        digest[str(folder)] = {name: {k: m[k] for k in DIGEST_METRICS} for name, m in summary["configurations"].items()}
-    return digest
+            index = posterior_particles(Posterior.load(posterior), particles)
+            targets = [(str(int(i)), out / f"particle_{int(i)}") for i in dict.fromkeys(index.tolist())]
+        else:
+            targets = [(particle, out)]
+        digest = {}
+        for which, folder in targets:
+            twin = build(
+                subject,
+                posterior,
+                particle=which,
+                params=params,
+                conduction=conduction,
+                target=target_ecg,
+                options=options,
+                out=folder,
+                cache=calibration_cache,
+                progress=progress,
+                resume=resume,
+            )
+            summary = twin.run_all(configs)
+            for kind in export:
+                for name in twin.results:
+                    if kind == "opencarp" and name != "roots":
+                        continue
+                    twin.export(name, kind, Path(folder) / f"{kind}_{name}")
+            digest[str(folder)] = {name: {k: m[k] for k in DIGEST_METRICS} for name, m in summary["configurations"].items()}
+        return digest
 
 
 __all__ = ["DIGEST_METRICS", "run_twin"]
