@@ -20,8 +20,9 @@ def main(argv=None):
     from purkinfer.forward import Activation, Simulator
     from purkinfer.forward.activation import batch
     from purkinfer.pipeline import load_conduction, load_recipe
-    from purkinfer.pipeline.disease import activation_statistics, compare_conduction
+    from purkinfer.pipeline.disease import compare_conduction
     from purkinfer.pipeline.simulate import simulated_qrs
+    from purkinfer.pipeline.summaries import activation_statistics
     from purkinfer.subjects import load_subject
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

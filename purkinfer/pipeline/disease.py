@@ -4,11 +4,7 @@ bundle-branch block by (:func:`~.summaries.activation_statistics`)."""
 
 from __future__ import annotations
 
-from .summaries import activation_statistics
-
-#: ``activation_statistics`` is re-exported here, beside the comparison it serves (its home is
-#: :mod:`.summaries`).
-__all__ = ["activation_statistics", "compare_conduction", "compare_conduction_to_folder"]
+__all__ = ["compare_conduction", "compare_conduction_to_folder"]
 
 
 def compare_conduction(
