@@ -63,3 +63,15 @@ def synthetic_truth(synthetic_heart):
         root_nodes=[np.flatnonzero(synthetic_heart.lv_endocardium)[0], np.flatnonzero(synthetic_heart.rv_endocardium)[0]],
         root_times=[0.0, 5.0],
     )
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``gpu`` skip, with the reason, where torch sees no CUDA device."""
+    import torch
+
+    if torch.cuda.is_available():
+        return
+    skip = pytest.mark.skip(reason="no CUDA device (torch.cuda.is_available() is False)")
+    for item in items:
+        if "gpu" in item.keywords:
+            item.add_marker(skip)

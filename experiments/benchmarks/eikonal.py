@@ -5,7 +5,8 @@ Workload: the DTI004 heart (about 37k nodes, our tetrahedralisation) with the de
 0-30 ms) and speeds drawn from the paper's ranges. Both sides rebuild the edge weights for every
 parameter set.
 
-* ours: ``Eikonal(heart, backend="numba")`` on the whole batch, ``--threads`` numba threads.
+* ours: ``Eikonal(heart, backend="numba")`` on the whole batch, ``--threads`` numba threads
+  (``--device cuda``: the torch backend on the GPU).
 * baseline ``scipy-dijkstra``: per simulation, the edge costs are recomputed with numpy
   (precomputed float64 metric coefficients, one (2E, 3) @ (3,) product and a square root), written
   into a CSR matrix with an extra super-source row joined to each root by an edge of weight
@@ -15,7 +16,7 @@ parameter set.
 
 Both results are compared (max |difference| in ms is printed). Run::
 
-    python experiments/benchmarks/eikonal.py [--batch 512] [--threads 2] [--baseline-sims 64] [--json]
+    python experiments/benchmarks/eikonal.py [--batch 512] [--threads 2] [--baseline-sims 64] [--device cpu] [--json]
 
 With ``--json`` the last line is one JSON object (metric, unit, ours, baselines, ratios, config).
 """
@@ -46,6 +47,7 @@ def main(argv=None):
         help="graph stencil (default: the default graph's)",
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default="cpu", help="cpu (numba backend) or cuda (torch backend on the GPU)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -68,7 +70,8 @@ def main(argv=None):
         print(f"cannot load subject {args.subject!r}: {exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    eik = Eikonal(heart, backend="numba", stencil=args.stencil)
+    backend = "numba" if args.device == "cpu" else "torch"
+    eik = Eikonal(heart, backend=backend, stencil=args.stencil)
     t_graph = time.perf_counter() - t0
     g = eik.graph
     n = g.n_nodes
@@ -76,15 +79,22 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     b = args.batch
     speeds, roots, times = random_parameters(heart, b, rng)
-    sp_t, rn_t, rt_t = torch.from_numpy(speeds), torch.from_numpy(roots), torch.from_numpy(times)
+    sp_t, rn_t, rt_t = (torch.from_numpy(a).to(args.device) for a in (speeds, roots, times))
+
+    def sync():
+        if args.device != "cpu":
+            torch.cuda.synchronize()
 
     eik(sp_t[:2], rn_t[:2], rt_t[:2])  # compile / warm up
+    sync()
     best = cpu_best = np.inf
     for _ in range(args.repeats):
         c0, t0 = time.process_time(), time.perf_counter()
         lat = eik(sp_t, rn_t, rt_t)
+        sync()
         best = min(best, time.perf_counter() - t0)
         cpu_best = min(cpu_best, time.process_time() - c0)
+    lat = lat.cpu()
     ours = b / best
 
     # ---- baseline: scipy Dijkstra, one call per simulation, weights rebuilt each time
@@ -131,6 +141,8 @@ def main(argv=None):
         "undirected_edges": g.n_edges,
         "edges_per_node": round(g.edges_per_node, 2),
         "stencil": args.stencil,
+        "device": args.device,
+        "backend": backend,
         "batch": b,
         "threads": args.threads,
         "roots": "4-9 endocardial, times 0-30 ms",
@@ -147,7 +159,8 @@ def main(argv=None):
         f"graph built in {t_graph:.2f} s"
     )
     print(
-        f"ours (numba, {args.threads} threads, batch {b}): {ours:.1f} sims/s ({best / b * 1e3:.2f} ms/sim wall, "
+        f"ours ({backend} on {args.device}, {args.threads} threads, batch {b}): {ours:.1f} sims/s "
+        f"({best / b * 1e3:.2f} ms/sim wall, "
         f"{cpu_best / b * 1e3:.2f} CPU-ms/sim)"
     )
     print(

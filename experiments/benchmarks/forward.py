@@ -5,7 +5,8 @@ its clinical QRS as the normalisation target, 150 ms at 1 kHz, 12 leads, a batch
 sets with 4-9 endocardial roots (times 0-30 ms) and speeds in the paper's ranges.
 
 * ours: ``Simulator(heart, target=clinical)(speeds, roots, times)`` on the whole batch
-  (compiled Dijkstra over all threads, binned-cumsum pseudo-ECG, batched normalisation).
+  (compiled Dijkstra over all threads, binned-cumsum pseudo-ECG, batched normalisation;
+  ``--device cuda``: the torch Eikonal and the ECG on the GPU, timed with a synchronise).
 * baseline ``authors-style``: the authors' pipeline structure, one simulation at a time: edge
   costs rebuilt with numpy, ``scipy.sparse.csgraph.dijkstra`` from a super-source joined to the
   roots, LAT rounded to whole ms, a dense (T, N) step-function Vm, one product with the same
@@ -40,6 +41,7 @@ def main(argv=None):
     ap.add_argument("--baseline-sims", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default="cpu", help="where ours runs: cpu or cuda (the baselines stay on the CPU)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -63,27 +65,37 @@ def main(argv=None):
         return 2
     heart = subject.heart
     t0 = time.perf_counter()
-    sim = Simulator(heart, STANDARD_LEADS, subject.ecg, duration_ms=150.0)
+    sim = Simulator(heart, STANDARD_LEADS, subject.ecg, duration_ms=150.0, device=args.device)
     t_setup = time.perf_counter() - t0
 
     rng = np.random.default_rng(args.seed)
     b = args.batch
     speeds, roots, times = random_parameters(heart, b, rng)
-    sp_t, rn_t, rt_t = torch.from_numpy(speeds), torch.from_numpy(roots), torch.from_numpy(times)
+    sp_t, rn_t, rt_t = (torch.from_numpy(a).to(args.device) for a in (speeds, roots, times))
+
+    def sync():
+        if args.device != "cpu":
+            torch.cuda.synchronize()
 
     sim(sp_t[:2], rn_t[:2], rt_t[:2])  # compile / warm up
+    sync()
     best, best_eik = np.inf, np.inf
     for _ in range(args.repeats):
+        t0 = time.perf_counter()
         run = sim.simulate(sp_t, rn_t, rt_t)
-        if run.wall_time_s < best:
-            best, best_eik = run.wall_time_s, run.eikonal_time_s
+        sync()
+        wall = time.perf_counter() - t0
+        if wall < best:
+            best, best_eik = wall, run.eikonal_time_s
     ours = b / best
+    # The baselines run on the CPU, with a CPU simulator's lead field and normaliser.
+    ref = sim if args.device == "cpu" else Simulator(heart, STANDARD_LEADS, subject.ecg, duration_ms=150.0)
 
     # ---- baselines: one simulation at a time, scipy Dijkstra with a super-source
-    g = sim.eikonal.graph
+    g = ref.eikonal.graph
     n = g.n_nodes
     m = len(g.nbr)
-    op = sim.ecg_operator
+    op = ref.ecg_operator
     tt = torch.arange(op.n_samples, dtype=torch.float32)
 
     def scipy_lat(i):
@@ -104,10 +116,10 @@ def main(argv=None):
         x = torch.einsum("kn,tn->kt", op.weights, vm)[None]
         if op.expand is not None:
             x = torch.einsum("lk,bkt->blt", op.expand, x)
-        return sim.normaliser(x)
+        return ref.normaliser(x)
 
     def scipy_binned(i):
-        return sim.normaliser(op.signals_from_lat(scipy_lat(i)))
+        return ref.normaliser(op.signals_from_lat(scipy_lat(i)))
 
     nb = min(args.baseline_sims, b)
     baselines, outputs = {}, {}
@@ -116,7 +128,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         outputs[name] = torch.cat([fn(i) for i in range(nb)])
         baselines[name] = nb / (time.perf_counter() - t0)
-    ours_out = sim(sp_t[:nb], rn_t[:nb], rt_t[:nb]).data
+    ours_out = sim(sp_t[:nb], rn_t[:nb], rt_t[:nb]).data.cpu()
     diff = float((ours_out - outputs["scipy-dijkstra+binned-ecg"]).abs().max())
 
     load = os.getloadavg()
@@ -128,6 +140,7 @@ def main(argv=None):
         "samples": sim.n_samples,
         "batch": b,
         "threads": args.threads,
+        "device": args.device,
         "roots": "4-9 endocardial, times 0-30 ms",
         "baseline_sims": nb,
         "setup_s": round(t_setup, 3),

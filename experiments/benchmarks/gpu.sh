@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# Monodomain on one GPU, < 10 min in all: the Niederer-slab throughput (TT06 vs TorchCor, ToR-ORd
-# beside it), a coupled Purkinje cable + slab run (PMJ delay), and the whole-heart benchmark on a
-# short window. Each step has its own time limit so one slow step cannot eat the others; results
-# go to $OUT (default ./out/monodomain_gpu), one JSON line per benchmark in results.jsonl.
+# Every benchmark that has a CUDA path, on one GPU, < 10 min in all: the GPU tests (CUDA against
+# CPU), the batched Eikonal and the whole forward model on DTI004, soft-DTW, the Niederer-slab
+# throughput (TT06 vs TorchCor, ToR-ORd beside it), a coupled Purkinje cable + slab run (PMJ
+# delay), and the whole-heart monodomain on a short window. Each step has its own time limit so
+# one slow step cannot eat the others; results go to $OUT (default ./out/gpu), one JSON line per
+# benchmark in results.jsonl.
 #
-#   bash experiments/benchmarks/monodomain_gpu.sh            # from the repository root
-#   OUT=/tmp/x HEART_T_END=20 bash experiments/benchmarks/monodomain_gpu.sh
+#   bash experiments/benchmarks/gpu.sh            # from the repository root
+#   OUT=/tmp/x HEART_T_END=20 bash experiments/benchmarks/gpu.sh
 set -u
-OUT=${OUT:-out/monodomain_gpu}
+OUT=${OUT:-out/gpu}
 HEART_T_END=${HEART_T_END:-10}          # ms of the whole-heart run (150 = one QRS; ~minutes)
 PY=${PYTHON:-python}
 mkdir -p "$OUT"
@@ -37,11 +39,22 @@ run() {  # run <name> <seconds> <command...>: last stdout line (the JSON) into r
     tail -n 4 "$OUT/$name.log"
 }
 
-# 1. Niederer slab at 0.5 and 0.2 mm (the 0.2 mm slab has 52 500 cells: enough to fill a GPU a little).
+# 0. The CUDA paths against the CPU ones (tests marked gpu).
+echo "== gpu tests"
+timeout 180 "$PY" -m pytest -q -m gpu tests/test_gpu.py tests/test_soft_dtw.py > "$OUT/gpu_tests.log" 2>&1
+echo "   rc=$?; log $OUT/gpu_tests.log"
+tail -n 3 "$OUT/gpu_tests.log"
+
+# 1. The inference's kernels: Eikonal and the whole forward model (baselines on the CPU), soft-DTW.
+run eikonal 120 "$PY" experiments/benchmarks/eikonal.py --device cuda --baseline-sims 32 --json
+run forward 120 "$PY" experiments/benchmarks/forward.py --device cuda --baseline-sims 16 --json
+run soft_dtw 90 "$PY" experiments/benchmarks/soft_dtw.py --device cuda --json
+
+# 2. Niederer slab at 0.5 and 0.2 mm (the 0.2 mm slab has 52 500 cells: enough to fill a GPU a little).
 run slab_dx0.5 150 "$PY" experiments/benchmarks/monodomain.py --device cuda --dx 0.5 --t-end 20 --json
 run slab_dx0.2 150 "$PY" experiments/benchmarks/monodomain.py --device cuda --dx 0.2 --t-end 10 --json
 
-# 2. Coupled Trovato cable + TT06 slab on the GPU: the anterograde PMJ delay at the paper's values.
+# 3. Coupled Trovato cable + TT06 slab on the GPU: the anterograde PMJ delay at the paper's values.
 run pmj_delay 120 "$PY" - <<'EOF'
 import json, time, warnings
 warnings.filterwarnings("ignore")
@@ -56,7 +69,7 @@ print(json.dumps({"metric": "PMJ anterograde delay (Trovato cable -> TT06 slab, 
                   "ours": rows["500.0"]["delay_ms"], "baselines": {}, "ratios": {}, "config": rows}))
 EOF
 
-# 3. Whole heart (DTI004 0.5 mm, ToR-ORd endo, root spheres) on a short window; TorchCor beside it.
+# 4. Whole heart (DTI004 0.5 mm, ToR-ORd endo, root spheres) on a short window; TorchCor beside it.
 run heart_dx0.5 240 "$PY" experiments/benchmarks/monodomain_heart.py --device cuda --dx 0.5 \
     --t-end "$HEART_T_END" --json
 
