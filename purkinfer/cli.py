@@ -603,6 +603,22 @@ def _run_compare_models(args):
     )
 
 
+def _add_report(sub):
+    p = sub.add_parser("report", help="(re)build report.html of a run folder (inference, predict, twin, cohort)")
+    p.add_argument("folder", help="run folder")
+    p.add_argument(
+        "--subject",
+        default=None,
+        help="the subject an inference folder ran on (default: the demo's heart or the subject summary.json names)",
+    )
+
+
+def _run_report(args):
+    from .pipeline.report import write_report
+
+    print(write_report(args.folder, subject=args.subject))
+
+
 COMMANDS = {
     "info": (_add_info, _run_info),
     "export": (_add_export, _run_export),
@@ -617,6 +633,7 @@ COMMANDS = {
     "cohort": (_add_cohort, _run_cohort),
     "twin": (_add_twin, _run_twin),
     "compare-models": (_add_compare_models, _run_compare_models),
+    "report": (_add_report, _run_report),
 }
 
 
@@ -645,6 +662,9 @@ def main(argv=None) -> int:
     for add, _ in COMMANDS.values():
         add(sub)
     args = parser.parse_args(argv)
+    from .pipeline.report import record_command
+
+    record_command(["purkinfer", *(sys.argv[1:] if argv is None else argv)])  # stored in run folders as command.json
     try:
         COMMANDS[args.command][1](args)
     except PurkinferError as exc:

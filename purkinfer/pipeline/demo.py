@@ -120,6 +120,9 @@ def run_demo(recipe: Recipe, conduction, out, *, seed=None, progress="auto", res
         }
     )
     write_json(Path(out) / "summary.json", summary)
+    from .report import report_after_job
+
+    report_after_job(out, problem=problem)  # results are written; a report error is a warning
     return summary
 
 

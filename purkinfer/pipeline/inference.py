@@ -357,6 +357,9 @@ def infer_to_folder(
             extra_summary=prepared,
             client=client,
         )
+        from .report import report_after_job
+
+        report_after_job(out, problem=result.problem)  # results are written; a report error is a warning
     if result.summary["time_capped"]:
         print(
             f"purkinfer: note: the time cap ended this run ({result.summary['stop_reason']}); "

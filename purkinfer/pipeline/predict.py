@@ -196,6 +196,9 @@ def run_predict(subject, folder, out, *, particles: int | None = None, seed: int
         "wall_time_s": time.perf_counter() - start,
     }
     write_json(out / "summary.json", summary)
+    from .report import report_after_job
+
+    report_after_job(out)  # results are written; a report error is a warning
     return summary
 
 

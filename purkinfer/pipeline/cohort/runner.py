@@ -104,6 +104,9 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None, progress: 
                 folder / "job.json",
                 {"job": asdict(job), "identity": identity, "stop": stop, "attempts": attempts, "status": "done", "error": None},
             )
+            from ..report import report_after_job
+
+            report_after_job(folder, problem=result.problem)  # results are written; a report error is a warning
         except Exception as exc:  # noqa: BLE001 -- fault isolation: a job's failure is its row
             row.update(status="failed", error=_one_line(exc), job_time_s=time.perf_counter() - start)
             try:
@@ -184,6 +187,9 @@ def run_jobs(
             bar.close()
         table = cohort_table([rows[j.id] for j in jobs])
         write_cohort_files(table, out)
+        from ..report import report_after_job
+
+        report_after_job(out)  # the table is written; a report error is a warning
         return table
 
 

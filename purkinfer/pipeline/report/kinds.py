@@ -62,6 +62,18 @@ def resolve_heart(content: Content, subject=None):
         return None
 
 
+def best_activation(post):
+    """The lowest-discrepancy particle of a :class:`~purkinfer.infer.Posterior` as an Activation
+    (fixed speeds included; inferred electrode parameters as its ``electrodes``)."""
+    from ...forward.activation import ALL_SPEEDS, ELECTRODE_PARAMS, Activation
+
+    best = post.best_index()
+    values = dict(zip(post.layout.continuous, post.continuous[best].tolist()))
+    speeds = dict(post.fixed) | {n: float(v) for n, v in values.items() if n in ALL_SPEEDS}
+    electrodes = {n: float(v) for n, v in values.items() if n in ELECTRODE_PARAMS}
+    return Activation(speeds, post.root_nodes_of(best), post.root_times_of(best), electrodes)
+
+
 def inference(content: Content, heart=None, problem=None) -> None:
     """An inference folder: best particle's LAT, posterior root probability, target vs best ECG."""
     import torch
@@ -69,7 +81,6 @@ def inference(content: Content, heart=None, problem=None) -> None:
     from ...forward import Simulator
     from ...forward.activation import batch, electrode_batch
     from ...infer import Posterior
-    from ..predict import activations
 
     s = _summary(content)
     add_images(content)
@@ -86,7 +97,7 @@ def inference(content: Content, heart=None, problem=None) -> None:
             "not this subject's posterior (pass --subject)"
         )
     best = post.best_index()
-    act = activations(post, [best])
+    act = [problem.activation(post.theta[best]) if problem is not None else best_activation(post)]
     if problem is not None:
         sim = problem.simulator
     else:

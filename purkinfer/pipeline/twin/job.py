@@ -50,6 +50,7 @@ def run_twin(
     finished configuration in as ``<folder>/<format>_<configuration>/`` (openCARP: the roots
     only). Returns a JSON-ready digest: folder -> configuration -> :data:`DIGEST_METRICS`."""
     from ..outputs import output_folder, run_lock
+    from ..report import report_after_job
 
     configs = CONFIGURATIONS if conduction_system == "all" else (conduction_system,)
     out = output_folder(out, finished="summary.json", resume=resume)
@@ -85,7 +86,10 @@ def run_twin(
                     if kind == "opencarp" and name != "roots":
                         continue
                     twin.export(name, kind, Path(folder) / f"{kind}_{name}")
+            report_after_job(folder)  # results are written; a report error is a warning
             digest[str(folder)] = {name: {k: m[k] for k in DIGEST_METRICS} for name, m in summary["configurations"].items()}
+        if particles is not None:
+            report_after_job(out)  # the index of the particles' reports
         return digest
 
 
