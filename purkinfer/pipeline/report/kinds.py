@@ -62,20 +62,27 @@ def resolve_heart(content: Content, subject=None):
         return None
 
 
-def best_activation(post):
-    """The lowest-discrepancy particle of a :class:`~purkinfer.infer.Posterior` as an Activation
-    (fixed speeds included; inferred electrode parameters as its ``electrodes``)."""
+#: Particles simulated at once for the posterior LAT mean and std.
+BATCH = 256
+
+
+def particles(post) -> list:
+    """Every particle of a :class:`~purkinfer.infer.Posterior` as an Activation (fixed speeds
+    included; inferred electrode parameters as its ``electrodes``)."""
     from ...forward.activation import ALL_SPEEDS, ELECTRODE_PARAMS, Activation
 
-    best = post.best_index()
-    values = dict(zip(post.layout.continuous, post.continuous[best].tolist()))
-    speeds = dict(post.fixed) | {n: float(v) for n, v in values.items() if n in ALL_SPEEDS}
-    electrodes = {n: float(v) for n, v in values.items() if n in ELECTRODE_PARAMS}
-    return Activation(speeds, post.root_nodes_of(best), post.root_times_of(best), electrodes)
+    out = []
+    for i in range(post.n_particles):
+        values = dict(zip(post.layout.continuous, post.continuous[i].tolist()))
+        speeds = dict(post.fixed) | {n: float(v) for n, v in values.items() if n in ALL_SPEEDS}
+        electrodes = {n: float(v) for n, v in values.items() if n in ELECTRODE_PARAMS}
+        out.append(Activation(speeds, post.root_nodes_of(i), post.root_times_of(i), electrodes))
+    return out
 
 
 def inference(content: Content, heart=None, problem=None) -> None:
-    """An inference folder: best particle's LAT, posterior root probability, target vs best ECG."""
+    """An inference folder: the best particle's LAT, the weighted population's LAT mean and std,
+    the posterior root-node probability and the best particle's roots, target vs best ECG."""
     import torch
 
     from ...forward import Simulator
@@ -97,7 +104,8 @@ def inference(content: Content, heart=None, problem=None) -> None:
             "not this subject's posterior (pass --subject)"
         )
     best = post.best_index()
-    act = [problem.activation(post.theta[best]) if problem is not None else best_activation(post)]
+    acts = [problem.activation(post.theta[i]) for i in range(post.n_particles)] if problem is not None else particles(post)
+    act = [acts[best]]
     if problem is not None:
         sim = problem.simulator
     else:
@@ -111,6 +119,19 @@ def inference(content: Content, heart=None, problem=None) -> None:
     lat = run.lat[0].detach().cpu().numpy().astype(float)
     add_mesh(content, heart.nodes, heart.tetrahedra, str(content.folder))
     add_field(content, "lat_best", "Activation time, best particle", "ms", lat)
+    lats = []
+    with torch.no_grad():
+        for a in range(0, len(acts), BATCH):
+            lats.append(
+                sim.simulate(*batch(acts[a : a + BATCH]), electrode_batch(acts[a : a + BATCH])).lat.detach().cpu().numpy()
+            )
+    lats = np.concatenate(lats).astype(np.float64)
+    w = post.weights.numpy().astype(np.float64)
+    w = w / w.sum()
+    d = lats - lats[:1]  # deviations from one particle: exactly zero where all particles agree
+    dm = w @ d
+    add_field(content, "lat_mean", "Posterior LAT mean (weighted population)", "ms", lats[0] + dm)
+    add_field(content, "lat_std", "Posterior LAT standard deviation (weighted population)", "ms", np.sqrt(w @ (d - dm) ** 2))
     n = int(run.qrs_duration_ms[0]) + 1 if np.isfinite(float(run.qrs_duration_ms[0])) else run.ecg.data.shape[2]
     ecg = run.ecg.data[0, :, :n].detach().cpu().numpy().astype(float)
     content.ecgs.append(Trace("best particle", np.arange(ecg.shape[1]) * 1000.0 / sim.sampling_hz, tuple(sim.leads), ecg))
