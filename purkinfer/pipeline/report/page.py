@@ -52,7 +52,7 @@ SCRIPT = """
     var h = data.heart, f0 = h.fields[0];
     var mesh = {type: 'mesh3d', x: h.x, y: h.y, z: h.z, i: h.i, j: h.j, k: h.k, intensity: f0.values,
       intensitymode: 'vertex', colorscale: f0.scale, cmin: f0.cmin, cmax: f0.cmax, customdata: h.nodes,
-      text: hover(f0.values, f0.unit), name: 'heart', flatshading: false,
+      text: hover(f0.values, f0.unit), name: 'heart surface', showlegend: true, flatshading: false,
       hovertemplate: 'node %{customdata}<br>%{text}<extra></extra>',
       colorbar: {title: {text: f0.unit ? f0.unit : 'probability'}, len: 0.8}};
     var traces = [mesh].concat(h.points);
