@@ -27,10 +27,12 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import pickle
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ..errors import ConfigError, where
@@ -182,25 +184,81 @@ def digest(*tensors) -> str:
     return h.hexdigest()
 
 
+#: Format tag of a monodomain checkpoint (a weights-only payload, read with ``weights_only=True``).
+CHECKPOINT_FORMAT = "purkinfer-monodomain-checkpoint-1"
+#: Key of the one-entry dict that carries a numpy array (as a tensor) through a checkpoint.
+_NUMPY_TAG = "__numpy__"
+
+
+def _plain(value):
+    """``value`` as a weights-only payload: tensors and plain Python values (numpy arrays become a
+    ``{"__numpy__": tensor}`` entry, numpy scalars Python numbers), so the file can be read with
+    ``torch.load(weights_only=True)``, which refuses every pickled object."""
+    if isinstance(value, torch.Tensor) or value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, np.ndarray):
+        if value.dtype == object:
+            raise TypeError("a numpy array of Python objects cannot go into a weights-only checkpoint")
+        return {_NUMPY_TAG: torch.from_numpy(np.ascontiguousarray(value).copy())}
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, tuple):
+        return tuple(_plain(v) for v in value)
+    raise TypeError(f"{type(value).__name__} cannot go into a weights-only checkpoint")
+
+
+def _unplain(value):
+    """The inverse of :func:`_plain`: ``{"__numpy__": tensor}`` entries back to numpy arrays."""
+    if isinstance(value, dict):
+        if set(value) == {_NUMPY_TAG} and isinstance(value[_NUMPY_TAG], torch.Tensor):
+            return value[_NUMPY_TAG].numpy()
+        return {k: _unplain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_unplain(v) for v in value]
+    if isinstance(value, tuple):
+        return tuple(_unplain(v) for v in value)
+    return value
+
+
 def _save_checkpoint(path: Path, data: dict) -> None:
+    """Write the run's state ``data`` atomically to ``path`` as a weights-only payload."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
+    torch.save({"format": CHECKPOINT_FORMAT, **_plain(data)}, tmp)
     os.replace(tmp, path)
 
 
 def _load_checkpoint(path: Path, signature: dict) -> dict:
+    """The state written by :func:`_save_checkpoint`, read with ``weights_only=True`` (a file that
+    carries any pickled object, which could run code when loaded, is refused), checked against the
+    run's ``signature``."""
     try:
-        data = torch.load(path, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
+        data = torch.load(path, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ConfigError(
-            f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({exc}); delete it to start the run afresh"
+            f"{where(str(path), 'checkpoint')}: refused: it holds objects other than tensors and plain data, "
+            f"which could run code when loaded ({first}); delete it to start the run afresh"
         ) from None
-    saved = data.get("signature", {}) if isinstance(data, dict) else {}
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(
+            f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({first}); delete it to start the run afresh"
+        ) from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise ConfigError(
+            f"{where(str(path), 'format')}: not a monodomain checkpoint (expected {CHECKPOINT_FORMAT!r}); "
+            "delete it to start the run afresh"
+        )
+    saved = data.get("signature", {})
     for key, value in signature.items():
         if saved.get(key) != value:
             raise ConfigError(
                 f"{where(str(path), key)}: the checkpoint was written by another run ({key} = "
                 f"{saved.get(key)!r}, this run {value!r}); delete it or use another path"
             )
-    return data
+    return _unplain(data)
