@@ -19,7 +19,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["check_keys", "check_schema", "number", "read_toml", "table", "tomllib"]
+__all__ = ["check_keys", "check_schema", "is_dir", "is_file", "number", "read_toml", "table", "tomllib"]
 
 
 def read_toml(path: str | Path, what: str) -> dict:
@@ -32,9 +32,28 @@ def read_toml(path: str | Path, what: str) -> dict:
     except IsADirectoryError:
         raise ConfigError(f"{where(str(path), what)}: is a folder; expected a TOML file") from None
     except UnicodeDecodeError:
-        raise ConfigError(f"{where(str(path), what)}: not a text file") from None
+        raise ConfigError(f"{where(str(path), what)}: not a text file (expected UTF-8 TOML)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where(str(path), what)}: not valid TOML ({exc})") from None
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte in it, no permission
+        raise ConfigError(f"{where(str(path), what)}: cannot read ({exc.strerror or exc})") from None
+
+
+def is_file(path) -> bool:
+    """``Path(path).is_file()``, False (not an error) for a name the system cannot look up (too long,
+    a NUL byte), so a reader's own "not found" message names the file and field."""
+    try:
+        return Path(path).is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def is_dir(path) -> bool:
+    """``Path(path).is_dir()``, False for a name the system cannot look up (see :func:`is_file`)."""
+    try:
+        return Path(path).is_dir()
+    except (OSError, ValueError):
+        return False
 
 
 def check_keys(
@@ -88,7 +107,7 @@ def number(
     if value is None and allow_none:
         return None
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    ok = ok and math.isfinite(value) and (not integer or float(value) == int(value))
+    ok = ok and _finite(value) and (not integer or float(value) == int(value))
     ok = ok and (not positive or value > 0)
     ok = ok and (low is None or value >= low) and (high is None or value <= high)
     if not ok:
@@ -97,3 +116,11 @@ def number(
         text += (" " + " and ".join(bounds) if bounds else "") + (f" ({unit})" if unit else "")
         raise ConfigError(f"{where(source, field)}: expected {text}, got {value!r}")
     return int(value) if integer else float(value)
+
+
+def _finite(value) -> bool:
+    """True for a finite float or an int a float can hold (TOML and JSON integers have no bound)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False

@@ -36,8 +36,23 @@ class SimulationError(PurkinferError):
 
 
 def where(source: str | None, field: str) -> str:
-    """Prefix for error messages: ``"<source>: field '<field>'"``."""
-    return f"{source or '<in memory>'}: field '{field}'"
+    """Prefix for error messages: ``"<source>: field '<field>'"``; control and line-break characters
+    in either (a key read from a file may hold any) are written as escapes, so the message stays
+    one line of text."""
+    return f"{printable(source or '<in memory>')}: field '{printable(str(field))}'"
+
+
+def printable(text: str) -> str:
+    """``text`` with control, line and paragraph separator characters written as ``\\x..`` /
+    ``\\u....`` escapes (everything else unchanged)."""
+    import unicodedata
+
+    if text.isprintable():
+        return text
+    return "".join(
+        ch if ch == " " or unicodedata.category(ch) not in ("Cc", "Zl", "Zp") else ch.encode("unicode_escape").decode("ascii")
+        for ch in text
+    )
 
 
 class OutputError(PurkinferError):

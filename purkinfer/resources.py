@@ -46,7 +46,11 @@ def resolve(kind: str, spec: str | Path, field: str) -> Path:
     ``field`` names the option or key the spec came from, for the error message.
     """
     path = Path(spec).expanduser()
-    if path.is_file():
+    try:
+        found = path.is_file()
+    except (OSError, ValueError):  # a name the system cannot look up (too long, a NUL byte)
+        found = False
+    if found:
         return path
     names = shipped(kind)
     if str(spec) in names:

@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .config import check_schema, read_toml
+from .config import check_schema, is_dir, is_file, read_toml
 from .errors import ConfigError, InputFileError
 from .geometry.heart import Heart
 from .geometry.loaders_camps import (
@@ -210,7 +210,7 @@ def _data_folder(cfg: dict, path: Path) -> Path:
     folder = Path(cfg["data"]).expanduser()
     if not folder.is_absolute():
         folder = data_root() / folder
-    if not folder.is_dir():
+    if not is_dir(folder):
         raise InputFileError(
             f"{path}: field 'data': data folder {folder} not found (data root {data_root()}; "
             f"set ${DATA_ROOT_ENV} to point elsewhere)"
@@ -278,11 +278,11 @@ def _load_subject_path(spec: str):
     path = Path(spec).expanduser()
     if spec in shipped:
         return load_subject_toml(shipped[spec])
-    if path.is_file():
+    if is_file(path):
         if path.suffix != ".toml":
             raise ConfigError(f"{path}: not a subject TOML (expected a .toml file or a data folder)")
         return load_subject_toml(path)
-    if path.is_dir():
+    if is_dir(path):
         resolved = path.resolve()
         for toml in shipped.values():
             try:

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import check_keys, number, read_toml
-from ..errors import ConfigError
+from ..errors import ConfigError, where
 
 VENTRICLES = ("lv", "rv")
 ATTACH_MODES = ("nearest", "same_ab")
@@ -321,6 +321,14 @@ def rules_from_dict(data: dict, source: str = "<in memory>") -> RuleTable:
             region = [region]
         if not isinstance(region, list):
             raise ConfigError(f"{source}: field '{name}.region': expected a table or an array of tables")
+        for key in ("via", "yields_to"):
+            if not isinstance(spec.get(key, []), list):
+                raise ConfigError(f"{where(source, name + '.' + key)}: expected an array, got {spec[key]!r}")
+        for key in ("name", "ventricle", "attach"):
+            if key in spec and not isinstance(spec[key], str):
+                raise ConfigError(f"{where(source, name + '.' + key)}: expected a string, got {spec[key]!r}")
+        if not all(isinstance(y, str) for y in spec.get("yields_to", [])):
+            raise ConfigError(f"{where(source, name + '.yields_to')}: expected rule names, got {spec['yields_to']!r}")
         via = []
         for k, point in enumerate(spec.get("via", [])):
             via.append(_interval(point, source, f"{name}.via[{k}]", periodic=True))

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..config import is_file
 from ..errors import ConfigError, InputFileError, where
 
 #: The Eikonal's conduction speeds (mm/ms), in the order of the last axis of ``speeds``.
@@ -191,8 +192,8 @@ class Activation:
         """Read and validate an activation JSON file."""
         path = Path(path)
         src = str(path)
-        if not path.is_file():
-            raise InputFileError(f"{src}: file not found")
+        if not is_file(path):
+            raise InputFileError(f"{where(src, 'activation')}: file not found")
         try:
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:

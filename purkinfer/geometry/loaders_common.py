@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import GeometryError, InputFileError
+from ..config import is_file
+from ..errors import GeometryError, InputFileError, where
 from ..signals import STANDARD_ELECTRODES
 from ..signals.readers import read_ecg_rows, read_ecg_table  # noqa: F401 -- re-exported (moved to signals)
 from .heart import UNIT_TOLERANCE
@@ -17,8 +18,8 @@ from .heart import UNIT_TOLERANCE
 def require_file(path: Path, field: str) -> Path:
     """``path`` if it is a file, else :class:`InputFileError` naming it and the field it would provide."""
     path = Path(path)
-    if not path.is_file():
-        raise InputFileError(f"{path}: field '{field}': file not found")
+    if not is_file(path):
+        raise InputFileError(f"{where(str(path), field)}: file not found")
     return path
 
 

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import resources
-from ..config import check_keys, number, read_toml
+from ..config import check_keys, number, read_toml, table
 from ..errors import ConfigError, where
 from ..forward.activation import SPEED_NAMES
 from ..infer.priors import parse_ordering
@@ -133,22 +133,30 @@ class Recipe:
                 :func:`~purkinfer.infer.make_sampler` rejects.
         """
         check_keys(data, TOP_KEYS, source, what="table")
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where(source, '<top level>')}: expected the recipe's tables, got {type(data).__name__}")
         recipe = cls(source=source)
-        sampler = dict(data.get("sampler", {}))
-        recipe.sampler = str(sampler.pop("name", "smc-abc"))
+        sampler = table(data, "sampler", source)
+        recipe.sampler = _name(sampler.pop("name", "smc-abc"), source, "sampler.name")
         recipe.sampler_options = sampler
         if "stop" in data:
-            recipe.stop = dict(data["stop"])
-        prior = dict(data.get("prior", {}))
+            recipe.stop = table(data, "stop", source)
+        prior = table(data, "prior", source)
         check_keys(prior, ("speeds", "orderings", "roots", "bundle_delay_ms", "electrodes"), source, prefix="prior.")
         if "electrodes" in prior:
             recipe.electrodes = parse_electrode_prior(prior.pop("electrodes"), source)
         if "bundle_delay_ms" in prior:
             lo, hi = _interval(prior.pop("bundle_delay_ms"), "prior.bundle_delay_ms", source, "ms", low=0.0)
             recipe.bundle_delay_ms = (lo, hi)
-        speeds = dict(prior.pop("speeds", {}))
-        recipe.orderings = list(prior.pop("orderings", []))
-        roots = dict(prior.pop("roots", {}))
+        speeds = table(prior, "speeds", source, "prior.")
+        orderings = prior.pop("orderings", [])
+        if not isinstance(orderings, list) or not all(isinstance(o, str) for o in orderings):
+            raise ConfigError(
+                f"{where(source, 'prior.orderings')}: expected a list of strings such as "
+                f"['endo_dense >= endo_sparse'], got {orderings!r}"
+            )
+        recipe.orderings = list(orderings)
+        roots = table(prior, "roots", source, "prior.")
         for name, value in speeds.items():
             if name not in SPEED_NAMES:
                 raise ConfigError(f"{where(source, 'prior.speeds.' + name)}: unknown speed; expected some of {list(SPEED_NAMES)}")
@@ -156,22 +164,27 @@ class Recipe:
         if not recipe.inferred:
             raise ConfigError(f"{where(source, 'prior.speeds')}: no speed is inferred")
         recipe.roots = parse_root_prior(roots, source)  # one count, or [prior.roots.lv] / [prior.roots.rv]
-        disc = dict(data.get("discrepancy", {"name": "paper-dtw"}))
+        disc = table(data, "discrepancy", source) if "discrepancy" in data else {"name": "paper-dtw"}
         if not isinstance(disc.get("name"), str):
             raise ConfigError(f"{where(source, 'discrepancy.name')}: expected a discrepancy name")
         _check_discrepancy(disc, source, "discrepancy")
         recipe.discrepancy = disc
-        simulator = dict(data.get("simulator", {}))
+        simulator = table(data, "simulator", source)
         check_keys(simulator, SIMULATOR_KEYS, source, prefix="simulator.")
         recipe.simulator = simulator
-        conduction = dict(data.get("conduction", {}))
+        conduction = table(data, "conduction", source)
         check_keys(conduction, ("default",), source, prefix="conduction.")
-        recipe.conduction = str(conduction.get("default", "pk200"))
-        demo = dict(data.get("demo", {}))
+        recipe.conduction = _name(conduction.get("default", "pk200"), source, "conduction.default")
+        demo = table(data, "demo", source)
         check_keys(demo, DEMO_KEYS, source, prefix="demo.")
         recipe.demo = demo
         recipe.seed = number(data.get("seed", 0), source, "seed", integer=True, low=0)
-        recipe.make_sampler()  # validates the sampler name, its options and the stop rule
+        try:
+            recipe.make_sampler()  # validates the sampler name, its options and the stop rule
+        except ConfigError as exc:  # the sampler's own checks name the sampler, not the file
+            if source in str(exc):
+                raise
+            raise ConfigError(f"{source}: {exc}") from None
         for text in recipe.orderings:
             parse_ordering(text, list(recipe.inferred), source)
         return recipe
@@ -190,6 +203,13 @@ def _check_discrepancy(spec: dict, source: str, field_name: str) -> None:
         if not isinstance(term, dict):
             raise ConfigError(f"{where(source, f'{field_name}.terms[{k}]')}: expected a table")
         _check_discrepancy(term, source, f"{field_name}.terms[{k}]")
+
+
+def _name(value, source: str, field_name: str) -> str:
+    """A non-empty string setting (a sampler or configuration name)."""
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where(source, field_name)}: expected a name (a non-empty string), got {value!r}")
+    return value
 
 
 def _interval(value, field_name, source, unit, low=None):

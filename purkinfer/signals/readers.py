@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ECGError, InputFileError
+from ..config import is_file
+from ..errors import ECGError, InputFileError, where
 from .ecg import ECG, canonical_lead
 
 __all__ = ["read_ecg_record", "read_ecg_rows", "read_ecg_table", "read_wfdb"]
@@ -40,8 +41,8 @@ _WFDB_ALIASES = {"mlii": "II", "mli": "I", "mliii": "III", "d1": "I", "d2": "II"
 
 def _require_file(path: Path, field: str) -> Path:
     path = Path(path)
-    if not path.is_file():
-        raise InputFileError(f"{path}: field '{field}': file not found")
+    if not is_file(path):
+        raise InputFileError(f"{where(str(path), field)}: file not found")
     return path
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ... import resources
-from ...config import check_keys, number
+from ...config import check_keys, is_dir, is_file, number
 from ...errors import ConfigError, where
 from ..distributed import CLUSTER_KEYS
 
@@ -72,7 +72,7 @@ class Job:
 
 def _digest(path) -> str | None:
     """SHA-256 of a file's bytes (None for names that are not files, e.g. ``synthetic:3``)."""
-    if path is None or not Path(path).is_file():
+    if path is None or not is_file(path):
         return None
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
@@ -119,7 +119,7 @@ def _subject_spec(spec: str, base: Path, source: str, field_name: str) -> tuple[
             )
         return spec, _label(spec)
     path = (base / spec).expanduser()
-    if path.is_file():
+    if is_file(path):
         if path.suffix != ".toml":
             raise ConfigError(
                 f"{where(source, field_name)}: {path} is not a subject TOML "
@@ -127,7 +127,7 @@ def _subject_spec(spec: str, base: Path, source: str, field_name: str) -> tuple[
             )
         name = read_subject_toml(path)["name"]
         return str(path.resolve()), _label(name)
-    if path.is_dir():
+    if is_dir(path):
         return str(path.resolve()), _label(path.name)
     shipped = subject_tomls()
     if spec in shipped:
@@ -143,7 +143,7 @@ def _resource(kind: str, spec: str, base: Path, source: str, field_name: str) ->
     """A recipe or conduction spec: an absolute path (relative to the cohort folder) or a
     shipped name; anything else is an error naming the cohort source and the field."""
     path = (base / spec).expanduser()
-    if path.is_file():
+    if is_file(path):
         return str(path.resolve())
     if spec in resources.shipped(kind):
         return spec
@@ -158,7 +158,7 @@ def _target(spec, base: Path, source: str, field_name: str) -> str | None:
     if spec is None:
         return None
     path = (base / _string(spec, source, field_name)).expanduser()
-    if not path.is_file():
+    if not is_file(path):
         raise ConfigError(f"{where(source, field_name)}: target ECG {path} not found")
     return str(path.resolve())
 

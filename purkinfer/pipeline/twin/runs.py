@@ -60,7 +60,7 @@ def write_run(path: Path, run: dict) -> None:
 def read_run(path: Path) -> dict:
     """The dict :func:`write_run` wrote (``domain`` left for the caller); a file without
     ``rv_ratio`` holds a one-factor run (ratio 1)."""
-    with np.load(path) as z:
+    with np.load(path, allow_pickle=False) as z:
         run = {k: z[k].item() for k in _RUN_SCALARS if k != "rv_ratio"}
         run["rv_ratio"] = z["rv_ratio"].item() if "rv_ratio" in z else 1.0
         run.update(
@@ -117,7 +117,7 @@ def read_configuration(out: Path, name: str) -> ConfigurationResult | None:
     if not (folder / "result.json").is_file():
         return None
     metrics = json.loads((folder / "result.json").read_text())
-    with np.load(folder / "lat.npz") as z:
+    with np.load(folder / "lat.npz", allow_pickle=False) as z:
         lat, plat = z["lat"], z["purkinje_lat"]
     return ConfigurationResult(name, metrics, ECG.from_csv(folder / "ecg.csv"), lat, plat if plat.size else None)
 
