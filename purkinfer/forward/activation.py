@@ -197,7 +197,9 @@ class Activation:
         try:
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputFileError(f"{src}: not valid JSON ({exc})") from None
+            raise InputFileError(f"{where(src, 'activation')}: not valid JSON ({exc})") from None
+        except (OSError, RecursionError) as exc:  # unreadable, or nested deeper than the parser goes
+            raise InputFileError(f"{where(src, 'activation')}: cannot read ({type(exc).__name__}: {exc})") from None
         return cls.from_dict(data, src, need_speeds=need_speeds)
 
 

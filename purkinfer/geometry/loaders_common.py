@@ -143,6 +143,8 @@ def read_vtx(path: str | Path, n_nodes: int | None = None) -> np.ndarray:
         idx = np.array([int(line.split()[0]) for line in body], dtype=np.int64)
     except ValueError:
         raise InputFileError(f"{path}: field 'vtx': non-integer node index") from None
+    except OverflowError:
+        raise GeometryError(f"{path}: field 'vtx': node index too large for a 64-bit integer") from None
     if len(idx) != n:
         raise GeometryError(f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}")
     if n_nodes is not None and idx.size and (idx.min() < 0 or idx.max() >= n_nodes):

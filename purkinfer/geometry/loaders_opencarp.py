@@ -89,10 +89,18 @@ def read_elem(path: str | Path) -> tuple[list[tuple[str, np.ndarray]], np.ndarra
             ids = [int(w) for w in words[1:]]
         except ValueError:
             raise InputFileError(f"{path}: field 'elem': element {i}: non-integer index") from None
+        bad = [v for v in ids[:k] if not 0 <= v < 2**63] + [v for v in ids[k:] if not -(2**63) <= v < 2**63]
+        if bad:
+            raise GeometryError(
+                f"{path}: field 'elem': element {i} has node index or tag {bad[0]}; expected 0-based node indices "
+                "(and a tag) within 64-bit integers"
+            )
         rows.setdefault(name, []).append(ids[:k])
         rows_index.setdefault(name, []).append(i)
         if len(ids) == k + 1:
             tags[i] = ids[k]
+    if not rows:
+        raise GeometryError(f"{path}: field 'elem': no elements")
     blocks = [(name, np.asarray(v, dtype=np.int64)) for name, v in rows.items()]
     order = np.concatenate([np.asarray(rows_index[name], dtype=np.int64) for name, _ in blocks])
     return blocks, tags, order
@@ -102,6 +110,8 @@ def read_lon(path: str | Path, n_elements: int) -> tuple[np.ndarray, np.ndarray 
     """Per-element fibres (E, 3) and sheets (E, 3) or None, in file order."""
     path = Path(path)
     lines = read_lines(path, "lon")
+    if not lines:
+        raise GeometryError(f"{path}: field 'lon': empty file; expected one row of 3 or 6 numbers per element")
     first = lines[0].split()
     body = lines[1:] if len(first) == 1 else lines
     if len(first) == 1 and first[0] not in ("1", "2"):

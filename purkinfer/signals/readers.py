@@ -46,6 +46,20 @@ def _require_file(path: Path, field: str) -> Path:
     return path
 
 
+def _text_lines(path: Path, field: str) -> list[str]:
+    """The lines of a UTF-8 text file (a BOM is dropped); :class:`InputFileError` naming ``path`` and
+    ``field`` for a file in another encoding, binary or unreadable."""
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputFileError(f"{where(str(path), field)}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise InputFileError(f"{where(str(path), field)}: cannot read ({exc.strerror or exc})") from None
+    if "\x00" in text:
+        raise InputFileError(f"{where(str(path), field)}: not a text file (it holds NUL bytes)")
+    return text.splitlines()
+
+
 def read_ecg_rows(path: Path, leads: Sequence[str], sampling_hz: float) -> ECG:
     """Headerless CSV with one row per lead (in the order ``leads``) and one column per sample.
 
@@ -80,8 +94,7 @@ def read_ecg_table(
     path = _require_file(path, "ecg")
     if time_unit not in ("ms", "s"):
         raise ECGError(f"{path}: field 'time_unit': expected 'ms' or 's', got {time_unit!r}")
-    with open(path, newline="") as fh:
-        rows = [row for row in csv.reader(fh) if row]
+    rows = [row for row in csv.reader(_text_lines(path, "ecg")) if row]
     if not rows:
         raise ECGError(f"{path}: field 'ecg': empty file")
     header = [name.strip() for name in rows[0]]
@@ -204,8 +217,7 @@ def read_ecg_record(path: str | Path, leads: Sequence[str] | None = None) -> ECG
         return read_wfdb(path, leads)
     if suffix == ".csv":
         _require_file(path, "ecg")
-        with open(path, newline="") as fh:
-            header = [name.strip() for name in next(csv.reader(fh), [])]
+        header = [name.strip() for name in next(csv.reader(_text_lines(path, "header")), [])]
         time = [name for name in header if name.lower() in TIME_COLUMNS]
         if not time:
             raise ECGError(
