@@ -26,6 +26,11 @@ CLINICAL_LAYOUT: tuple[tuple[str, ...], ...] = (
 )
 
 
+def _plain_text(text) -> str:
+    """``text`` with every ``$`` escaped, so matplotlib draws it as written instead of as mathtext."""
+    return str(text).replace("$", r"\$")
+
+
 def plot_ecgs(
     ecgs: ECG | Sequence[ECG],
     labels: Sequence[str] | None = None,
@@ -56,6 +61,9 @@ def plot_ecgs(
     if not ecgs:
         raise ECGError(f"{where(None, 'ecgs')}: expected at least one ECG")
     labels = list(labels) if labels is not None else [f"ECG {i + 1}" for i in range(len(ecgs))]
+    # labels and titles carry subject names: text, never matplotlib mathtext (a lone "$" would not parse)
+    labels = [_plain_text(label) for label in labels]
+    title = _plain_text(title) if title else title
     if len(labels) != len(ecgs):
         raise ECGError(f"{where(None, 'labels')}: {len(labels)} labels for {len(ecgs)} ECGs")
     path = Path(path)
