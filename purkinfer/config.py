@@ -19,7 +19,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["check_keys", "check_schema", "is_dir", "is_file", "number", "read_toml", "table", "tomllib"]
+__all__ = ["check_keys", "check_schema", "finite", "is_dir", "is_file", "number", "read_toml", "table", "tomllib"]
 
 
 def read_toml(path: str | Path, what: str) -> dict:
@@ -107,7 +107,7 @@ def number(
     if value is None and allow_none:
         return None
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    ok = ok and _finite(value) and (not integer or float(value) == int(value))
+    ok = ok and finite(value) and (not integer or float(value) == int(value))
     ok = ok and (not positive or value > 0)
     ok = ok and (low is None or value >= low) and (high is None or value <= high)
     if not ok:
@@ -118,7 +118,7 @@ def number(
     return int(value) if integer else float(value)
 
 
-def _finite(value) -> bool:
+def finite(value) -> bool:
     """True for a finite float or an int a float can hold (TOML and JSON integers have no bound)."""
     try:
         return math.isfinite(value)

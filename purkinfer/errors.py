@@ -43,8 +43,8 @@ def where(source: str | None, field: str) -> str:
 
 
 def printable(text: str) -> str:
-    """``text`` with control, line and paragraph separator characters written as ``\\x..`` /
-    ``\\u....`` escapes (everything else unchanged)."""
+    """``text`` with control, line and paragraph separator characters written as Python escapes
+    (everything else unchanged)."""
     import unicodedata
 
     if text.isprintable():

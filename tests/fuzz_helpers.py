@@ -25,12 +25,12 @@ from hypothesis import strategies as st
 
 from purkinfer.errors import PurkinferError
 
-_COMMON = dict(
-    deadline=None,
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
-)
+_COMMON = {
+    "deadline": None,
+    "derandomize": True,
+    "database": None,
+    "suppress_health_check": [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
+}
 settings.register_profile("fuzz", max_examples=150, **_COMMON)
 settings.register_profile("fuzz-slow", max_examples=3000, **_COMMON)
 
@@ -317,7 +317,9 @@ def _get(data, path):
 def corrupted_bytes(draw, valid: bytes):
     """``valid`` bytes truncated, with bytes flipped, inserted or deleted, re-encoded (latin-1,
     UTF-16, UTF-8 BOM), or replaced by random bytes."""
-    kind = draw(st.sampled_from(["truncate", "flip", "insert", "delete", "latin-1", "utf-16", "bom", "random", "empty", "repeat"]))
+    kind = draw(
+        st.sampled_from(["truncate", "flip", "insert", "delete", "latin-1", "utf-16", "bom", "random", "empty", "repeat"])
+    )
     n = len(valid)
     if kind == "truncate":
         return valid[: draw(st.integers(0, max(n - 1, 0)))]

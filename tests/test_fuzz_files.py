@@ -105,7 +105,13 @@ def wfdb_record(tmp_path):
     t = np.arange(200) / 500.0
     signal = np.stack([np.sin(2 * np.pi * 3 * t), np.cos(2 * np.pi * 3 * t), 0.5 * np.sin(2 * np.pi * 5 * t)], 1)
     wfdb.wrsamp(
-        "rec", fs=500, units=["mV", "mV", "mV"], sig_name=["i", "ii", "v1"], p_signal=signal, fmt=["16"] * 3, write_dir=str(tmp_path)
+        "rec",
+        fs=500,
+        units=["mV", "mV", "mV"],
+        sig_name=["i", "ii", "v1"],
+        p_signal=signal,
+        fmt=["16"] * 3,
+        write_dir=str(tmp_path),
     )
     return tmp_path / "rec.hea"
 
@@ -173,9 +179,9 @@ def test_fuzzed_opencarp_mesh(tmp_path, profile, part):
         # (the field completion after it needs a ventricle-shaped mesh, which a fuzz case is not)
         nodes = read_pts(tmp_path / "box.pts")
         blocks, tags, order = read_elem(tmp_path / "box.elem")
-        fibres, sheets = read_lon(tmp_path / "box.lon", len(tags))
+        fibres, _ = read_lon(tmp_path / "box.lon", len(tags))
         lv = read_vtx(tmp_path / "lv.vtx", len(nodes))
-        tets, parent, _ = to_tetrahedra(nodes * 1e-3, blocks, str(tmp_path / "box.elem"))
+        tets, _, _ = to_tetrahedra(nodes * 1e-3, blocks, str(tmp_path / "box.elem"))
         assert np.isfinite(nodes).all() and np.isfinite(fibres).all() and len(order) == len(tags) == len(fibres)
         assert tets.min() >= 0 and tets.max() < len(nodes) and lv.max() < len(nodes)
         return tets

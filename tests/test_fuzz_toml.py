@@ -4,10 +4,10 @@ one PurkinferError naming the file and the field; an unknown key is never accept
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 from fuzz_helpers import (
     ELECTRODES,
     PROFILES,
@@ -143,7 +143,9 @@ def test_fuzzed_full_network(tmp_path, profile):
 @pytest.fixture
 def cohort_folder(tmp_path):
     (tmp_path / "qrs.csv").write_text("time_ms,I\n0,0\n1,1\n")
-    (tmp_path / "tiny.toml").write_text(dump_toml({"sampler": {"name": "smc-abc", "particles": 8}, "stop": {"max_simulations": 30}}))
+    (tmp_path / "tiny.toml").write_text(
+        dump_toml({"sampler": {"name": "smc-abc", "particles": 8}, "stop": {"max_simulations": 30}})
+    )
     return tmp_path
 
 

@@ -46,7 +46,14 @@ def test_inference_resume_refuses_a_planted_checkpoint(tmp_path):
     ckpt, marker = tmp_path / "checkpoint.pt", tmp_path / "marker"
     plant(ckpt, marker, {"format": FORMAT, "identity": {}})
     with pytest.raises(InputFileError, match="refused") as err:
-        run(line_problem()[0], make_sampler("smc-abc", {"particles": 20, "stop": {"max_iterations": 1}}), seed=1, checkpoint=ckpt, resume=True, progress="off")
+        run(
+            line_problem()[0],
+            make_sampler("smc-abc", {"particles": 20, "stop": {"max_iterations": 1}}),
+            seed=1,
+            checkpoint=ckpt,
+            resume=True,
+            progress="off",
+        )
     assert str(ckpt) in str(err.value) and "\n" not in str(err.value)
     assert not marker.exists()
 
@@ -81,7 +88,7 @@ def test_monodomain_checkpoint_is_plain_data(tmp_path, monkeypatch):
 
 
 # ---------------------------------------------------------------------------------- names as text
-EVIL = '<script>alert("x")</script> $(touch {tmp}/pwned-dollar); `touch {tmp}/pwned-tick` | rm -rf ~ && echo \'q\' $HOME %s {{}}'
+EVIL = "<script>alert(\"x\")</script> $(touch {tmp}/pwned-dollar); `touch {tmp}/pwned-tick` | rm -rf ~ && echo 'q' $HOME %s {{}}"
 
 
 @pytest.fixture
@@ -114,8 +121,28 @@ def test_subject_name_with_markup_and_shell_text_is_written_verbatim(evil_subjec
     assert main(["info", str(folder / "evil.toml"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["name"] == name
     params = folder / "params.json"
-    params.write_text(json.dumps({"speeds": dict(fibre=0.6, sheet=0.4, normal=0.3, endo_dense=1.5, endo_sparse=1.0), "roots": [{"node": 0, "time": 0.0}]}))
-    code = main(["simulate", str(folder / "evil.toml"), "--params", str(params), "--out", str(folder / "out"), "--duration-ms", "20", "--backend", "torch"])
+    params.write_text(
+        json.dumps(
+            {
+                "speeds": {"fibre": 0.6, "sheet": 0.4, "normal": 0.3, "endo_dense": 1.5, "endo_sparse": 1.0},
+                "roots": [{"node": 0, "time": 0.0}],
+            }
+        )
+    )
+    code = main(
+        [
+            "simulate",
+            str(folder / "evil.toml"),
+            "--params",
+            str(params),
+            "--out",
+            str(folder / "out"),
+            "--duration-ms",
+            "20",
+            "--backend",
+            "torch",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     summary = json.loads((folder / "out" / "summary.json").read_text())

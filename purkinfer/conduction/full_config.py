@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from ..config import check_keys, read_toml
+from ..config import check_keys, finite, read_toml
 from ..errors import ConfigError
 
 COSTS = ("length", "lat")
@@ -95,6 +95,8 @@ class FullNetworkConfig:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(f"{src}: field '{key}': expected a number, got {value!r}")
+            if not finite(value):
+                raise ConfigError(f"{src}: field '{key}': expected a finite number, got {value!r}")
             if kind is int and (not float(value).is_integer()):
                 raise ConfigError(f"{src}: field '{key}': expected an integer, got {value!r}")
             value = kind(value)
@@ -107,7 +109,7 @@ class FullNetworkConfig:
         if reach is not None:
             if isinstance(reach, bool) or not isinstance(reach, (int, float)):
                 raise ConfigError(f"{src}: field 'active_branch_length_mm': expected a number, got {reach!r}")
-            if not (math.isfinite(reach) and reach > 0):
+            if not (finite(reach) and reach > 0):
                 raise ConfigError(
                     f"{src}: field 'active_branch_length_mm': expected a positive finite length (mm), got {reach!r}"
                 )

@@ -18,7 +18,6 @@ e.g. ``"electrodes": {"electrode_dx_mm": 15.0, "electrode_dz_mm": -10.0}``.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import is_file
+from ..config import finite, is_file
 from ..errors import ConfigError, InputFileError, where
 
 #: The Eikonal's conduction speeds (mm/ms), in the order of the last axis of ``speeds``.
@@ -145,7 +144,7 @@ class Activation:
                     f"parameter; expected some of {list(ELECTRODE_PARAMS[:6])} or "
                     "electrode_V<i>_d<x|y|z>_mm"
                 )
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not finite(v):
                 unit = "degrees" if name.endswith("_deg") else "mm"
                 raise ConfigError(f"{where(source, 'electrodes.' + name)}: expected a finite number ({unit}), got {v!r}")
         speeds = data.get("speeds", {})
@@ -160,7 +159,7 @@ class Activation:
                 f"{extra}"
             )
         for name, v in speeds.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not finite(v) or v <= 0:
                 raise ConfigError(f"{where(source, 'speeds.' + name)}: expected a positive number (mm/ms), got {v!r}")
         roots = data.get("roots")
         if not isinstance(roots, list) or not roots:
@@ -177,9 +176,9 @@ class Activation:
             if not isinstance(root, dict) or set(root) != {"node", "time"}:
                 raise ConfigError(f"{where(source, key)}: expected an object with exactly 'node' and 'time', got {root!r}")
             node, t = root["node"], root["time"]
-            if isinstance(node, bool) or not isinstance(node, int) or node < 0:
+            if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node < 2**63:
                 raise ConfigError(f"{where(source, key + '.node')}: expected a non-negative integer node index, got {node!r}")
-            if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+            if isinstance(t, bool) or not isinstance(t, (int, float)) or not finite(t):
                 raise ConfigError(f"{where(source, key + '.time')}: expected a finite number (ms), got {t!r}")
             nodes.append(node)
             times.append(float(t))

@@ -247,7 +247,8 @@ def _load_checkpoint(path: Path, signature: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ConfigError(
-            f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({first}); delete it to start the run afresh"
+            f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({first}); "
+            "delete it to start the run afresh"
         ) from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise ConfigError(
