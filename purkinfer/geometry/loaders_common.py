@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import GeometryError, InputFileError
+from ..config import is_file
+from ..errors import GeometryError, InputFileError, where
 from ..signals import STANDARD_ELECTRODES
 from ..signals.readers import read_ecg_rows, read_ecg_table  # noqa: F401 -- re-exported (moved to signals)
 from .heart import UNIT_TOLERANCE
@@ -17,8 +18,8 @@ from .heart import UNIT_TOLERANCE
 def require_file(path: Path, field: str) -> Path:
     """``path`` if it is a file, else :class:`InputFileError` naming it and the field it would provide."""
     path = Path(path)
-    if not path.is_file():
-        raise InputFileError(f"{path}: field '{field}': file not found")
+    if not is_file(path):
+        raise InputFileError(f"{where(str(path), field)}: file not found")
     return path
 
 
@@ -142,6 +143,8 @@ def read_vtx(path: str | Path, n_nodes: int | None = None) -> np.ndarray:
         idx = np.array([int(line.split()[0]) for line in body], dtype=np.int64)
     except ValueError:
         raise InputFileError(f"{path}: field 'vtx': non-integer node index") from None
+    except OverflowError:
+        raise GeometryError(f"{path}: field 'vtx': node index too large for a 64-bit integer") from None
     if len(idx) != n:
         raise GeometryError(f"{path}: field 'vtx': header says {n} vertices, the file lists {len(idx)}")
     if n_nodes is not None and idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
