@@ -53,13 +53,13 @@ import torch
 from ..errors import ConfigError, SimulationError, where
 from ..threads import thread_limits
 from .cells import get_cell_model
-from .cells.base import CellModel
+from .cells.base import CellModel, stable_step, stiffest_rate
 from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, csr_tensor, pcg, stiffness_matrix
 from .purkinje import PurkinjeDomain
 from .solver import SMALL_GRID_CELLS
 from .stimuli import Stimulus, StimulusSchedule
-from .timeloop import digest, time_loop
+from .timeloop import digest, numerical_fault, round_down, time_loop
 
 #: Paper §2.7 defaults.
 R_PMJ = 500.0  # kΩ
@@ -311,6 +311,7 @@ class CoupledSolver:
         k = sp.block_diag(blocks, format="csr")
         j = self._injection_matrix()  # µA per mV: I_pmj = J V
         self.explicit_amplification = 1.0
+        self._pmj_blocks = []
         if coupling == "implicit":
             system = sp.diags(cap) + self.dt * (k - j)
             self._J = None
@@ -368,17 +369,59 @@ class CoupledSolver:
             rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
         return sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
 
-    def _check_explicit_stability(self, j: sp.csr_matrix, jd: sp.csr_matrix, cap: np.ndarray) -> None:
+    def _coupling_blocks(self, j: sp.csr_matrix, jd: sp.csr_matrix, cap: np.ndarray) -> list:
+        """Per PMJ: (C, J, diag part of J) dense on its (N+1) cells (terminal first)."""
         links, nt = self.links, self.n_tissue
-        worst, worst_k = 0.0, -1
+        blocks = []
         for kk in range(links.n):
             idx = np.concatenate([[nt + links.terminal[kk]], links.cells_of(kk)])
-            jb, jdb = j[idx][:, idx].toarray(), jd[idx][:, idx].toarray()
-            lhs = np.diag(cap[idx]) - self.dt * jdb
-            rhs = np.diag(cap[idx]) + self.dt * (jb - jdb)
+            blocks.append((cap[idx], j[idx][:, idx].toarray(), jd[idx][:, idx].toarray()))
+        return blocks
+
+    def _amplification(self, dt: float) -> tuple[float, int]:
+        """Largest modulus of the PMJ update's eigenvalues at ``dt`` over the PMJs, and its PMJ."""
+        worst, worst_k = 0.0, -1
+        for kk, (c, jb, jdb) in enumerate(self._pmj_blocks):
+            lhs = np.diag(c) - dt * jdb
+            rhs = np.diag(c) + dt * (jb - jdb)
             amp = float(np.abs(np.linalg.eigvals(np.linalg.solve(lhs, rhs))).max())
             if amp > worst:
                 worst, worst_k = amp, kk
+        return worst, worst_k
+
+    def coupling_dt_limit(self) -> float:
+        """The largest dt (ms) at which the PMJ current's explicit part is stable (``inf`` for the
+        implicit coupling or without PMJs).
+
+        Explicit: the update of a PMJ block is ``I + dt·C⁻¹J``; an eigenvalue ``μ`` of ``C⁻¹J``
+        keeps ``|1 + dt·μ| ≤ 1`` exactly while ``dt ≤ −2·Re μ / |μ|²``, so the limit is that bound's
+        minimum over the blocks' eigenvalues. Semi-implicit: ``(C − dt·diag J)⁻¹(C + dt·(J − diag J))``
+        is not linear in dt; the limit is found by bisection on the amplification (to 0.1 %).
+        """
+        if self.coupling == "implicit" or not self.links.n:
+            return math.inf
+        if self.coupling == "explicit":
+            limit = math.inf
+            for c, jb, _jdb in self._pmj_blocks:
+                mu = np.linalg.eigvals(jb / c[:, None])
+                mu = mu[np.abs(mu) > 1e-12 * max(1.0, float(np.abs(mu).max()))]
+                if mu.size:
+                    limit = min(limit, float(np.min(np.maximum(-2.0 * mu.real, 0.0) / np.abs(mu) ** 2)))
+            return limit
+        lo, hi = 0.0, self.dt
+        while self._amplification(hi)[0] <= 1.0 + 1e-9:
+            lo, hi = hi, 2.0 * hi
+            if hi > 1e6:
+                return math.inf
+        while hi - lo > 1e-3 * hi:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if self._amplification(mid)[0] <= 1.0 + 1e-9 else (lo, mid)
+        return lo
+
+    def _check_explicit_stability(self, j: sp.csr_matrix, jd: sp.csr_matrix, cap: np.ndarray) -> None:
+        links = self.links
+        self._pmj_blocks = self._coupling_blocks(j, jd, cap)
+        worst, worst_k = self._amplification(self.dt)
         self.explicit_amplification = worst
         if worst > 1.0 + 1e-9:
             other = (
@@ -386,10 +429,12 @@ class CoupledSolver:
                 if self.coupling == "explicit"
                 else "coupling='implicit' with pmj_current='conservative'"
             )
+            limit = self.coupling_dt_limit()
             raise UnstableCouplingError(
                 f"{where('CoupledSolver', 'dt')}: the {self.coupling} PMJ current is unstable at dt={self.dt} ms "
                 f"(amplification {worst:.3g} > 1 at PMJ {worst_k}, R={links.r_pmj[worst_k]:g} kΩ, "
-                f"N={links.n_pmj[worst_k]}); use a smaller dt, a larger R_PMJ or {other}"
+                f"N={links.n_pmj[worst_k]}; the largest stable dt is {round_down(limit):.3g} ms); "
+                f"use a smaller dt, a larger R_PMJ or {other}"
             )
 
     # ------------------------------------------------------------------ diffusion
@@ -405,19 +450,73 @@ class CoupledSolver:
     # ------------------------------------------------------------------ run
     def _locate(self, i: int) -> str:
         if i < self.n_tissue:
-            return f"tissue cell {i} (centre {self.grid.centres[i].round(3).tolist()} mm)"
+            return f"tissue cell {i} (grid index {self.grid.ijk[i].tolist()}, centre {self.grid.centres[i].round(3).tolist()} mm)"
         e = i - self.n_tissue
-        return f"Purkinje element {e} (at {self.purkinje.points[e].round(3).tolist()} mm)"
+        node = int(self.purkinje.network_node[e]) if e < len(self.purkinje.network_node) else -1
+        at = f", network node {node}" if node >= 0 else ""
+        return f"Purkinje element {e} (at {self.purkinje.points[e].round(3).tolist()} mm{at})"
 
-    def _check_v(self, v: torch.Tensor, t0: float, t1: float, stage: str) -> None:
-        bad = ~(v.abs() <= self.v_bound)
-        if bool(bad.any()):
-            i = int(torch.nonzero(bad)[0])
-            raise SimulationError(
-                f"{where('CoupledSolver', 'V')}: simulation diverged between t={t0:.3f} and t={t1:.3f} ms at "
-                f"{self._locate(i)}, V={float(v[i]):.4g} mV, after {stage}; reduce dt or check the "
-                "conductivities, PMJ resistances, stimuli and state"
-            )
+    def _check_states(self, st, spk, v: torch.Tensor, t0: float, t1: float, stage: str, before, stims) -> None:
+        """Raise :class:`NumericalFault` when a tissue or Purkinje state has a non-finite entry or
+        the potentials ``v`` (n_t + n_p) leave ±``v_bound`` mV: the first such cell (tissue first),
+        its variable and the largest stable step estimated at ``before`` = (tissue, Purkinje) states
+        the step started from (see :meth:`stable_dt`)."""
+        nt = self.n_tissue
+        ok = (v.abs() <= self.v_bound).all() & torch.isfinite(st).all() & torch.isfinite(spk).all()
+        if bool(ok):
+            return
+        found = None
+        for off, model, state, vd in ((0, self.tissue_model, st, v[:nt]), (nt, self.purkinje_model, spk, v[nt:])):
+            bad = ~torch.isfinite(state)
+            bad_v = ~(vd.abs() <= self.v_bound)
+            cells = bad.any(0) | bad_v
+            if bool(cells.any()):
+                c = int(torch.nonzero(cells)[0])
+                if bool(bad_v[c]):
+                    found = (off + c, "V", float(vd[c]), " mV", model)
+                else:
+                    row = int(torch.nonzero(bad[:, c])[0])
+                    name = model.state_names[row]
+                    found = (off + c, "V" if row == model.v_index else name, float(state[row, c]), "", model)
+                break
+        i, var, value, unit, model = found
+        est, limiter = self.stable_dt(before, stims)
+        raise numerical_fault(
+            "CoupledSolver",
+            t0=t0,
+            t1=t1,
+            cell=i,
+            place=self._locate(i),
+            variable=var if var != "V" else "V",
+            value=value,
+            unit=" mV" if var == "V" else unit,
+            stage=stage,
+            dt=self.dt,
+            stable_dt=est,
+            limiter=f"{limiter}; {model.name} at the fault",
+        )
+
+    def stable_dt(self, states, stims=(0.0, 0.0)) -> tuple[float, str]:
+        """The largest stable time step (ms) estimated at ``states`` = (tissue (S_t, n_t), Purkinje
+        (S_p, n_p)), and what sets it: the smaller of each cell model's forward-Euler bound
+        ``2 / max |∂F_x/∂x|`` (:func:`~purkinfer.monodomain.cells.base.stiffest_rate`, over the cells
+        whose state is finite and within ±``v_bound``) and the PMJ coupling's limit
+        (:meth:`coupling_dt_limit`); the implicit diffusion is unconditionally stable."""
+        best, why = self.coupling_dt_limit(), "the PMJ coupling"
+        for label, model, state, stim, place in (
+            ("tissue", self.tissue_model, states[0], stims[0], "tissue cell"),
+            ("Purkinje", self.purkinje_model, states[1], stims[1], "Purkinje element"),
+        ):
+            if state.shape[1] == 0:
+                continue
+            sane = torch.isfinite(state).all(0) & (state[model.v_index].abs() <= self.v_bound)
+            rate, row = stiffest_rate(model, state, stim, self.dt, sane)
+            c = int(rate.argmax())
+            est = stable_step(float(rate[c]))
+            if est < best:
+                name = model.state_names[int(row[c])]
+                best, why = est, f"set by {name} of {place} {c}, |dF/d{name}| = {float(rate[c]):.3g}/ms"
+        return best, why if math.isfinite(best) else "no stiff rate"
 
     def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Resting states ``(tissue (S_t, n_t), Purkinje (S_p, n_p))`` of the two cell models, in the
@@ -519,16 +618,19 @@ class _CoupledRun:
         nt, dt, thr = sv.n_tissue, sv.dt, sv.threshold
         t = k * dt
         t0 = time.perf_counter()
-        self.st = sv._step_t(self.st, sv.schedule_t.current(t), dt)
-        self.spk = sv._step_p(self.spk, sv.schedule_p.current(t), dt)
+        before = (self.st, self.spk)  # the step returns new tensors: these stay the states it started from
+        stims = (sv.schedule_t.current(t), sv.schedule_p.current(t))
+        self.st = sv._step_t(self.st, stims[0], dt)
+        self.spk = sv._step_p(self.spk, stims[1], dt)
         vstar = torch.cat([self.st[vt].to(torch.float64), self.spk[vp].to(torch.float64)])
         t1 = time.perf_counter()
-        sv._check_v(vstar, t, t + dt, "the ionic step")
+        sv._check_states(self.st, self.spk, vstar, t, t + dt, "the ionic step", before, stims)
         b = sv._cap * vstar
         if sv._J is not None:
             b = b + dt * sv._J(vstar)
         v_new, it = sv._pcg(b, vstar)
-        sv._check_v(v_new, t, t + dt, "diffusion and PMJ coupling")
+        if not bool((v_new.abs() <= sv.v_bound).all()):
+            sv._check_states(self.st, self.spk, v_new, t, t + dt, "diffusion and PMJ coupling", before, stims)
         self.st[vt] = v_new[:nt].to(self.st.dtype)
         self.spk[vp] = v_new[nt:].to(self.spk.dtype)
         v = self.v

@@ -35,11 +35,11 @@ import torch
 
 from ..errors import ConfigError, SimulationError, where
 from ..threads import thread_limits
-from .cells.base import CellModel
+from .cells.base import CellModel, stable_step, stiffest_rate
 from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator, csr_tensor, pcg
 from .stimuli import Stimulus, StimulusSchedule
-from .timeloop import digest, time_loop
+from .timeloop import digest, numerical_fault, time_loop
 
 #: Below this many cells a CPU run keeps one thread: OpenMP synchronisation outweighs the work.
 SMALL_GRID_CELLS = 20000
@@ -222,15 +222,57 @@ class MonodomainSolver:
             bad_diff, bad_ion = bad_diff | bd, bad_ion | bi
         return new, act_new, bad_diff, bad_ion
 
-    def _check_v(self, v: torch.Tensor, t0: float, t1: float, stage: str) -> None:
-        bad = ~(v.abs() <= self.v_bound)
-        if bool(bad.any()):
-            cell = int(torch.nonzero(bad)[0])
-            raise SimulationError(
-                f"{where(self.model.name, 'V')}: simulation diverged between t={t0:.3f} and t={t1:.3f} ms "
-                f"at cell {cell} (centre {self.grid.centres[cell].round(3).tolist()} mm, V={float(v[cell]):.4g} mV, "
-                f"after {stage}); reduce dt or check the conductivities, stimulus and state"
-            )
+    def _check_state(self, state: torch.Tensor, t0: float, t1: float, stage: str, before: torch.Tensor, i_stim) -> None:
+        """Raise :class:`NumericalFault` when ``state`` (S, n) has a non-finite entry or V beyond
+        ±``v_bound`` mV: the first such cell (lowest index), its variable (V first, else the first
+        non-finite row) and the largest stable step estimated at ``before`` (the state the step
+        started from; cells already faulty there are left out), see :meth:`stable_dt`."""
+        vi = self.model.v_index
+        bad = ~torch.isfinite(state)
+        bad[vi] |= ~(state[vi].abs() <= self.v_bound)
+        cells = bad.any(0)
+        if not bool(cells.any()):
+            return
+        c = int(torch.nonzero(cells)[0])
+        row = vi if bool(bad[vi, c]) else int(torch.nonzero(bad[:, c])[0])
+        sane = torch.isfinite(before).all(0) & (before[vi].abs() <= self.v_bound)
+        est, limiter = self.stable_dt(before, i_stim, sane)
+        name = self.model.state_names[row] if row < len(self.model.state_names) else f"row {row}"
+        ijk = self.grid.ijk[c].tolist()
+        raise numerical_fault(
+            self.model.name,
+            t0=t0,
+            t1=t1,
+            cell=c,
+            place=f"cell {c} (grid index {ijk}, centre {self.grid.centres[c].round(3).tolist()} mm)",
+            variable="V" if row == vi else name,
+            value=float(state[row, c]),
+            unit=" mV" if row == vi else "",
+            stage=stage,
+            dt=self.dt,
+            stable_dt=est,
+            limiter=limiter,
+        )
+
+    def stable_dt(self, state: torch.Tensor, i_stim=0.0, valid: torch.Tensor | None = None) -> tuple[float, str]:
+        """The largest stable time step (ms) estimated at ``state`` (S, n), and what sets it.
+
+        The ionic part: ``2 / max |∂F_x/∂x|`` over the cells ``valid`` (default: the finite ones)
+        and the rows of the state (:func:`~purkinfer.monodomain.cells.base.stiffest_rate`), the
+        forward-Euler stability bound of the stiffest linearised rate (V's sodium current in
+        practice). Implicit diffusion (backward Euler) is unconditionally stable and adds nothing;
+        explicit diffusion adds its operator's largest eigenvalue bound ``2 / explicit_dt_limit``
+        (Gershgorin) to that rate, the bound of forward Euler on the sum.
+        """
+        rate, row = stiffest_rate(self.model, state, i_stim, self.dt, valid)
+        c = int(rate.argmax())
+        top = float(rate[c])
+        name = self.model.state_names[int(row[c])]
+        limiter = f"set by {name} of cell {c}, |dF/d{name}| = {top:.3g}/ms" if top > 0 else "no stiff rate"
+        if self.diffusion == "explicit":
+            top += 2.0 / self.operator.explicit_dt_limit
+            limiter += f", plus explicit diffusion (limit {self.operator.explicit_dt_limit:.3g} ms alone)"
+        return stable_step(top), limiter
 
     def initial_state(self) -> torch.Tensor:
         """(S, n_cells) resting state of the cell model, in the solver's dtype and device."""
@@ -333,6 +375,7 @@ class _TissueRun:
         self.v_old = state[self.vi].to(torch.float64)  # V at the start of the previous step (none yet: no crossing)
         self.v64 = self.v_old
         self.check_prev = False
+        self.pending = None
         self.last_ok = 0.0
         # Chunked: three state buffers in turn (step k writes the one that neither its input nor the
         # V of step k-1 lives in); a fresh whole-heart state every step costs as much again in page
@@ -346,17 +389,22 @@ class _TissueRun:
         i_stim = sv.schedule.current(t)
         t0 = time.perf_counter()
         new = None if self.ring is None else self.ring[k % 3]
+        before = self.state  # not overwritten by this step (a fresh tensor, or another ring buffer)
         self.state, self.act, bad_diff, bad_ion = sv._ionic(self.state, i_stim, self.act, self.v_old, self.t_prev, new)
         t1 = time.perf_counter()
         if self.check_prev:
             if bool(bad_diff):
-                sv._check_v(v_prev, self.last_ok, k * dt, "diffusion")
+                sv._check_state(before, self.last_ok, k * dt, "diffusion", before, i_stim)
             self.last_ok = k * dt
+        # Flags of unchecked steps accumulate (on the device, no sync), so no fault goes unseen.
+        self.pending = bad_ion if self.pending is None else self.pending | bad_ion
         checking = (k + 1) % self.check_every == 0 or last
-        if checking and bool(bad_ion):
-            # Before diffusion, so a NaN is reported at the cell that produced it (one implicit
-            # solve would spread it everywhere).
-            sv._check_v(self.state[vi], self.last_ok, (k + 1) * dt, "the ionic step")
+        if checking:
+            if bool(self.pending):
+                # Before diffusion, so a NaN is reported at the cell that produced it (one implicit
+                # solve would spread it everywhere).
+                sv._check_state(self.state, self.last_ok, (k + 1) * dt, "the ionic step", before, i_stim)
+            self.pending = None
         v_new, it = sv._diffuse(self.state[vi])
         self.state[vi] = v_new
         t2 = time.perf_counter()
@@ -399,6 +447,7 @@ class _TissueRun:
             "t_prev": float(self.t_prev),
             "check_prev": self.check_prev,
             "last_ok": self.last_ok,
+            "pending": self.pending,
             "traces": self.traces,
         }
 
@@ -406,6 +455,7 @@ class _TissueRun:
         self.state, self.act, self.v_old = saved["state"], saved["act"], saved["v_old"]
         self.t_prev.fill_(saved["t_prev"])
         self.check_prev, self.last_ok, self.traces = saved["check_prev"], saved["last_ok"], saved["traces"]
+        self.pending = saved.get("pending")
         self.v64 = self.state[self.vi].to(torch.float64)
 
     def finish(self, steps: int) -> None:
@@ -413,7 +463,7 @@ class _TissueRun:
         if steps:
             self.act, bad_diff = sv._post(self.act, self.v_old, self.v64, self.t_prev)
             if self.check_prev and bool(bad_diff):
-                sv._check_v(self.v64, self.last_ok, steps * sv.dt, "diffusion")
+                sv._check_state(self.state, self.last_ok, steps * sv.dt, "diffusion", self.state, 0.0)
         model.check_state(self.state, f"{model.name} state at t={steps * sv.dt:.3f} ms")
 
 
@@ -434,7 +484,8 @@ def _step_functions(step, vi: int, dt: float, thr: float, v_bound: float):
     compiled function is not re-specialised per step. Idempotent in ``act``.
 
     ``fused(state, i_stim, dt, act, v_prev, t)`` -> (state after one ionic step, ``post`` of the
-    previous step with ``v_new`` = the incoming V, the ionic step's own divergence flag).
+    previous step with ``v_new`` = the incoming V, the ionic step's own fault flag: a non-finite
+    entry anywhere in the new state, or V beyond ±``v_bound``).
     """
 
     def post(act, v_prev, v_new, t):
@@ -445,7 +496,7 @@ def _step_functions(step, vi: int, dt: float, thr: float, v_bound: float):
     def fused(state, i_stim, dt_, act, v_prev, t):
         act, bad_prev = post(act, v_prev, state[vi].to(torch.float64), t)
         new = step(state, i_stim, dt_)
-        return new, act, bad_prev, (~(new[vi].abs() <= v_bound)).any()
+        return new, act, bad_prev, (~(new[vi].abs() <= v_bound)).any() | ~torch.isfinite(new).all()
 
     return fused, post
 

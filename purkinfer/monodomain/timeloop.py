@@ -33,8 +33,64 @@ from pathlib import Path
 
 import torch
 
-from ..errors import ConfigError, where
+from ..errors import ConfigError, SimulationError, where
 from ..progress import Progress
+
+
+class NumericalFault(SimulationError):
+    """A monodomain run stopped at the step where its state left the finite (or ±``v_bound`` mV)
+    range, with what is known of the fault.
+
+    Attributes:
+        t0, t1: ms, the window of steps in which the fault appeared (one step when every step is
+            checked, the CPU default).
+        cell: index of the faulting cell in its domain; place: text naming it (index, grid position
+            or Purkinje element and network node, centre in mm).
+        variable: the state variable (``"V"`` or the cell model's name of the row); value: its value.
+        stage: ``"the ionic step"`` or the diffusion part of the step.
+        dt: the run's step, ms; stable_dt: the largest stable step estimated for the state just
+            before the fault, ms (see :func:`~purkinfer.monodomain.cells.base.stiffest_rate`);
+            limiter: what sets that estimate.
+    """
+
+    def __init__(self, message: str, **detail):
+        super().__init__(message)
+        for key in ("t0", "t1", "cell", "place", "variable", "value", "stage", "dt", "stable_dt", "limiter"):
+            setattr(self, key, detail.get(key))
+
+
+def numerical_fault(source: str, **d) -> NumericalFault:
+    """Build the :class:`NumericalFault` of a run (keyword arguments: its attributes, plus ``unit``
+    of the value). The message says whether the estimated stable step is below the run's dt (the
+    step is too large: rerun at most at the estimate, rounded down to 3 significant figures) or not
+    (the cause lies elsewhere: parameters, conductivities, stimuli, state)."""
+    est, dt = d["stable_dt"], d["dt"]
+    shown = round_down(est)
+    if est < dt:
+        advice = (
+            f"the largest stable step is estimated at {shown:.3g} ms ({d['limiter']}), below this run's dt={dt:g} ms: "
+            f"rerun with dt <= {shown:.3g} ms"
+        )
+    else:
+        advice = (
+            f"the largest stable step is estimated at {shown:.3g} ms ({d['limiter']}), not below this run's dt={dt:g} ms, "
+            "so the step is not the cause: check the cell model's parameters, the conductivities, stimuli and state"
+        )
+    message = (
+        f"{where(source, d['variable'])}: simulation diverged between t={d['t0']:.3f} and t={d['t1']:.3f} ms at "
+        f"{d['place']}, {d['variable']}={d['value']:.4g}{d.get('unit', '')} (after {d['stage']}); {advice}"
+    )
+    detail = {k: v for k, v in d.items() if k != "unit"}
+    return NumericalFault(message, **detail)
+
+
+def round_down(x: float) -> float:
+    """``x`` rounded down to 3 significant figures (a step printed for the user to copy stays at or
+    below the estimate); inf stays inf."""
+    if not math.isfinite(x) or x <= 0:
+        return x
+    scale = 10.0 ** (math.floor(math.log10(x)) - 2)
+    return math.floor(x / scale) * scale
 
 
 @dataclass

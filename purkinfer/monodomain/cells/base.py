@@ -9,6 +9,7 @@ else (V, concentrations) with forward Euler. Units: V in mV, time in ms, current
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 
 import torch
@@ -84,3 +85,49 @@ class CellModel(ABC):
 
     def __repr__(self):
         return f"{type(self).__name__}({self.name})"
+
+
+def stiffest_rate(model: CellModel, state: torch.Tensor, i_stim, dt: float, valid: torch.Tensor | None = None):
+    """The stiffest rate of ``model``'s equations at ``state`` and the step it allows.
+
+    Every row ``x`` of the state is advanced by ``model.step`` as ``x⁺ = x + dt·F_x`` (forward
+    Euler for V and the concentrations; Rush–Larsen's exact gate update has the same form with
+    ``F_x = (x∞ − x)(1 − e^{−dt/τ})/dt``). Linearised about ``state`` with the other rows frozen,
+    forward Euler on ``dx/dt = F_x`` is stable while ``dt·|∂F_x/∂x| ≤ 2``. The diagonal
+    derivatives are taken by a one-sided difference (one extra step per row, whole width, so models
+    with per-cell parameters work too) of relative size √ε of the state's dtype. A Rush–Larsen gate gives ``|∂F/∂x| ≤ 1/dt``,
+    so it never limits the step below ``2·dt``: the limit comes from the forward-Euler rows (V's
+    sodium upstroke and peak in practice).
+
+    Args:
+        model: the cell model (prepared for ``dt``).
+        state: (S, n) state.
+        i_stim: the stimulus of the step, µA/µF ((n,) or scalar).
+        dt: the step the model is prepared for, ms.
+        valid: (n,) bool, the cells to consider (default: those whose state is finite).
+
+    Returns:
+        ``(rate (n,) float64 1/ms, row (n,) int64)``: per cell the largest ``|∂F_x/∂x|`` and the row
+        it belongs to; 0 where the cell is not valid or the derivative is not finite.
+    """
+    state = state.detach()
+    if valid is None:
+        valid = torch.isfinite(state).all(0)
+    eps = torch.finfo(state.dtype).eps ** 0.5
+    base = model.step(state, i_stim, dt).to(torch.float64)
+    rates = torch.zeros(state.shape, dtype=torch.float64, device=state.device)
+    for r in range(state.shape[0]):
+        p = state.clone()
+        p[r] = state[r] + eps * state[r].abs().clamp(min=1.0)
+        h = (p[r] - state[r]).to(torch.float64)  # the step as represented in the state's dtype
+        moved = model.step(p, i_stim, dt)[r].to(torch.float64)
+        rates[r] = ((moved - base[r]) / h - 1.0).abs() / dt
+    rates = torch.where(torch.isfinite(rates) & valid[None, :], rates, torch.zeros_like(rates))
+    rate, row = rates.max(0)
+    return rate, row
+
+
+def stable_step(rate: float) -> float:
+    """Largest forward-Euler step (ms) for the rate ``rate`` (1/ms) of :func:`stiffest_rate`: ``2/rate``
+    (``inf`` for a zero rate)."""
+    return math.inf if rate <= 0 else 2.0 / rate
