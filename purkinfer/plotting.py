@@ -165,3 +165,15 @@ def plot_bullseyes(
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
+
+
+def wrap_title(text: str, width_in: float, fontsize: float = 10.0) -> str:
+    """``text`` broken into lines that fit ``width_in`` inches at ``fontsize`` points.
+
+    A line holds ``0.9 · width_in · 72 / (0.6 · fontsize)`` characters: 72 points per inch, and
+    0.6 em is wider than the mean character of matplotlib's default sans-serif font (DejaVu Sans,
+    ~0.55 em), so a wrapped line stays inside the figure with a margin on both sides."""
+    import textwrap
+
+    chars = max(10, int(0.9 * width_in * 72.0 / (0.6 * fontsize)))
+    return "\n".join(textwrap.wrap(text, chars, break_on_hyphens=False)) or text

@@ -236,6 +236,8 @@ def plot_probabilities(summary: dict, path) -> Path:
     each configuration's best PCC written above its bar."""
     from matplotlib.figure import Figure
 
+    from ..plotting import wrap_title
+
     names = summary["configurations"]
     p = [summary["probabilities"][n] for n in names]
     err = [summary["mc_error"][n] for n in names]
@@ -248,7 +250,8 @@ def plot_probabilities(summary: dict, path) -> Path:
     ax.set_xticks(x, names)
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("posterior probability (± 1 MC error)")
-    ax.set_title(f"{summary['subject']}: ε = {summary['epsilon']:.4g}, {max(map(len, summary['seeds'].values()))} seed(s) each")
+    title = f"{summary['subject']}: ε = {summary['epsilon']:.4g}, {max(map(len, summary['seeds'].values()))} seed(s) each"
+    ax.set_title(wrap_title(title, fig.get_figwidth(), 12))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     return Path(path)

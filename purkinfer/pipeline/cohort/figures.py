@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ...plotting import wrap_title
 from .table import pcc_summary
 
 __all__ = ["plot_cohort"]
@@ -29,6 +30,6 @@ def plot_cohort(table, path) -> None:
     ax.set_ylabel("PCC (population mean)")
     ax.set_ylim(min(0.0, float(np.nanmin(mean)) if np.isfinite(mean).any() else 0.0), 1.0)
     ax.legend(title="configuration", fontsize="small")
-    ax.set_title("PCC per subject and configuration (error bars: std over seeds)", fontsize=9)
+    ax.set_title(wrap_title("PCC per subject and configuration (error bars: std over seeds)", fig.get_figwidth(), 9), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, format="png", dpi=120)

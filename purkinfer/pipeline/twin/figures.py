@@ -63,6 +63,8 @@ def plot_bars(path, name: str, results: dict) -> None:
     """PCC against the clinical QRS and QRS-duration difference per configuration (paper Fig. 6)."""
     from matplotlib.figure import Figure
 
+    from ...plotting import wrap_title
+
     names = list(results)
     pcc = [results[n].pcc for n in names]
     dq = [results[n].qrs_duration_ms - results[n].qrs_duration_clinical_ms for n in names]
@@ -75,7 +77,7 @@ def plot_bars(path, name: str, results: dict) -> None:
     b.bar(names, dq, color="tab:orange")
     b.axhline(0.0, color="0.5", lw=0.8)
     b.set_ylabel("QRS duration − clinical (ms)")
-    fig.suptitle(f"{name}: monodomain twin per conduction system")
+    fig.suptitle(wrap_title(f"{name}: monodomain twin per conduction system", fig.get_figwidth(), 12))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
