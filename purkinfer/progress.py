@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import time
 
 LOG = logging.getLogger("purkinfer")
 
@@ -35,6 +36,8 @@ class Progress:
         self.log_every = max(1, int(log_every))
         self.count = int(initial)
         self._bar = None
+        self._t0 = time.monotonic()
+        self.stage_name: str | None = None
         if mode == "bar":
             from tqdm.auto import tqdm
 
@@ -50,14 +53,48 @@ class Progress:
         elif self.mode == "log" and self.count % self.log_every == 0:
             text = " ".join(f"{k}={v}" for k, v in fields.items())
             of = f"/{self.total}" if self.total else ""
-            line = f"{self.desc}: {self.unit} {self.count}{of} {text}".rstrip()
-            if LOG.hasHandlers() and LOG.getEffectiveLevel() <= logging.INFO:
-                LOG.info(line)
-            else:
-                print(line, file=sys.stderr, flush=True)
+            self._emit(f"{self.desc}: {self.unit} {self.count}{of} {text}".rstrip())
+
+    def stage(self, name: str, index: int | None = None, of: int | None = None) -> str:
+        """Enter the stage ``name``, the ``index``-th (1-based) of ``of`` stages when known.
+
+        The estimate of the remaining time is the mean duration of the stages done so far times
+        the stages left (this one included), from the time since this object was made; it needs
+        one finished stage. Log mode writes one line per stage (``desc: stage 2/5 name (elapsed
+        1m03s, ETA 2m06s)``); bar mode shows the stage in the bar's description (tqdm shows the
+        steps' own ETA); off mode nothing. Returns the text shown.
+        """
+        self.stage_name = name
+        elapsed = time.monotonic() - self._t0
+        of_text = f" {index}/{of}" if index is not None and of else ""
+        parts = [f"elapsed {_clock(elapsed)}"]
+        if index is not None and of and index > 1:
+            parts.append(f"ETA {_clock(elapsed / (index - 1) * (of - index + 1))}")
+        text = f"stage{of_text} {name} ({', '.join(parts)})"
+        if self.mode == "bar":
+            self._bar.set_description(f"{self.desc}:{of_text} {name}", refresh=True)
+        elif self.mode == "log":
+            self._emit(f"{self.desc}: {text}")
+        return text
+
+    def _emit(self, line: str) -> None:
+        if LOG.hasHandlers() and LOG.getEffectiveLevel() <= logging.INFO:
+            LOG.info(line)
+        else:
+            print(line, file=sys.stderr, flush=True)
 
     def close(self) -> None:
         """Close the bar (nothing to do in log and off modes); calling it again is harmless."""
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+
+
+def _clock(seconds: float) -> str:
+    """``seconds`` as ``"42s"``, ``"3m07s"`` or ``"2h05m"``."""
+    s = round(max(0.0, float(seconds)))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    return f"{s // 3600}h{s % 3600 // 60:02d}m"
