@@ -603,6 +603,89 @@ def _run_compare_models(args):
     )
 
 
+def _add_synthesize(sub):
+    p = sub.add_parser("synthesize", help="a virtual patient: an activation run through the monodomain, its ECG and the truth")
+    p.add_argument("subject", help=_subject_help())
+    p.add_argument("--params", required=True, help="activation JSON (the `purkinfer simulate` format)")
+    p.add_argument("--conduction", default=None, help="conduction TOML or shipped name (pk200, lbbb, rbbb, ...; default pk200)")
+    p.add_argument("--model", default="monodomain", help="monodomain (default) or eikonal (the Eikonal's own LAT and ECG)")
+    p.add_argument("--conduction-system", default="full", help="roots, minimal or full (default) network")
+    p.add_argument("--cell-model", default="bueno_orovio", help="tissue cell model (as purkinfer twin; default bueno_orovio)")
+    p.add_argument("--transmural", action="store_true", help="endo/mid/epi cells from tm")
+    p.add_argument("--purkinje-model", default="trovato2020", help="Purkinje cell model (default trovato2020)")
+    p.add_argument("--dx", type=float, default=1.0, help="tissue cube edge, mm (default 1.0)")
+    p.add_argument("--dt", type=float, default=0.05, help="time step, ms (default 0.05)")
+    p.add_argument("--purkinje-dx", type=float, default=0.1, help="Purkinje element length, mm (default 0.1)")
+    p.add_argument("--endo-layer", type=int, default=2, help="fast endocardial layer thickness in cubes (default 2)")
+    p.add_argument("--max-runs", type=int, default=8, help="monodomain runs of the endocardial-factor search at most (default 8)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per monodomain run (default 1)")
+    p.add_argument("--st-ms", type=float, default=40.0, help="ms of ST segment after the QRS in ecg.csv (default 40)")
+    p.add_argument("--snr-db", type=float, default=None, help="white noise at this SNR per lead, dB (default none)")
+    p.add_argument("--baseline-wander-mv", type=float, default=0.0, help="baseline wander amplitude (ECG units; default 0)")
+    p.add_argument("--sampling-hz", type=float, default=1000.0, help="sampling rate of ecg.csv, Hz (default 1000)")
+    p.add_argument("--electrode-shift-mm", type=float, default=0.0, help="move every electrode this far (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of noise, wander and electrode shift (default 0)")
+    p.add_argument("--calibration-cache", default=None, help="folder of cached calibrations (as purkinfer twin)")
+    p.add_argument("--progress", action="store_true", help="one log line per monodomain run")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def _run_synthesize(args):
+    from .pipeline.twin import TwinOptions
+    from .pipeline.virtual_patient import VirtualPatientOptions, synthesize
+
+    options = VirtualPatientOptions(
+        model=args.model,
+        conduction_system=args.conduction_system,
+        twin=TwinOptions(
+            cell_model=args.cell_model,
+            transmural=args.transmural,
+            purkinje_model=args.purkinje_model,
+            dx=args.dx,
+            dt=args.dt,
+            purkinje_dx=args.purkinje_dx,
+            endo_layer_cubes=args.endo_layer,
+            max_runs=args.max_runs,
+            threads=args.threads,
+        ),
+        st_ms=args.st_ms,
+        snr_db=args.snr_db,
+        baseline_wander_mv=args.baseline_wander_mv,
+        sampling_hz=args.sampling_hz,
+        electrode_shift_mm=args.electrode_shift_mm,
+        seed=args.seed,
+        calibration_cache=args.calibration_cache,
+    )
+    s = synthesize(args.subject, params=args.params, out=args.out, options=options, conduction=args.conduction, progress=args.progress)
+    print(json.dumps({k: s[k] for k in ("model", "qrs_duration_ms", "breakthrough_sites", "measured_velocities", "wall_time_s")}))
+
+
+def _add_score(sub):
+    p = sub.add_parser("score", help="score an inference (and its twin) against the virtual patient it was run on")
+    p.add_argument("--truth", required=True, help="virtual patient folder (purkinfer synthesize)")
+    p.add_argument("--posterior", required=True, help="inference output folder (posterior.npz)")
+    p.add_argument("--twin", default=None, help="twin folder of the inference (purkinfer twin), optional")
+    p.add_argument("--subject", default=None, help="the subject (default: the one truth.json names)")
+    p.add_argument("--out", required=True, help="output folder: score.json, score.png")
+
+
+def _run_score(args):
+    from .pipeline.score import score
+
+    s = score(args.truth, args.posterior, twin=args.twin, subject=args.subject, out=args.out)
+    print(
+        json.dumps(
+            {
+                "lat_mae_best_ms": s["activation"]["best"]["mae_ms"],
+                "lat_mae_mean_ms": s["activation"]["posterior_mean"]["mae_ms"],
+                "breakthrough_median_mm": s["breakthrough"]["site_to_root"]["median"],
+                "qrs_pcc_best": s["qrs_pcc"]["ecg"]["best"],
+                "coverage_90": s["calibration"]["coverage_90"],
+            }
+        )
+    )
+
+
 COMMANDS = {
     "info": (_add_info, _run_info),
     "export": (_add_export, _run_export),
@@ -617,6 +700,8 @@ COMMANDS = {
     "cohort": (_add_cohort, _run_cohort),
     "twin": (_add_twin, _run_twin),
     "compare-models": (_add_compare_models, _run_compare_models),
+    "synthesize": (_add_synthesize, _run_synthesize),
+    "score": (_add_score, _run_score),
 }
 
 

@@ -119,10 +119,19 @@ def coupled_solver(grid, model, sigma, domain, options: TwinOptions, pmj: dict):
 
 
 def run_solver(
-    solver, t_end_ms: float, options: TwinOptions, *, domain=None, purkinje_lat=None, progress: bool = False, checkpoint=None
+    solver,
+    t_end_ms: float,
+    options: TwinOptions,
+    *,
+    domain=None,
+    purkinje_lat=None,
+    progress: bool = False,
+    checkpoint=None,
+    quiet_ms: float = QUIET_MS,
 ) -> dict:
     """One monodomain run until ``t_end_ms`` or until no tissue cell has activated for
-    :data:`QUIET_MS`, with Vm frames every ``frame_ms``. ``domain``: the Purkinje domain (None for
+    ``quiet_ms`` (default :data:`QUIET_MS`; a longer one keeps the frames of the start of the ST
+    segment), with Vm frames every ``frame_ms``. ``domain``: the Purkinje domain (None for
     the roots); ``purkinje_lat``: the network's LAT of a one-way coupled run (the solver is then the
     tissue's). Returns ``{"qrs_duration_ms"`` (last minus first tissue activation; inf when the run
     did not stop quiet or activated less than :data:`MIN_ACTIVATED` of the tissue),
@@ -134,11 +143,11 @@ def run_solver(
     o = options
     if isinstance(solver, CoupledSolver):
         res = solver.run(
-            t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress, threads=o.threads, checkpoint=checkpoint
+            t_end_ms, vm_every=o.frame_ms, stop_when_quiet=quiet_ms, progress=progress, threads=o.threads, checkpoint=checkpoint
         )
         tissue, purk, frames = res.tissue_activation, res.purkinje_activation, res.vm_tissue
     else:
-        res = solver.run(t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress, checkpoint=checkpoint)
+        res = solver.run(t_end_ms, vm_every=o.frame_ms, stop_when_quiet=quiet_ms, progress=progress, checkpoint=checkpoint)
         tissue, purk, frames = res.activation_times, purkinje_lat, res.vm
     finite = np.isfinite(tissue)
     fraction = float(finite.mean())

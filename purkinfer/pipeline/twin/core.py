@@ -37,7 +37,7 @@ from .calibration import (
 from .figures import write_figures
 from .grid import twin_grid, with_rv_ratio
 from .metrics import ecg_agreement, endocardial_lags, lat_agreement, monodomain_qrs, run_lat
-from .options import CONFIGURATIONS, TwinOptions, tissue_model_spec
+from .options import CONFIGURATIONS, QUIET_MS, TwinOptions, tissue_model_spec
 from .result import ConfigurationResult
 from .runs import read_configuration, read_run, run_path, write_configuration, write_run, write_summary
 from .search import balanced_factor_search
@@ -101,6 +101,8 @@ class Twin:
         self._grid = self._calibration = self._rv_layer = None
         self._pmj = {}  # endocardial factor -> PMJ calibration
         self._purkinje_times: dict[str, np.ndarray] = {}
+        #: ms: a run stops once no tissue cell has activated for this long (:func:`~.assembly.run_solver`).
+        self.quiet_ms = QUIET_MS
         self.results: dict[str, ConfigurationResult] = {}
 
     # ------------------------------------------------------------------ inputs
@@ -291,6 +293,7 @@ class Twin:
             purkinje_lat=self.purkinje_times(configuration, domain) if one_way else None,
             progress=self.progress,
             checkpoint=ckpt,
+            quiet_ms=self.quiet_ms,
         )
         return {"factor": float(factor), "rv_ratio": float(rv_ratio), **run}
 
