@@ -656,7 +656,9 @@ def _run_synthesize(args):
         seed=args.seed,
         calibration_cache=args.calibration_cache,
     )
-    s = synthesize(args.subject, params=args.params, out=args.out, options=options, conduction=args.conduction, progress=args.progress)
+    s = synthesize(
+        args.subject, params=args.params, out=args.out, options=options, conduction=args.conduction, progress=args.progress
+    )
     print(json.dumps({k: s[k] for k in ("model", "qrs_duration_ms", "breakthrough_sites", "measured_velocities", "wall_time_s")}))
 
 

@@ -105,7 +105,7 @@ def test_activation_error_equals_an_independent_computation(eikonal_patient, syn
     w = np.array([0.5, 0.3, 0.2])
     lv = np.asarray(synthetic_heart.lv_endocardium)
     for key, inferred in (("best", lat[1]), ("posterior_mean", (w[:, None] * lat).sum(0))):
-        res = optimize.minimize_scalar(lambda c: np.mean(np.abs(inferred - c - true)), bounds=(-100, 100), method="bounded")
+        res = optimize.minimize_scalar(lambda c, x=inferred: np.mean(np.abs(x - c - true)), bounds=(-100, 100), method="bounded")
         err = np.abs(inferred - res.x - true)
         got = s["activation"][key]
         assert got["mae_ms"] == pytest.approx(res.fun, abs=1e-3)
@@ -118,9 +118,12 @@ def test_activation_error_equals_an_independent_computation(eikonal_patient, syn
 def test_score_refuses_a_folder_that_is_not_a_virtual_patient(tmp_path, eikonal_patient):
     from purkinfer.cli import main
 
-    folder, act = eikonal_patient
+    _, act = eikonal_patient
     row = [act.speeds[n] for n in SPEEDS]
     _posterior([row], act.root_nodes, act.root_times).save(tmp_path / "inf")
     (tmp_path / "empty").mkdir()
-    assert main(["score", "--truth", str(tmp_path / "empty"), "--posterior", str(tmp_path / "inf"), "--out", str(tmp_path / "o")]) == 2
+    assert (
+        main(["score", "--truth", str(tmp_path / "empty"), "--posterior", str(tmp_path / "inf"), "--out", str(tmp_path / "o")])
+        == 2
+    )
     assert not (tmp_path / "o").exists()

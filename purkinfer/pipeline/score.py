@@ -137,7 +137,9 @@ def _read_truth(folder: Path) -> tuple[dict, np.ndarray]:
 
     path = folder / "truth.json"
     if not path.is_file():
-        raise InputFileError(f"{where(str(folder), '--truth')}: no truth.json: not a virtual patient (purkinfer synthesize writes one)")
+        raise InputFileError(
+            f"{where(str(folder), '--truth')}: no truth.json: not a virtual patient (purkinfer synthesize writes one)"
+        )
     truth = json.loads(path.read_text())
     if truth.get("kind") != "virtual_patient":
         raise InputFileError(f"{where(str(path), 'kind')}: expected 'virtual_patient', got {truth.get('kind')!r}")
@@ -176,7 +178,9 @@ def _twin_scores(folder: Path, true_lat, masks, qrs: dict) -> dict:
             row[f"pcc_{name}"] = float(qrs_pcc(e, [0], t)[0])
         out[config] = row
     if not out:
-        raise InputFileError(f"{where(str(folder), '--twin')}: no finished configuration (roots/, minimal/, full/ with result.json)")
+        raise InputFileError(
+            f"{where(str(folder), '--twin')}: no finished configuration (roots/, minimal/, full/ with result.json)"
+        )
     return out
 
 
@@ -208,14 +212,17 @@ def score(truth, posterior, *, out, twin=None, subject=None) -> dict:
     meta, true_lat = _read_truth(truth_dir)
     post = Posterior.load(inf_dir)
     if post.candidate_nodes is None:
-        raise InputFileError(f"{where(str(inf_dir), 'posterior.npz')}: the posterior has no candidate nodes: not a heart inference")
+        raise InputFileError(
+            f"{where(str(inf_dir), 'posterior.npz')}: the posterior has no candidate nodes: not a heart inference"
+        )
     if twin is not None and not Path(twin).is_dir():
         raise InputFileError(f"{where(str(twin), '--twin')}: not a folder")
     out = output_folder(out, finished="score.json")
     heart = load_subject(subject or meta.get("subject_spec") or meta["subject"]).heart
     if heart.n_nodes != true_lat.shape[0]:
         raise InputFileError(
-            f"{where(str(truth_dir / 'truth_lat.vtu'), 'lat')}: {true_lat.shape[0]} nodes, the subject's heart has {heart.n_nodes}"
+            f"{where(str(truth_dir / 'truth_lat.vtu'), 'lat')}: {true_lat.shape[0]} nodes, "
+            f"the subject's heart has {heart.n_nodes}"
         )
     masks = regions(heart)
     qrs = {"ecg": _qrs_target(truth_dir / "ecg.csv", meta["qrs_duration_ms"])}
@@ -297,7 +304,16 @@ def score(truth, posterior, *, out, twin=None, subject=None) -> dict:
         result["twin"] = _twin_scores(Path(twin), true_lat, masks, qrs)
     result["wall_time_s"] = time.perf_counter() - start
     write_json(out / "score.json", result)
-    _figure(out / "score.png", true_lat, lat[best] - act_best["shift_ms"], mean_lat - shift, result, qrs["ecg"], ecg[best], onsets[best])
+    _figure(
+        out / "score.png",
+        true_lat,
+        lat[best] - act_best["shift_ms"],
+        mean_lat - shift,
+        result,
+        qrs["ecg"],
+        ecg[best],
+        onsets[best],
+    )
     return result
 
 

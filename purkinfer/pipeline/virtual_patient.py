@@ -110,7 +110,9 @@ class VirtualPatientOptions:
             ("sampling_hz", "--sampling-hz", self.sampling_hz, 0.0, True),
         )
         for _, flag, v, low, strict in checks:
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (v > low if strict else v >= low)
+            ok = (
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (v > low if strict else v >= low)
+            )
             if not ok:
                 raise ConfigError(f"{where(src, flag)}: expected a {'positive' if strict else 'non-negative'} number, got {v!r}")
         if self.sampling_hz < 250.0:
@@ -253,9 +255,17 @@ def tissue_velocities(grid, lat: np.ndarray, exclude=None) -> dict:
     use &= gnorm > 0
     use &= res <= GRADIENT_RESIDUAL * gnorm * grid.dx
     if use.sum() < 3:
-        return {"fibre": math.nan, "sheet": math.nan, "normal": math.nan, "cells": int(use.sum()), "rms_relative_residual": math.nan}
+        return {
+            "fibre": math.nan,
+            "sheet": math.nan,
+            "normal": math.nan,
+            "cells": int(use.sum()),
+            "rms_relative_residual": math.nan,
+        }
     gu = g[use]
-    design = np.stack([np.einsum("ij,ij->i", gu, np.asarray(getattr(grid, ax))[use]) ** 2 for ax in ("fibre", "sheet", "normal")], 1)
+    design = np.stack(
+        [np.einsum("ij,ij->i", gu, np.asarray(getattr(grid, ax))[use]) ** 2 for ax in ("fibre", "sheet", "normal")], 1
+    )
     w, *_ = np.linalg.lstsq(design, np.ones(len(gu)), rcond=None)
     cond = np.linalg.cond(design)
     speeds = {ax: (float(np.sqrt(v)) if v > 0 and cond < 1e6 else math.nan) for ax, v in zip(("fibre", "sheet", "normal"), w)}
@@ -296,8 +306,8 @@ def _eikonal_patient(heart, ecg_heart, activation: Activation, options: VirtualP
     if t0 + qrs + options.st_ms + 2.0 > sim.duration_ms:  # a window that holds QRS and ST segment
         sim = Simulator(ecg_heart, sim.leads, normalise=False, duration_ms=float(np.ceil(t0 + qrs + options.st_ms)) + 5.0)
         run = sim.simulate(*batch([activation]))
-    i0 = int(round(t0))
-    n = int(round(qrs + options.st_ms)) + 1
+    i0 = round(t0)
+    n = round(qrs + options.st_ms) + 1
     data = run.ecg.data.detach().numpy().astype(np.float64)[:, :, i0 : i0 + n]
     return {
         "ecg": ECG(data, run.ecg.leads, 1000.0, "virtual patient (eikonal)"),
@@ -336,7 +346,7 @@ def _monodomain_patient(subject, heart, ecg_heart, activation, conduction, optio
     qrs = float(best["qrs_duration_ms"])
     times, frames = np.asarray(best["frame_times"]), np.asarray(best["frames"])
     i0 = int(np.searchsorted(times, best["onset_ms"], side="right")) - 1
-    n = int(round((qrs + options.st_ms) / options.twin.frame_ms)) + 1
+    n = round((qrs + options.st_ms) / options.twin.frame_ms) + 1
     stop = min(len(times), i0 + n)
     from ..forward import Simulator
     from ..forward.simulator import available_leads
