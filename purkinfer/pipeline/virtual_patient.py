@@ -31,12 +31,13 @@ Definitions (the :doc:`virtual-patients guide </guides/virtual-patients>` repeat
   sorted by time: where activation emerges on the endocardium (a root, a PMJ's wave), not where
   a front arrives through the wall from elsewhere.
 * **Measured conduction velocities**: on the voxel grid, the LAT gradient g of each cell by least
-  squares over its full 26-neighbourhood; cells of the fast endocardial layer and their
-  neighbours, cells within ``2 × stimulus_radius_mm`` of a stimulus or PMJ, and cells whose fit
-  leaves a residual above a quarter of a cube's delay (fronts colliding, boundaries) are left out.
-  The remaining cells obey the anisotropic eikonal relation Σₐ vₐ² (g · eₐ)² = 1 in the fibre
-  frame eₐ, so the squared speeds vₐ² (fibre, sheet, normal) are its least-squares solution
-  (:func:`tissue_velocities`).
+  squares over its 26 neighbours (a neighbour outside the tissue is its mirror image across the
+  no-flux boundary: the cube reached without the steps that leave); cells of the fast endocardial
+  layer and their neighbours, cells within ``2 × stimulus_radius_mm`` of a stimulus or PMJ, and
+  cells whose fit leaves a residual above :data:`GRADIENT_RESIDUAL` of a cube's delay (colliding
+  fronts) are left out. A direction's speed (fibre, sheet, normal) is the median of 1/|g| over the
+  cells whose front normal g/|g| lies within :data:`ALIGNED_DEG` of it — the front speed along that
+  axis, measured as the calibration slab measures it (:func:`tissue_velocities`).
 """
 
 from __future__ import annotations
@@ -60,6 +61,10 @@ WANDER_HZ = 0.3
 BREAKTHROUGH_RADIUS_MM = 10.0
 #: ms: the Eikonal virtual patient's first simulation window (longer only when QRS and ST need it).
 EIKONAL_WINDOW_MS = 300.0
+#: degrees: a cell measures a direction's speed where its front normal is this close to the direction ...
+ALIGNED_DEG = 20.0
+#: ... and a direction needs this many such cells (else its speed is nan).
+MIN_ALIGNED = 5
 #: The fit residual (RMS, in units of |g|·dx: a cube's delay) above which a cell is left out.
 GRADIENT_RESIDUAL = 0.25
 
@@ -212,6 +217,19 @@ def breakthrough_sites(heart, lat: np.ndarray, radius_mm: float = BREAKTHROUGH_R
     return sorted(sites, key=lambda s: (s["lat_ms"], s["node"]))
 
 
+#: The 26 neighbour offsets of a cube and, per offset, the offsets that stand in for it where it
+#: leaves the tissue (its steps across the boundary dropped: the no-flux mirror image).
+_OFFSETS = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)]
+_MIRRORS = {
+    o: [
+        tuple(0 if m else c for c, m in zip(o, mask))
+        for mask in np.ndindex(2, 2, 2)
+        if any(mask) and any(o[i] for i in range(3) if mask[i])
+    ]
+    for o in _OFFSETS
+}
+
+
 def tissue_velocities(grid, lat: np.ndarray, exclude=None) -> dict:
     """The conduction velocities (mm/ms) a monodomain run shows on ``grid`` (module docstring).
 
@@ -221,56 +239,53 @@ def tissue_velocities(grid, lat: np.ndarray, exclude=None) -> dict:
         exclude: (n_cells,) bool cells to leave out (sources, fast layer), or None.
 
     Returns:
-        ``{"fibre", "sheet", "normal"}`` mm/ms (nan where the cells used cannot separate them),
-        ``"cells"`` (how many cells were used) and ``"rms_relative_residual"`` of the eikonal
-        relation over them.
+        ``{"fibre", "sheet", "normal"}`` mm/ms (nan with fewer than :data:`MIN_ALIGNED` aligned
+        cells), ``"<axis>_cells"`` (the aligned cells of each) and ``"cells"`` (all cells kept).
     """
     lat = np.asarray(lat, np.float64)
     n = grid.n_cells
     ok = np.isfinite(lat) & (np.ones(n, bool) if exclude is None else ~np.asarray(exclude, bool))
-    offsets = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)]
-    full = np.ones(n, bool)
     a = np.zeros((n, 3, 3))
     b = np.zeros((n, 3))
-    dts = []
-    for off in offsets:
+    count = np.zeros(n, int)
+    terms = []
+    for off in _OFFSETS:
         nb = grid.neighbour(off)
+        # a neighbour outside the tissue is its mirror image across the no-flux boundary: the
+        # cube reached with the offending steps left out (its time, at the mirrored position)
+        for drop in _MIRRORS[off]:
+            miss = nb < 0
+            if not miss.any():
+                break
+            nb = np.where(miss, grid.neighbour(drop), nb)
         valid = nb >= 0
-        full &= valid
-        valid &= np.isfinite(lat[np.where(valid, nb, 0)])
-        full &= valid
+        tn = lat[np.where(valid, nb, 0)]
+        valid &= np.isfinite(tn)
         d = np.asarray(off, float) * grid.dx
-        dt = np.where(valid, lat[np.where(valid, nb, 0)] - lat, 0.0)
-        a += np.outer(d, d)[None]
+        dt = np.where(valid, tn - lat, 0.0)
+        a += valid[:, None, None] * np.outer(d, d)[None]
         b += dt[:, None] * d[None, :]
-        dts.append((d, dt))
-    use = ok & full
+        count += valid
+        terms.append((d, dt, valid))
+    use = ok & (count == len(_OFFSETS))
     g = np.zeros((n, 3))
     g[use] = np.linalg.solve(a[use], b[use][..., None])[..., 0]
     res = np.zeros(n)
-    for d, dt in dts:
-        res += (dt - g @ d) ** 2
-    res = np.sqrt(res / len(offsets))
+    for d, dt, valid in terms:
+        res += valid * (dt - g @ d) ** 2
+    res = np.sqrt(res / len(_OFFSETS))
     gnorm = np.linalg.norm(g, axis=1)
     use &= gnorm > 0
     use &= res <= GRADIENT_RESIDUAL * gnorm * grid.dx
-    if use.sum() < 3:
-        return {
-            "fibre": math.nan,
-            "sheet": math.nan,
-            "normal": math.nan,
-            "cells": int(use.sum()),
-            "rms_relative_residual": math.nan,
-        }
-    gu = g[use]
-    design = np.stack(
-        [np.einsum("ij,ij->i", gu, np.asarray(getattr(grid, ax))[use]) ** 2 for ax in ("fibre", "sheet", "normal")], 1
-    )
-    w, *_ = np.linalg.lstsq(design, np.ones(len(gu)), rcond=None)
-    cond = np.linalg.cond(design)
-    speeds = {ax: (float(np.sqrt(v)) if v > 0 and cond < 1e6 else math.nan) for ax, v in zip(("fibre", "sheet", "normal"), w)}
-    fit = design @ w
-    return {**speeds, "cells": int(use.sum()), "rms_relative_residual": float(np.sqrt(np.mean((fit - 1.0) ** 2)))}
+    out = {"cells": int(use.sum())}
+    direction = g[use] / gnorm[use, None]
+    for ax in ("fibre", "sheet", "normal"):
+        aligned = np.abs(np.einsum("ij,ij->i", direction, np.asarray(getattr(grid, ax))[use])) >= math.cos(
+            math.radians(ALIGNED_DEG)
+        )
+        out[f"{ax}_cells"] = int(aligned.sum())
+        out[ax] = float(np.median(1.0 / gnorm[use][aligned])) if aligned.sum() >= MIN_ALIGNED else math.nan
+    return out
 
 
 def source_cells(grid, points, radius_mm: float) -> np.ndarray:
@@ -383,7 +398,7 @@ def _monodomain_patient(subject, heart, ecg_heart, activation, conduction, optio
         "qrs_duration_ms": qrs,
         "network": network,
         "measured_velocities": measured,
-        "velocity_method": "least-squares eikonal fit of voxel LAT gradients (module docstring)",
+        "velocity_method": "median front speed of the voxels whose LAT gradient is aligned with each axis (module docstring)",
         "monodomain": {
             "eikonal_qrs_duration_ms": float(twin.eikonal["qrs_duration_ms"]),
             "calibration_target": cal["target"],
@@ -531,7 +546,9 @@ __all__ = [
     "blocked_activation",
     "breakthrough_sites",
     "degrade",
+    "layer_and_neighbours",
     "shifted_electrodes",
+    "source_cells",
     "synthesize",
     "tissue_velocities",
 ]
