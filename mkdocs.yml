@@ -86,6 +86,7 @@ nav:
       - Cohorts on Dask: guides/cohorts.md
       - Uncertainty and model choice: guides/uncertainty.md
       - Conduction disease: guides/disease.md
+      - "Virtual patients: synthesize and score": guides/virtual-patients.md
   - Validation:
       - validation/index.md
       - "Real data: DTI004": validation/dti004.md
