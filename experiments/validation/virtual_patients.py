@@ -135,7 +135,10 @@ def main(argv=None):
     if args.cohort_toml:
         lines = [f'description = "virtual-patient suite: the inference step"\nrecipe = "{args.recipe}"\n']
         for case, geometry, target in jobs:
-            lines.append(f'[[jobs]]\nid = "{case}"\nsubject = "{geometry}"\nconduction = "pk200"\ntarget = "{target}"\n')
+            lines.append(
+                f'[[jobs]]\nid = "{case}"\nsubject = "{geometry}"\nconduction = "pk200"\n'
+                f'seed = {args.seed}\ntarget = "{target}"\n'
+            )
         Path(args.cohort_toml).write_text("\n".join(lines))
     table = {
         "rows": rows,
