@@ -87,6 +87,7 @@ nav:
       - The run report in the browser: guides/report.md
       - Uncertainty and model choice: guides/uncertainty.md
       - Conduction disease: guides/disease.md
+      - "Virtual patients: synthesize and score": guides/virtual-patients.md
   - Validation:
       - validation/index.md
       - "Real data: DTI004": validation/dti004.md
