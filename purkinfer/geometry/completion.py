@@ -9,6 +9,12 @@ every loader (:func:`~purkinfer.geometry.loaders_vtk.load_vtk_heart`, the surfac
   fibres but no sheet, the sheet is the transmural direction made orthogonal to the fibre; a given
   sheet is re-orthonormalised against the fibre; normal = fibre x sheet. Given fibres are kept, and
   their sign-free angle to the rule-based ones is reported.
+
+Before anything is computed, :func:`check_geometry` runs the mesh checks
+(:func:`purkinfer.geometry.mesh_checks.check_mesh`) on the loader's dict: every loader (VTK/VTU,
+openCARP and arrays through :func:`~purkinfer.geometry.from_arrays.heart_from_arrays`, the Camps
+CSV layout, surfaces) calls it once, so all repair and refuse the same way, and the report travels
+to :attr:`purkinfer.geometry.heart.Heart.mesh_report`.
 """
 
 from __future__ import annotations
@@ -22,6 +28,35 @@ from ..errors import GeometryError, where
 from .fibres import angle_between_deg, orthogonal_frame
 
 log = logging.getLogger(__name__)
+
+#: Per-node fields of a loader's dict that the mesh checks renumber.
+NODE_FIELDS = ("fibre", "sheet", "normal", "ab", "rt", "tm", "tv", "lv_endocardium", "rv_endocardium")
+
+
+def check_geometry(geo: dict, source: str | None, landmarks: dict | None = None):
+    """Run the mesh checks on a loader's dict and apply the repairs in place.
+
+    ``geo`` holds ``nodes`` (N, 3) mm, ``tetrahedra`` (M, 4), the per-node fields of
+    :data:`NODE_FIELDS` it has (None allowed) and ``electrodes``; ``landmarks`` (base, apex,
+    epicardium (N,) bool masks, in place too) are renumbered alike, and an ``epicardium`` among them
+    is the set the endocardia must not touch. Stores the report as ``geo["mesh_report"]`` and
+    returns it (:class:`~purkinfer.geometry.mesh_checks.MeshReport`). Raises
+    :class:`GeometryError` on a defect that cannot be repaired.
+    """
+    from .mesh_checks import check_mesh
+
+    landmarks = {} if landmarks is None else landmarks
+    fields = {k: geo[k] for k in NODE_FIELDS if k in geo}
+    fields.update({k: v for k, v in landmarks.items() if v is not None})
+    checked = check_mesh(geo["nodes"], geo["tetrahedra"], fields, electrodes=geo.get("electrodes"), source=source)
+    geo["nodes"], geo["tetrahedra"] = checked.nodes, checked.tetrahedra
+    for key, value in checked.fields.items():
+        if key in landmarks:
+            landmarks[key] = value
+        else:
+            geo[key] = value
+    geo["mesh_report"] = checked.report
+    return checked.report
 
 
 def complete_frame(

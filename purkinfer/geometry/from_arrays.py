@@ -27,11 +27,11 @@ from collections.abc import Mapping
 import numpy as np
 
 from ..errors import GeometryError, where
-from .completion import complete_frame
+from .completion import check_geometry, complete_frame
 from .elements import to_tetrahedra
 from .fibres import element_to_node_directions
 from .heart import SCALAR_FIELDS, Heart
-from .join import join_coincident_nodes, require_connected
+from .join import join_coincident_nodes
 
 __all__ = ["as_mask", "heart_from_arrays"]
 
@@ -195,14 +195,19 @@ def heart_from_arrays(
 
     tets, parent, split = to_tetrahedra(nodes, blocks, src)
     report["elements"] = split
-    used = np.zeros(n, bool)
-    used[tets.ravel()] = True
-    if not used.all():
-        raise GeometryError(
-            f"{where(src, 'elements')}: {int((~used).sum())} nodes belong to no "
-            f"element (e.g. node {int(np.flatnonzero(~used)[0])}); remove them"
-        )
-    require_connected(nodes, tets, src, "a heart")
+    geo = {"nodes": nodes, "tetrahedra": tets, "lv_endocardium": lv, "rv_endocardium": rv, "electrodes": electrodes}
+    if fibres is not None and location == "nodes":
+        geo["fibre"], geo["sheet"] = fibres, sheets
+    if coords is not None:
+        geo.update(coords)
+    marks = {k: v for k, v in marks.items() if v is not None}
+    report["mesh_checks"] = check_geometry(geo, src, marks).as_dict()
+    nodes, tets, lv, rv = geo["nodes"], geo["tetrahedra"], geo["lv_endocardium"], geo["rv_endocardium"]
+    if fibres is not None and location == "nodes":
+        fibres, sheets = geo["fibre"], geo["sheet"]
+    if coords is not None:
+        coords = {k: geo[k] for k in coords}
+    marks = {k: marks.get(k) for k in ("base", "apex", "epicardium")}
 
     if coords is None:
         from .coordinates import ventricular_coordinates
@@ -245,6 +250,7 @@ def heart_from_arrays(
         electrodes=dict(electrodes or {}),
         name=name,
         source=src,
+        mesh_report=geo["mesh_report"],
         **coords,
         **frame,
     )

@@ -38,6 +38,8 @@ class Heart:
         electrodes: name -> (3,) position in mm (e.g. RA, LA, LL, RL, V1..V6).
         tetrahedra: (M, 4) int64 node indices (0-based) or None for a node cloud.
         name: short label; source: file or folder it came from (used in error messages).
+        mesh_report: what the loader's mesh checks found and repaired
+            (:class:`~purkinfer.geometry.mesh_checks.MeshReport`), or None when no loader checked.
     """
 
     nodes: np.ndarray
@@ -54,6 +56,7 @@ class Heart:
     tetrahedra: np.ndarray | None = None
     name: str = "heart"
     source: str | None = None
+    mesh_report: object | None = None
 
     def __post_init__(self):
         src = self.source

@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import GeometryError, InputFileError
 from ..signals import ECG
 from ..units import length_scale_to_mm
+from .completion import check_geometry
 from .heart import Heart
 from .loaders_common import (
     check_unit_vectors,
@@ -173,7 +174,9 @@ def load_camps_csv(
     t_read = time.perf_counter() - t0
 
     tets, mesh_report = _cached_mesh(nodes, fields, str(xyz_path), mesh_options or {})
-    heart = Heart(nodes=nodes, electrodes=electrodes, tetrahedra=tets, name=subject, source=str(folder), **fields)
+    arrays = {"nodes": nodes, "tetrahedra": tets, "electrodes": electrodes, **fields}
+    mesh_checks = check_geometry(arrays, str(xyz_path)).as_dict()
+    heart = Heart(name=subject, source=str(folder), **arrays)
 
     default_ecg = folder / "clinical_data" / f"{subject}_clinical_qrs_ecg.csv"
     ecg_path = folder / ecg_file if ecg_file else default_ecg
@@ -191,8 +194,14 @@ def load_camps_csv(
         "seconds_read": round(t_read, 3),
         "seconds_total": round(time.perf_counter() - t0, 3),
         "mesh": {**mesh_report, "volume_ml": mesh_report["volume"] / 1000.0},
+        "mesh_checks": mesh_checks,
     }
     log.info(
-        "%s: loaded %d nodes (%s), %d tetrahedra in %.2f s", folder, n, report["converted"], len(tets), report["seconds_total"]
+        "%s: loaded %d nodes (%s), %d tetrahedra in %.2f s",
+        folder,
+        heart.n_nodes,
+        report["converted"],
+        heart.n_tetrahedra,
+        report["seconds_total"],
     )
     return (heart, ecg, report) if return_report else (heart, ecg)

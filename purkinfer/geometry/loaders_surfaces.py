@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import GeometryError, InputFileError
 from ..units import length_scale_to_mm
-from .completion import complete_fields
+from .completion import check_geometry, complete_fields
 from .heart import SCALAR_FIELDS, Heart
 from .loaders_common import check_finite, read_electrodes_json, require_electrodes
 from .loaders_vtk import read_meshio
@@ -122,6 +122,7 @@ def load_surface_heart(folder: str | Path, *, return_report: bool = False, **opt
     report = geo.pop("report")
     source = geo.pop("source")
     extra = {key: geo.pop(key) for key in list(geo) if key in ("base", "epicardium")}
+    report["mesh_checks"] = check_geometry(geo, source, extra).as_dict()
     missing = [name for name in SCALAR_FIELDS if name not in geo]
     report["computed"] = complete_fields(geo, missing, source, surfaces=extra)
     heart = Heart(name=Path(options["surface"]).parent.name or "surface", source=source, **geo)

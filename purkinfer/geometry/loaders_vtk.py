@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import GeometryError, InputFileError
 from ..units import length_scale_to_mm
-from .completion import complete_fields
+from .completion import check_geometry, complete_fields
 from .fibres import element_to_node_directions, orthogonal_frame
 from .heart import SCALAR_FIELDS, Heart
 from .loaders_common import check_finite, read_electrodes_json, read_vtx, require_electrodes, require_file
@@ -299,6 +299,7 @@ def load_vtk_heart(folder: str | Path, *, return_report: bool = False, **files):
     report = geo.pop("report")
     source = geo.pop("source")
     landmarks = geo.pop("landmarks")
+    report["mesh_checks"] = check_geometry(geo, source, landmarks).as_dict()
     missing = [name for name in SCALAR_FIELDS if name not in geo]
     if missing or geo["sheet"] is None or geo["fibre"] is None:
         report["computed"] = complete_fields(geo, missing, source, landmarks, report)
