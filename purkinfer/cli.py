@@ -50,6 +50,8 @@ def _run_info(args):
     else:
         units = {"volume_ml": " ml"}
         for key, value in info.items():
+            if key == "mesh_checks" and value is not None:
+                value = value["summary"]
             print(f"{key:>22}: {value}{units.get(key, '') if value is not None else ''}")
 
 

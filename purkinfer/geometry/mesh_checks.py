@@ -86,8 +86,9 @@ class MeshDefect:
         indices: the first few of them, in the input numbering (node or element indices; faces as
             node triples; electrodes by name).
         positions: their coordinates (mm): nodes, element or face centroids, electrodes.
-        repaired: True if the defect was repaired, False if it is fatal (or only inspected).
+        repaired: True if the defect was repaired.
         detail: what was done, or what to fix.
+        repairable: True for the defects that keep the geometry when repaired (False: fatal).
     """
 
     kind: str
@@ -97,6 +98,7 @@ class MeshDefect:
     positions: tuple = ()
     repaired: bool = False
     detail: str = ""
+    repairable: bool = False
 
     def line(self) -> str:
         """One human-readable sentence: count, kind, first positions, what was done or to fix."""
@@ -114,6 +116,7 @@ class MeshDefect:
             "positions_mm": [p for p in self.positions],
             "repaired": self.repaired,
             "detail": self.detail,
+            "repairable": self.repairable,
         }
 
 
@@ -151,7 +154,7 @@ class MeshReport:
     @property
     def fatal(self) -> tuple[MeshDefect, ...]:
         """The defects that stop the load."""
-        return tuple(d for d in self.defects if not d.repaired)
+        return tuple(d for d in self.defects if not d.repairable)
 
     def summary(self) -> str:
         """``"no defects"`` or the defects' sentences joined by ``"; "``."""
@@ -177,6 +180,7 @@ class MeshReport:
             "nodes_out": self.nodes_out,
             "tetrahedra": self.tetrahedra,
             "repaired": [d.as_dict() for d in self.repairs],
+            "repairable": [d.as_dict() for d in self.defects if d.repairable and not d.repaired],
             "fatal": [d.as_dict() for d in self.fatal],
             "not_checked": list(self.not_checked),
             "seconds": self.seconds,
@@ -207,7 +211,8 @@ def _round(p) -> tuple[float, ...]:
 
 
 def _repairable(kind, field_name, idx, positions, repair, how) -> MeshDefect:
-    return _defect(kind, field_name, idx, positions, repair, how if repair else f"repairable: {how}")
+    defect = _defect(kind, field_name, idx, positions, repair, how if repair else f"repairable: {how}")
+    return dataclasses.replace(defect, repairable=True)
 
 
 def _defect(kind, field_name, idx, positions, repaired, detail) -> MeshDefect:
@@ -553,9 +558,9 @@ def check_mesh(
                 )
             )
 
-    fatal = [d for d in defects if not d.repaired]
+    fatal = [d for d in defects if not d.repairable]
     if fatal:
-        _raise(src, fatal, [d for d in defects if d.repaired])
+        _raise(src, fatal, [d for d in defects if d.repairable])
     report = MeshReport(
         source=source,
         nodes_in=n,

@@ -5,11 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..geometry import mesh_quality
+from ..geometry.heart import MASK_FIELDS, VECTOR_FIELDS
 
 
 def subject_info(subject) -> dict:
     """JSON-ready description of a :class:`~purkinfer.subjects.Subject`: sizes, endocardial
-    sets, volume (ml), electrodes, ECG and the loader's mesh report."""
+    sets, volume (ml), electrodes, ECG, the loader's mesh report and the mesh checks
+    (``mesh_checks``: what the loader's checks found and repaired, or a check of the heart now
+    when no loader ran them, e.g. the synthetic heart; None for a node cloud)."""
     heart, ecg = subject.heart, subject.ecg
     return {
         "name": subject.name,
@@ -29,12 +32,28 @@ def subject_info(subject) -> dict:
         },
         "mesh": subject.info.get("mesh"),  # quality report when the loader built the tetrahedra
         "quality": mesh_quality(heart),
+        "mesh_checks": mesh_checks(heart),
         **{
             k: subject.info[k]
             for k in ("elements", "joined", "fibres", "fibre_agreement_with_rule_based_deg", "landmarks", "regions")
             if k in subject.info
         },
     }
+
+
+def mesh_checks(heart) -> dict | None:
+    """JSON-ready mesh-check report of a heart (:meth:`MeshReport.as_dict`): the one its loader
+    made, else a fresh inspection (nothing repaired); None for a node cloud."""
+    if heart.mesh_report is not None:
+        return heart.mesh_report.as_dict()
+    if heart.tetrahedra is None:
+        return None
+    from ..geometry.mesh_checks import check_mesh
+
+    fields = {k: getattr(heart, k) for k in (*VECTOR_FIELDS, *MASK_FIELDS)}
+    return check_mesh(
+        heart.nodes, heart.tetrahedra, fields, electrodes=heart.electrodes, source=heart.source, repair=False
+    ).report.as_dict()
 
 
 def export_heart(subject, out: str | Path) -> str:
