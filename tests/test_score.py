@@ -74,6 +74,13 @@ def test_the_eikonal_virtual_patient_is_scored_with_zero_error(eikonal_patient, 
     assert s["speeds"]["fibre"]["best"] == pytest.approx(s["speeds"]["fibre"]["measured"])
     assert s["calibration"]["coverage_90"] == 1.0  # a degenerate interval that holds the truth exactly
     assert (tmp_path / "score" / "score.png").is_file() and (tmp_path / "score" / "score.json").is_file()
+    # Both folders have their report: the virtual patient's, and the score's linking back to it.
+    from purkinfer.pipeline.report import folder_kind
+
+    assert folder_kind(folder) == "virtual_patient" and (folder / "report.html").is_file()
+    assert folder_kind(tmp_path / "score") == "score"
+    page = (tmp_path / "score" / "report.html").read_text()
+    assert "Score of the virtual patient" in page and "report.html" in page
 
 
 def test_activation_error_equals_an_independent_computation(eikonal_patient, synthetic_heart, tmp_path):

@@ -314,6 +314,9 @@ def score(truth, posterior, *, out, twin=None, subject=None) -> dict:
         ecg[best],
         onsets[best],
     )
+    from .report import report_after_job
+
+    report_after_job(out)  # the score is written; a report error is a warning
     return result
 
 

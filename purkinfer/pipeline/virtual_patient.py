@@ -536,6 +536,9 @@ def synthesize(
             "files": ["ecg.csv", "ecg_clean.csv", "truth_lat.vtu", "truth.json"] + (["network.vtp"] if network else []),
         }
         write_json(out / "summary.json", summary)
+        from .report import report_after_job
+
+        report_after_job(out)  # the truth is written; a report error is a warning
     return summary
 
 

@@ -3,8 +3,8 @@
 A folder's kind is recognised from its files (:func:`folder_kind`): ``cohort`` (``cohort.csv``),
 ``twin`` (``ecg_clinical.csv`` or a summary with ``configurations``), ``twin_particles``
 (``particle_<i>/`` twins), ``virtual_patient`` (a summary with ``"kind": "virtual_patient"`` or
-``truth_lat.vtu``), ``predict`` (``lat_uncertainty.vtu`` or ``ecg_band.csv``) and ``inference``
-(``posterior.npz``)."""
+``truth_lat.vtu``), ``score`` (``score.json`` of ``purkinfer score``), ``predict``
+(``lat_uncertainty.vtu`` or ``ecg_band.csv``) and ``inference`` (``posterior.npz``)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from ...errors import InputFileError, where
 from .surface import DisplaySurface, display_surface
 
 #: Folder kinds :func:`folder_kind` recognises, most specific first.
-KINDS = ("cohort", "twin", "twin_particles", "virtual_patient", "predict", "inference")
+KINDS = ("cohort", "twin", "twin_particles", "virtual_patient", "score", "predict", "inference")
 
 #: Figures a run writes, shown as images when present: file name -> caption.
 FIGURES = {
@@ -118,13 +118,16 @@ def folder_kind(folder) -> str:
         return "twin_particles"
     if summary.get("kind") == "virtual_patient" or (folder / "truth_lat.vtu").is_file():
         return "virtual_patient"
+    if (folder / "score.json").is_file():
+        return "score"
     if (folder / "lat_uncertainty.vtu").is_file() or (folder / "ecg_band.csv").is_file():
         return "predict"
     if (folder / "posterior.npz").is_file():
         return "inference"
     raise InputFileError(
         f"{where(str(folder), 'files')}: not a purkinfer run folder: expected posterior.npz (inference), "
-        "lat_uncertainty.vtu (predict), ecg_clinical.csv (twin), truth_lat.vtu (virtual patient) or cohort.csv (cohort)"
+        "lat_uncertainty.vtu (predict), ecg_clinical.csv (twin), truth_lat.vtu (virtual patient), "
+        "score.json (score) or cohort.csv (cohort)"
     )
 
 

@@ -235,6 +235,20 @@ def virtual_patient(content: Content) -> None:
         content.tables.append(("Score (score.json)", read_json(f / "score.json")))
 
 
+def score(content: Content) -> None:
+    """A score folder (``purkinfer score``): ``score.json`` as a table, ``score.png``, and links to
+    the reports of the virtual patient and the inference it compares (relative where they lie
+    beside it)."""
+    import os
+
+    content.summary = read_json(content.folder / "score.json")
+    add_images(content)
+    for key, label in (("truth", "Virtual patient"), ("posterior", "Inference")):
+        target = content.summary.get(key)
+        if isinstance(target, str) and (Path(target) / "report.html").is_file():
+            content.links.append((label, os.path.relpath(Path(target) / "report.html", content.folder)))
+
+
 def cohort(content: Content) -> None:
     """A cohort folder: ``cohort.csv`` as a sortable table linking to each job's report."""
     _summary(content)
