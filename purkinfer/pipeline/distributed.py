@@ -4,7 +4,9 @@ simulation batches of one inference on the workers of a client.
 
 :func:`dask_session` is the client of one run (the caller's, or one started and closed here);
 :func:`batch_client` the same for ``purkinfer infer --scheduler``; :func:`jobqueue_cluster` builds
-a Slurm or PBS cluster from a ``[cluster]`` table (:data:`CLUSTER_KEYS`).
+a Slurm or PBS cluster from a ``[cluster]`` table (:data:`CLUSTER_KEYS`); :func:`worker_jobs`
+watches the batch jobs of a cluster :func:`dask_session` started (reports each job id, replaces a
+worker job that ends before the run: cancelled, killed at its wall time, lost with its node).
 
 :func:`dask_batches` is a ``map_batches`` for :class:`purkinfer.infer.Problem`: the problem (for
 a heart: the heart, its Purkinje system, simulator and target) is scattered once to every worker
@@ -21,7 +23,9 @@ from __future__ import annotations
 import contextlib
 import inspect
 import os
+import sys
 import uuid
+import weakref
 
 from ..config import check_keys, number
 from ..errors import ConfigError, SimulationError, where
@@ -30,12 +34,14 @@ from ..threads import set_threads
 __all__ = [
     "CLUSTER_KEYS",
     "DaskBatches",
+    "WorkerJobs",
     "batch_client",
     "dashboard",
     "dask_batches",
     "dask_session",
     "jobqueue_cluster",
     "loads",
+    "worker_jobs",
 ]
 
 #: ``[cluster]`` keys passed to dask_jobqueue's SLURMCluster / PBSCluster (their own names), plus
@@ -142,6 +148,7 @@ def dask_session(
         )
     elif scheduler in ("slurm", "pbs"):
         started = jobqueue_cluster(scheduler, options, source)
+        _STARTED[started] = scheduler
     try:
         if scheduler in ("slurm", "pbs"):
             limit = options.get("max_workers")
@@ -157,6 +164,67 @@ def dask_session(
     finally:
         if started is not None:
             started.close()
+
+
+#: The dask_jobqueue clusters :func:`dask_session` started, with their kind (``"slurm"`` / ``"pbs"``).
+_STARTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+class WorkerJobs:
+    """The batch jobs of a dask_jobqueue cluster during one run.
+
+    :meth:`poll` (called by the run between its results) writes one line to ``stream`` for each
+    batch job the cluster has submitted since the last call (``<kind> job <id> submitted (dask worker
+    <name>)``), so that a user can follow, inspect or cancel it with the scheduler's own tools, and
+    replaces each worker job that has ended while the run goes on (cancelled, killed at its wall
+    time, lost with its node). The tasks of a lost worker go back to the Dask scheduler, which runs
+    them on another worker; without a replacement a run whose every job ended would wait forever.
+
+    A job counts as ended once the cluster has dropped it: dask's ``distributed.deploy.lost-worker-timeout``
+    (15 s by default) after its worker left the scheduler. The replacement is a new batch job with the
+    same worker name; ``submitted`` lists every job id seen, ``replaced`` the ids of the ended ones.
+    """
+
+    def __init__(self, cluster, kind: str, stream=None):
+        self.cluster = cluster
+        self.kind = kind
+        self.stream = sys.stderr if stream is None else stream
+        self.submitted: list[str] = []
+        self.replaced: list[str] = []
+        self._jobs: dict[str, str] = {}  # worker name -> its current batch job id
+
+    def poll(self) -> None:
+        """Report newly submitted batch jobs and resubmit the worker jobs that have ended."""
+        cluster = self.cluster
+        if getattr(cluster.status, "name", "") != "running":
+            return
+        workers = dict(cluster.workers)
+        for name, job in workers.items():
+            job_id = getattr(job, "job_id", None)
+            if job_id and self._jobs.get(name) != job_id:
+                self._jobs[name] = str(job_id)
+                self.submitted.append(str(job_id))
+                print(f"purkinfer cohort: {self.kind} job {job_id} submitted (dask worker {name})", file=self.stream)
+        ended = [name for name in self._jobs if name not in workers and name in cluster.worker_spec]
+        for name in ended:
+            job_id = self._jobs.pop(name)
+            self.replaced.append(job_id)
+            print(
+                f"purkinfer cohort: {self.kind} job {job_id} (dask worker {name}) ended before the run; "
+                "submitting a replacement (its tasks run on the other workers meanwhile)",
+                file=self.stream,
+            )
+        if ended:
+            cluster.scale(n=len(cluster.worker_spec))  # re-opens the specs the cluster dropped
+
+
+def worker_jobs(client, stream=None) -> WorkerJobs | None:
+    """A :class:`WorkerJobs` for ``client``'s cluster when :func:`dask_session` started it as a
+    Slurm or PBS cluster; None otherwise (a LocalCluster, an address, a caller's own cluster,
+    whose scaling stays the caller's)."""
+    cluster = getattr(client, "cluster", None)
+    kind = _STARTED.get(cluster) if cluster is not None else None
+    return WorkerJobs(cluster, kind, stream) if kind else None
 
 
 def dashboard(client) -> str | None:

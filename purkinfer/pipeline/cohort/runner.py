@@ -3,6 +3,7 @@ pending jobs of a cohort on a Dask client (:func:`run_jobs`), with the table fil
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -13,20 +14,47 @@ from pathlib import Path
 from ...config import number
 from ...errors import ConfigError, PurkinferError, where
 from ...threads import thread_limits
-from ..distributed import dashboard, dask_session
-from ..outputs import write_json
+from ..distributed import dashboard, dask_session, worker_jobs
+from ..outputs import run_lock, write_json
 from .cache import cached_subject, cached_system
 from .figures import plot_cohort
 from .plan import plan_job, read_json
 from .schema import Job
 from .table import base_row, cohort_table, result_row, write_table
 
-__all__ = ["run_job", "run_jobs", "write_cohort_files"]
+__all__ = ["JOB_LOCK_WAIT_S", "run_job", "run_jobs", "write_cohort_files"]
+
+#: Seconds a job waits for its folder's run lock before it fails: the holder is, in a cohort, an
+#: earlier attempt of the job whose worker is being stopped (a cancelled or timed-out batch job's
+#: processes get SIGTERM, then SIGKILL after Slurm's ``KillWait``, 30 s by default).
+JOB_LOCK_WAIT_S = 90.0
+
+#: Seconds between looks at a Slurm / PBS cluster's batch jobs while a cohort runs.
+_POLL_S = 1.0
 
 
 def _one_line(exc: BaseException) -> str:
     text = (str(exc).strip().splitlines() or [""])[0]
     return text if isinstance(exc, PurkinferError) else f"{type(exc).__name__}: {text}"
+
+
+def _hold_job_lock(stack: contextlib.ExitStack, folder: Path, wait_s: float) -> None:
+    """Take ``folder``'s run lock into ``stack``, waiting up to ``wait_s`` seconds for a holder to end.
+
+    Raises:
+        OutputError: the lock is still held after ``wait_s`` (the message names the holder).
+    """
+    from ...errors import OutputError
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            stack.enter_context(run_lock(folder, field="out"))
+            return
+        except OutputError:
+            if time.monotonic() >= deadline:
+                raise
+            time.sleep(0.25)
 
 
 def run_job(job: Job, out: str | Path, *, threads: int | None = None, progress: str = "off") -> dict:
@@ -38,6 +66,11 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None, progress: 
     ``status = "failed"`` row with a one-line ``error``; nothing is raised. ``threads``: torch
     and numba threads for this job (None: leave them; the caller's counts are restored after,
     which keeps an in-process, threaded client's settings).
+
+    The job holds its folder's run lock (:func:`~purkinfer.pipeline.outputs.run_lock`) throughout,
+    waiting up to :data:`JOB_LOCK_WAIT_S` seconds for it: a retried job whose earlier worker is still
+    being stopped (a cancelled batch job) starts only once that process is gone, so two attempts
+    never write the folder at once.
     """
     from ...infer.checkpoint import load_checkpoint
     from ...signals import ECG
@@ -48,9 +81,10 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None, progress: 
     row = base_row(job)
     start = time.perf_counter()
     n = int(threads) if threads else None
-    with thread_limits(n, n):
+    with thread_limits(n, n), contextlib.ExitStack() as held:
         try:
             folder.mkdir(parents=True, exist_ok=True)
+            _hold_job_lock(held, folder, JOB_LOCK_WAIT_S)
             identity = job.identity()
             meta = read_json(folder / "job.json") or {}
             same = meta.get("identity") == identity
@@ -116,9 +150,13 @@ def run_job(job: Job, out: str | Path, *, threads: int | None = None, progress: 
 
 
 def _dask_job(job: Job, out: str, threads: int) -> dict:
-    """What a Dask worker runs: :func:`run_job` with this process's worker pid recorded."""
+    """What a Dask worker runs: :func:`run_job` with this process's worker pid recorded, and the id
+    of the batch job it runs in (``worker_job``: ``SLURM_JOB_ID`` or ``PBS_JOBID``) when it runs in one."""
     row = run_job(job, out, threads=threads)
     row["worker_pid"] = os.getpid()
+    batch = os.environ.get("SLURM_JOB_ID") or os.environ.get("PBS_JOBID")
+    if batch:
+        row["worker_job"] = batch
     return row
 
 
@@ -188,7 +226,7 @@ def run_jobs(
 
 
 def _run_pending(client, pending, out, rows, bar, retries, job_threads):
-    from distributed import as_completed
+    from distributed import wait
 
     link = dashboard(client)
     if link:
@@ -198,19 +236,30 @@ def _run_pending(client, pending, out, rows, bar, retries, job_threads):
     for job in pending:
         fut = client.submit(_dask_job, job, str(out), job_threads, key=f"{job.id}-{token}", pure=False, retries=retries)
         futures[fut] = job
+    jobs = worker_jobs(client)  # a Slurm / PBS cluster of this run: report and replace its batch jobs
+    order = {fut: k for k, fut in enumerate(futures)}
+    remaining = set(futures)
     done = failed = 0
-    for fut in as_completed(list(futures)):
-        job = futures[fut]
+    while remaining:
+        if jobs is not None:
+            jobs.poll()
         try:
-            row = fut.result()
-        except Exception as exc:  # noqa: BLE001 -- e.g. KilledWorker: its worker died repeatedly
-            row = dict(base_row(job), error=_one_line(exc))
-        rows[job.id] = row
-        done += row["status"] == "done"
-        failed += row["status"] == "failed"
-        try:
-            running = sum(len(v) for v in client.processing().values())
-        except (OSError, RuntimeError):
-            running = -1
-        bar.update(1, done=done, failed=failed, running=running)
-        fut.release()
+            finished = wait(list(remaining), timeout=_POLL_S if jobs is not None else None, return_when="FIRST_COMPLETED").done
+        except TimeoutError:
+            continue
+        for fut in sorted(finished, key=order.__getitem__):
+            remaining.discard(fut)
+            job = futures[fut]
+            try:
+                row = fut.result()
+            except Exception as exc:  # noqa: BLE001 -- e.g. KilledWorker: its worker died repeatedly
+                row = dict(base_row(job), error=_one_line(exc))
+            rows[job.id] = row
+            done += row["status"] == "done"
+            failed += row["status"] == "failed"
+            try:
+                running = sum(len(v) for v in client.processing().values())
+            except (OSError, RuntimeError):
+                running = -1
+            bar.update(1, done=done, failed=failed, running=running)
+            fut.release()
