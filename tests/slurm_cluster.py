@@ -13,6 +13,7 @@ way in: it skips, with the reason and the daemons' log tails, where Slurm is abs
 
 from __future__ import annotations
 
+import contextlib
 import getpass
 import os
 import shutil
@@ -35,10 +36,14 @@ class SlurmUnavailable(RuntimeError):
     """The cluster cannot start here (the message says why, with the daemons' log tails)."""
 
 
+def program(name: str) -> str | None:
+    """The full path of ``name`` on ``PATH`` or in /usr/sbin, /sbin (where Debian puts the daemons)."""
+    return shutil.which(name, path=os.pathsep.join([os.environ.get("PATH", ""), "/usr/sbin", "/sbin"]))
+
+
 def missing_programs() -> list[str]:
-    """The programs of :data:`PROGRAMS` not on ``PATH`` (nor in /usr/sbin, /sbin)."""
-    path = os.pathsep.join([os.environ.get("PATH", ""), "/usr/sbin", "/sbin"])
-    return [p for p in PROGRAMS if shutil.which(p, path=path) is None]
+    """The programs of :data:`PROGRAMS` that :func:`program` does not find."""
+    return [p for p in PROGRAMS if program(p) is None]
 
 
 def _free_ports(n: int) -> list[int]:
@@ -54,7 +59,7 @@ def _free_ports(n: int) -> list[int]:
             s.close()
 
 
-def _tail(path: Path, lines: int = 8) -> str:
+def _tail(path: Path, lines: int = 5) -> str:
     try:
         text = path.read_text(errors="replace").strip().splitlines()
     except OSError:
@@ -164,7 +169,7 @@ class SlurmCluster:
         self._spawn(
             "munged",
             [
-                "munged",
+                program("munged"),
                 "--foreground",
                 "--force",  # the socket's parent folders (/tmp) need not pass munged's permission audit
                 f"--socket={root / 'munge.sock'}",
@@ -175,8 +180,8 @@ class SlurmCluster:
             ],
         )
         self._wait_for(lambda: (root / "munge.sock").exists(), "munged did not create its socket")
-        self._spawn("slurmctld", ["slurmctld", "-D"])
-        self._spawn("slurmd", ["slurmd", "-D", "-N", self.node])
+        self._spawn("slurmctld", [program("slurmctld"), "-D"])
+        self._spawn("slurmd", [program("slurmd"), "-D", "-N", self.node])
 
     def _wait_for(self, ready, what: str, timeout: float = START_S) -> None:
         deadline = time.monotonic() + timeout
@@ -200,7 +205,9 @@ class SlurmCluster:
     def command(self, argv: list[str], *, check: bool = True, timeout: float = 30.0) -> str:
         """Run a Slurm client command against this cluster; its stdout (stderr too when it fails and
         ``check`` is False)."""
-        proc = subprocess.run(argv, check=False, env=self.env, capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(
+            [program(argv[0]) or argv[0], *argv[1:]], check=False, env=self.env, capture_output=True, text=True, timeout=timeout
+        )
         if check and proc.returncode != 0:
             raise RuntimeError(f"{' '.join(argv)} failed ({proc.returncode}): {proc.stderr.strip()}")
         return proc.stdout if proc.returncode == 0 else proc.stdout + proc.stderr
@@ -219,12 +226,20 @@ class SlurmCluster:
         """The ids of the jobs in the queue (pending or running)."""
         return self.command(["squeue", "-h", "-o", "%i"]).split()
 
+    def wait_empty(self, timeout: float = STOP_S) -> list[str]:
+        """Wait until the queue is empty (cancelled jobs leave it once their processes have ended);
+        returns the ids still in it after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while (ids := self.queue()) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        return ids
+
     def logs(self) -> str:
         """The tails of the daemons' logs (for a skip or failure message)."""
         if self.root is None:
             return "(no logs)"
         log = self.root / "log"
-        names = ["munged.out", "munged.log", "slurmctld.out", "slurmctld.log", "slurmd.out", "slurmd.log"]
+        names = ["slurmctld.out", "slurmctld.log", "slurmd.out", "slurmd.log", "munged.out", "munged.log"]
         return "; ".join(_tail(log / n) for n in names if (log / n).exists())
 
     # ------------------------------------------------------------------ stop
@@ -251,14 +266,8 @@ class SlurmCluster:
             return []
         if self._daemons.get("slurmctld") and self._daemons["slurmctld"].poll() is None:
             self.command(["scancel", "--full", "--user", self.user], check=False)
-            deadline = time.monotonic() + STOP_S
-            while time.monotonic() < deadline:
-                try:
-                    if not self.queue():
-                        break
-                except (RuntimeError, subprocess.TimeoutExpired):
-                    break
-                time.sleep(0.2)
+            with contextlib.suppress(RuntimeError, subprocess.TimeoutExpired):  # a controller that no longer answers
+                self.wait_empty()
         for name in ("slurmd", "slurmctld", "munged"):
             proc = self._daemons.get(name)
             if proc is None or proc.poll() is not None:

@@ -115,6 +115,32 @@ def slurm_run(slurm, folder):
     return status, summary, err, out
 
 
+def _in_process(job, subject, folder: Path) -> Path:
+    """``job`` run in this process without Dask, a cohort or a checkpoint (``run_inference`` with no
+    output folder), its posterior and summary written into ``folder``; returns ``folder``."""
+    from purkinfer.pipeline.inference import run_inference
+    from purkinfer.pipeline.outputs import write_json
+    from purkinfer.pipeline.recipes import load_conduction, load_recipe
+    from purkinfer.signals import ECG
+
+    recipe = load_recipe(job.recipe)
+    conduction = load_conduction(job.conduction, recipe)
+    result = run_inference(
+        subject.heart,
+        ECG.from_csv(job.target),
+        recipe,
+        conduction,
+        None,
+        seed=job.seed,
+        progress="off",
+        subject_name=subject.name,
+    )
+    folder.mkdir(parents=True)
+    result.posterior.save(folder)
+    write_json(folder / "summary.json", result.summary)
+    return folder
+
+
 def _same_posterior(a: Path, b: Path) -> None:
     """The posterior files of two job folders are equal bit for bit (the run times in them aside)."""
     assert (a / "posterior.csv").read_bytes() == (b / "posterior.csv").read_bytes()
@@ -135,7 +161,7 @@ def _same_posterior(a: Path, b: Path) -> None:
     assert {k: v for k, v in sx.items() if k not in timing} == {k: v for k, v in sy.items() if k not in timing}
 
 
-def test_cohort_runs_on_slurm_and_equals_the_in_process_run(slurm, slurm_run, folder, tmp_path):
+def test_cohort_runs_on_slurm_and_equals_the_in_process_run(slurm, slurm_run, folder, tmp_path, synthetic_subject):
     """Every job is done by a Dask worker inside a Slurm batch job that the runner reported as
     submitted, and each job's posterior equals the same job run in this process, bit for bit."""
     import pandas as pd
@@ -149,21 +175,33 @@ def test_cohort_runs_on_slurm_and_equals_the_in_process_run(slurm, slurm_run, fo
     assert list(table["status"]) == ["done"] * 4
     ran_in = set(table["worker_job"].astype(str))
     assert ran_in <= set(submitted), (ran_in, submitted)
+    assert slurm.wait_empty() == [], "the cohort left worker jobs in the queue"
     for job_id in submitted:
         info = slurm.job(job_id)  # the controller's record of the batch job
         assert info["Partition"] == "debug" and info["JobName"] == "purkinfer-test" and info["BatchFlag"] == "1"
         if job_id in ran_in:
             assert info["NodeList"] == slurm.node and info["JobState"] in ("CANCELLED", "COMPLETED"), info
             assert (folder / "logs" / f"purkinfer-test-{job_id}.err").is_file()
-    assert not slurm.queue(), "the cohort left worker jobs in the queue"
     for job in cohort.load_cohort(folder / "cohort.toml"):
-        row = cohort.run_job(job, tmp_path / "in-process", threads=1)
-        assert row["status"] == "done", row["error"]
-        _same_posterior(out / job.id, tmp_path / "in-process" / job.id)
+        _same_posterior(out / job.id, _in_process(job, synthetic_subject, tmp_path / job.id))
+
+
+def _batch_job_of_holder(job_dir: Path) -> str | None:
+    """The Slurm job id of the process holding ``job_dir``'s run lock (the worker running the job):
+    the lock file names its pid, whose environment has ``SLURM_JOB_ID``. None while unknown."""
+    try:
+        holder = re.match(r"pid (\d+)", (job_dir / ".purkinfer.lock").read_text())  # "pid N on host: command"
+        environ = Path(f"/proc/{holder.group(1)}/environ").read_text().split("\0") if holder else []
+    except OSError:
+        return None
+    env = dict(item.split("=", 1) for item in environ if "=" in item)
+    return env.get("SLURM_JOB_ID")
 
 
 @pytest.mark.slow
-def test_a_cancelled_worker_job_is_replaced_and_its_job_resumes_bit_identical(slurm, slurm_run, folder, tmp_path):
+def test_a_cancelled_worker_job_is_replaced_and_its_job_resumes_bit_identical(
+    slurm, slurm_run, folder, tmp_path, synthetic_subject
+):
     """One worker (``--workers 1``) runs a 2-job cohort; its batch job is cancelled with ``scancel``
     while the long job runs (after its first checkpoint). The runner submits a replacement job, whose
     worker resumes the job from its checkpoint: attempts 2, done, and both posteriors equal the
@@ -187,18 +225,15 @@ def test_a_cancelled_worker_job_is_replaced_and_its_job_resumes_bit_identical(sl
     deadline = time.monotonic() + 300
     while cancelled is None and thread.is_alive() and time.monotonic() < deadline:
         if (job_dir / "checkpoint.pt").is_file() and not (job_dir / "summary.json").exists():
-            holder = (job_dir / ".purkinfer.lock").read_text()  # "pid N on host: command"
-            pid = int(re.match(r"pid (\d+)", holder).group(1))
-            env = dict(
-                item.split("=", 1) for item in Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in item
-            )  # the worker running the job, inside its batch job
-            cancelled = env["SLURM_JOB_ID"]
-            slurm.command(["scancel", cancelled])
+            cancelled = _batch_job_of_holder(job_dir)
+            if cancelled:
+                slurm.command(["scancel", cancelled])
         time.sleep(0.05)
     thread.join(600)
     assert cancelled is not None, "the long job finished before its worker's batch job could be cancelled"
     status, summary, err = result["run"]
     assert status == 0 and summary["done"] == 2 and summary["failed"] == 0, (summary, err)
+    assert slurm.wait_empty() == []
     assert slurm.job(cancelled)["JobState"] == "CANCELLED"
     assert f"slurm job {cancelled} (dask worker" in err and "submitting a replacement" in err, err
     submitted = dict(SUBMITTED.findall(err))
@@ -210,7 +245,6 @@ def test_a_cancelled_worker_job_is_replaced_and_its_job_resumes_bit_identical(sl
     assert str(row["worker_job"]) != cancelled and str(row["worker_job"]) in submitted
     assert json.loads((job_dir / "job.json").read_text())["attempts"] == 2
     job = next(j for j in cohort.load_cohort(folder / "cancel.toml") if j.id == "cancelled")
-    assert cohort.run_job(job, tmp_path / "uninterrupted", threads=1)["status"] == "done"
-    _same_posterior(job_dir, tmp_path / "uninterrupted" / "cancelled")
+    _same_posterior(job_dir, _in_process(job, synthetic_subject, tmp_path / "uninterrupted"))
     _, _, _, first = slurm_run
     _same_posterior(out / "syn-simultaneous-s1", first / "syn-simultaneous-s1")
