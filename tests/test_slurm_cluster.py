@@ -186,6 +186,22 @@ def test_cohort_runs_on_slurm_and_equals_the_in_process_run(slurm, slurm_run, fo
         _same_posterior(out / job.id, _in_process(job, synthetic_subject, tmp_path / job.id))
 
 
+def test_a_worker_job_slurm_refuses_is_one_clear_error(slurm, folder):
+    """A partition the cluster does not have: ``purkinfer cohort`` stops before any job with one line
+    naming the cohort file, the field and Slurm's own message (``sbatch --test-only``), not a run
+    that waits for workers that never come; nothing is left in the queue."""
+    toml = folder / "no-such-partition.toml"
+    toml.write_text((folder / "cohort.toml").read_text().replace('queue = "debug"', 'queue = "no-such-partition"'))
+    status, summary, err = _cohort_cli([str(toml), "--out", str(folder / "refused"), "--scheduler", "slurm", "--progress", "off"])
+    assert status == 2 and summary == {}
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"purkinfer cohort: error: {toml}: field 'cluster': Slurm refuses the worker job")
+    assert "invalid partition" in lines[0].lower(), lines[0]
+    assert slurm.queue() == []
+    assert not any((folder / "refused").glob("*/job.json"))  # no job started
+
+
 def _batch_job_of_holder(job_dir: Path) -> str | None:
     """The Slurm job id of the process holding ``job_dir``'s run lock (the worker running the job):
     the lock file names its pid, whose environment has ``SLURM_JOB_ID``. None while unknown."""

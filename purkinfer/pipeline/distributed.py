@@ -36,6 +36,7 @@ __all__ = [
     "DaskBatches",
     "WorkerJobs",
     "batch_client",
+    "check_submission",
     "dashboard",
     "dask_batches",
     "dask_session",
@@ -111,6 +112,40 @@ def jobqueue_cluster(kind: str, options: dict, source: str = "<in memory>"):
         raise ConfigError(f"{where(source, 'cluster')}: {exc}") from None
 
 
+def check_submission(cluster, source: str = "<in memory>") -> None:
+    """Ask Slurm whether it would take ``cluster``'s worker job (``sbatch --test-only`` of its job
+    script; nothing is submitted), so that a wrong partition, account, wall time or size is one clear
+    error before the run instead of a run that waits forever for workers that never come.
+
+    Raises:
+        ConfigError: ``sbatch`` is not on ``PATH``, or refuses the job (the message quotes its error).
+    """
+    import shutil
+    import subprocess
+    import tempfile
+
+    sbatch = shutil.which("sbatch")
+    if sbatch is None:
+        raise ConfigError(
+            f"{where(source, 'scheduler')}: sbatch is not on PATH; --scheduler slurm submits the Dask workers "
+            "with it (run the cohort where Slurm jobs can be submitted)"
+        )
+    with tempfile.NamedTemporaryFile("w", suffix=".sh", prefix="purkinfer-worker-") as script:
+        script.write(cluster.job_script())
+        script.flush()
+        try:
+            proc = subprocess.run([sbatch, "--test-only", script.name], capture_output=True, text=True, timeout=120, check=False)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise ConfigError(f"{where(source, 'cluster')}: sbatch --test-only did not answer ({exc})") from None
+    if proc.returncode != 0:
+        lines = [ln.strip() for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
+        errors = [ln for ln in lines if "error" in ln.lower()] or lines or [f"exit status {proc.returncode}"]
+        raise ConfigError(
+            f"{where(source, 'cluster')}: Slurm refuses the worker job ({'; '.join(errors[:2])}); "
+            "check queue (the partition), account, walltime, memory and cores"
+        )
+
+
 @contextlib.contextmanager
 def dask_session(
     client=None,
@@ -150,6 +185,8 @@ def dask_session(
         started = jobqueue_cluster(scheduler, options, source)
         _STARTED[started] = scheduler
     try:
+        if scheduler == "slurm":
+            check_submission(started, source)
         if scheduler in ("slurm", "pbs"):
             limit = options.get("max_workers")
             n = int(workers) if workers else tasks
