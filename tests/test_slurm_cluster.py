@@ -202,6 +202,55 @@ def test_a_worker_job_slurm_refuses_is_one_clear_error(slurm, folder):
     assert not any((folder / "refused").glob("*/job.json"))  # no job started
 
 
+HOLD = """
+import fcntl, os, sys, time
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o644)
+fcntl.flock(fd, fcntl.LOCK_EX)
+os.pwrite(fd, b"pid %d on test: the earlier attempt" % os.getpid(), 0)
+print("held", flush=True)
+time.sleep(float(sys.argv[2]))
+"""
+
+
+@pytest.mark.parametrize("hold_s, wait_s", [(3.0, 60.0), (60.0, 0.5)])
+def test_a_job_waits_for_an_earlier_attempt_to_let_go_of_its_folder(folder, tmp_path, monkeypatch, hold_s, wait_s):
+    """A job whose folder another process holds (a cancelled worker still being stopped) waits for
+    it up to JOB_LOCK_WAIT_S, then runs (here: on to its broken target's error); a holder that stays
+    past the wait is the job's one-line error naming it."""
+    import subprocess
+    import sys
+
+    from purkinfer.pipeline.cohort import runner
+
+    lines = (folder / "ecg" / "target.csv").read_text().splitlines()
+    cells = lines[6].split(",")
+    lines[6] = ",".join([*cells[:3], "oops", *cells[4:]])
+    (tmp_path / "broken.csv").write_text("\n".join(lines) + "\n")
+    job = cohort.Job(
+        "j", "syn", "synthetic:4", "pk200", "pk200", str(folder / "recipes" / "tiny.toml"), 1, str(tmp_path / "broken.csv")
+    )
+    (tmp_path / "runs" / "j").mkdir(parents=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(tmp_path / "runs" / "j" / ".purkinfer.lock"), str(hold_s)], stdout=subprocess.PIPE
+    )
+    try:
+        assert holder.stdout.readline().strip() == b"held"
+        monkeypatch.setattr(runner, "JOB_LOCK_WAIT_S", wait_s)
+        start = time.monotonic()
+        row = runner.run_job(job, tmp_path / "runs")
+        waited = time.monotonic() - start
+    finally:
+        holder.kill()
+        holder.wait()
+    assert row["status"] == "failed"
+    if hold_s < wait_s:  # it waited for the holder, then ran: the target's own error
+        assert waited >= hold_s - 0.5 and "non-numeric" in row["error"], (waited, row["error"])
+        assert json.loads((tmp_path / "runs" / "j" / "job.json").read_text())["attempts"] == 1
+    else:  # the holder outlived the wait: refused, naming it; job.json records only the failure
+        assert wait_s <= waited < 10 and f"pid {holder.pid} on test: the earlier attempt" in row["error"], row["error"]
+        assert json.loads((tmp_path / "runs" / "j" / "job.json").read_text()) == {"status": "failed", "error": row["error"]}
+
+
 def _batch_job_of_holder(job_dir: Path) -> str | None:
     """The Slurm job id of the process holding ``job_dir``'s run lock (the worker running the job):
     the lock file names its pid, whose environment has ``SLURM_JOB_ID``. None while unknown."""
