@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 
+from . import interrupt
 from .errors import PurkinferError
 
 DESCRIPTION = """\
@@ -492,6 +493,13 @@ def _add_twin(sub):
         help="also write the twin as MonoAlg3D and/or openCARP input",
     )
     p.add_argument("--resume", action="store_true", help="continue in OUT: finished configurations are kept")
+    p.add_argument(
+        "--checkpoint-every",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="wall time between the checkpoints of a monodomain run, which --resume continues after a kill (default 60)",
+    )
     p.add_argument("--progress", action="store_true", help="one log line per monodomain run and a bar per run")
     p.add_argument("--out", required=True, help="output folder")
 
@@ -511,6 +519,7 @@ def _run_twin(args):
         endo_layer_cubes=args.endo_layer,
         transmural_calibration=args.transmural_calibration,
         balance_ventricles=args.balance_ventricles,
+        checkpoint_every_s=args.checkpoint_every,
     )
     print(
         json.dumps(
@@ -629,7 +638,9 @@ def main(argv=None) -> int:
     Returns:
         The exit status: 0 on success, 2 when the command raises a
         :class:`~purkinfer.errors.PurkinferError` (its message goes to stderr as
-        ``purkinfer <command>: error: ...``).
+        ``purkinfer <command>: error: ...``), :data:`TERMINATED` (143) when a SIGTERM stopped it
+        (:mod:`purkinfer.interrupt`: the running job writes its checkpoint at the next safe point
+        and one line on stderr names where it stopped and the checkpoint to resume from).
     """
     from importlib.metadata import PackageNotFoundError, version
 
@@ -645,12 +656,36 @@ def main(argv=None) -> int:
     for add, _ in COMMANDS.values():
         add(sub)
     args = parser.parse_args(argv)
+    out = getattr(args, "out", None)
     try:
-        COMMANDS[args.command][1](args)
+        with interrupt.sigterm_handling(), interrupt.context("", out):
+            COMMANDS[args.command][1](args)
     except PurkinferError as exc:
         print(f"purkinfer {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except interrupt.Terminated as stop:
+        print(f"purkinfer {args.command}: {_stopped(stop, args)}", file=sys.stderr)
+        return TERMINATED
     return 0
+
+
+#: The exit status of a command stopped by SIGTERM: 128 + 15, what a shell and a batch scheduler
+#: report for a process ended by SIGTERM.
+TERMINATED = 143
+#: How each command that keeps its work continues after a stop.
+_CONTINUE = {"cohort": "rerun the same command to continue"}
+
+
+def _stopped(stop, args) -> str:
+    """The one line a command stopped by a signal prints (after ``purkinfer <command>: ``)."""
+    text = f"stopped by {stop.signal_name} at {stop.where}"
+    how = _CONTINUE.get(args.command, "rerun with --resume to continue" if hasattr(args, "resume") else None)
+    ckpt = stop.checkpoint
+    if how is None or ckpt is None:
+        return f"{text}; nothing of this command is kept: rerun it to start again"
+    if not ckpt.exists():
+        return f"{text}; no checkpoint was written yet ({ckpt} does not exist): rerun to start afresh"
+    return f"{text}; the checkpoint in {ckpt} is complete: {how}"
 
 
 if __name__ == "__main__":

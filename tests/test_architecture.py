@@ -15,10 +15,12 @@ PACKAGE = ROOT / "purkinfer"
 
 #: unit -> the purkinfer units it may import (besides itself). A unit is a top-level module or
 #: sub-package of purkinfer.
-BASE = {"errors", "units", "config", "threads"}
+BASE = {"errors", "units", "config", "threads", "interrupt", "writes"}
 ALLOWED = {
     "errors": set(),
     "threads": set(),
+    "interrupt": set(),
+    "writes": {"errors"},
     "units": {"errors"},
     "config": {"errors"},
     "resources": BASE,

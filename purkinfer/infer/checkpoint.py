@@ -11,26 +11,26 @@ is refused.
 
 from __future__ import annotations
 
-import os
 import pickle
 from pathlib import Path
 
 import torch
 
 from ..errors import ConfigError, InputFileError, where
+from ..writes import save_torch
 
 FORMAT = "purkinfer-checkpoint-1"
 
 
 def save_checkpoint(path: str | Path, payload: dict) -> None:
-    """Write ``payload`` (a dict of tensors / plain Python) atomically to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, **payload}, tmp)
-    with open(tmp, "rb") as fh:  # flush the data to disk before the rename makes it visible
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    """Write ``payload`` (a dict of tensors / plain Python) atomically to ``path``, forced to the
+    device before the rename makes it visible.
+
+    Raises:
+        OutputError: the disk is full, the folder read-only or not writable; the temporary file is
+            removed and the previous checkpoint in ``path`` stays complete.
+    """
+    save_torch(path, {"format": FORMAT, **payload}, fsync=True)
 
 
 def load_checkpoint(path: str | Path) -> dict:

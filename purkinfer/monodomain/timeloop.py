@@ -26,15 +26,16 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from .. import interrupt
 from ..errors import ConfigError, where
 from ..progress import Progress
+from ..writes import save_torch
 
 
 @dataclass
@@ -84,10 +85,21 @@ def time_loop(
             ``checkpoint_every_s`` s of wall time (atomically), a run that finds the file continues
             from it, and a finished run deletes it. A file from another set-up (its signature
             differs) is a :class:`ConfigError` naming the field.
-        checkpoint_every_s: wall time between checkpoint writes, s.
+        checkpoint_every_s: wall time between checkpoint writes, s (0: after every step).
+
+    Under :func:`purkinfer.interrupt.sigterm_handling` (the command line's), a SIGTERM stops the
+    run at the next step boundary: the checkpoint is written there and
+    :class:`~purkinfer.interrupt.Terminated` raised, naming the step and the checkpoint.
+
+    Raises:
+        OutputError: the checkpoint cannot be written (full disk, read-only folder); the previous
+            checkpoint stays complete.
     """
     if not (math.isfinite(t_end) and t_end > 0):
         raise ConfigError(f"{where(owner, 't_end')}: expected a positive time in ms, got {t_end}")
+    every = checkpoint_every_s
+    if not (isinstance(every, (int, float)) and math.isfinite(every) and every >= 0):
+        raise ConfigError(f"{where(owner, 'checkpoint_every_s')}: expected a finite number of seconds >= 0, got {every!r}")
     n_steps = round(t_end / dt)
     stride = None if not vm_every else max(1, round(vm_every / dt))
     frames, frame_t = [], []
@@ -112,6 +124,7 @@ def time_loop(
             if bar is not None:
                 bar.update(k_start)
     saved_at = time.perf_counter()
+    interrupt.begin_safe_points()  # a SIGTERM now waits for the next step boundary
     try:
         for k in range(k_start, n_steps):
             t = k * dt
@@ -131,7 +144,8 @@ def time_loop(
                     break
                 if stop_when_quiet and quiet.update(int(watched.sum()), t) >= stop_when_quiet:
                     break
-            if checkpoint is not None and time.perf_counter() - saved_at >= checkpoint_every_s:
+            stopping = interrupt.pending()  # a SIGTERM under purkinfer's command line: stop at this boundary
+            if checkpoint is not None and (stopping or time.perf_counter() - saved_at >= checkpoint_every_s):
                 _save_checkpoint(
                     Path(checkpoint),
                     {
@@ -147,8 +161,11 @@ def time_loop(
                     },
                 )
                 saved_at = time.perf_counter()
+            if stopping:
+                interrupt.stop(f"{owner} step {k + 1} of {n_steps} (t = {(k + 1) * dt:.6g} ms)", checkpoint)
         stepper.finish(steps)
     finally:
+        interrupt.end_safe_points()
         if bar is not None:
             bar.close()
     if checkpoint is not None:
@@ -183,10 +200,7 @@ def digest(*tensors) -> str:
 
 
 def _save_checkpoint(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
+    save_torch(path, data)  # atomic; a full disk or read-only folder is an OutputError, the last checkpoint intact
 
 
 def _load_checkpoint(path: Path, signature: dict) -> dict:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .. import interrupt
 from ..errors import ConfigError, where
 from ..forward.activation import Activation
 from ..infer import Posterior, run
@@ -90,16 +91,19 @@ def run_inference(
             from .distributed import dask_batches
 
             mapper = problem.map_batches = dask_batches(client)
+        ckpt = None if out is None else out / "checkpoint.pt"
         try:
-            posterior = run(
-                problem,
-                sampler,
-                seed,
-                checkpoint=None if out is None else out / "checkpoint.pt",
-                resume=resume,
-                progress=progress,
-                identity=identity,
-            )
+            with interrupt.context("inference", ckpt) as place:  # what a SIGTERM's message names
+                posterior = run(
+                    problem,
+                    sampler,
+                    seed,
+                    checkpoint=ckpt,
+                    resume=resume,
+                    progress=progress,
+                    identity=identity,
+                    callback=lambda state: setattr(place, "where", f"inference after iteration {state['iteration']}"),
+                )
         finally:
             if mapper is not None:
                 problem.map_batches = None

@@ -12,6 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import OutputError
+from ..writes import discard, is_machine_fault, write_failure
 
 
 def _check_writable(folder: Path, field: str) -> None:
@@ -66,17 +67,29 @@ def atomic(path):
     without error (so a crash never leaves a half-written or mixed result).
 
     The temporary name is unique (it keeps ``path``'s suffix, which writers such as matplotlib
-    read the format from), so two processes writing the same file never share one."""
+    read the format from), so two processes writing the same file never share one. A fault of the
+    machine while the block writes or renames (a full disk, a read-only folder, a missing
+    permission: :data:`~purkinfer.writes.MACHINE_FAULTS`) becomes an :class:`OutputError` naming
+    ``path`` and the reason; the temporary file is removed and ``path`` keeps its previous content.
+    """
     path = Path(path)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+    try:
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+    except OSError as exc:
+        if is_machine_fault(exc):
+            raise write_failure(path, exc) from None
+        raise
     os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as exc:
+        if is_machine_fault(exc):
+            raise write_failure(path, exc) from None
+        raise
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        discard(tmp)
 
 
 def write_text(path, text: str) -> Path:

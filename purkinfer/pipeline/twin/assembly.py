@@ -128,17 +128,31 @@ def run_solver(
     did not stop quiet or activated less than :data:`MIN_ACTIVATED` of the tissue),
     ``"activated_fraction", "onset_ms", "wall_time_s", "steps", "tissue_lat"`` (n_cells,),
     ``"purkinje_lat", "frames"`` (n_frames, n_cells) mV, ``"frame_times", "domain", "pmj"``
-    (the PMJ delays of a two-way run, else None)``}``."""
+    (the PMJ delays of a two-way run, else None)``}``. ``checkpoint``: the run's checkpoint file,
+    written every ``options.checkpoint_every_s`` s of wall time."""
     from ...monodomain import CoupledSolver
 
     o = options
     if isinstance(solver, CoupledSolver):
         res = solver.run(
-            t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress, threads=o.threads, checkpoint=checkpoint
+            t_end_ms,
+            vm_every=o.frame_ms,
+            stop_when_quiet=QUIET_MS,
+            progress=progress,
+            threads=o.threads,
+            checkpoint=checkpoint,
+            checkpoint_every_s=o.checkpoint_every_s,
         )
         tissue, purk, frames = res.tissue_activation, res.purkinje_activation, res.vm_tissue
     else:
-        res = solver.run(t_end_ms, vm_every=o.frame_ms, stop_when_quiet=QUIET_MS, progress=progress, checkpoint=checkpoint)
+        res = solver.run(
+            t_end_ms,
+            vm_every=o.frame_ms,
+            stop_when_quiet=QUIET_MS,
+            progress=progress,
+            checkpoint=checkpoint,
+            checkpoint_every_s=o.checkpoint_every_s,
+        )
         tissue, purk, frames = res.activation_times, purkinje_lat, res.vm
     finite = np.isfinite(tissue)
     fraction = float(finite.mean())

@@ -405,7 +405,9 @@ class Twin:
             "subject": self.name,
             "conduction": self.conduction.name,
             "activation": self.activation.to_dict(),
-            "options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.options).items()},
+            "options": {
+                k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.options).items() if k != "checkpoint_every_s"
+            },
             "grid": {
                 "cells": int(self.grid.n_cells),
                 "endocardial_cells": int(self.grid.endocardium.sum()),

@@ -82,6 +82,10 @@ class TwinOptions:
     ``threads``: torch intra-op threads for the calibration and monodomain runs. Default 1: these
     runs are memory-bound, and on a shared machine more threads thrash; None leaves the process
     setting.
+    ``checkpoint_every_s``: wall time (s) between the checkpoints a monodomain run of a twin with
+    an output folder writes (``<configuration>/search/k<factor>.ckpt``), which ``--resume``
+    continues bit-identically after a kill; a SIGTERM writes one at once. It changes no result,
+    so it is not recorded in ``summary.json``.
     """
 
     cell_model: str = "bueno_orovio"
@@ -101,6 +105,7 @@ class TwinOptions:
     balance_ventricles: bool = True
     frame_ms: float = 1.0
     threads: int | None = 1
+    checkpoint_every_s: float = 60.0
 
     def __post_init__(self):
         src = "twin options"
@@ -108,6 +113,9 @@ class TwinOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{where(src, name)}: expected a positive number, got {v!r}")
+        v = self.checkpoint_every_s
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+            raise ConfigError(f"{where(src, 'checkpoint_every_s')}: expected a finite number of seconds > 0, got {v!r}")
         for name in ("n_pmj", "max_runs", "endo_layer_cubes"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
