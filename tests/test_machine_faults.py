@@ -257,7 +257,20 @@ def _as_nobody() -> list[str]:
     setpriv = shutil.which("setpriv")
     if os.geteuid() != 0 or setpriv is None:
         pytest.skip("a read-only folder needs a child run as another user (root ignores permissions; no setpriv here)")
-    return [setpriv, "--reuid", "nobody", "--regid", "nogroup", "--clear-groups", "--"]
+    prefix = [setpriv, "--reuid", "nobody", "--regid", "nogroup", "--clear-groups", "--"]
+    repo = Path(__file__).resolve().parents[1]
+    probe = subprocess.run(
+        [*prefix, sys.executable, "-m", "purkinfer.cli", "--version"],
+        check=False,
+        capture_output=True,
+        text=True,
+        cwd="/",
+        env={**os.environ, "PYTHONPATH": str(repo)},
+    )
+    if probe.returncode != 0:
+        reason = (probe.stderr.strip().splitlines() or ["failed"])[-1]
+        pytest.skip(f"a read-only folder needs a child run as nobody, which cannot run purkinfer here ({reason})")
+    return prefix
 
 
 @pytest.mark.slow
@@ -283,7 +296,8 @@ def test_infer_in_a_folder_made_read_only_mid_run_stops_with_one_line_and_resume
     cmd = [*prefix, sys.executable, "-m", "purkinfer.cli", *args, "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=str(home))
     if not _wait_for_iteration(proc, out / "checkpoint.pt"):
-        proc.wait()
+        _, err = proc.communicate()
+        assert proc.returncode == 0, err
         pytest.skip("the inference finished before its folder could be made read-only")
     os.chmod(out, 0o555)
     _, err = proc.communicate(timeout=600)
