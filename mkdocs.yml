@@ -84,6 +84,7 @@ nav:
       - Monodomain: guides/monodomain.md
       - The digital twin: guides/twin.md
       - Cohorts on Dask: guides/cohorts.md
+      - Killed runs, full disks and SIGTERM: guides/reliability.md
       - Uncertainty and model choice: guides/uncertainty.md
       - Conduction disease: guides/disease.md
   - Validation:
