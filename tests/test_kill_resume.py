@@ -269,3 +269,69 @@ def test_an_inference_stopped_by_sigterm_says_where_and_resumes_to_the_same_post
     res = _cli(*args, "--out", str(out), "--resume")
     assert res.returncode == 0 and "resuming" in res.stderr, res.stderr
     assert (out / "posterior.csv").read_bytes() == (tmp_path / "whole" / "posterior.csv").read_bytes()
+
+
+# ---------------------------------------------------------------- in-process: the flag, the options
+
+
+def test_sigterm_handling_is_opt_in_and_restored():
+    from purkinfer import interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    assert not interrupt.pending()
+    with interrupt.sigterm_handling():
+        assert signal.getsignal(signal.SIGTERM) is not before
+        with pytest.raises(interrupt.Terminated) as exc, interrupt.context("setup", "/tmp/nowhere"):
+            signal.raise_signal(signal.SIGTERM)  # outside a time loop: at once
+        assert exc.value.where == "setup" and str(exc.value.checkpoint) == "/tmp/nowhere"
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_sigterm_inside_a_monodomain_run_checkpoints_at_the_step_and_resumes_bit_identically(tmp_path, monkeypatch):
+    import torch
+    from test_machine_faults import _solver
+
+    from purkinfer import interrupt
+    from purkinfer.monodomain import timeloop as loop_module
+
+    kw = {"vm_every": 0.5}
+    whole = _solver().run(8.0, **kw)
+    ckpt = tmp_path / "run.ckpt"
+    save, saves = loop_module._save_checkpoint, []
+
+    def save_then_signal(path, data):
+        save(path, data)
+        saves.append(data["k"])
+        if len(saves) == 1:
+            signal.raise_signal(signal.SIGTERM)  # arrives mid-run: deferred to the next step boundary
+
+    monkeypatch.setattr(loop_module, "_save_checkpoint", save_then_signal)
+    with interrupt.sigterm_handling(), pytest.raises(interrupt.Terminated) as exc:
+        _solver().run(8.0, checkpoint=ckpt, checkpoint_every_s=0.0, **kw)
+    assert saves == [0, 1]  # the stop wrote one more checkpoint, at the step after the signal
+    assert exc.value.where == "MonodomainSolver.run step 2 of 80 (t = 0.2 ms)" and exc.value.checkpoint == ckpt
+    monkeypatch.setattr(loop_module, "_save_checkpoint", save)
+    resumed = _solver().run(8.0, checkpoint=ckpt, **kw)
+    assert torch.equal(resumed.state, whole.state) and (resumed.vm == whole.vm).all()
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, float("inf"), float("nan")])
+def test_the_checkpoint_interval_is_checked(bad, tmp_path, capsys):
+    from purkinfer.cli import main
+    from purkinfer.errors import ConfigError
+    from purkinfer.pipeline.twin import TwinOptions
+
+    with pytest.raises(ConfigError, match="checkpoint_every_s"):
+        TwinOptions(checkpoint_every_s=bad)
+    params = tmp_path / "params.json"
+    params.write_text(
+        json.dumps(
+            {
+                "speeds": {"fibre": 0.6, "sheet": 0.4, "normal": 0.3, "endo_dense": 1.5, "endo_sparse": 1.0},
+                "roots": [{"node": 1, "time": 0.0}],
+            }
+        )
+    )
+    code = main(["twin", HEART, "--params", str(params), "--checkpoint-every", str(bad), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("purkinfer twin: error: ") and "checkpoint_every_s" in err

@@ -226,6 +226,7 @@ def _one_line(err: str, prefix: str) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_infer_on_a_disk_that_fills_mid_run_stops_with_one_line_and_resumes_to_the_same_result(inference, tmp_path):
     root, args = inference
     disk = tmp_path / "disk"
