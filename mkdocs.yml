@@ -85,6 +85,7 @@ nav:
       - The digital twin: guides/twin.md
       - Cohorts on Dask: guides/cohorts.md
       - The run report in the browser: guides/report.md
+      - Killed runs, full disks and SIGTERM: guides/reliability.md
       - Uncertainty and model choice: guides/uncertainty.md
       - Conduction disease: guides/disease.md
       - "Virtual patients: synthesize and score": guides/virtual-patients.md
