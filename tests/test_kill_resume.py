@@ -26,6 +26,10 @@ HEART = "synthetic:4"
 #: the calibration came from the cache.
 VOLATILE = {"wall_time_s", "cached"}
 
+#: Files that record how the run was started, not what it computed: the command line (a resume has
+#: another ``--out`` and ``--resume``) and the report page that shows it with the wall times.
+RUN_RECORDS = {"command.json", "report.html", ".purkinfer.lock"}
+
 
 def _cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "purkinfer.cli", *args], check=False, capture_output=True, text=True, **kw)
@@ -40,10 +44,10 @@ def _strip(x):
 
 
 def assert_same_outputs(a: Path, b: Path) -> None:
-    """Every file under ``a`` and ``b`` (the run lock aside) is the same: JSON files less their
-    :data:`VOLATILE` keys, every other file byte for byte."""
-    files_a = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != ".purkinfer.lock")
-    files_b = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != ".purkinfer.lock")
+    """Every file under ``a`` and ``b`` (the :data:`RUN_RECORDS` aside) is the same: JSON files less
+    their :data:`VOLATILE` keys, every other file byte for byte."""
+    files_a = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name not in RUN_RECORDS)
+    files_b = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name not in RUN_RECORDS)
     assert files_a == files_b
     assert any(f.suffix == ".npz" for f in files_a) and any(f.name == "ecg.csv" for f in files_a)
     for rel in files_a:
