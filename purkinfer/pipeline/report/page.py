@@ -222,68 +222,88 @@ def _network(q, pts, xs, ys, zs, pmj, text):
 
 
 def _ecg_figure(content: Content) -> dict | None:
-    """The 12-lead overlay as plotly JSON (a 3 x 4 grid of leads; bands as filled areas)."""
+    """The 12-lead overlay as plotly JSON: a grid of 4 columns of leads sharing the time axis, each
+    trace drawn in its lead's axes, bands as filled areas. Written as plain JSON (the figure format
+    plotly.js reads), so the page costs no plotly figure objects in Python."""
     if not content.ecgs:
         return None
-    from plotly.subplots import make_subplots
-
     leads = []
     for t in content.ecgs:
         leads += [lead for lead in t.leads if lead not in leads]
     cols = 4
     rows = max(1, math.ceil(len(leads) / cols))
-    fig = make_subplots(rows=rows, cols=cols, subplot_titles=[esc(x) for x in leads], shared_xaxes=True, vertical_spacing=0.08)
+    gap_x, gap_y = 0.04, 0.08
+    width, height = (1 - gap_x * (cols - 1)) / cols, (1 - gap_y * (rows - 1)) / rows
+    layout = {
+        "margin": {"l": 40, "r": 10, "t": 40, "b": 40},
+        "legend": {"orientation": "h", "y": -0.08},
+        "plot_bgcolor": "white",
+        "annotations": [],
+    }
+    axis_style = {"gridcolor": "#e5e5e5", "zerolinecolor": "#c8c8c8", "showline": False}
+    for k, lead in enumerate(leads):
+        r, c = divmod(k, cols)
+        x0, y1 = c * (width + gap_x), 1 - r * (height + gap_y)
+        suffix = "" if k == 0 else str(k + 1)
+        layout[f"xaxis{suffix}"] = {
+            **axis_style,
+            "domain": [x0, x0 + width],
+            "anchor": f"y{suffix}",
+            **({"matches": "x"} if k else {}),
+            **({"title": {"text": "time (ms)"}} if r == rows - 1 else {}),
+        }
+        layout[f"yaxis{suffix}"] = {**axis_style, "domain": [y1 - height, y1], "anchor": f"x{suffix}"}
+        layout["annotations"].append(
+            {
+                "text": esc(lead),
+                "x": x0 + width / 2,
+                "y": y1,
+                "xref": "paper",
+                "yref": "paper",
+                "xanchor": "center",
+                "yanchor": "bottom",
+                "showarrow": False,
+                "font": {"size": 14},
+            }
+        )
     palette = ["#000000", "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+    traces = []
     for n, t in enumerate(content.ecgs):
         color = palette[n % len(palette)]
+        x = np.round(t.time_ms, 3).tolist()
         for k, lead in enumerate(leads):
             if lead not in t.leads:
                 continue
-            r, c = k // cols + 1, k % cols + 1
+            axes = {"xaxis": "x" if k == 0 else f"x{k + 1}", "yaxis": "y" if k == 0 else f"y{k + 1}"}
             li = t.leads.index(lead)
-            x = np.round(t.time_ms, 3).tolist()
+            common = {"type": "scatter", "x": x, "mode": "lines", "legendgroup": f"t{n}", **axes}
             if t.band is not None:
-                fig.add_scatter(
-                    x=x,
-                    y=np.round(t.band[1, li], 5).tolist(),
-                    mode="lines",
-                    line={"width": 0},
-                    row=r,
-                    col=c,
-                    showlegend=False,
-                    hoverinfo="skip",
-                    legendgroup=f"t{n}",
+                upper = np.round(t.band[1, li], 5).tolist()
+                traces.append(
+                    {**common, "y": upper, "line": {"width": 0}, "name": "5-95 % band", "showlegend": False, "hoverinfo": "skip"}
                 )
-                fig.add_scatter(
-                    x=x,
-                    y=np.round(t.band[0, li], 5).tolist(),
-                    mode="lines",
-                    line={"width": 0},
-                    fill="tonexty",
-                    fillcolor="rgba(31,119,180,0.25)",
-                    row=r,
-                    col=c,
-                    name="5-95 % band",
-                    showlegend=k == 0,
-                    hoverinfo="skip",
-                    legendgroup=f"t{n}",
+                traces.append(
+                    {
+                        **common,
+                        "y": np.round(t.band[0, li], 5).tolist(),
+                        "line": {"width": 0},
+                        "fill": "tonexty",
+                        "fillcolor": "rgba(31,119,180,0.25)",
+                        "name": "5-95 % band",
+                        "showlegend": k == 0,
+                        "hoverinfo": "skip",
+                    }
                 )
-            fig.add_scatter(
-                x=x,
-                y=np.round(t.data[li], 5).tolist(),
-                mode="lines",
-                line={"color": color, "width": 1.4},
-                name=esc(t.name),
-                showlegend=k == 0,
-                legendgroup=f"t{n}",
-                row=r,
-                col=c,
+            traces.append(
+                {
+                    **common,
+                    "y": np.round(t.data[li], 5).tolist(),
+                    "line": {"color": color, "width": 1.4},
+                    "name": esc(t.name),
+                    "showlegend": k == 0,
+                }
             )
-    fig.update_layout(
-        margin={"l": 40, "r": 10, "t": 40, "b": 40}, legend={"orientation": "h", "y": -0.08}, template="plotly_white"
-    )
-    fig.update_xaxes(title_text="time (ms)", row=rows)
-    return json.loads(fig.to_json())
+    return {"data": traces, "layout": layout}
 
 
 def render(content: Content) -> str:
