@@ -437,6 +437,15 @@ def _add_twin(sub):
         "--particles", type=int, default=None, help="twin K particles drawn by weight instead of one (OUT/particle_<i>/ each)"
     )
     p.add_argument(
+        "--select",
+        nargs="?",
+        const="mean",
+        default=None,
+        choices=["roots", "minimal", "full", "mean"],
+        help="with --particles: choose the particle whose twin's PCC against the clinical QRS is highest in this "
+        "configuration (alone: averaged over those run); OUT/selected.json, beside the Eikonal's best particle",
+    )
+    p.add_argument(
         "--conduction-system",
         default="all",
         choices=["roots", "minimal", "full", "all"],
@@ -520,6 +529,7 @@ def _run_twin(args):
                 params=args.params,
                 particle=args.particle,
                 particles=args.particles,
+                select=args.select,
                 conduction_system=args.conduction_system,
                 conduction=args.conduction,
                 target_ecg=args.target_ecg,

@@ -1,5 +1,6 @@
 """The ``purkinfer twin`` job as a typed function (:func:`run_twin`): its inputs checked and
-turned into :func:`~.factory.build` calls, one twin per particle."""
+turned into :func:`~.factory.build` calls, one twin per particle, and for K particles the
+posterior predictive and the selection of :mod:`.population`."""
 
 from __future__ import annotations
 
@@ -37,6 +38,7 @@ def run_twin(
     export=(),
     resume: bool = False,
     progress: bool = False,
+    select: str | None = None,
 ) -> dict:
     """Build and run the twin(s) of ``subject`` into the folder ``out``.
 
@@ -48,23 +50,49 @@ def run_twin(
     (``conduction``, ``target``, ``cache``, ...); ``options``: :class:`~.options.TwinOptions`
     (default ones when None). ``export``: formats (``"monoalg3d"``, ``"opencarp"``) to write each
     finished configuration in as ``<folder>/<format>_<configuration>/`` (openCARP: the roots
-    only). Returns a JSON-ready digest: folder -> configuration -> :data:`DIGEST_METRICS`."""
+    only).
+
+    With ``particles``, the K twins' posterior predictive (each draw counts once: the particles
+    are drawn by weight) goes to ``out/ecg_band.csv``, ``out/lat_uncertainty.vtu`` and
+    ``out/population.json`` (:func:`~.population.write_population`). ``select`` (with
+    ``particles``): a configuration or ``"mean"``; the particle whose twin's PCC against the
+    clinical QRS is highest there is chosen and ``out/selected.json`` written
+    (:func:`~.population.select_particle`); the Eikonal's best particle (lowest discrepancy) is
+    twinned too, into its ``particle_<i>/``, when it is not among the draws (it does not enter
+    the band).
+
+    Returns a JSON-ready digest: folder -> configuration -> :data:`DIGEST_METRICS`; with
+    ``particles`` also ``"population"`` (draws, files) and, with ``select``, ``"selected"``
+    (particle, folder, metric, score, and the Eikonal's best particle and score)."""
     from ..outputs import output_folder, run_lock
+    from .population import check_select, particle_record
 
     configs = CONFIGURATIONS if conduction_system == "all" else (conduction_system,)
+    if particles is not None:
+        if posterior is None:
+            raise ConfigError(f"{where('twin', '--particles')}: needs --posterior (a population to draw from)")
+        if isinstance(particles, bool) or not isinstance(particles, int) or particles < 1:
+            raise ConfigError(f"{where('twin', '--particles')}: expected an integer >= 1, got {particles!r}")
+    if select is not None:
+        if particles is None:
+            raise ConfigError(f"{where('twin', '--select')}: needs --particles K (a population of twins to choose from)")
+        check_select(select, configs)
     out = output_folder(out, finished="summary.json", resume=resume)
     with run_lock(out):  # a second twin on this folder is refused, not raced
+        draws, extra, post = None, [], None
         if particles is not None:
-            if posterior is None:
-                raise ConfigError(f"{where('twin', '--particles')}: needs --posterior (a population to draw from)")
             from ...infer import Posterior
             from ..predict import posterior_particles
 
-            index = posterior_particles(Posterior.load(posterior), particles)
-            targets = [(str(int(i)), out / f"particle_{int(i)}") for i in dict.fromkeys(index.tolist())]
+            post = Posterior.load(posterior)
+            draws = [int(i) for i in posterior_particles(post, particles)]
+            unique = list(dict.fromkeys(draws))
+            if select is not None and post.best_index() not in unique:
+                extra = [post.best_index()]
+            targets = [(str(i), out / f"particle_{i}") for i in unique + extra]
         else:
             targets = [(particle, out)]
-        digest = {}
+        digest, records, heart = {}, {}, None
         for which, folder in targets:
             twin = build(
                 subject,
@@ -80,13 +108,41 @@ def run_twin(
                 resume=resume,
             )
             summary = twin.run_all(configs)
+            if draws is not None:
+                records[int(which)], heart = particle_record(twin), twin.heart
             for kind in export:
                 for name in twin.results:
                     if kind == "opencarp" and name != "roots":
                         continue
                     twin.export(name, kind, Path(folder) / f"{kind}_{name}")
             digest[str(folder)] = {name: {k: m[k] for k in DIGEST_METRICS} for name, m in summary["configurations"].items()}
+        if draws is not None:
+            digest.update(_population(out, heart, records, draws, select, post))
         return digest
+
+
+def _population(out, heart, records: dict, draws: list[int], select: str | None, post) -> dict:
+    """The posterior predictive of the drawn twins (``records``: particle index ->
+    :func:`~.population.particle_record`) and, with ``select``, the selection; their digest entries."""
+    from .population import select_particle, write_population
+
+    pop = write_population(out, heart, {i: records[i] for i in dict.fromkeys(draws)}, draws)
+    entry = {"population": {"draws": pop["draws"], "particles": pop["particles"], **pop["files"]}}
+    if select is not None:
+        sel = select_particle(
+            out, records, select, draws=draws, eikonal_best=post.best_index(), discrepancy=post.discrepancy.double().numpy()
+        )
+        chosen, eik = sel["selected"], sel["eikonal_best"]
+        entry["selected"] = {
+            "particle": chosen["particle"],
+            "folder": chosen["folder"],
+            "metric": sel["metric"],
+            "score": chosen["score"],
+            "eikonal_best_particle": eik["particle"],
+            "eikonal_best_score": eik["score"],
+            "file": str(out / "selected.json"),
+        }
+    return entry
 
 
 __all__ = ["DIGEST_METRICS", "run_twin"]
