@@ -3,7 +3,8 @@ and LAT mean/std over the K twins against numpy over the particles' own files, t
 against the argmax of the particles' PCCs, and bad options as one error line.
 
 The end-to-end fixture twins two particles of a small posterior on the synthetic heart at cheap
-settings (Mitchell–Schaeffer cells, dx 2 mm, one run per configuration, roots only), three draws
+settings (Mitchell–Schaeffer cells, dx 2 mm, one run per configuration, roots only, no transmural
+calibration), three draws
 so that one particle counts twice; the calibration is computed once and reused from the cache by
 the second particle (same speeds)."""
 
@@ -161,6 +162,7 @@ def population(tmp_path_factory, synthetic_subject):
         endo_layer_cubes=1,
         max_runs=1,
         balance_ventricles=False,
+        transmural_calibration=False,
     )
     out = root / "twins"
     digest = run_twin(
