@@ -263,3 +263,58 @@ def test_select_names_a_configuration():
     with pytest.raises(SystemExit) as exc:
         main(["twin", "synthetic:4", "--posterior", "x", "--particles", "2", "--select", "best", "--out", "y"])
     assert exc.value.code == 2
+
+
+# ---------------------------------------------------------------------- the translation bench's cases
+def _bench():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "validation" / "translation.py"
+    spec = importlib.util.spec_from_file_location("translation_bench", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_bench_draws_few_many_lbbb_and_prior_activations(synthetic_heart):
+    """The bench's activations: the recipe's smallest and largest root counts, an LBBB case whose
+    roots are all RV candidates left by the lbbb block at their lbbb times, prior draws inside the
+    speed box with its ordering, reproducible from the seed and distinct between geometries."""
+    from purkinfer.pipeline.heart_problem import conduction_system
+    from purkinfer.pipeline.recipes import load_conduction, load_recipe
+
+    bench = _bench()
+    heart = synthetic_heart
+    cases = bench.draw_activations(heart, 5, 7, recipe_name="smc-abc", conduction_name="pk200", label="synthetic-4")
+    assert [c["kind"] for c in cases] == ["few", "many", "lbbb", "prior", "prior"]
+    recipe = load_recipe("smc-abc")
+    assert len(cases[0]["activation"].root_nodes) == recipe.roots["count_min"]
+    assert len(cases[1]["activation"].root_nodes) == recipe.roots["count_max"]
+    lbbb = cases[2]["activation"]
+    assert cases[2]["conduction"] == "lbbb" and (np.asarray(heart.tv)[lbbb.root_nodes] > 0.5).all()
+    ps = conduction_system(heart, load_conduction("lbbb"))
+    times = dict(zip(np.asarray(ps.candidates).tolist(), np.asarray(ps.root_times(load_conduction("lbbb"))).tolist()))
+    np.testing.assert_allclose(lbbb.root_times, [times[n] for n in lbbb.root_nodes.tolist()])
+    for c in cases:
+        sp = c["activation"].speeds
+        assert sp["endo_dense"] >= sp["endo_sparse"] and 0.25 <= sp["sheet"] <= 0.6, sp
+    again = bench.draw_activations(heart, 5, 7, recipe_name="smc-abc", conduction_name="pk200", label="synthetic-4")
+    other = bench.draw_activations(heart, 5, 7, recipe_name="smc-abc", conduction_name="pk200", label="synthetic-3")
+    assert all(np.array_equal(a["activation"].root_nodes, b["activation"].root_nodes) for a, b in zip(cases, again))
+    assert not all(np.array_equal(a["activation"].root_nodes, b["activation"].root_nodes) for a, b in zip(cases, other))
+
+
+def test_the_bench_regions_and_their_lat_agreement(synthetic_heart):
+    bench = _bench()
+    masks = bench.regions(synthetic_heart)
+    named = [masks[g] for g in ("lv_endo", "rv_endo", "septum", "epi")]
+    assert all(m.any() for m in named) and not np.any(np.sum(named, axis=0) > 1)  # disjoint, none empty
+    rng = np.random.default_rng(0)
+    eik = rng.uniform(5.0, 90.0, synthetic_heart.n_nodes)
+    mono = eik - eik.min() + rng.normal(0.0, 2.0, eik.size)
+    mono[0] = np.nan
+    got = bench.lat_by_region(mono, eik, masks)
+    m = masks["septum"] & np.isfinite(mono)
+    assert got["lat_mae_septum_ms"] == pytest.approx(np.abs(mono[m] - (eik[m] - eik.min())).mean())
+    assert got["lat_pearson_all"] == pytest.approx(np.corrcoef(mono[1:], eik[1:])[0, 1])

@@ -26,6 +26,15 @@ Regions, from the heart's fields (Cobiveco coordinates): ``lv_endo`` / ``rv_endo
 masks; ``septum`` the non-endocardial LV-side nodes (tv < 0.5) within 0.08 of rt = 0.85 (periodic);
 ``epi`` the other non-endocardial nodes with tm < 0.15 (tm: endo 1 -> epi 0).
 
+``--diagnose GEOMETRY/ACTIVATION`` (e.g. ``synthetic-3/a0-few``, a case folder of ``DIR``) looks at
+where one case loses, per configuration (finished ones are read back, others run), into
+``DIR/<case>/diagnosis.json``: the PCC against the Eikonal QRS of the monodomain's own QRS (from its
+Vm) beside that of the Eikonal's step-upstroke pseudo-ECG computed from the monodomain's LAT
+(waveform versus activation: where the second is near 1, the activation is right and the loss is in
+the waveform); and, region by region, that step-upstroke PCC with the monodomain LAT of one region
+replaced by the Eikonal's (``mid`` is the nodes in no other region; ``all`` replaces every node, a
+check that must give 1): the region whose swap gains most costs the PCC most.
+
 ``--resume`` continues a bench in ``DIR``: each case's activation is read back from
 ``DIR/<geometry>/<activation>/activation.json`` and its twin continues in
 ``DIR/<geometry>/<activation>/twin`` (finished configurations are kept, an interrupted search
@@ -267,6 +276,103 @@ def run_geometry(geometry, args, options, out: Path) -> list[dict]:
     return rows
 
 
+def step_ecg_pcc(twin, lat: np.ndarray) -> np.ndarray:
+    """(L,) PCC against the twin's Eikonal QRS of the Eikonal's step-upstroke pseudo-ECG of the
+    LAT map ``lat`` (N,) ms (normalised as the Eikonal's; its QRS is last minus first activation)."""
+    import torch
+
+    from purkinfer.discrepancy.correlation import pcc_per_lead
+
+    sim, eik = twin.simulator, twin.eikonal
+    lat = np.where(np.isfinite(lat), lat, np.nanmax(np.where(np.isfinite(lat), lat, np.nan)))
+    lat = lat - lat.min()
+    signals = sim.normaliser(sim.ecg_operator.signals_from_lat(torch.as_tensor(lat[None], dtype=torch.float64)))
+    length = int(min(round(float(lat.max())) + 1, signals.shape[-1]))
+    return pcc_per_lead(signals, eik["ecg"].data[0], lengths=[length], target_length=eik["length"]).double().numpy()[0]
+
+
+def diagnose_configuration(twin, name: str, masks: dict) -> dict:
+    """Waveform versus activation and the region swaps of one configuration (module docstring)."""
+    from purkinfer.pipeline.twin.metrics import ecg_agreement
+
+    r = twin.run(name)
+    leads = list(twin.simulator.target.leads)
+    _, vm = ecg_agreement(r.ecg, r.qrs_duration_ms, twin.simulator.target, twin.eikonal)
+    mono = np.asarray(r.lat, dtype=np.float64)
+    eik = twin.eikonal["lat"] - twin.eikonal["lat"].min()
+    from_lat = step_ecg_pcc(twin, mono)
+    named = {k: v for k, v in masks.items() if k != "all"}
+    swaps = {**named, "mid": ~np.logical_or.reduce(list(named.values())), "all": masks["all"]}
+    swap = {}
+    for region, mask in swaps.items():
+        pcc = step_ecg_pcc(twin, np.where(mask, eik, mono))
+        swap[region] = {"nodes": int(mask.sum()), "pcc": float(pcc.mean()), "gain": float(pcc.mean() - from_lat.mean())}
+        swap[region]["per_lead"] = dict(zip(leads, pcc.round(4).tolist()))
+    return {
+        "pcc_eikonal_from_vm": float(vm.mean()),
+        "pcc_eikonal_from_vm_per_lead": dict(zip(leads, vm.round(4).tolist())),
+        "pcc_eikonal_from_lat": float(from_lat.mean()),
+        "pcc_eikonal_from_lat_per_lead": dict(zip(leads, from_lat.round(4).tolist())),
+        "region_swaps": swap,
+    }
+
+
+def run_diagnose(case: str, args, options, out: Path) -> dict:
+    """``--diagnose``: the diagnosis of one case folder ``out/case`` into its ``diagnosis.json``."""
+    from purkinfer.errors import ConfigError
+    from purkinfer.forward.activation import Activation
+    from purkinfer.pipeline.recipes import load_conduction
+    from purkinfer.pipeline.simulate import simulated_qrs
+    from purkinfer.pipeline.twin import Twin
+    from purkinfer.subjects import load_subject
+
+    label, _, act_id = case.partition("/")
+    folder = out / label
+    meta = folder / "activations.json"
+    if not meta.is_file():
+        raise ConfigError(f"{meta}: field '--diagnose': no bench of {label!r} in {out} (run the bench first)")
+    cases = {c["id"]: c for c in json.loads(meta.read_text())}
+    if act_id not in cases:
+        raise ConfigError(f"{meta}: field '--diagnose': no activation {act_id!r} (have {sorted(cases)})")
+    geometry = next((g for g in (*args.geometries, *GEOMETRIES) if g.replace(":", "-") == label), label)
+    heart = load_subject(geometry).heart
+    c = cases[act_id]
+    act = Activation.read(folder / act_id / "activation.json")
+    twin = Twin(
+        heart,
+        act,
+        simulated_qrs(heart, act),
+        load_conduction(c["conduction"]),
+        options,
+        out=folder / act_id / "twin",
+        cache=args.calibration_cache,
+        name=label,
+        progress=args.progress,
+        resume=True,
+    )
+    masks = regions(heart)
+    result = {"geometry": geometry, "activation": act_id, "configurations": {}}
+    for name in args.configurations:
+        result["configurations"][name] = diagnose_configuration(twin, name, masks)
+    (folder / act_id / "diagnosis.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def diagnosis_markdown(result: dict) -> str:
+    """The diagnosis as a markdown table: per configuration, PCC from Vm and from LAT and each swap's PCC."""
+    regions_ = list(next(iter(result["configurations"].values()))["region_swaps"])
+    lines = [
+        f"Diagnosis of {result['geometry']} {result['activation']} (PCC against the Eikonal QRS):",
+        "",
+        "| configuration | from Vm | from LAT (step upstroke) | " + " | ".join(f"swap {g}" for g in regions_) + " |",
+        "|---" * (3 + len(regions_)) + "|",
+    ]
+    for name, d in result["configurations"].items():
+        sw = " | ".join(f"{d['region_swaps'][g]['pcc']:.3f}" for g in regions_)
+        lines.append(f"| {name} | {d['pcc_eikonal_from_vm']:.3f} | {d['pcc_eikonal_from_lat']:.3f} | {sw} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_table(out: Path, rows: list[dict], header: dict) -> None:
     """``translation.csv`` (every row; the union of their columns) and ``translation.md``."""
     cols = []
@@ -328,6 +434,7 @@ def main(argv=None) -> int:
     ap.add_argument("--calibration-cache", default=None)
     ap.add_argument("--resume", action="store_true", help="continue the bench in --out")
     ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--diagnose", default=None, metavar="GEOMETRY/ACTIVATION", help="diagnose one case folder of --out")
     args = ap.parse_args(argv)
     if args.activations < 1:
         ap.error("--activations: expected >= 1")
@@ -348,6 +455,15 @@ def main(argv=None) -> int:
     options = replace(TwinOptions(), **changes)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.diagnose is not None:
+        from purkinfer.errors import PurkinferError
+
+        try:
+            print(diagnosis_markdown(run_diagnose(args.diagnose, args, options, out)))
+        except PurkinferError as exc:
+            print(f"translation: error: {exc}", file=sys.stderr)
+            return 2
+        return 0
     t0 = time.perf_counter()
     header = {
         "geometries": args.geometries,
