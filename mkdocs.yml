@@ -90,6 +90,7 @@ nav:
       - validation/index.md
       - "Real data: DTI004": validation/dti004.md
       - Synthetic known truth: validation/synthetic.md
+      - Translation bench: validation/translation.md
       - Benchmarks and references: validation/benchmarks.md
   - Design: design.md
   - Changelog: changelog.md
