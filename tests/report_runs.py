@@ -44,3 +44,13 @@ def planted_copy(folder, dest):
 
     write_report(dest, subject=synthetic_biventricle(spacing_mm=4.0))
     return dest
+
+
+def report_data(path):
+    """The data a ``report.html`` embeds (the JSON the page draws from)."""
+    import json
+    import re
+
+    text = path.read_text()
+    m = re.search(r'<script type="application/json" id="report-data">(.*?)</script>', text, re.DOTALL)
+    return json.loads(m.group(1))

@@ -9,7 +9,7 @@ import shutil
 
 import numpy as np
 import pytest
-from report_runs import PLANTED, demo_run, planted_copy
+from report_runs import PLANTED, demo_run, planted_copy, report_data
 
 from purkinfer.cli import main
 from purkinfer.errors import InputFileError
@@ -20,12 +20,6 @@ from purkinfer.pipeline.report.page import flatten
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory, tiny_recipe):
     return demo_run(tmp_path_factory, tiny_recipe)[0]
-
-
-def report_data(path):
-    text = path.read_text()
-    m = re.search(r'<script type="application/json" id="report-data">(.*?)</script>', text, re.DOTALL)
-    return json.loads(m.group(1))
 
 
 def test_the_demo_job_writes_a_self_contained_report_with_its_command(demo):

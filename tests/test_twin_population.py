@@ -218,6 +218,19 @@ def test_the_twins_lat_std_is_numpy_over_the_particles_lat(population):
     np.testing.assert_allclose(mesh.point_data["lat_eikonal_std"], np.std(eik, 0), rtol=1e-6, atol=1e-6)
 
 
+def test_the_population_report_shows_the_band_and_the_lat_spread(population):
+    from report_runs import report_data
+
+    from purkinfer.pipeline.report import folder_kind
+
+    _, out, _ = population
+    assert folder_kind(out) == "twin_particles"
+    data = report_data(out / "report.html")
+    assert {"lat_mean_roots", "lat_std_roots"} <= {f["key"] for f in data["heart"]["fields"]}
+    names = {t.get("name") for t in data["ecg"]["data"]}
+    assert "twin population median, roots" in names and "5-95 % band" in names
+
+
 def test_select_keeps_the_particle_with_the_highest_twin_pcc(population):
     digest, out, post = population
     sel = json.loads((out / "selected.json").read_text())

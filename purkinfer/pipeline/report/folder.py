@@ -199,6 +199,30 @@ def read_band(path: Path) -> Trace:
     return Trace("posterior median", values[:, 0], leads, cube[:, 0], np.stack([cube[:, 1], cube[:, 2]]))
 
 
+def read_twin_band(path: Path) -> list[Trace]:
+    """A twin population's ``ecg_band.csv`` (``configuration``, ``time_ms``, then per lead
+    ``<lead>_median``, ``_q05``, ``_q95``, ``_mean``): one median trace with its 5-95 % band per
+    configuration."""
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    head = rows[0] if rows else []
+    if head[:2] != ["configuration", "time_ms"] or (len(head) - 2) % 4:
+        raise InputFileError(
+            f"{where(str(path), 'header')}: expected configuration, time_ms, then <lead>_median, _q05, _q95, _mean per lead"
+        )
+    leads = tuple(h[: -len("_median")] for h in head[2::4])
+    traces = []
+    for name in dict.fromkeys(r[0] for r in rows[1:] if r):
+        try:
+            values = np.array([[float(v) for v in r[1:]] for r in rows[1:] if r and r[0] == name], dtype=float)
+        except ValueError as exc:
+            raise InputFileError(f"{where(str(path), 'values')}: expected numbers ({exc})") from None
+        cube = values[:, 1:].T.reshape(len(leads), 4, -1)  # lead, (median, q05, q95, mean), time
+        band = np.stack([cube[:, 1], cube[:, 2]])
+        traces.append(Trace(f"twin population median, {name}", values[:, 0], leads, cube[:, 0], band))
+    return traces
+
+
 def read_cohort_table(folder: Path) -> dict:
     """``cohort.csv`` as columns, rows (strings) and each row's link to its job's report."""
     path = folder / "cohort.csv"

@@ -20,6 +20,7 @@ from .folder import (
     read_ecg,
     read_json,
     read_polylines,
+    read_twin_band,
     read_vtu,
 )
 
@@ -257,8 +258,23 @@ def cohort(content: Content) -> None:
 
 
 def twin_particles(content: Content) -> None:
-    """A folder of twins of K particles: links to each particle's report."""
+    """A folder of twins of K particles: the population's monodomain LAT mean and std per
+    configuration beside the Eikonal's, its ECG band per configuration, the selection (when one
+    was made) and links to each particle's report."""
     _summary(content)
+    f = content.folder
+    if (f / "lat_uncertainty.vtu").is_file():
+        nodes, tets, pdata = read_vtu(f / "lat_uncertainty.vtu")
+        add_mesh(content, nodes, tets, str(f / "lat_uncertainty.vtu"))
+        names = {"lat_mean_": "Twin population LAT mean", "lat_std_": "Twin population LAT standard deviation"}
+        for key, values in pdata.items():
+            for prefix, label in names.items():
+                if key.startswith(prefix) and np.asarray(values).ndim == 1:
+                    add_field(content, key, f"{label}, {key[len(prefix) :]} (-1: not activated)", "ms", values)
+    if (f / "ecg_band.csv").is_file():
+        content.ecgs.extend(read_twin_band(f / "ecg_band.csv"))
+    if (f / "selected.json").is_file():
+        content.tables.append(("Selected particle (selected.json)", read_json(f / "selected.json")))
     for p in sorted(content.folder.glob("particle_*")):
         if (p / "summary.json").is_file():
             content.links.append((p.name, f"{p.name}/report.html"))
