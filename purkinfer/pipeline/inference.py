@@ -76,7 +76,7 @@ def run_inference(
     with nullcontext() if out is None else run_lock(out):
         seed = recipe.seed if seed is None else int(seed)
         start = time.perf_counter()
-        target, target_report = prepare_target(target, SIMULATION_HZ)
+        target, target_report = prepare_target(target, SIMULATION_HZ, crop=recipe.target_crop)
         problem = HeartProblem(heart, target, recipe, conduction, system=system)
         setup_s = time.perf_counter() - start
         sampler = recipe.make_sampler()

@@ -33,6 +33,8 @@ Layout (``inference/smc-abc.toml``)::
     batch_size = 128
     [conduction]
     default = "pk200"              # models/conduction/<default>.toml unless --conduction is given
+    [target]                       # crop = "qrs": cut a target's ST segment at its detected J point
+    crop = "qrs"                   #   (default); "flat": cut only a flat tail (purkinfer.pipeline.targets)
     [demo]                         # only for `purkinfer demo`: the hidden ground truth
     spacing_mm = 3.0
 """
@@ -52,6 +54,7 @@ from ..infer.priors import parse_ordering
 from ..infer.samplers import make_sampler
 from .electrode_prior import parse_electrode_prior
 from .root_prior import DEFAULT_ROOTS, parse_root_prior
+from .targets import CROP_MODES
 
 #: The paper's speed prior, mm/ms: ranges are inferred, numbers are fixed (Taggart et al. 2000).
 DEFAULT_SPEEDS = {"fibre": 0.65, "sheet": (0.25, 0.60), "normal": 0.48, "endo_dense": (1.00, 1.90), "endo_sparse": (0.70, 1.50)}
@@ -67,7 +70,7 @@ SIMULATOR_KEYS = {
     "normalise",
 }
 DEMO_KEYS = {"spacing_mm", "speeds", "roots_lv", "roots_rv", "seed"}
-TOP_KEYS = {"sampler", "stop", "prior", "discrepancy", "simulator", "conduction", "demo", "seed"}
+TOP_KEYS = {"sampler", "stop", "prior", "discrepancy", "simulator", "conduction", "target", "demo", "seed"}
 
 
 @dataclass
@@ -88,6 +91,8 @@ class Recipe:
     #: {electrode parameter: (low, high)} mm / degrees from ``[prior.electrodes]`` (empty: the
     #: electrodes are fixed); see :mod:`purkinfer.pipeline.electrode_prior`.
     electrodes: dict = field(default_factory=dict)
+    #: how the target's end is cropped (:data:`purkinfer.pipeline.targets.CROP_MODES`).
+    target_crop: str = "qrs"
     demo: dict = field(default_factory=dict)
     seed: int = 0
     source: str = "<built-in>"
@@ -175,6 +180,11 @@ class Recipe:
         conduction = table(data, "conduction", source)
         check_keys(conduction, ("default",), source, prefix="conduction.")
         recipe.conduction = _name(conduction.get("default", "pk200"), source, "conduction.default")
+        target = table(data, "target", source)
+        check_keys(target, ("crop",), source, prefix="target.")
+        recipe.target_crop = target.get("crop", "qrs")
+        if recipe.target_crop not in CROP_MODES:
+            raise ConfigError(f"{where(source, 'target.crop')}: expected one of {list(CROP_MODES)}, got {recipe.target_crop!r}")
         demo = table(data, "demo", source)
         check_keys(demo, DEMO_KEYS, source, prefix="demo.")
         recipe.demo = demo

@@ -29,7 +29,7 @@ def flat_tail_start(data: np.ndarray, tolerance: float = FLAT_TOLERANCE) -> int:
     return int(hits[-1]) + 2 if hits.size else 0
 
 
-def prepare_target(ecg: ECG, sampling_hz: float = 1000.0, crop: str = "qrs") -> tuple[ECG, dict]:
+def prepare_target(ecg: ECG, sampling_hz: float = 1000.0, crop: str = "flat") -> tuple[ECG, dict]:
     """Crop ``ecg`` (batch item 0) to its QRS and bring it to ``sampling_hz`` Hz.
 
     * a flat tail (e.g. the window ``purkinfer simulate`` writes after the QRS) is cut off;
@@ -37,7 +37,9 @@ def prepare_target(ecg: ECG, sampling_hz: float = 1000.0, crop: str = "qrs") -> 
       a recording cut past its J point) is cut at the J point
       :func:`~purkinfer.signals.qrs.detect_qrs_end` finds, and the report says so
       (``qrs_end_detected_ms``, ``qrs_end_method``); a target without an ST segment of at least
-      :data:`~purkinfer.signals.qrs.MIN_SEGMENT_MS` is kept whole. ``crop="flat"`` keeps the ST segment;
+      :data:`~purkinfer.signals.qrs.MIN_SEGMENT_MS` is kept whole. ``crop="flat"`` (the default of
+      this function, so callers that do not ask keep their targets) keeps the ST segment; an
+      inference takes ``crop`` from its recipe (``[target] crop``, default "qrs");
     * a target longer than :data:`MAX_QRS_MS` is searched for its QRS (the clinical detector);
       none found is an error;
     * another sampling rate is resampled with an anti-aliasing filter.

@@ -158,11 +158,12 @@ def detect_qrs_end(
 
     The segments around a complex (PR before, ST after) are slow; the complex is where the
     signal's spatial velocity (:func:`spatial_velocity` of the record low-passed at
-    ``lowpass_hz``, zero-phase 2nd-order Butterworth) stands above theirs. The J point is the first
-    sample after the SV peak where SV falls to ``base + max(threshold · (peak - base), k · spread)``,
-    ``base`` and ``spread`` being the median and the scaled MAD of SV over the record's last
-    2 × :data:`MIN_SEGMENT_MS` (the ST segment's own slope and noise: a ramp ST has a constant SV,
-    which the threshold stands on). The onset is the same search on the time-reversed record.
+    ``lowpass_hz``, zero-phase 2nd-order Butterworth) stands above theirs. The J point is one past
+    the last sample after the SV peak where SV exceeds ``base + max(threshold · (peak - base),
+    k · spread)`` (the complex does not resume after its end), ``base`` and ``spread`` being the
+    median and the scaled MAD of SV over the record's last 2 × :data:`MIN_SEGMENT_MS` (the ST
+    segment's own slope and noise: a ramp ST has a constant SV, which the threshold stands on).
+    The onset is the same search on the time-reversed record.
 
     A noise-free segment (a model's output: the Eikonal's pseudo-ECG, flat once every node is
     activated, or any straight-line tail) is located exactly instead: where a line per lead through
@@ -207,7 +208,7 @@ def detect_qrs_end(
         from scipy.signal import butter, filtfilt
 
         b, a = butter(2, lowpass_hz / (fs / 2))
-        y_all = filtfilt(b, a, x, axis=1, padlen=min(T - 1, 3 * max(len(a), len(b))))
+        y_all = filtfilt(b, a, x, axis=1, padtype="even", padlen=min(T - 1, 3 * max(len(a), len(b))))
 
     def one_side(raw, y):
         """(index where the trailing segment starts, method): (T, None) where none is."""
@@ -223,8 +224,8 @@ def detect_qrs_end(
             if base > MAX_ST_VELOCITY * sv[p]:  # the record ends inside the complex: no ST segment
                 return T, None
             spread = 1.4826 * float(np.median(np.abs(tail - base)))
-            below = np.flatnonzero(sv[p:] <= base + max(threshold * (sv[p] - base), k * spread))
-            j, method = (p + int(below[0]) if below.size else T), "spatial-velocity"
+            above = np.flatnonzero(sv[p:] > base + max(threshold * (sv[p] - base), k * spread))
+            j, method = p + int(above[-1]) + 1, "spatial-velocity"
         return (j, method) if T - j >= n_seg else (T, None)
 
     end, method = one_side(x, y_all)
