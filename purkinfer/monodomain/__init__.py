@@ -3,7 +3,7 @@ the Purkinje cable domain and its PMJ coupling to the tissue, and conductivity /
 (hexahedral finite volumes on a regular lattice and a 1D graph, as MonoAlg3D)."""
 
 from .cells import BuenoOrovio, CellModel, MitchellSchaeffer, TenTusscher2006, get_cell_model
-from .coupled import CoupledResult, CoupledSolver, PMJLinks, link_pmjs
+from .coupled import CoupledResult, CoupledSolver, PMJLinks, link_pmjs, transitional_patches
 from .grid import VoxelGrid
 from .operators import CHI, CM, Conductivity, DiffusionOperator, build_operator
 from .purkinje import PurkinjeDomain
@@ -38,6 +38,7 @@ __all__ = [
     "simulate",
     "sphere",
     "spheres",
+    "transitional_patches",
     "transmural_labels",
     "transmural_model",
 ]

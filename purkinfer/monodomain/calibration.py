@@ -425,6 +425,7 @@ def pmj_delay(
     slab=(6.0, 6.0, 3.0),
     cable_length: float = 10.0,
     endo_layer: int = 0,
+    transitional: bool = False,
     pmj_current: str = "monoalg3d",
     coupling: str = "explicit",
     dt: float = 0.01,
@@ -445,11 +446,14 @@ def pmj_delay(
     Lengths mm; the cable runs along −z and ends 0.1 mm above the top face's centre.
     ``endo_layer``: the slab's top ``endo_layer`` cube layers are its fast endocardial layer, where
     ``conductivity.endo_factor`` applies (as beneath the junctions of a heart; 0 = none).
+    ``transitional``: the junction's linked cells are normal myocardium (taken out of the fast
+    layer; :func:`~purkinfer.monodomain.coupled.transitional_patches`), the transitional cells
+    between a Purkinje fibre and the fast layer it feeds.
     ``blocked``: anterograde — the stimulated cable fired and the linked tissue never did (whether
     the front died in the loaded end of the cable or at the junction); retrograde — the slab fired
     and the terminal never did.
     """
-    from .coupled import CoupledSolver
+    from .coupled import CoupledSolver, link_pmjs, transitional_patches
     from .purkinje import PurkinjeDomain
     from .stimuli import Stimulus
 
@@ -463,13 +467,16 @@ def pmj_delay(
     grid = VoxelGrid.box(slab, dx, name=f"PMJ slab@{dx}")
     if not (isinstance(endo_layer, int) and 0 <= endo_layer <= grid.shape[2]):
         raise ConfigError(f"{where('pmj_delay', 'endo_layer')}: expected 0…{grid.shape[2]} cube layers, got {endo_layer!r}")
-    if endo_layer:
-        grid = replace(grid, endocardium=grid.ijk[:, 2] >= grid.shape[2] - endo_layer)
     top = grid.shape[2] * dx
     cx, cy = grid.shape[0] * dx / 2, grid.shape[1] * dx / 2
     cable = PurkinjeDomain.cable(
         (cx, cy, top + cable_length), (cx, cy, top + 0.1), dx=purkinje_dx, sigma=purkinje_sigma, area=purkinje_area
     )
+    links = link_pmjs(cable, grid, r_pmj, n_pmj)
+    if endo_layer:
+        grid = replace(grid, endocardium=grid.ijk[:, 2] >= grid.shape[2] - endo_layer)
+        if transitional:
+            grid = transitional_patches(grid, links)
     if direction == "anterograde":
         pk_stim = [Stimulus(np.arange(min(25, cable.n_elements - 2)), 0.0, 4.0, 40.0, "his")]
         t_stim = []
@@ -482,8 +489,7 @@ def pmj_delay(
         sigma,
         cable,
         pm,
-        r_pmj=r_pmj,
-        n_pmj=n_pmj,
+        links=links,
         stimuli=t_stim,
         purkinje_stimuli=pk_stim,
         dt=dt,

@@ -44,7 +44,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -142,6 +142,21 @@ def link_pmjs(domain: PurkinjeDomain, grid: VoxelGrid, r_pmj=R_PMJ, n_pmj=N_PMJ,
         pmj_idx.append(np.full(len(free), k, np.int64))
         cells.append(free.astype(np.int64))
     return PMJLinks(term.astype(np.int64), r, n, np.concatenate(pmj_idx), np.concatenate(cells))
+
+
+def transitional_patches(grid: VoxelGrid, links: PMJLinks) -> VoxelGrid:
+    """``grid`` with every PMJ's linked tissue cells taken out of its fast endocardial layer.
+
+    The linked cells become normal myocardium: the transitional cells between a Purkinje fibre
+    and the fast layer it feeds. A terminal then drives cells coupled to their neighbours at the
+    myocardium's conductivity (the faces to the layer at the harmonic mean of the two), not the
+    layer's, so the sink it sees is the myocardium's: the junction delay is longer at a given
+    fraction of the block threshold. The patch fires and excites the layer around it as tissue
+    excites tissue.
+    """
+    endo = np.asarray(grid.endocardium, bool).copy()
+    endo[links.cell] = False
+    return replace(grid, endocardium=endo)
 
 
 @dataclass
@@ -716,4 +731,4 @@ def _torch_csr(m: sp.csr_matrix, device) -> torch.Tensor:
     ).to(device)
 
 
-__all__ = ["N_PMJ", "R_PMJ", "CoupledResult", "CoupledSolver", "PMJLinks", "Stimulus", "link_pmjs"]
+__all__ = ["N_PMJ", "R_PMJ", "CoupledResult", "CoupledSolver", "PMJLinks", "Stimulus", "link_pmjs", "transitional_patches"]

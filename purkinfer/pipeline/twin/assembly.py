@@ -99,18 +99,21 @@ def tissue_solver(grid, model, sigma, stimuli, options: TwinOptions):
 def coupled_solver(grid, model, sigma, domain, options: TwinOptions, pmj: dict):
     """A two-way :class:`~purkinfer.monodomain.CoupledSolver` of ``grid`` and the Purkinje
     ``domain`` through junctions of ``pmj["r_pmj"]`` kΩ and ``pmj["n_pmj"]`` cubes, stimulated at
-    the His."""
-    from ...monodomain import CoupledSolver, get_cell_model, his_stimulus
+    the His. With ``pmj_transitional`` each junction's linked cubes are normal myocardium
+    (:func:`~purkinfer.monodomain.transitional_patches`), as on the calibration slab."""
+    from ...monodomain import CoupledSolver, get_cell_model, his_stimulus, link_pmjs, transitional_patches
 
     o = options
+    links = link_pmjs(domain, grid, pmj["r_pmj"], pmj["n_pmj"])
+    if o.pmj_transitional:
+        grid = transitional_patches(grid, links)
     return CoupledSolver(
         grid,
         model,
         sigma,
         domain,
         get_cell_model(o.purkinje_model),
-        r_pmj=pmj["r_pmj"],
-        n_pmj=pmj["n_pmj"],
+        links=links,
         purkinje_stimuli=[his_stimulus(domain)],
         dt=o.dt,
         coupling="semi-implicit",

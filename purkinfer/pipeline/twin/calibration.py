@@ -249,7 +249,8 @@ def pmj_calibration(options: TwinOptions, factor: float, n_pmj: int, conductivit
     layer = o.endo_layer_cubes
     slab = (max(6.0, 4 * o.dx),) * 2 + (max(3.0, (layer + 3) * o.dx),)
     side = Path(path).with_suffix(
-        f".pmj{n_pmj}_{o.pmj_delay_ms:g}ms_{o.cell_model.replace(':', '-')}_layer{layer}_k{factor:.6g}.json"
+        f".pmj{n_pmj}_{o.pmj_delay_ms:g}ms_{o.cell_model.replace(':', '-')}_layer{layer}"
+        f"{'_transitional' if o.pmj_transitional else ''}_k{factor:.6g}.json"
     )
     c = conductivity
     tissue = {"fibre": c["fibre"], "sheet": c["sheet"], "normal": c["normal"], "endo_factor": factor}
@@ -271,6 +272,8 @@ def pmj_calibration(options: TwinOptions, factor: float, n_pmj: int, conductivit
         "t_end": 60.0,
         "block_margin": PMJ_BLOCK_MARGIN,
     }
+    if o.pmj_transitional:  # only then an input: entries of junctions into the layer keep their inputs
+        args["transitional"] = True
     inputs = {"conductivity": tissue, **args}
     found = _reusable(side, inputs, _read_json_entry)
     if found is not None:

@@ -59,6 +59,12 @@ class TwinOptions:
     paper's 60) and scaled to keep their volume at ``dx``.
     ``pmj_delay_ms``: the anterograde PMJ delay R_PMJ is calibrated to; 3 ms is the short end of
     the physiological 3–25 ms, because the Eikonal fires its roots without a junction delay.
+    ``pmj_transitional``: each junction's linked cubes are normal myocardium, taken out of the
+    fast layer (:func:`~purkinfer.monodomain.transitional_patches`): the transitional cells between
+    the Purkinje fibre and the layer, so a terminal drives the myocardium's electrotonic sink rather
+    than the layer's. Applies to two-way coupling (``dx`` ≤ :data:`PMJ_REFERENCE_DX_MM`), on the
+    calibration slab and in the heart alike. Off by default until the PMJ validation page's sweep
+    at the twin's calibrated conductivities supports it.
     ``qrs_tolerance_ms`` / ``max_runs``: the endocardial-factor search stops once the monodomain
     QRS duration is within ``qrs_tolerance_ms`` of the clinical one, or after ``max_runs``
     whole-heart runs per configuration; ``endo_factor_bounds`` is the range of factors it tries.
@@ -92,6 +98,7 @@ class TwinOptions:
     purkinje_dx: float = 0.1
     n_pmj: int = 60
     pmj_delay_ms: float = 3.0
+    pmj_transitional: bool = False
     qrs_tolerance_ms: float = 2.0
     max_runs: int = 8
     endo_factor_bounds: tuple[float, float] = (1.0, 60.0)
