@@ -93,6 +93,7 @@ nav:
       - "Real data: DTI004": validation/dti004.md
       - Synthetic known truth: validation/synthetic.md
       - Benchmarks and references: validation/benchmarks.md
+      - Purkinje–muscle junctions: validation/pmj.md
   - Design: design.md
   - Changelog: changelog.md
   - API reference:
