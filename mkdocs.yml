@@ -95,6 +95,7 @@ nav:
       - Synthetic known truth: validation/synthetic.md
       - Translation bench: validation/translation.md
       - Benchmarks and references: validation/benchmarks.md
+      - Purkinje–muscle junctions: validation/pmj.md
   - Design: design.md
   - Changelog: changelog.md
   - API reference:
