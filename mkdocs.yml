@@ -83,7 +83,7 @@ nav:
       - Conduction system and full network: guides/conduction.md
       - Monodomain: guides/monodomain.md
       - The digital twin: guides/twin.md
-      - Cohorts on Dask: guides/cohorts.md
+      - Cohorts on Dask and Slurm: guides/cohorts.md
       - The run report in the browser: guides/report.md
       - Killed runs, full disks and SIGTERM: guides/reliability.md
       - Uncertainty and model choice: guides/uncertainty.md
