@@ -140,8 +140,9 @@ def _box_heart(nodes, elements, frame):
     return heart_from_arrays(
         nodes,
         elements,
-        lv_endocardium=[0],
-        rv_endocardium=[n - 1],
+        # two opposite corners: on the surface whatever the node numbering (the plane wave starts elsewhere)
+        lv_endocardium=[int(np.argmin(nodes.sum(1)))],
+        rv_endocardium=[int(np.argmax(nodes.sum(1)))],
         fibres=np.tile(frame[0], (n, 1)),
         sheets=np.tile(frame[1], (n, 1)),
         fibres_on="nodes",

@@ -234,7 +234,14 @@ def test_endocardium_off_the_surface_or_on_the_epicardium_is_refused(clean):
     boundary = np.zeros(clean.n_nodes, bool)
     boundary[np.unique(winding_faces(checked))] = True
     inner = np.flatnonzero(~boundary)[::50][:6]
-    msg = fatal(clean, lv_endocardium=np.r_[np.flatnonzero(clean.lv_endocardium), inner])
+    # A few interior nodes among the surface ones (a label one node deep): kept, and reported.
+    few = np.zeros(clean.n_nodes, bool)
+    few[np.r_[np.flatnonzero(clean.lv_endocardium), inner]] = True
+    report = check_mesh(clean.nodes, clean.tetrahedra, {**fields_of(clean), "lv_endocardium": few}).report
+    (warned,) = report.warnings
+    assert warned.field == "lv_endocardium" and warned.count == 6 and warned.indices[0] == inner[0] and not report.fatal
+    # A set mostly off the surface (another mesh's list, a 0/1 index base): refused.
+    msg = fatal(clean, lv_endocardium=np.r_[inner, np.flatnonzero(clean.lv_endocardium)[:2]])
     assert "field 'lv_endocardium': 6 endocardial nodes inside the myocardium" in msg and f"{inner[0]} at" in msg
     assert "index base" in msg
     epicardium = boundary & (clean.tm == 0) & ~clean.endocardium & (clean.nodes[:, 2] < clean.nodes[:, 2].max() - 5)

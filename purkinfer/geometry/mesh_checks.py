@@ -28,9 +28,11 @@ count and first positions, and what to fix:
   plausible but belong to a different heart; a stray fragment is equally a sign that the export
   went wrong. The message gives the parts' sizes, the gap between the two largest, and the fix
   (``join_tolerance_mm`` when they touch, otherwise remove the stray part);
-* an empty endocardial set; endocardial nodes inside the myocardium (not on the boundary surface:
-  typically a 0/1 index base mix-up or a node list of another mesh); endocardial nodes in the
-  epicardial set, where the loader knows one (an ``epicardium`` label or landmark);
+* an empty endocardial set; an endocardial set mostly inside the myocardium (not on the boundary
+  surface: typically a 0/1 index base mix-up or a node list of another mesh; a minority of such
+  nodes, as a label drawn by a threshold one node deep gives, is reported as a warning and kept);
+  endocardial nodes in the epicardial set, where the loader knows one (an ``epicardium`` label or
+  landmark);
 * electrodes inside the heart: inside the convex hull of the nodes, i.e. in the myocardium
   (generalised winding number of the boundary surface) or in a cavity; a body-surface lead there
   is a unit or frame mistake, and the 1/r lead field would be singular.
@@ -88,7 +90,9 @@ class MeshDefect:
         positions: their coordinates (mm): nodes, element or face centroids, electrodes.
         repaired: True if the defect was repaired.
         detail: what was done, or what to fix.
-        repairable: True for the defects that keep the geometry when repaired (False: fatal).
+        repairable: True for the defects that keep the geometry when repaired.
+        warning: True for a defect that is reported but neither repaired nor fatal (the mesh is
+            usable as it is); a defect that is neither repairable nor a warning is fatal.
     """
 
     kind: str
@@ -99,6 +103,7 @@ class MeshDefect:
     repaired: bool = False
     detail: str = ""
     repairable: bool = False
+    warning: bool = False
 
     def line(self) -> str:
         """One human-readable sentence: count, kind, first positions, what was done or to fix."""
@@ -117,6 +122,7 @@ class MeshDefect:
             "repaired": self.repaired,
             "detail": self.detail,
             "repairable": self.repairable,
+            "warning": self.warning,
         }
 
 
@@ -154,7 +160,12 @@ class MeshReport:
     @property
     def fatal(self) -> tuple[MeshDefect, ...]:
         """The defects that stop the load."""
-        return tuple(d for d in self.defects if not d.repairable)
+        return tuple(d for d in self.defects if not (d.repairable or d.warning))
+
+    @property
+    def warnings(self) -> tuple[MeshDefect, ...]:
+        """The defects that are reported and left as they are."""
+        return tuple(d for d in self.defects if d.warning)
 
     def summary(self) -> str:
         """``"no defects"`` or the defects' sentences joined by ``"; "``."""
@@ -182,6 +193,7 @@ class MeshReport:
             "repaired": [d.as_dict() for d in self.repairs],
             "repairable": [d.as_dict() for d in self.defects if d.repairable and not d.repaired],
             "fatal": [d.as_dict() for d in self.fatal],
+            "warnings": [d.as_dict() for d in self.warnings],
             "not_checked": list(self.not_checked),
             "seconds": self.seconds,
         }
@@ -505,17 +517,20 @@ def check_mesh(
             continue
         inner = np.flatnonzero(mask & ~boundary)
         if inner.size:
-            defects.append(
-                _defect(
-                    "endocardial nodes inside the myocardium",
-                    name,
-                    work_to_input[inner],
-                    nodes[inner],
-                    False,
-                    f"{inner.size} of {int(mask.sum())} are not on the mesh's boundary surface; check the node list belongs "
-                    "to this mesh and its index base (0- or 1-based)",
-                )
+            # Most of a set off the surface is a node list of another mesh or index base: fatal. A
+            # few (a label drawn by a threshold one node deep) leave the set usable: reported.
+            most = inner.size > 0.5 * mask.sum()
+            defect = _defect(
+                "endocardial nodes inside the myocardium",
+                name,
+                work_to_input[inner],
+                nodes[inner],
+                False,
+                f"{inner.size} of {int(mask.sum())} are not on the mesh's boundary surface; check the node list belongs "
+                "to this mesh and its index base (0- or 1-based)"
+                + ("" if most else " (a minority: kept as given, the activation starts from them as labelled)"),
             )
+            defects.append(defect if most else dataclasses.replace(defect, warning=True))
         if epicardium is not None:
             both = np.flatnonzero(mask & np.asarray(epicardium, bool))
             if both.size:
@@ -558,7 +573,7 @@ def check_mesh(
                 )
             )
 
-    fatal = [d for d in defects if not d.repairable]
+    fatal = [d for d in defects if not (d.repairable or d.warning)]
     if fatal:
         _raise(src, fatal, [d for d in defects if d.repairable])
     report = MeshReport(
@@ -570,8 +585,8 @@ def check_mesh(
         not_checked=tuple(not_checked),
         seconds=round(time.perf_counter() - t0, 3),
     )
-    if report.repairs and repair:
-        log.warning("%s: mesh repaired: %s", src, report.summary())
+    if (report.repairs and repair) or report.warnings:
+        log.warning("%s: mesh %s: %s", src, "repaired" if report.repairs and repair else "checked", report.summary())
     return CheckedMesh(nodes=nodes, tetrahedra=tets, fields=fields, old_to_new=old_to_new, report=report)
 
 
