@@ -492,7 +492,16 @@ def _add_twin(sub):
         help="also write the twin as MonoAlg3D and/or openCARP input",
     )
     p.add_argument("--resume", action="store_true", help="continue in OUT: finished configurations are kept")
-    p.add_argument("--progress", action="store_true", help="one log line per monodomain run and a bar per run")
+    p.add_argument(
+        "--progress",
+        nargs="?",
+        const="steps",
+        default="auto",
+        choices=("auto", "bar", "log", "off", "steps"),
+        help="stages (grid and calibration, each monodomain run, outputs) with elapsed time and ETA: a bar "
+        "on a terminal, one line per stage otherwise (auto); 'steps' (or --progress alone) adds each "
+        "run's time-step bar and a line with its QRS",
+    )
     p.add_argument("--out", required=True, help="output folder")
 
 

@@ -34,7 +34,7 @@ class Progress:
             mode = "bar" if sys.stderr.isatty() else "log"
         self.mode, self.desc, self.total, self.unit = mode, desc, total, unit
         self.log_every = max(1, int(log_every))
-        self.count = int(initial)
+        self.count = self._initial = int(initial)
         self._bar = None
         self._t0 = time.monotonic()
         self.stage_name: str | None = None
@@ -43,36 +43,58 @@ class Progress:
 
             self._bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True, initial=self.count)
 
-    def update(self, n: int = 1, **fields) -> None:
-        """Advance by ``n`` steps; ``fields`` (name -> value) are shown beside the count."""
+    def update(self, n: int = 1, eta: float | None = None, **fields) -> None:
+        """Advance by ``n`` steps; ``fields`` (name -> value) are shown beside the count.
+
+        ``eta``: seconds left, when the caller knows better than the steps' rate (e.g. a
+        simulation budget); otherwise, with a ``total``, the estimate is the steps left times the
+        mean time of the steps made by this object. Log mode writes ``desc: unit 3/10 fields
+        (elapsed 42s, ETA 1m38s)``; bar mode shows a caller's ``eta`` beside the fields (tqdm
+        shows its own from the rate).
+        """
         self.count += n
         if self.mode == "bar":
+            if eta is not None:
+                fields = {**fields, "ETA": _clock(eta)}
             if fields:
                 self._bar.set_postfix(fields, refresh=False)
             self._bar.update(n)
         elif self.mode == "log" and self.count % self.log_every == 0:
-            text = " ".join(f"{k}={v}" for k, v in fields.items())
+            elapsed = time.monotonic() - self._t0
+            made = self.count - self._initial
+            if eta is None and self.total and made > 0:
+                eta = elapsed / made * max(0, self.total - self.count)
             of = f"/{self.total}" if self.total else ""
-            self._emit(f"{self.desc}: {self.unit} {self.count}{of} {text}".rstrip())
+            words = [f"{self.desc}: {self.unit} {self.count}{of}", *(f"{k}={v}" for k, v in fields.items())]
+            times = f"elapsed {_clock(elapsed)}" + ("" if eta is None else f", ETA {_clock(eta)}")
+            self._emit(f"{' '.join(words)} ({times})")
 
-    def stage(self, name: str, index: int | None = None, of: int | None = None) -> str:
+    def stage(
+        self, name: str, index: int | None = None, of: int | None = None, eta: float | None = None, at_least: bool = False
+    ) -> str:
         """Enter the stage ``name``, the ``index``-th (1-based) of ``of`` stages when known.
 
-        The estimate of the remaining time is the mean duration of the stages done so far times
-        the stages left (this one included), from the time since this object was made; it needs
-        one finished stage. Log mode writes one line per stage (``desc: stage 2/5 name (elapsed
-        1m03s, ETA 2m06s)``); bar mode shows the stage in the bar's description (tqdm shows the
-        steps' own ETA); off mode nothing. Returns the text shown.
+        ``eta``: seconds left as the caller estimates them (``at_least``: a lower bound, shown as
+        ``ETA >=1m30s``); without it, the estimate is the mean duration of the stages done so far
+        times the stages left (this one included), from the time since this object was made; it
+        needs ``index`` and ``of`` and one finished stage. Log mode writes one line per stage
+        (``desc: stage 2/5 name (elapsed 1m03s, ETA 2m06s)``); bar mode shows the stage in the
+        bar's description and a caller's ``eta`` beside it (tqdm shows the steps' own ETA); off
+        mode nothing. Returns the text shown.
         """
         self.stage_name = name
         elapsed = time.monotonic() - self._t0
         of_text = f" {index}/{of}" if index is not None and of else ""
         parts = [f"elapsed {_clock(elapsed)}"]
-        if index is not None and of and index > 1:
-            parts.append(f"ETA {_clock(elapsed / (index - 1) * (of - index + 1))}")
+        if eta is None and index is not None and of and index > 1:
+            eta = elapsed / (index - 1) * (of - index + 1)
+        if eta is not None:
+            parts.append(f"ETA {'>=' if at_least else ''}{_clock(eta)}")
         text = f"stage{of_text} {name} ({', '.join(parts)})"
-        if self.mode == "bar":
-            self._bar.set_description(f"{self.desc}:{of_text} {name}", refresh=True)
+        if self.mode == "bar" and self._bar is not None:
+            self._bar.set_description(f"{self.desc}:{of_text} {name}", refresh=eta is None)
+            if eta is not None:
+                self._bar.set_postfix_str(parts[-1], refresh=True)
         elif self.mode == "log":
             self._emit(f"{self.desc}: {text}")
         return text

@@ -262,18 +262,22 @@ def run(
             check_identity(payload, ident, checkpoint)
             state = payload["state"]
             generator.set_state(payload["generator"])
-    if state is None:
-        start = time.perf_counter()
-        sims0 = problem.simulations
-        state = sampler.initial_state(problem, generator)
-        state["non_finite_initial"] = _check_population(state["discrepancy"], problem.name)
-        state.setdefault("iteration", 0)
-        state.setdefault("history", [])
-        state["simulations"] = problem.simulations - sims0
-        state["elapsed_s"] = time.perf_counter() - start
-        _save(checkpoint, ident, state, generator)
-    bar = Progress(progress, desc=sampler.name, initial=int(state["iteration"]))
+    rule = sampler.stop
+    done = 0 if state is None else int(state["iteration"])
+    bar = Progress(progress, desc=sampler.name, total=rule.max_iterations, initial=done)
     try:
+        if state is None:
+            bar.stage("initial population")
+            start = time.perf_counter()
+            sims0 = problem.simulations
+            state = sampler.initial_state(problem, generator)
+            state["non_finite_initial"] = _check_population(state["discrepancy"], problem.name)
+            state.setdefault("iteration", 0)
+            state.setdefault("history", [])
+            state["simulations"] = problem.simulations - sims0
+            state["elapsed_s"] = time.perf_counter() - start
+            _save(checkpoint, ident, state, generator)
+            bar.stage("iterations")
         while True:
             reason = sampler.stop_reason(state)
             if reason is not None:
@@ -293,12 +297,14 @@ def run(
             }
             state["history"].append(entry)
             _save(checkpoint, ident, state, generator)
+            budget = f"/{rule.max_simulations}" if rule.max_simulations else ""
             bar.update(
                 1,
+                eta=remaining_time(rule, state),
                 eps=f"{entry.get('tolerance', math.nan):.4g}",
                 acc=f"{entry.get('acceptance', math.nan):.2f}",
                 uniq=f"{entry['unique_fraction']:.2f}",
-                sims=entry["simulations"],
+                sims=f"{entry['simulations']}{budget}",
             )
             if callback is not None:
                 callback(state)
@@ -306,6 +312,30 @@ def run(
         bar.close()
     state["stop_reason"] = reason
     return sampler.posterior(problem, state)
+
+
+def remaining_time(rule: StopRule, state: dict) -> float | None:
+    """Seconds left of a run, or None when no rule with a known end is set.
+
+    The run's done fraction is the largest of iterations / ``max_iterations``, simulations /
+    ``max_simulations`` and elapsed / ``max_time_s`` (the rule nearest to firing); the estimate
+    is the elapsed time (``state["elapsed_s"]``, initial population included) times the fraction
+    left over the fraction done. ``target_discrepancy`` and ``min_unique_fraction`` have no known
+    end and give no estimate; they may stop the run earlier than this says.
+    """
+    done = [
+        state[key] / limit
+        for key, limit in (
+            ("iteration", rule.max_iterations),
+            ("simulations", rule.max_simulations),
+            ("elapsed_s", rule.max_time_s),
+        )
+        if limit
+    ]
+    if not done or max(done) <= 0:
+        return None
+    f = min(1.0, max(done))
+    return float(state["elapsed_s"]) * (1.0 - f) / f
 
 
 def _check_population(d: torch.Tensor, name: str) -> int:

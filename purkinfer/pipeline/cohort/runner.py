@@ -204,7 +204,8 @@ def _run_pending(client, pending, out, rows, bar, retries, job_threads):
     for job in pending:
         fut = client.submit(_dask_job, job, str(out), job_threads, key=f"{job.id}-{token}", pure=False, retries=retries)
         futures[fut] = job
-    done = failed = 0
+    done = sum(r["status"] == "done" for r in rows.values())  # jobs finished before count as done
+    failed = sum(r["status"] == "failed" for r in rows.values())
     for fut in as_completed(list(futures)):
         job = futures[fut]
         try:

@@ -38,6 +38,7 @@ from .figures import write_figures
 from .grid import twin_grid, with_rv_ratio
 from .metrics import ecg_agreement, endocardial_lags, lat_agreement, monodomain_qrs, run_lat
 from .options import CONFIGURATIONS, TwinOptions, tissue_model_spec
+from .progress import TwinStages, progress_modes
 from .result import ConfigurationResult
 from .runs import read_configuration, read_run, run_path, write_configuration, write_run, write_summary
 from .search import balanced_factor_search
@@ -50,7 +51,10 @@ class Twin:
     (onset-free root times as inferred), ``target`` (prepared clinical QRS), ``conduction``,
     ``options``, ``out`` (None: nothing written), ``eikonal`` (dict: ``lat`` (N,) ms, ``ecg``
     normalised, ``length`` (its QRS samples), ``qrs_duration_ms``), ``results`` (configuration
-    name -> :class:`ConfigurationResult`).
+    name -> :class:`ConfigurationResult`), ``stages`` (:class:`~.progress.TwinStages`).
+    ``progress``: False (silent), ``"auto"`` / ``"bar"`` / ``"log"`` (the stages: a bar on a
+    terminal, one line per stage otherwise), True or ``"steps"`` (the stages, and each
+    monodomain run's time-step bar and result line).
     """
 
     def __init__(
@@ -65,7 +69,7 @@ class Twin:
         cache=None,
         system=None,
         name: str = "",
-        progress: bool = False,
+        progress: bool | str = False,
         resume: bool = False,
     ):
         from ...forward import Simulator
@@ -85,7 +89,9 @@ class Twin:
         self.name = name or heart.name
         self.out = None if out is None else Path(out)
         self.cache = cache_folder(cache)
-        self.progress, self.resume = progress, resume
+        stage_mode, self.progress = progress_modes(progress)  # self.progress: the per-step display
+        self.resume = resume
+        self.stages = TwinStages(stage_mode, f"twin {self.name}", ())
         self.target, self.target_report = prepare_target(target, 1000.0)
         self.system = system if system is not None else conduction_system(heart, conduction)
         window = max(150.0, self.target.duration_ms + 30.0)
@@ -271,8 +277,14 @@ class Twin:
         if self.resume and done is not None and done.is_file():
             out = read_run(done)
             out["domain"] = None if network is None else self.purkinje_domain(network)
+            self.stages.run_done(out["wall_time_s"])
             return out
+        if network is not None and self.pmj_coupling == "two-way" and factor * max(1.0, rv_ratio) not in self._pmj:
+            self.stages.stage(f"PMJ calibration, endocardial factor {factor * max(1.0, rv_ratio):.3g}")
+            self.junction(factor, rv_ratio)
+        self.stages.run(factor, rv_ratio)
         out = self._simulate_now(configuration, factor, network, rv_ratio)
+        self.stages.run_done()
         if done is not None:
             write_run(done, out)
         return out
@@ -299,9 +311,12 @@ class Twin:
         (and, on a rerun, returns the finished one from there)."""
         if configuration not in CONFIGURATIONS:
             raise ConfigError(f"{where('twin', 'configuration')}: expected one of {CONFIGURATIONS}, got {configuration!r}")
+        self.stages.configuration(configuration)
         done = read_configuration(self.out, configuration) if self.out is not None and self.resume else None
         if done is not None:
             self.results[configuration] = done
+            runs = done.metrics.get("search", [])
+            self.stages.configuration_done(done.metrics.get("monodomain_runs", len(runs)), [r["wall_time_s"] for r in runs])
             return done
         t0 = time.perf_counter()
         network = None if configuration == "roots" else self.network(configuration)
@@ -320,6 +335,7 @@ class Twin:
         )
         result = self._compare(configuration, best, found, network, time.perf_counter() - t0)
         self.results[configuration] = result
+        self.stages.configuration_done(len(found))
         if self.out is not None:
             write_configuration(self.out, result, best, self.heart, self.eikonal["lat"])
             shutil.rmtree(self.out / configuration / "search", ignore_errors=True)
@@ -333,8 +349,13 @@ class Twin:
         for name in configurations:
             if name != "roots" and self.purkinje_speed is None and len(configurations) > 1:
                 skipped[name] = f"{self.conduction.name} has no Purkinje speed (simultaneous roots)"
-                continue
+        self.stages.configurations = [name for name in configurations if name not in skipped]
+        self.stages.stage("grid and calibration")
+        self.calibration()
+        _ = self.rv_layer if self.options.balance_ventricles else self.grid  # made in this stage, not in the first run's
+        for name in self.stages.configurations:
             self.run(name)
+        self.stages.stage("outputs and figures")
         summary = self.summary(skipped)
         if self.out is not None:
             if self.results:

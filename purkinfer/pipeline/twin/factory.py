@@ -23,7 +23,7 @@ def build(
     options: TwinOptions | None = None,
     out=None,
     cache=None,
-    progress: bool = False,
+    progress: bool | str = False,
     resume: bool = False,
 ) -> Twin:
     """A :class:`Twin` of ``subject`` from an inference folder ``posterior`` (particle ``"best"``
@@ -32,7 +32,7 @@ def build(
     its ``summary.json``, else pk200). ``target``: the clinical QRS (an ECG or CSV; default: the
     inference's ``target.csv``, else the subject's ECG). ``out``: write the files there;
     ``cache``: the calibration cache folder (:func:`~.calibration.cache_folder`); ``resume``: keep
-    the configurations already finished in ``out``."""
+    the configurations already finished in ``out``; ``progress``: as :class:`Twin` takes it."""
     from ...subjects import Subject, load_subject
     from ..purkinje import posterior_activation
     from ..recipes import load_conduction

@@ -36,7 +36,7 @@ def run_twin(
     calibration_cache=None,
     export=(),
     resume: bool = False,
-    progress: bool = False,
+    progress: bool | str = False,
 ) -> dict:
     """Build and run the twin(s) of ``subject`` into the folder ``out``.
 
@@ -44,11 +44,13 @@ def run_twin(
     index; or ``particles`` = K particles drawn by weight, each into ``out/particle_<i>/``) or from
     ``params`` (an activation JSON). ``conduction_system``: one of
     :data:`~.options.CONFIGURATIONS` or ``"all"``; ``conduction``, ``target_ecg``,
-    ``calibration_cache``, ``resume``, ``progress``: as :func:`~.factory.build` takes them
-    (``conduction``, ``target``, ``cache``, ...); ``options``: :class:`~.options.TwinOptions`
-    (default ones when None). ``export``: formats (``"monoalg3d"``, ``"opencarp"``) to write each
-    finished configuration in as ``<folder>/<format>_<configuration>/`` (openCARP: the roots
-    only). Returns a JSON-ready digest: folder -> configuration -> :data:`DIGEST_METRICS`."""
+    ``calibration_cache``, ``resume``: as :func:`~.factory.build` takes them (``conduction``,
+    ``target``, ``cache``, ...); ``progress``: the stages (and per-step display) as
+    :class:`~.core.Twin` takes it, with exports, report and ``done`` as the last stages;
+    ``options``: :class:`~.options.TwinOptions` (default ones when None). ``export``: formats
+    (``"monoalg3d"``, ``"opencarp"``) to write each finished configuration in as
+    ``<folder>/<format>_<configuration>/`` (openCARP: the roots only). Returns a JSON-ready
+    digest: folder -> configuration -> :data:`DIGEST_METRICS`."""
     from ..outputs import output_folder, run_lock
     from ..report import report_after_job
 
@@ -66,7 +68,7 @@ def run_twin(
         else:
             targets = [(particle, out)]
         digest = {}
-        for which, folder in targets:
+        for i, (which, folder) in enumerate(targets, 1):
             twin = build(
                 subject,
                 posterior,
@@ -80,13 +82,18 @@ def run_twin(
                 progress=progress,
                 resume=resume,
             )
+            if particles is not None:
+                twin.stages.desc = f"twin {twin.name} particle {which} ({i}/{len(targets)})"
             summary = twin.run_all(configs)
             for kind in export:
+                twin.stages.stage(f"export {kind}")
                 for name in twin.results:
                     if kind == "opencarp" and name != "roots":
                         continue
                     twin.export(name, kind, Path(folder) / f"{kind}_{name}")
+            twin.stages.stage("report")
             report_after_job(folder)  # results are written; a report error is a warning
+            twin.stages.finish()
             digest[str(folder)] = {name: {k: m[k] for k in DIGEST_METRICS} for name, m in summary["configurations"].items()}
         if particles is not None:
             report_after_job(out)  # the index of the particles' reports
