@@ -124,11 +124,14 @@ def test_twin_progress_modes():
 def test_inference_eta_follows_the_rule_nearest_to_firing():
     from purkinfer.infer.samplers.base import StopRule, remaining_time
 
-    state = {"iteration": 5, "simulations": 25, "elapsed_s": 10.0}
-    assert remaining_time(StopRule(max_simulations=100), state) == pytest.approx(30.0)  # a quarter done
-    assert remaining_time(StopRule(max_simulations=100, max_iterations=10), state) == pytest.approx(10.0)  # half
-    assert remaining_time(StopRule(max_time_s=40.0), state) == pytest.approx(30.0)
-    assert remaining_time(StopRule(target_discrepancy=0.1), state) is None  # no known end
+    start = {"iteration": 0, "simulations": 10, "elapsed_s": 4.0}  # after the initial population
+    state = {"iteration": 5, "simulations": 25, "elapsed_s": 10.0}  # 15 simulations in 6 s
+    assert remaining_time(StopRule(max_simulations=100), state, start) == pytest.approx(30.0)  # 75 left
+    both = StopRule(max_simulations=100, max_iterations=10)
+    assert remaining_time(both, state, start) == pytest.approx(6.0)  # 5 iterations of 1.2 s fire first
+    assert remaining_time(StopRule(max_time_s=40.0), state, start) == pytest.approx(30.0)
+    assert remaining_time(StopRule(target_discrepancy=0.1), state, start) is None  # no known end
+    assert remaining_time(StopRule(max_simulations=100), start, start) is None  # nothing made yet
 
 
 # ---------------------------------------------------------------------- tiny real runs
@@ -152,6 +155,7 @@ def activation_files(tmp_path_factory):
     return root / "params.json", root / "qrs.csv"
 
 
+@pytest.mark.slow  # a calibration, two monodomain runs, figures and the report: about 20 s of CPU
 def test_twin_cli_prints_one_line_per_stage_and_no_warning(activation_files, tmp_path, capfd):
     from purkinfer.cli import main
 
@@ -192,7 +196,7 @@ def test_infer_cli_reports_iterations_with_eps_acceptance_and_eta(activation_fil
     history = Posterior.load(out).history
     expected = [
         rf"smc-abc: iteration {h['iteration']} eps={h['tolerance']:.4g} acc={h['acceptance']:.2f} "
-        rf"uniq={h['unique_fraction']:.2f} sims={h['simulations']}/30 \(elapsed \d+s, ETA \d+s\)"
+        rf"uniq={h['unique_fraction']:.2f} sims={h['simulations']}/30 \(elapsed [0-9hms]+, ETA [0-9hms]+\)"
         for h in history
     ]
     assert len(lines[3:]) == len(expected) > 0
@@ -215,11 +219,14 @@ def test_cohort_lines_count_jobs_done_and_failed_with_an_eta(activation_files, t
         '[[jobs]]\nsubject = "syn"\nconduction = "pk200"\nseed = 1\nid = "broken"\ntarget = "broken.csv"\n'
     )
     jobs = cohort.load_cohort(path)
-    with distributed.Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as client:
+    with (
+        distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         table = cohort.run(jobs, tmp_path / "runs", client=client, progress="log")
     assert sorted(table["status"]) == ["done", "failed"]
     lines = [line for line in capfd.readouterr().err.splitlines() if line.startswith("cohort: ")]
-    pattern = r"cohort: job (\d)/2 done=(\d) failed=(\d) running=-?\d \(elapsed \d+s, ETA \d+s\)"
+    pattern = r"cohort: job (\d)/2 done=(\d) failed=(\d) running=-?\d \(elapsed [0-9hms]+, ETA [0-9hms]+\)"
     counts = [tuple(int(g) for g in re.fullmatch(pattern, line).groups()) for line in lines]
     assert [c[0] for c in counts] == [1, 2] and counts[-1][1:] == (1, 1)
     assert all(c[0] == c[1] + c[2] for c in counts)  # each line: jobs so far = done + failed

@@ -278,6 +278,7 @@ def run(
             state["elapsed_s"] = time.perf_counter() - start
             _save(checkpoint, ident, state, generator)
             bar.stage("iterations")
+        since = {k: state[k] for k in ("iteration", "simulations", "elapsed_s")}  # this session's iterations begin
         while True:
             reason = sampler.stop_reason(state)
             if reason is not None:
@@ -300,7 +301,7 @@ def run(
             budget = f"/{rule.max_simulations}" if rule.max_simulations else ""
             bar.update(
                 1,
-                eta=remaining_time(rule, state),
+                eta=remaining_time(rule, state, since),
                 eps=f"{entry.get('tolerance', math.nan):.4g}",
                 acc=f"{entry.get('acceptance', math.nan):.2f}",
                 uniq=f"{entry['unique_fraction']:.2f}",
@@ -314,28 +315,25 @@ def run(
     return sampler.posterior(problem, state)
 
 
-def remaining_time(rule: StopRule, state: dict) -> float | None:
-    """Seconds left of a run, or None when no rule with a known end is set.
+def remaining_time(rule: StopRule, state: dict, start: dict) -> float | None:
+    """Seconds left of a run, or None when no rule with a known end is set or nothing is done yet.
 
-    The run's done fraction is the largest of iterations / ``max_iterations``, simulations /
-    ``max_simulations`` and elapsed / ``max_time_s`` (the rule nearest to firing); the estimate
-    is the elapsed time (``state["elapsed_s"]``, initial population included) times the fraction
-    left over the fraction done. ``target_discrepancy`` and ``min_unique_fraction`` have no known
-    end and give no estimate; they may stop the run earlier than this says.
+    ``state`` and ``start`` hold ``iteration``, ``simulations`` and ``elapsed_s`` (s) now and when
+    the iterations of this session began. Per rule: ``max_iterations`` and ``max_simulations``:
+    what is left of them at the rate of this session's iterations (the initial population, with
+    its start-up costs, is left out); ``max_time_s``: the time left of it. The estimate is the
+    smallest (the rule that fires first). ``target_discrepancy`` and ``min_unique_fraction`` have
+    no known end; they may stop the run sooner.
     """
-    done = [
-        state[key] / limit
-        for key, limit in (
-            ("iteration", rule.max_iterations),
-            ("simulations", rule.max_simulations),
-            ("elapsed_s", rule.max_time_s),
-        )
-        if limit
-    ]
-    if not done or max(done) <= 0:
-        return None
-    f = min(1.0, max(done))
-    return float(state["elapsed_s"]) * (1.0 - f) / f
+    spent = float(state["elapsed_s"]) - float(start["elapsed_s"])
+    left = []
+    for key, limit in (("iteration", rule.max_iterations), ("simulations", rule.max_simulations)):
+        made = state[key] - start[key]
+        if limit and made > 0:
+            left.append(max(0, limit - state[key]) * spent / made)
+    if rule.max_time_s:
+        left.append(rule.max_time_s - float(state["elapsed_s"]))
+    return max(0.0, min(left)) if left else None
 
 
 def _check_population(d: torch.Tensor, name: str) -> int:
