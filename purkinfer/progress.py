@@ -92,9 +92,8 @@ class Progress:
             parts.append(f"ETA {'>=' if at_least else ''}{_clock(eta)}")
         text = f"stage{of_text} {name} ({', '.join(parts)})"
         if self.mode == "bar" and self._bar is not None:
-            self._bar.set_description(f"{self.desc}:{of_text} {name}", refresh=eta is None)
-            if eta is not None:
-                self._bar.set_postfix_str(parts[-1], refresh=True)
+            self._bar.set_description(f"{self.desc}:{of_text} {name}", refresh=False)
+            self._bar.set_postfix_str(parts[-1] if eta is not None else "", refresh=True)  # no stale ETA
         elif self.mode == "log":
             self._emit(f"{self.desc}: {text}")
         return text
