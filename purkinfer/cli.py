@@ -511,7 +511,16 @@ def _add_twin(sub):
         metavar="SECONDS",
         help="wall time between the checkpoints of a monodomain run, which --resume continues after a kill (default 60)",
     )
-    p.add_argument("--progress", action="store_true", help="one log line per monodomain run and a bar per run")
+    p.add_argument(
+        "--progress",
+        nargs="?",
+        const="steps",
+        default="auto",
+        choices=("auto", "bar", "log", "off", "steps"),
+        help="stages (grid and calibration, each monodomain run, outputs) with elapsed time and ETA: a bar "
+        "on a terminal, one line per stage otherwise (auto); 'steps' (or --progress alone) adds each "
+        "run's time-step bar and a line with its QRS",
+    )
     p.add_argument("--out", required=True, help="output folder")
 
 

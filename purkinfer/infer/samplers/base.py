@@ -262,18 +262,23 @@ def run(
             check_identity(payload, ident, checkpoint)
             state = payload["state"]
             generator.set_state(payload["generator"])
-    if state is None:
-        start = time.perf_counter()
-        sims0 = problem.simulations
-        state = sampler.initial_state(problem, generator)
-        state["non_finite_initial"] = _check_population(state["discrepancy"], problem.name)
-        state.setdefault("iteration", 0)
-        state.setdefault("history", [])
-        state["simulations"] = problem.simulations - sims0
-        state["elapsed_s"] = time.perf_counter() - start
-        _save(checkpoint, ident, state, generator)
-    bar = Progress(progress, desc=sampler.name, initial=int(state["iteration"]))
+    rule = sampler.stop
+    done = 0 if state is None else int(state["iteration"])
+    bar = Progress(progress, desc=sampler.name, total=rule.max_iterations, initial=done)
     try:
+        if state is None:
+            bar.stage("initial population")
+            start = time.perf_counter()
+            sims0 = problem.simulations
+            state = sampler.initial_state(problem, generator)
+            state["non_finite_initial"] = _check_population(state["discrepancy"], problem.name)
+            state.setdefault("iteration", 0)
+            state.setdefault("history", [])
+            state["simulations"] = problem.simulations - sims0
+            state["elapsed_s"] = time.perf_counter() - start
+            _save(checkpoint, ident, state, generator)
+            bar.stage("iterations")
+        since = {k: state[k] for k in ("iteration", "simulations", "elapsed_s")}  # this session's iterations begin
         while True:
             reason = sampler.stop_reason(state)
             if reason is not None:
@@ -293,12 +298,14 @@ def run(
             }
             state["history"].append(entry)
             _save(checkpoint, ident, state, generator)
+            budget = f"/{rule.max_simulations}" if rule.max_simulations else ""
             bar.update(
                 1,
+                eta=remaining_time(rule, state, since),
                 eps=f"{entry.get('tolerance', math.nan):.4g}",
                 acc=f"{entry.get('acceptance', math.nan):.2f}",
                 uniq=f"{entry['unique_fraction']:.2f}",
-                sims=entry["simulations"],
+                sims=f"{entry['simulations']}{budget}",
             )
             if callback is not None:
                 callback(state)
@@ -306,6 +313,27 @@ def run(
         bar.close()
     state["stop_reason"] = reason
     return sampler.posterior(problem, state)
+
+
+def remaining_time(rule: StopRule, state: dict, start: dict) -> float | None:
+    """Seconds left of a run, or None when no rule with a known end is set or nothing is done yet.
+
+    ``state`` and ``start`` hold ``iteration``, ``simulations`` and ``elapsed_s`` (s) now and when
+    the iterations of this session began. Per rule: ``max_iterations`` and ``max_simulations``:
+    what is left of them at the rate of this session's iterations (the initial population, with
+    its start-up costs, is left out); ``max_time_s``: the time left of it. The estimate is the
+    smallest (the rule that fires first). ``target_discrepancy`` and ``min_unique_fraction`` have
+    no known end; they may stop the run sooner.
+    """
+    spent = float(state["elapsed_s"]) - float(start["elapsed_s"])
+    left = []
+    for key, limit in (("iteration", rule.max_iterations), ("simulations", rule.max_simulations)):
+        made = state[key] - start[key]
+        if limit and made > 0:
+            left.append(max(0, limit - state[key]) * spent / made)
+    if rule.max_time_s:
+        left.append(rule.max_time_s - float(state["elapsed_s"]))
+    return max(0.0, min(left)) if left else None
 
 
 def _check_population(d: torch.Tensor, name: str) -> int:

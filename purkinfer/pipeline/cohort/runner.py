@@ -245,7 +245,8 @@ def _run_pending(client, pending, out, rows, bar, retries, job_threads):
     jobs = worker_jobs(client)  # a Slurm / PBS cluster of this run: report and replace its batch jobs
     order = {fut: k for k, fut in enumerate(futures)}
     remaining = set(futures)
-    done = failed = 0
+    done = sum(r["status"] == "done" for r in rows.values())  # jobs finished before count as done
+    failed = sum(r["status"] == "failed" for r in rows.values())
     while remaining:
         if jobs is not None:
             jobs.poll()

@@ -37,7 +37,7 @@ def run_twin(
     calibration_cache=None,
     export=(),
     resume: bool = False,
-    progress: bool = False,
+    progress: bool | str = False,
     select: str | None = None,
 ) -> dict:
     """Build and run the twin(s) of ``subject`` into the folder ``out``.
@@ -46,11 +46,12 @@ def run_twin(
     index; or ``particles`` = K particles drawn by weight, each into ``out/particle_<i>/``) or from
     ``params`` (an activation JSON). ``conduction_system``: one of
     :data:`~.options.CONFIGURATIONS` or ``"all"``; ``conduction``, ``target_ecg``,
-    ``calibration_cache``, ``resume``, ``progress``: as :func:`~.factory.build` takes them
-    (``conduction``, ``target``, ``cache``, ...); ``options``: :class:`~.options.TwinOptions`
-    (default ones when None). ``export``: formats (``"monoalg3d"``, ``"opencarp"``) to write each
-    finished configuration in as ``<folder>/<format>_<configuration>/`` (openCARP: the roots
-    only).
+    ``calibration_cache``, ``resume``: as :func:`~.factory.build` takes them (``conduction``,
+    ``target``, ``cache``, ...); ``progress``: the stages (and per-step display) as
+    :class:`~.core.Twin` takes it, with exports, report and ``done`` as the last stages;
+    ``options``: :class:`~.options.TwinOptions` (default ones when None). ``export``: formats
+    (``"monoalg3d"``, ``"opencarp"``) to write each finished configuration in as
+    ``<folder>/<format>_<configuration>/`` (openCARP: the roots only).
 
     With ``particles``, the K twins' posterior predictive (each draw counts once: the particles
     are drawn by weight) goes to ``out/ecg_band.csv``, ``out/lat_uncertainty.vtu`` and
@@ -94,7 +95,7 @@ def run_twin(
         else:
             targets = [(particle, out)]
         digest, records, heart = {}, {}, None
-        for which, folder in targets:
+        for i, (which, folder) in enumerate(targets, 1):
             twin = build(
                 subject,
                 posterior,
@@ -108,15 +109,20 @@ def run_twin(
                 progress=progress,
                 resume=resume,
             )
+            if particles is not None:
+                twin.stages.desc = f"twin {twin.name} particle {which} ({i}/{len(targets)})"
             summary = twin.run_all(configs)
             if draws is not None:
                 records[int(which)], heart = particle_record(twin), twin.heart
             for kind in export:
+                twin.stages.stage(f"export {kind}")
                 for name in twin.results:
                     if kind == "opencarp" and name != "roots":
                         continue
                     twin.export(name, kind, Path(folder) / f"{kind}_{name}")
+            twin.stages.stage("report")
             report_after_job(folder)  # results are written; a report error is a warning
+            twin.stages.finish()
             digest[str(folder)] = {name: {k: m[k] for k in DIGEST_METRICS} for name, m in summary["configurations"].items()}
         if draws is not None:
             digest.update(_population(out, heart, records, draws, select, post))
