@@ -36,7 +36,7 @@ def read_toml(path: str | Path, what: str) -> dict:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where(str(path), what)}: not valid TOML ({exc})") from None
     except (OSError, ValueError) as exc:  # a name too long, a NUL byte in it, no permission
-        raise ConfigError(f"{where(str(path), what)}: cannot read ({exc.strerror or exc})") from None
+        raise ConfigError(f"{where(str(path), what)}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
 
 
 def is_file(path) -> bool:

@@ -72,6 +72,8 @@ def run_cases(profile: str, strategy, check, name: str, examples: int | None = N
             frames = traceback.extract_tb(exc.__traceback__)
             own = [f for f in frames if "/purkinfer/" in f.filename] or frames
             key = (type(exc).__name__, own[-1].filename.rsplit("/", 2)[-1], own[-1].lineno)
+            if "/purkinfer/" not in own[-1].filename:  # a test's own assertion: its message's head tells sites apart
+                key += (str(exc).split(":", 1)[0][:120],)
             sites.setdefault(key, (str(exc)[:300], repr(case)[:800]))
 
     prop()

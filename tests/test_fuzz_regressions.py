@@ -53,6 +53,60 @@ def test_a_sampler_option_error_names_the_recipe_file(tmp_path):
     _raises(lambda: Recipe.from_toml(path), [path], match="max_mcmc_steps")
 
 
+@pytest.mark.parametrize(
+    "discrepancy, field",
+    [
+        ({"name": "paper-dtw", "Name": []}, "discrepancy.Name"),
+        ({"name": "pcc", "gamma": 0.1}, "discrepancy.gamma"),
+        ({"name": "paper-dtw", "weight": 2.0}, "discrepancy.weight"),
+        ({"name": "sum", "terms": [{"name": "pcc", "weight": 1.0, "pda": "edge"}]}, "discrepancy.terms[0].pda"),
+        ({"name": "sum", "terms": {"name": "pcc"}}, "discrepancy.terms"),
+    ],
+)
+def test_recipe_discrepancy_options_it_does_not_take(tmp_path, discrepancy, field):
+    from purkinfer.pipeline.recipes import Recipe
+
+    path = tmp_path / "r.toml"
+    path.write_text(dump_toml({"sampler": {"name": "smc-abc", "particles": 8}, "discrepancy": discrepancy}))
+    _raises(lambda: Recipe.from_toml(path), [path], match=f"field '{field}'")
+
+
+def test_recipe_discrepancy_options_it_takes_still_read(tmp_path):
+    from purkinfer.pipeline.recipes import Recipe
+
+    path = tmp_path / "r.toml"
+    doc = {"name": "sum", "terms": [{"name": "pcc", "pad": "edge", "weight": 0.5}, {"name": "soft-dtw", "gamma": 0.1, "band": 4}]}
+    path.write_text(dump_toml({"discrepancy": doc}))
+    assert Recipe.from_toml(path).discrepancy == doc
+    path.write_text(dump_toml({"discrepancy": {"name": "paper-dtw", "mesh_volume_ml": 150.0, "band": False}}))
+    assert Recipe.from_toml(path).discrepancy["mesh_volume_ml"] == 150.0
+
+
+# ---------------------------------------------------------------------------------- conduction
+@pytest.mark.parametrize("rules", ["\x18\x9b\U00109506\x17", "nothere.toml", "", "MLo\x00"])
+def test_conduction_rule_table_that_is_not_there_names_the_conduction_file(tmp_path, rules):
+    from purkinfer.conduction import ConductionConfig
+
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"conduction": {"name": "x", "purkinje_speed": 2.0, "rules": rules}}))
+    _raises(lambda: ConductionConfig.from_toml(path), [path], match="field 'rules'")
+
+
+@pytest.mark.parametrize("name", [["pk"], 5, ""])
+def test_conduction_name_must_be_a_string(tmp_path, name):
+    from purkinfer.conduction import ConductionConfig
+
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"conduction": {"name": name, "purkinje_speed": 2.0}}))
+    _raises(lambda: ConductionConfig.from_toml(path), [path], match="field 'name'")
+
+
+def test_read_toml_of_a_name_with_a_nul_byte(tmp_path):
+    from purkinfer.config import read_toml
+
+    _raises(lambda: read_toml(tmp_path / "a\x00b.toml", "recipe"), ["a\x00b.toml", "a\\x00b.toml"], match="cannot read")
+
+
 # ---------------------------------------------------------------------------------- TOML in general
 def test_a_name_too_long_for_the_file_system_is_a_not_found_error(tmp_path):
     from purkinfer.pipeline.cohort import Cohort

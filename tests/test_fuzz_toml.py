@@ -58,7 +58,7 @@ def fuzz_toml(profile, tmp_path, name, valid, reader, free=lambda path: False, n
         result = reader_on(path, data, reader, names)
         if kind == "doc" and not isinstance(result, PurkinferError):
             silent = [p for k, p in mutations if k == "extra" and _exists(payload, p) and not free(p)]
-            assert not silent, f"unknown key {silent[0]} accepted silently in {payload}"
+            assert not silent, f"unknown key in table {silent[0][:-1]} accepted silently: {silent[0][-1]!r} in {payload}"
 
     return run_cases(profile, toml_cases(valid), check, name)
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import check_keys, number, read_toml
-from ..errors import ConfigError
+from ..config import check_keys, is_file, number, read_toml
+from ..errors import ConfigError, where
 from .rules import DEFAULT_RULES, RuleTable, load_rules
 
 MODES = ("purkinje", "simultaneous")
@@ -128,12 +128,20 @@ class ConductionConfig:
         if rules_spec == "default":
             rules = DEFAULT_RULES
         elif isinstance(rules_spec, str):
-            rules = load_rules(path.parent / rules_spec)
+            rules_path = path.parent / rules_spec
+            if not is_file(rules_path):  # the message names this file: the rule table's is the missing one
+                raise ConfigError(
+                    f"{where(str(path), 'rules')}: rule table {str(rules_path)!r} not found (a path relative to this file)"
+                )
+            rules = load_rules(rules_path)
         else:
             raise ConfigError(f"{path}: field 'rules': expected 'default' or a TOML path, got {rules_spec!r}")
         kwargs = {k: section[k] for k in ("purkinje_speed", "lv_spacing_mm", "rv_spacing_mm") if k in section}
+        name = section.get("name", path.stem)
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{where(str(path), 'name')}: expected a name (a non-empty string), got {name!r}")
         return cls(
-            name=str(section.get("name", path.stem)),
+            name=name,
             mode=str(mode),
             rules=rules,
             source=str(path),

@@ -190,8 +190,9 @@ class Recipe:
         return recipe
 
 
-def _check_discrepancy(spec: dict, source: str, field_name: str) -> None:
-    """Every discrepancy name in ``spec`` (and in a sum's terms) must be registered."""
+def _check_discrepancy(spec: dict, source: str, field_name: str, in_sum: bool = False) -> None:
+    """Every discrepancy name in ``spec`` (and in a sum's terms) must be registered and every option
+    one its constructor takes (``weight`` too in a term of a sum, ``in_sum``)."""
     from ..discrepancy import available_discrepancies as available
 
     if spec.get("name") not in available():
@@ -199,10 +200,34 @@ def _check_discrepancy(spec: dict, source: str, field_name: str) -> None:
             f"{where(source, field_name + '.name')}: unknown discrepancy "
             f"{spec.get('name')!r}; expected one of {list(available())}"
         )
-    for k, term in enumerate(spec.get("terms", []) if spec["name"] == "sum" else []):
+    allowed = _discrepancy_options(spec["name"]) | {"name"} | ({"weight"} if in_sum else set())
+    check_keys(spec, allowed, source, prefix=field_name + ".", what="discrepancy option")
+    terms = spec.get("terms", []) if spec["name"] == "sum" else []
+    if not isinstance(terms, list):
+        raise ConfigError(f"{where(source, field_name + '.terms')}: expected a list of tables, got {terms!r}")
+    for k, term in enumerate(terms):
         if not isinstance(term, dict):
             raise ConfigError(f"{where(source, f'{field_name}.terms[{k}]')}: expected a table")
-        _check_discrepancy(term, source, f"{field_name}.terms[{k}]")
+        _check_discrepancy(term, source, f"{field_name}.terms[{k}]", in_sum=True)
+
+
+def _discrepancy_options(name: str) -> set[str]:
+    """The option names the registered discrepancy ``name`` takes: the keyword parameters of its
+    constructor and, where it passes ``**kw`` on, of its base classes' constructors."""
+    import inspect
+
+    from ..discrepancy.base import _REGISTRY
+
+    options: set[str] = set()
+    for cls in _REGISTRY[name].__mro__:
+        init = cls.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters.values()
+        options |= {p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)} - {"self", "target"}
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return options
 
 
 def _name(value, source: str, field_name: str) -> str:
