@@ -56,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import check_schema, is_dir, is_file, read_toml
-from .errors import ConfigError, InputFileError
+from .errors import ConfigError, InputFileError, printable, where
 from .geometry.heart import Heart
 from .geometry.loaders_camps import (
     CAMPS_ECG_LEADS,
@@ -207,12 +207,15 @@ def subject_tomls() -> dict[str, Path]:
 
 
 def _data_folder(cfg: dict, path: Path) -> Path:
+    """The subject's data folder: ``data`` as given when absolute, else under :func:`data_root`."""
+    if not cfg["data"].strip():
+        raise ConfigError(f"{where(str(path), 'data')}: expected a data folder (absolute, or relative to {data_root()}), got ''")
     folder = Path(cfg["data"]).expanduser()
     if not folder.is_absolute():
         folder = data_root() / folder
     if not is_dir(folder):
         raise InputFileError(
-            f"{path}: field 'data': data folder {folder} not found (data root {data_root()}; "
+            f"{where(str(path), 'data')}: data folder {printable(str(folder))} not found (data root {data_root()}; "
             f"set ${DATA_ROOT_ENV} to point elsewhere)"
         )
     return folder

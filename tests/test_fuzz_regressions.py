@@ -92,6 +92,17 @@ def test_conduction_rule_table_that_is_not_there_names_the_conduction_file(tmp_p
     _raises(lambda: ConductionConfig.from_toml(path), [path], match="field 'rules'")
 
 
+@pytest.mark.parametrize("text", ["root:x:0:0:root:/root:/bin/bash\n", "[[rules]]\nname = 3\n"])
+def test_conduction_rule_table_that_is_no_rule_table_names_both_files(tmp_path, text):
+    from purkinfer.conduction import ConductionConfig
+
+    (tmp_path / "passwd").write_text(text)
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"conduction": {"name": "x", "purkinje_speed": 2.0, "rules": "passwd"}}))
+    err = _raises(lambda: ConductionConfig.from_toml(path), [path], match="field 'rules'")
+    assert str(tmp_path / "passwd") in str(err)
+
+
 @pytest.mark.parametrize("name", [["pk"], 5, ""])
 def test_conduction_name_must_be_a_string(tmp_path, name):
     from purkinfer.conduction import ConductionConfig
@@ -105,6 +116,43 @@ def test_read_toml_of_a_name_with_a_nul_byte(tmp_path):
     from purkinfer.config import read_toml
 
     _raises(lambda: read_toml(tmp_path / "a\x00b.toml", "recipe"), ["a\x00b.toml", "a\\x00b.toml"], match="cannot read")
+
+
+# ---------------------------------------------------------------------------------- cohort, subject
+@pytest.mark.parametrize("key", ["recipe", "conductions"])
+def test_cohort_naming_a_file_that_is_no_recipe_or_conduction_names_the_cohort(tmp_path, key):
+    from purkinfer.pipeline.cohort import Cohort
+
+    (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    doc = {"recipe": "quick", "conductions": ["pk200"], "seeds": [1], "subjects": ["synthetic:4"]}
+    doc[key] = "passwd" if key == "recipe" else ["passwd"]
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml(doc))
+    err = _raises(lambda: Cohort.from_toml(path), [path], match=f"field '{key}")
+    assert str(tmp_path / "passwd") in str(err) and "not valid TOML" in str(err)
+
+
+def _subject(tmp_path, data):
+    path = tmp_path / "s.toml"
+    files = {"mesh": "m.vtu", "lv_endocardium": "lv.vtx", "rv_endocardium": "rv.vtx", "electrodes": "e.json"}
+    path.write_text(dump_toml({"name": "s", "format": "vtk", "data": data, "units": "mm", "files": files}))
+    return path
+
+
+@pytest.mark.parametrize("data", ["", "  "])
+def test_subject_with_an_empty_data_folder(tmp_path, data):
+    from purkinfer.subjects import load_subject_toml
+
+    path = _subject(tmp_path, data)
+    _raises(lambda: load_subject_toml(path), [path], match="field 'data'")
+
+
+def test_subject_data_folder_with_a_line_break_stays_on_one_line(tmp_path):
+    from purkinfer.subjects import load_subject_toml
+
+    path = _subject(tmp_path, "_a\nu\u2028")
+    err = _raises(lambda: load_subject_toml(path), [path], match="not found")
+    assert "_a\\nu\\u2028" in str(err)
 
 
 # ---------------------------------------------------------------------------------- TOML in general

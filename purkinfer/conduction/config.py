@@ -133,7 +133,10 @@ class ConductionConfig:
                 raise ConfigError(
                     f"{where(str(path), 'rules')}: rule table {str(rules_path)!r} not found (a path relative to this file)"
                 )
-            rules = load_rules(rules_path)
+            try:
+                rules = load_rules(rules_path)
+            except ConfigError as exc:  # the rule table's own error, prefixed with this file and field
+                raise ConfigError(f"{where(str(path), 'rules')}: in the rule table: {exc}") from None
         else:
             raise ConfigError(f"{path}: field 'rules': expected 'default' or a TOML path, got {rules_spec!r}")
         kwargs = {k: section[k] for k in ("purkinje_speed", "lv_spacing_mm", "rv_spacing_mm") if k in section}

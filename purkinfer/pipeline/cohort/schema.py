@@ -3,6 +3,7 @@ Python) checked and expanded into jobs (:func:`parse_cohort`)."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import re
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from ... import resources
 from ...config import check_keys, is_dir, is_file, number
-from ...errors import ConfigError, where
+from ...errors import ConfigError, PurkinferError, where
 from ..distributed import CLUSTER_KEYS
 
 __all__ = ["JOB_KEYS", "SUBJECT_KEYS", "TOP_KEYS", "Job", "parse_cohort"]
@@ -175,7 +176,8 @@ class _Resolver:
 
         resolved = _resource("recipes", _string(spec, self.source, field_name), self.base, self.source, field_name)
         if resolved not in self.labels:
-            load_recipe(resolved)  # errors name the recipe file and its field
+            with self._named(field_name):  # the recipe's own error (its file and field) after the cohort's
+                load_recipe(resolved)
             self.labels[resolved] = Path(resolved).stem
         return resolved
 
@@ -184,8 +186,17 @@ class _Resolver:
 
         resolved = _resource("conduction", _string(spec, self.source, field_name), self.base, self.source, field_name)
         if resolved not in self.labels:
-            self.labels[resolved] = _label(load_conduction(resolved).name)
+            with self._named(field_name):
+                self.labels[resolved] = _label(load_conduction(resolved).name)
         return resolved, self.labels[resolved]
+
+    @contextlib.contextmanager
+    def _named(self, field_name):
+        """An error of a file the cohort names, prefixed with the cohort's source and field (same type)."""
+        try:
+            yield
+        except PurkinferError as exc:
+            raise type(exc)(f"{where(self.source, field_name)}: {exc}") from None
 
 
 def parse_cohort(data: dict, base: Path, source: str) -> dict:
