@@ -176,14 +176,15 @@ def test_fuzzed_opencarp_mesh(tmp_path, profile, part):
 
     def read(p):
         # the parse layer of load_opencarp_heart, then the element split its heart_from_arrays runs
-        # (the field completion after it needs a ventricle-shaped mesh, which a fuzz case is not)
+        # (the field completion after it needs a ventricle-shaped mesh, which a fuzz case is not);
+        # an empty .vtx reads as no nodes (the Heart refuses an empty endocardium: test_empty_vtx)
         nodes = read_pts(tmp_path / "box.pts")
         blocks, tags, order = read_elem(tmp_path / "box.elem")
         fibres, _ = read_lon(tmp_path / "box.lon", len(tags))
         lv = read_vtx(tmp_path / "lv.vtx", len(nodes))
         tets, _, _ = to_tetrahedra(nodes * 1e-3, blocks, str(tmp_path / "box.elem"))
         assert np.isfinite(nodes).all() and np.isfinite(fibres).all() and len(order) == len(tags) == len(fibres)
-        assert tets.min() >= 0 and tets.max() < len(nodes) and lv.max() < len(nodes)
+        assert tets.min() >= 0 and tets.max() < len(nodes) and (lv.size == 0 or lv.max() < len(nodes))
         return tets
 
     assert fuzz_file(profile, path, valid, read, f"opencarp-{part}", names=[tmp_path]) > 100

@@ -346,3 +346,38 @@ def test_cli_purkinje_roots_with_a_huge_node(tmp_path, capsys):
     write_vtx(tmp_path / "unused.vtx", [0])
     code, err = _cli(["purkinje", "synthetic:4", "--roots", str(path), "--out", str(tmp_path / "o")], capsys)
     _one_error_line(code, err, "purkinje", [path])
+
+
+@pytest.mark.parametrize("text", ["0", "0\n", "0\nintra\n"])
+def test_empty_vtx(tmp_path, text):
+    """An empty node list reads as no nodes (the thorough fuzz run's lv.vtx case ``b'0'``); the heart
+    refuses it as an endocardium, naming the field."""
+    import numpy as np
+
+    from purkinfer.geometry.heart import Heart
+    from purkinfer.geometry.loaders_common import read_vtx
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+
+    path = tmp_path / "lv.vtx"
+    path.write_text(text)
+    idx = read_vtx(path, 12)
+    assert idx.dtype == np.int64 and idx.size == 0
+    heart = synthetic_biventricle(spacing_mm=4.0)
+    mask = np.zeros(heart.n_nodes, bool)
+    mask[idx] = True
+    with pytest.raises(PurkinferError, match="field 'lv_endocardium': mask is empty"):
+        heart.replace(lv_endocardium=mask)
+    assert isinstance(heart, Heart)
+
+
+@pytest.mark.parametrize("text", ["", "\n\n"])
+def test_empty_ecg_rows_file(tmp_path, text):
+    import warnings
+
+    from purkinfer.signals.readers import read_ecg_rows
+
+    path = tmp_path / "rows.csv"
+    path.write_text(text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _raises(lambda: read_ecg_rows(path, ["I"], 1000.0), [path], match="empty file")

@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import shutil
 import tempfile
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -67,9 +68,13 @@ def read_ecg_rows(path: Path, leads: Sequence[str], sampling_hz: float) -> ECG:
     """
     path = _require_file(path, "ecg")
     try:
-        data = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2)
+        with warnings.catch_warnings():  # an empty file: the error below says so, not a warning
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2)
     except (ValueError, OSError) as exc:
         raise InputFileError(f"{path}: field 'ecg': not a table of numbers ({exc})") from None
+    if data.size == 0:
+        raise ECGError(f"{path}: field 'ecg': empty file; expected one row of samples per lead")
     if data.shape[0] != len(leads):
         raise ECGError(
             f"{path}: field 'leads': the file has {data.shape[0]} lead rows but {len(leads)} leads were declared ({list(leads)})"
