@@ -340,6 +340,20 @@ def test_cli_cohort_bad_toml(tmp_path, capsys):
     _one_error_line(*_cli(["cohort", str(path), "--out", str(tmp_path / "o")], capsys), "cohort", [path])
 
 
+def test_cli_cohort_recipe_that_is_no_recipe(tmp_path, capsys):
+    (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"recipe": "passwd", "conductions": ["pk200"], "seeds": [1], "subjects": ["synthetic:4"]}))
+    code, err = _cli(["cohort", str(path), "--out", str(tmp_path / "o")], capsys)
+    _one_error_line(code, err, "cohort", [path])
+    assert str(tmp_path / "passwd") in err
+
+
+def test_cli_info_subject_with_an_empty_data_folder(tmp_path, capsys):
+    path = _subject(tmp_path, "")
+    _one_error_line(*_cli(["info", str(path)], capsys), "info", [path])
+
+
 def test_cli_purkinje_roots_with_a_huge_node(tmp_path, capsys):
     path = tmp_path / "roots.json"
     path.write_text(json.dumps({"roots": [{"node": 2**70, "time": 0.0}]}))
