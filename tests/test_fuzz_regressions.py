@@ -53,6 +53,108 @@ def test_a_sampler_option_error_names_the_recipe_file(tmp_path):
     _raises(lambda: Recipe.from_toml(path), [path], match="max_mcmc_steps")
 
 
+@pytest.mark.parametrize(
+    "discrepancy, field",
+    [
+        ({"name": "paper-dtw", "Name": []}, "discrepancy.Name"),
+        ({"name": "pcc", "gamma": 0.1}, "discrepancy.gamma"),
+        ({"name": "paper-dtw", "weight": 2.0}, "discrepancy.weight"),
+        ({"name": "sum", "terms": [{"name": "pcc", "weight": 1.0, "pda": "edge"}]}, "discrepancy.terms[0].pda"),
+        ({"name": "sum", "terms": {"name": "pcc"}}, "discrepancy.terms"),
+    ],
+)
+def test_recipe_discrepancy_options_it_does_not_take(tmp_path, discrepancy, field):
+    from purkinfer.pipeline.recipes import Recipe
+
+    path = tmp_path / "r.toml"
+    path.write_text(dump_toml({"sampler": {"name": "smc-abc", "particles": 8}, "discrepancy": discrepancy}))
+    _raises(lambda: Recipe.from_toml(path), [path], match=f"field '{field}'")
+
+
+def test_recipe_discrepancy_options_it_takes_still_read(tmp_path):
+    from purkinfer.pipeline.recipes import Recipe
+
+    path = tmp_path / "r.toml"
+    doc = {"name": "sum", "terms": [{"name": "pcc", "pad": "edge", "weight": 0.5}, {"name": "soft-dtw", "gamma": 0.1, "band": 4}]}
+    path.write_text(dump_toml({"discrepancy": doc}))
+    assert Recipe.from_toml(path).discrepancy == doc
+    path.write_text(dump_toml({"discrepancy": {"name": "paper-dtw", "mesh_volume_ml": 150.0, "band": False}}))
+    assert Recipe.from_toml(path).discrepancy["mesh_volume_ml"] == 150.0
+
+
+# ---------------------------------------------------------------------------------- conduction
+@pytest.mark.parametrize("rules", ["\x18\x9b\U00109506\x17", "nothere.toml", "", "MLo\x00"])
+def test_conduction_rule_table_that_is_not_there_names_the_conduction_file(tmp_path, rules):
+    from purkinfer.conduction import ConductionConfig
+
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"conduction": {"name": "x", "purkinje_speed": 2.0, "rules": rules}}))
+    _raises(lambda: ConductionConfig.from_toml(path), [path], match="field 'rules'")
+
+
+@pytest.mark.parametrize("text", ["root:x:0:0:root:/root:/bin/bash\n", "[[rules]]\nname = 3\n"])
+def test_conduction_rule_table_that_is_no_rule_table_names_both_files(tmp_path, text):
+    from purkinfer.conduction import ConductionConfig
+
+    (tmp_path / "passwd").write_text(text)
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"conduction": {"name": "x", "purkinje_speed": 2.0, "rules": "passwd"}}))
+    err = _raises(lambda: ConductionConfig.from_toml(path), [path], match="field 'rules'")
+    assert str(tmp_path / "passwd") in str(err)
+
+
+@pytest.mark.parametrize("name", [["pk"], 5, ""])
+def test_conduction_name_must_be_a_string(tmp_path, name):
+    from purkinfer.conduction import ConductionConfig
+
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"conduction": {"name": name, "purkinje_speed": 2.0}}))
+    _raises(lambda: ConductionConfig.from_toml(path), [path], match="field 'name'")
+
+
+def test_read_toml_of_a_name_with_a_nul_byte(tmp_path):
+    from purkinfer.config import read_toml
+
+    _raises(lambda: read_toml(tmp_path / "a\x00b.toml", "recipe"), ["a\x00b.toml", "a\\x00b.toml"], match="cannot read")
+
+
+# ---------------------------------------------------------------------------------- cohort, subject
+@pytest.mark.parametrize("key", ["recipe", "conductions"])
+def test_cohort_naming_a_file_that_is_no_recipe_or_conduction_names_the_cohort(tmp_path, key):
+    from purkinfer.pipeline.cohort import Cohort
+
+    (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    doc = {"recipe": "quick", "conductions": ["pk200"], "seeds": [1], "subjects": ["synthetic:4"]}
+    doc[key] = "passwd" if key == "recipe" else ["passwd"]
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml(doc))
+    err = _raises(lambda: Cohort.from_toml(path), [path], match=f"field '{key}")
+    assert str(tmp_path / "passwd") in str(err) and "not valid TOML" in str(err)
+
+
+def _subject(tmp_path, data):
+    path = tmp_path / "s.toml"
+    files = {"mesh": "m.vtu", "lv_endocardium": "lv.vtx", "rv_endocardium": "rv.vtx", "electrodes": "e.json"}
+    path.write_text(dump_toml({"name": "s", "format": "vtk", "data": data, "units": "mm", "files": files}))
+    return path
+
+
+@pytest.mark.parametrize("data", ["", "  "])
+def test_subject_with_an_empty_data_folder(tmp_path, data):
+    from purkinfer.subjects import load_subject_toml
+
+    path = _subject(tmp_path, data)
+    _raises(lambda: load_subject_toml(path), [path], match="field 'data'")
+
+
+def test_subject_data_folder_with_a_line_break_stays_on_one_line(tmp_path):
+    from purkinfer.subjects import load_subject_toml
+
+    path = _subject(tmp_path, "_a\nu\u2028")
+    err = _raises(lambda: load_subject_toml(path), [path], match="not found")
+    assert "_a\\nu\\u2028" in str(err)
+
+
 # ---------------------------------------------------------------------------------- TOML in general
 def test_a_name_too_long_for_the_file_system_is_a_not_found_error(tmp_path):
     from purkinfer.pipeline.cohort import Cohort
@@ -238,9 +340,58 @@ def test_cli_cohort_bad_toml(tmp_path, capsys):
     _one_error_line(*_cli(["cohort", str(path), "--out", str(tmp_path / "o")], capsys), "cohort", [path])
 
 
+def test_cli_cohort_recipe_that_is_no_recipe(tmp_path, capsys):
+    (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    path = tmp_path / "c.toml"
+    path.write_text(dump_toml({"recipe": "passwd", "conductions": ["pk200"], "seeds": [1], "subjects": ["synthetic:4"]}))
+    code, err = _cli(["cohort", str(path), "--out", str(tmp_path / "o")], capsys)
+    _one_error_line(code, err, "cohort", [path])
+    assert str(tmp_path / "passwd") in err
+
+
+def test_cli_info_subject_with_an_empty_data_folder(tmp_path, capsys):
+    path = _subject(tmp_path, "")
+    _one_error_line(*_cli(["info", str(path)], capsys), "info", [path])
+
+
 def test_cli_purkinje_roots_with_a_huge_node(tmp_path, capsys):
     path = tmp_path / "roots.json"
     path.write_text(json.dumps({"roots": [{"node": 2**70, "time": 0.0}]}))
     write_vtx(tmp_path / "unused.vtx", [0])
     code, err = _cli(["purkinje", "synthetic:4", "--roots", str(path), "--out", str(tmp_path / "o")], capsys)
     _one_error_line(code, err, "purkinje", [path])
+
+
+@pytest.mark.parametrize("text", ["0", "0\n", "0\nintra\n"])
+def test_empty_vtx(tmp_path, text):
+    """An empty node list reads as no nodes (the thorough fuzz run's lv.vtx case ``b'0'``); the heart
+    refuses it as an endocardium, naming the field."""
+    import numpy as np
+
+    from purkinfer.geometry.heart import Heart
+    from purkinfer.geometry.loaders_common import read_vtx
+    from purkinfer.geometry.synthetic import synthetic_biventricle
+
+    path = tmp_path / "lv.vtx"
+    path.write_text(text)
+    idx = read_vtx(path, 12)
+    assert idx.dtype == np.int64 and idx.size == 0
+    heart = synthetic_biventricle(spacing_mm=4.0)
+    mask = np.zeros(heart.n_nodes, bool)
+    mask[idx] = True
+    with pytest.raises(PurkinferError, match="field 'lv_endocardium': mask is empty"):
+        heart.replace(lv_endocardium=mask)
+    assert isinstance(heart, Heart)
+
+
+@pytest.mark.parametrize("text", ["", "\n\n"])
+def test_empty_ecg_rows_file(tmp_path, text):
+    import warnings
+
+    from purkinfer.signals.readers import read_ecg_rows
+
+    path = tmp_path / "rows.csv"
+    path.write_text(text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _raises(lambda: read_ecg_rows(path, ["I"], 1000.0), [path], match="empty file")
