@@ -63,8 +63,10 @@ class TwinOptions:
     fast layer (:func:`~purkinfer.monodomain.transitional_patches`): the transitional cells between
     the Purkinje fibre and the layer, so a terminal drives the myocardium's electrotonic sink rather
     than the layer's. Applies to two-way coupling (``dx`` ≤ :data:`PMJ_REFERENCE_DX_MM`), on the
-    calibration slab and in the heart alike. Off by default until the PMJ validation page's sweep
-    at the twin's calibrated conductivities supports it.
+    calibration slab and in the heart alike. Off by default: a patch of the paper's 60 cubes gives
+    3 ms only beyond :data:`PMJ_BLOCK_MARGIN` × its block threshold; the delay at the margin grows
+    with the patch, and with ``n_pmj=120`` 3 ms lies inside it even under a fast layer twice as
+    thick (the PMJ validation page).
     ``qrs_tolerance_ms`` / ``max_runs``: the endocardial-factor search stops once the monodomain
     QRS duration is within ``qrs_tolerance_ms`` of the clinical one, or after ``max_runs``
     whole-heart runs per configuration; ``endo_factor_bounds`` is the range of factors it tries.
