@@ -21,7 +21,6 @@ pytestmark = [
     pytest.mark.skipif(
         not (CHROMIUM and CHROMEDRIVER), reason="chromium and chromedriver are not installed (.ci/system-packages installs them)"
     ),
-    pytest.mark.slow,  # a software-rendered WebGL page: 30-90 s on two shared cores
 ]
 
 
