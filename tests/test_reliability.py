@@ -260,6 +260,15 @@ def test_atomic_writes_leave_the_old_file_on_failure(tmp_path):
     assert path.read_text() == "old" and list(tmp_path.iterdir()) == [path]
 
 
+def test_atomic_writes_get_the_permissions_open_gives(tmp_path):
+    from purkinfer.pipeline.outputs import write_json
+
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")  # what open() gives under this process's umask
+    write_json(tmp_path / "summary.json", {"a": 1})
+    assert (tmp_path / "summary.json").stat().st_mode & 0o777 == plain.stat().st_mode & 0o777
+
+
 @pytest.fixture(scope="module")
 def small_subject(synthetic_subject):
     from purkinfer.forward import Activation

@@ -61,13 +61,25 @@ def output_file(path, *, field: str = "OUT", suffixes: tuple[str, ...] = ()) -> 
     return path
 
 
+def _process_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: The process's umask, read once: the mode a result file gets is what ``open()`` would give it.
+_UMASK = _process_umask()
+
+
 @contextmanager
 def atomic(path):
     """Yield a temporary path beside ``path``; rename it over ``path`` when the block ends
     without error (so a crash never leaves a half-written or mixed result).
 
     The temporary name is unique (it keeps ``path``'s suffix, which writers such as matplotlib
-    read the format from), so two processes writing the same file never share one. A fault of the
+    read the format from), so two processes writing the same file never share one; the file gets
+    the permissions a plain ``open()`` would give it (0o666 less the umask; a temporary file's own
+    0o600 would hide results from the collaborators a run folder is shared with). A fault of the
     machine while the block writes or renames (a full disk, a read-only folder, a missing
     permission: :data:`~purkinfer.writes.MACHINE_FAULTS`) becomes an :class:`OutputError` naming
     ``path`` and the reason; the temporary file is removed and ``path`` keeps its previous content.
@@ -83,6 +95,7 @@ def atomic(path):
     tmp = Path(name)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except OSError as exc:
         if is_machine_fault(exc):
