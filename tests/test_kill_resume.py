@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from job_recipes import RESUMABLE_RECIPE
 
 HEART = "synthetic:4"
 #: summary and result keys that differ between two runs of the same twin: wall times and whether
@@ -200,24 +201,6 @@ def test_a_twin_on_a_disk_that_fills_mid_run_stops_with_one_line_and_resumes(twi
 
 # ---------------------------------------------------------------- inference and cohort
 
-RECIPE = """
-seed = 0
-[sampler]
-name = "smc-abc"
-particles = 24
-keep_fraction = 0.75
-max_mcmc_steps = 4
-[stop]
-max_simulations = 900
-[prior.roots]
-count_min = 2
-count_max = 4
-count_mean = 3.0
-count_std = 1.0
-[simulator]
-batch_size = 32
-"""
-
 
 @pytest.mark.slow
 def test_an_inference_stopped_by_sigterm_says_where_and_resumes_to_the_same_posterior(tmp_path):
@@ -235,7 +218,7 @@ def test_an_inference_stopped_by_sigterm_says_where_and_resumes_to_the_same_post
         {"fibre": 0.6, "sheet": 0.4, "normal": 0.4, "endo_dense": 1.5, "endo_sparse": 1.0}, [int(lv[5]), int(rv[5])], [0, 3.0]
     )
     simulated_qrs(heart, act).to_csv(tmp_path / "target.csv")
-    (tmp_path / "recipe.toml").write_text(RECIPE)
+    (tmp_path / "recipe.toml").write_text(RESUMABLE_RECIPE.format(budget=900))
     args = [
         "infer",
         HEART,

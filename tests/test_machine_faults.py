@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from job_recipes import RESUMABLE_RECIPE
 
 from purkinfer.errors import OutputError
 from purkinfer.infer.checkpoint import load_checkpoint, save_checkpoint
@@ -165,24 +166,6 @@ def test_a_monodomain_checkpoint_fault_stops_the_run_and_the_resume_is_bit_ident
 
 # ---------------------------------------------------------------- the command line, end to end
 
-RECIPE = """
-seed = 0
-[sampler]
-name = "smc-abc"
-particles = 24
-keep_fraction = 0.75
-max_mcmc_steps = 4
-[stop]
-max_simulations = 900
-[prior.roots]
-count_min = 2
-count_max = 4
-count_mean = 3.0
-count_std = 1.0
-[simulator]
-batch_size = 32
-"""
-
 
 @pytest.fixture(scope="module")
 def inference(tmp_path_factory):
@@ -200,7 +183,7 @@ def inference(tmp_path_factory):
         [0.0, 4.0],
     )
     simulated_qrs(heart, act).to_csv(root / "target.csv")
-    (root / "recipe.toml").write_text(RECIPE)
+    (root / "recipe.toml").write_text(RESUMABLE_RECIPE.format(budget=900))
     args = ["infer", HEART, "--recipe", str(root / "recipe.toml"), "--target-ecg", str(root / "target.csv"), "--progress", "off"]
     cmd = [sys.executable, "-m", "purkinfer.cli", *args, "--out", str(root / "whole")]
     res = subprocess.run(cmd, check=False, capture_output=True, text=True)

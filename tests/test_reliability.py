@@ -10,28 +10,12 @@ import sys
 import numpy as np
 import pytest
 import torch
+from job_recipes import RESUMABLE_RECIPE
 
 from purkinfer.errors import InputFileError, OutputError, SimulationError
 from purkinfer.pipeline.outputs import atomic, output_folder
 
 HEART = "synthetic:4"
-RECIPE = """
-seed = 0
-[sampler]
-name = "smc-abc"
-particles = 24
-keep_fraction = 0.75
-max_mcmc_steps = 4
-[stop]
-max_simulations = {budget}
-[prior.roots]
-count_min = 2
-count_max = 4
-count_mean = 3.0
-count_std = 1.0
-[simulator]
-batch_size = 32
-"""
 
 
 def cli(*args):
@@ -70,7 +54,7 @@ def round_trip(tmp_path_factory):
     (root / "truth.json").write_text(json.dumps(truth))
     code, _, err = cli("simulate", HEART, "--params", str(root / "truth.json"), "--out", str(root / "sim"))
     assert code == 0, err
-    (root / "recipe.toml").write_text(RECIPE.format(budget=1500))
+    (root / "recipe.toml").write_text(RESUMABLE_RECIPE.format(budget=1500))
     code, _, err = cli(
         "infer",
         HEART,

@@ -225,18 +225,3 @@ def test_bad_inputs_raise_clear_errors():
         soft_dtw(x, x, band=-1)
     with pytest.raises(ConfigError, match="backend"):
         soft_dtw(x, x, backend="fortran")
-
-
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
-def test_cuda_matches_cpu():
-    gen = torch.Generator().manual_seed(8)
-    x = torch.randn(16, 4, 40, dtype=torch.float64, generator=gen)
-    y = torch.randn(1, 4, 33, dtype=torch.float64, generator=gen)
-    out = []
-    for dev in ("cpu", "cuda"):
-        xg = x.to(dev).requires_grad_()
-        v = soft_dtw(xg, y.to(dev), 0.2, band=5)
-        v.sum().backward()
-        out.append((v.detach().cpu(), xg.grad.cpu()))
-    torch.testing.assert_close(out[0][0], out[1][0], rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(out[0][1], out[1][1], rtol=1e-9, atol=1e-10)

@@ -41,7 +41,7 @@ run() {  # run <name> <seconds> <command...>: last stdout line (the JSON) into r
 
 # 0. The CUDA paths against the CPU ones (tests marked gpu).
 echo "== gpu tests"
-timeout 180 "$PY" -m pytest -q -m gpu tests/test_gpu.py tests/test_soft_dtw.py > "$OUT/gpu_tests.log" 2>&1
+timeout 180 "$PY" -m pytest -q -m gpu tests/test_gpu.py > "$OUT/gpu_tests.log" 2>&1
 echo "   rc=$?; log $OUT/gpu_tests.log"
 tail -n 3 "$OUT/gpu_tests.log"
 
