@@ -4,7 +4,8 @@ is removed, and the file being replaced keeps its previous, complete content.
 
 The job layer's :func:`purkinfer.pipeline.outputs.atomic` and the checkpoint writers of the
 inference (:mod:`purkinfer.infer.checkpoint`) and of the monodomain time loop
-(:mod:`purkinfer.monodomain.timeloop`) all go through this module.
+(:mod:`purkinfer.monodomain.timeloop`) all go through this module, and both checkpoints are read
+back by :func:`load_torch`, which refuses a file carrying pickled objects.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import errno
 import os
 from pathlib import Path
 
-from .errors import OutputError
+from .errors import OutputError, PurkinferError, where
 
 __all__ = ["MACHINE_FAULTS", "discard", "is_machine_fault", "save_torch", "write_failure"]
 
@@ -108,3 +109,33 @@ def save_torch(path, data, *, fsync: bool = False) -> None:
     except BaseException:
         discard(tmp)
         raise
+
+
+def load_torch(path, fmt: str, error: type[PurkinferError], what: str) -> dict:
+    """Read a :func:`save_torch` payload of tensors and plain data written with ``{"format": fmt}``.
+
+    It is read with ``weights_only=True``: a file that carries any pickled object (which could run
+    code when loaded, e.g. one received in a shared run folder) is refused. Every failure is one
+    ``error`` naming ``path``: refused, unreadable, or not a ``what`` (its ``format`` is not ``fmt``).
+    """
+    import pickle
+
+    import torch
+
+    def first_line(exc: BaseException) -> str:
+        text = str(exc).strip()
+        return text.splitlines()[0] if text else type(exc).__name__
+
+    try:
+        data = torch.load(path, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise error(
+            f"{where(str(path), 'checkpoint')}: refused: it holds objects other than tensors and plain data, "
+            f"which could run code when loaded ({first_line(exc)}); delete it to start afresh"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
+        reason = first_line(exc)
+        raise error(f"{where(str(path), 'checkpoint')}: cannot read the {what} ({reason}); delete it to start afresh") from None
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise error(f"{where(str(path), 'format')}: not a {what} (expected {fmt!r}); delete it to start afresh")
+    return data

@@ -11,13 +11,10 @@ is refused.
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 
-import torch
-
 from ..errors import ConfigError, InputFileError, where
-from ..writes import save_torch
+from ..writes import load_torch, save_torch
 
 FORMAT = "purkinfer-checkpoint-1"
 
@@ -38,19 +35,7 @@ def load_checkpoint(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise InputFileError(f"{where(str(path), 'checkpoint')}: no checkpoint to resume from")
-    try:
-        payload = torch.load(path, weights_only=True)
-    except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputFileError(
-            f"{where(str(path), 'checkpoint')}: refused: it holds objects other "
-            f"than tensors and plain data, which could run code when loaded "
-            f"({first})"
-        ) from None
-    except Exception as exc:
-        raise InputFileError(f"{where(str(path), 'checkpoint')}: unreadable ({exc})") from exc
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise InputFileError(f"{where(str(path), 'format')}: expected {FORMAT!r}")
+    payload = load_torch(path, FORMAT, InputFileError, "purkinfer inference checkpoint")
     return payload
 
 

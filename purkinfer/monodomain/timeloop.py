@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import pickle
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +36,7 @@ import torch
 from .. import interrupt
 from ..errors import ConfigError, SimulationError, where
 from ..progress import Progress
-from ..writes import save_torch
+from ..writes import load_torch, save_torch
 
 
 class NumericalFault(SimulationError):
@@ -307,25 +306,7 @@ def _load_checkpoint(path: Path, signature: dict) -> dict:
     """The state written by :func:`_save_checkpoint`, read with ``weights_only=True`` (a file that
     carries any pickled object, which could run code when loaded, is refused), checked against the
     run's ``signature``."""
-    try:
-        data = torch.load(path, weights_only=True)
-    except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ConfigError(
-            f"{where(str(path), 'checkpoint')}: refused: it holds objects other than tensors and plain data, "
-            f"which could run code when loaded ({first}); delete it to start the run afresh"
-        ) from None
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error to the user
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ConfigError(
-            f"{where(str(path), 'checkpoint')}: cannot read the monodomain checkpoint ({first}); "
-            "delete it to start the run afresh"
-        ) from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise ConfigError(
-            f"{where(str(path), 'format')}: not a monodomain checkpoint (expected {CHECKPOINT_FORMAT!r}); "
-            "delete it to start the run afresh"
-        )
+    data = load_torch(path, CHECKPOINT_FORMAT, ConfigError, "monodomain checkpoint")
     saved = data.get("signature", {})
     for key, value in signature.items():
         if saved.get(key) != value:
