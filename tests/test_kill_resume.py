@@ -58,6 +58,17 @@ def assert_same_outputs(a: Path, b: Path) -> None:
             assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
 
 
+def _stop_by_sigterm(proc) -> str:
+    """Send SIGTERM to the running command ``proc``; it must exit 143 with exactly one
+    ``purkinfer ...`` line on stderr and no traceback. Returns that line."""
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 143, err
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("purkinfer ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
 @pytest.fixture(scope="module")
 def twin_case(tmp_path_factory):
     """(the twin's command line less ``--out``, the uninterrupted run's folder)."""
@@ -155,18 +166,14 @@ def test_a_twin_stopped_by_sigterm_writes_its_checkpoint_and_resumes_byte_identi
     if proc is None:
         pytest.skip("the twin finished before a monodomain checkpoint appeared")
     time.sleep(random.uniform(0.0, 1.0))
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=600)
-    assert proc.returncode == 143, err
-    lines = [ln for ln in err.strip().splitlines() if ln.startswith("purkinfer ")]
-    assert len(lines) == 1 and "Traceback" not in err, err
+    line = _stop_by_sigterm(proc)
     m = re.fullmatch(
         r"purkinfer twin: stopped by SIGTERM at MonodomainSolver\.run step (\d+) of (\d+) \(t = [0-9.]+ ms\); "
         rf"the checkpoint in {re.escape(str(ckpt))} is complete: rerun with --resume to continue",
-        lines[-1],
+        line,
     )
-    assert m, lines[-1]
-    assert torch.load(ckpt, weights_only=False)["k"] + 1 == int(m.group(1))  # written at the step it names
+    assert m, line
+    assert torch.load(ckpt, weights_only=True)["k"] + 1 == int(m.group(1))  # written at the step it names
     res = _cli(*args, "--out", str(out), "--resume")
     assert res.returncode == 0, res.stderr
     assert_same_outputs(whole, out)
@@ -241,17 +248,13 @@ def test_an_inference_stopped_by_sigterm_says_where_and_resumes_to_the_same_post
     if not _wait_for_iteration(proc, out / "checkpoint.pt"):
         proc.communicate()
         pytest.skip("the inference finished before it could be stopped")
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=600)
-    assert proc.returncode == 143, err
-    lines = [ln for ln in err.strip().splitlines() if ln.startswith("purkinfer ")]
-    assert len(lines) == 1 and "Traceback" not in err, err
+    line = _stop_by_sigterm(proc)
     m = re.fullmatch(
         rf"purkinfer infer: stopped by SIGTERM at inference after iteration (\d+); the checkpoint in "
         rf"{re.escape(str(out / 'checkpoint.pt'))} is complete: rerun with --resume to continue",
-        lines[0],
+        line,
     )
-    assert m, lines[0]
+    assert m, line
     assert load_checkpoint(out / "checkpoint.pt")["state"]["iteration"] >= int(m.group(1))
     res = _cli(*args, "--out", str(out), "--resume")
     assert res.returncode == 0 and "resuming" in res.stderr, res.stderr

@@ -18,6 +18,12 @@ from purkinfer.pipeline.outputs import atomic, output_folder
 HEART = "synthetic:4"
 
 
+def infer_args(root, out, target: str = "ecg.csv") -> list[str]:
+    """``purkinfer infer`` of the round trip's recipe on its simulated ``target`` into ``out``."""
+    return ["infer", HEART, "--recipe", str(root / "recipe.toml"), "--target-ecg", str(root / "sim" / target),
+            "--out", str(out), "--progress", "off"]  # fmt: skip
+
+
 def cli(*args):
     """Run the installed CLI in a subprocess: (exit code, stdout, stderr)."""
     res = subprocess.run([sys.executable, "-m", "purkinfer.cli", *args], check=False, capture_output=True, text=True, timeout=900)
@@ -55,18 +61,7 @@ def round_trip(tmp_path_factory):
     code, _, err = cli("simulate", HEART, "--params", str(root / "truth.json"), "--out", str(root / "sim"))
     assert code == 0, err
     (root / "recipe.toml").write_text(RESUMABLE_RECIPE.format(budget=1500))
-    code, _, err = cli(
-        "infer",
-        HEART,
-        "--recipe",
-        str(root / "recipe.toml"),
-        "--target-ecg",
-        str(root / "sim" / "ecg.csv"),
-        "--out",
-        str(root / "run"),
-        "--progress",
-        "off",
-    )
+    code, _, err = cli(*infer_args(root, root / "run"))
     assert code == 0, err
     return root, truth, heart, err
 
@@ -100,18 +95,7 @@ def test_round_trip_crops_the_flat_tail_and_recovers_the_truth(round_trip):
 
 def test_a_rerun_into_a_finished_folder_is_refused_unless_asked(round_trip):
     root = round_trip[0]
-    args = [
-        "infer",
-        HEART,
-        "--recipe",
-        str(root / "recipe.toml"),
-        "--target-ecg",
-        str(root / "sim" / "ecg.csv"),
-        "--out",
-        str(root / "run"),
-        "--progress",
-        "off",
-    ]
+    args = infer_args(root, root / "run")
     before = (root / "run" / "posterior.csv").read_bytes()
     code, _, err = cli(*args)
     one_line_error(code, err, str(root / "run"), "--overwrite", "--resume")
@@ -123,19 +107,7 @@ def test_a_rerun_into_a_finished_folder_is_refused_unless_asked(round_trip):
 
 def test_resume_with_nothing_to_resume_says_so(tmp_path, round_trip):
     root = round_trip[0]
-    code, _, err = cli(
-        "infer",
-        HEART,
-        "--recipe",
-        str(root / "recipe.toml"),
-        "--target-ecg",
-        str(root / "sim" / "qrs.csv"),
-        "--out",
-        str(tmp_path / "new"),
-        "--progress",
-        "off",
-        "--resume",
-    )
+    code, _, err = cli(*infer_args(root, tmp_path / "new", target="qrs.csv"), "--resume")
     assert code == 0, err
     assert "nothing to resume" in err and "starting a fresh run" in err
     # qrs.csv (cut by simulate) and ecg.csv (cut here at its flat tail) are the same QRS
@@ -330,21 +302,7 @@ def test_kill_9_then_resume_gives_the_uninterrupted_result(tmp_path, round_trip)
 
     root = round_trip[0]
     out = tmp_path / "killed"
-    args = [
-        sys.executable,
-        "-m",
-        "purkinfer.cli",
-        "infer",
-        HEART,
-        "--recipe",
-        str(root / "recipe.toml"),
-        "--target-ecg",
-        str(root / "sim" / "ecg.csv"),
-        "--out",
-        str(out),
-        "--progress",
-        "off",
-    ]
+    args = [sys.executable, "-m", "purkinfer.cli", *infer_args(root, out)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     ckpt = out / "checkpoint.pt"
     deadline = time.time() + 600
