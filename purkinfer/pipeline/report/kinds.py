@@ -31,6 +31,17 @@ def _summary(content: Content) -> dict:
     return content.summary
 
 
+def _mesh_of(content: Content, name: str) -> dict | None:
+    """The point fields of the folder's VTU ``name``, its mesh made the display surface; None when
+    the folder has no such file."""
+    path = content.folder / name
+    if not path.is_file():
+        return None
+    nodes, tets, pdata = read_vtu(path)
+    add_mesh(content, nodes, tets, str(path))
+    return pdata
+
+
 def resolve_heart(content: Content, subject=None):
     """The heart of an inference folder: ``subject`` (a Heart, Subject or spec) when given, else the
     demo's synthetic heart (``mesh_spacing_mm``) or the subject the summary names; None (with a
@@ -153,9 +164,8 @@ def predict(content: Content) -> None:
     _summary(content)
     add_images(content)
     f = content.folder
-    if (f / "lat_uncertainty.vtu").is_file():
-        nodes, tets, pdata = read_vtu(f / "lat_uncertainty.vtu")
-        add_mesh(content, nodes, tets, str(f / "lat_uncertainty.vtu"))
+    pdata = _mesh_of(content, "lat_uncertainty.vtu")
+    if pdata is not None:
         labels = {
             "lat_mean": "Posterior LAT mean",
             "lat_std": "Posterior LAT standard deviation",
@@ -224,9 +234,8 @@ def virtual_patient(content: Content) -> None:
     _summary(content)
     add_images(content)
     f = content.folder
-    if (f / "truth_lat.vtu").is_file():
-        nodes, tets, pdata = read_vtu(f / "truth_lat.vtu")
-        add_mesh(content, nodes, tets, str(f / "truth_lat.vtu"))
+    pdata = _mesh_of(content, "truth_lat.vtu")
+    if pdata is not None:
         for key, values in pdata.items():
             if np.asarray(values).ndim == 1:
                 add_field(content, key, f"True {key}", "ms" if "lat" in key else "", values)
@@ -263,9 +272,8 @@ def twin_particles(content: Content) -> None:
     was made) and links to each particle's report."""
     _summary(content)
     f = content.folder
-    if (f / "lat_uncertainty.vtu").is_file():
-        nodes, tets, pdata = read_vtu(f / "lat_uncertainty.vtu")
-        add_mesh(content, nodes, tets, str(f / "lat_uncertainty.vtu"))
+    pdata = _mesh_of(content, "lat_uncertainty.vtu")
+    if pdata is not None:
         names = {"lat_mean_": "Twin population LAT mean", "lat_std_": "Twin population LAT standard deviation"}
         for key, values in pdata.items():
             for prefix, label in names.items():
