@@ -13,7 +13,8 @@ from report_runs import PLANTED, demo_run, planted_copy, report_data
 
 from purkinfer.cli import main
 from purkinfer.errors import InputFileError
-from purkinfer.pipeline.report import boundary_triangles, display_surface, folder_kind, write_report
+from purkinfer.geometry.coordinates import boundary_faces
+from purkinfer.pipeline.report import display_surface, folder_kind, write_report
 from purkinfer.pipeline.report.page import flatten
 
 
@@ -86,10 +87,10 @@ def test_a_cohort_table_links_each_job_and_escapes_it(demo, tmp_path):
     assert "b&lt;script&gt;" in text and 'href="b' not in text  # a job without results gets no link
 
 
-def test_boundary_triangles_of_two_tetrahedra_point_outwards():
+def test_the_drawn_boundary_of_two_tetrahedra_points_outwards():
     x = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float)
     tets = np.array([[0, 1, 2, 3], [1, 2, 3, 4]])
-    tri = boundary_triangles(tets, x)
+    tri = boundary_faces(x, tets)  # what display_surface draws
     assert len(tri) == 6  # 8 faces, the shared one (1, 2, 3) is inside
     assert not any(set(t) == {1, 2, 3} for t in tri.tolist())
     centre = x.mean(0)

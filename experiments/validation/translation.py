@@ -22,9 +22,9 @@ nodes and per region, the QRS durations and their difference, the monodomain run
 ``DIR/translation.md`` holds the table. A case that cannot be built or run is a row with its
 ``status`` and ``error`` (e.g. a conduction rule that does not apply to that heart), not a stop.
 
-Regions, from the heart's fields (Cobiveco coordinates): ``lv_endo`` / ``rv_endo`` the endocardial
-masks; ``septum`` the non-endocardial LV-side nodes (tv < 0.5) within 0.08 of rt = 0.85 (periodic);
-``epi`` the other non-endocardial nodes with tm < 0.15 (tm: endo 1 -> epi 0).
+Regions: those ``purkinfer score`` scores by (:func:`purkinfer.pipeline.score.regions`), under
+short names: ``lv_endo`` / ``rv_endo`` the endocardial masks, ``septum`` the septal wall, ``epi`` the
+epicardial surface.
 
 ``--diagnose GEOMETRY/ACTIVATION`` (e.g. ``synthetic-3/a0-few``, a case folder of ``DIR``) looks at
 where one case loses, per configuration (finished ones are read back, others run), into
@@ -63,17 +63,21 @@ GEOMETRIES = ("synthetic:2", "synthetic:3", "dti004", "crtdemo", "cobiveco-geo1"
 #: Activation kinds in the order they are drawn; further activations are prior draws.
 KINDS = ("few", "many", "lbbb")
 REGIONS = ("all", "lv_endo", "rv_endo", "septum", "epi")
-SEPTUM_RT, SEPTUM_HALF_WIDTH, EPI_TM = 0.85, 0.08, 0.15
 
 
 def regions(heart) -> dict:
-    """Region name -> (N,) bool node mask (module docstring)."""
-    lv, rv = np.asarray(heart.lv_endocardium, bool), np.asarray(heart.rv_endocardium, bool)
-    endo = lv | rv
-    d = np.abs((np.asarray(heart.rt) - SEPTUM_RT + 0.5) % 1.0 - 0.5)
-    septum = (np.asarray(heart.tv) < 0.5) & (d < SEPTUM_HALF_WIDTH) & ~endo
-    epi = (np.asarray(heart.tm) < EPI_TM) & ~septum & ~endo
-    return {"all": np.ones(heart.n_nodes, bool), "lv_endo": lv, "rv_endo": rv, "septum": septum, "epi": epi}
+    """Region name -> (N,) bool node mask: ``all`` and the regions of
+    :func:`purkinfer.pipeline.score.regions` under the bench's short names."""
+    from purkinfer.pipeline.score import regions as scored
+
+    r = scored(heart)
+    return {
+        "all": np.ones(heart.n_nodes, bool),
+        "lv_endo": r["lv_endocardium"],
+        "rv_endo": r["rv_endocardium"],
+        "septum": r["septum"],
+        "epi": r["epicardium"],
+    }
 
 
 def lat_by_region(mono: np.ndarray, eikonal: np.ndarray, masks: dict) -> dict:

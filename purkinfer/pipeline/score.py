@@ -40,14 +40,13 @@ REGIONS = ("lv_endocardium", "rv_endocardium", "septum", "epicardium")
 
 
 def _boundary_nodes(heart) -> np.ndarray | None:
-    """(N,) bool: the nodes of faces that belong to one tetrahedron only (None for a node cloud)."""
+    """(N,) bool: the nodes of the boundary surface (None for a node cloud)."""
     if heart.tetrahedra is None:
         return None
-    t = np.asarray(heart.tetrahedra)
-    faces = np.sort(np.concatenate([t[:, [0, 1, 2]], t[:, [0, 1, 3]], t[:, [0, 2, 3]], t[:, [1, 2, 3]]]), axis=1)
-    uniq, counts = np.unique(faces, axis=0, return_counts=True)
+    from ..geometry.coordinates import boundary_faces
+
     out = np.zeros(heart.n_nodes, bool)
-    out[uniq[counts == 1].ravel()] = True
+    out[boundary_faces(np.asarray(heart.nodes), np.asarray(heart.tetrahedra)).ravel()] = True
     return out
 
 

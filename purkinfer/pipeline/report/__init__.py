@@ -16,13 +16,12 @@ from pathlib import Path
 
 from ...errors import PurkinferError
 from .folder import KINDS, Content, folder_kind
-from .surface import MAX_TRIANGLES, DisplaySurface, boundary_triangles, display_surface
+from .surface import MAX_TRIANGLES, DisplaySurface, display_surface
 
 __all__ = [
     "KINDS",
     "MAX_TRIANGLES",
     "DisplaySurface",
-    "boundary_triangles",
     "display_surface",
     "folder_kind",
     "read_report_content",

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...errors import GeometryError, where
+from ...geometry.coordinates import boundary_faces
 
 #: Boundary triangles shown at most; a larger surface is decimated by vertex clustering.
 MAX_TRIANGLES = 200_000
@@ -55,26 +56,6 @@ class DisplaySurface:
         )
 
 
-def boundary_triangles(tetrahedra: np.ndarray, nodes: np.ndarray | None = None) -> np.ndarray:
-    """The faces (F, 3) of ``tetrahedra`` (T, 4) that belong to exactly one tetrahedron; with
-    ``nodes`` (N, 3) each is ordered so that its normal points out of its tetrahedron (the
-    shading of a drawn surface needs consistent normals)."""
-    tets = np.asarray(tetrahedra, dtype=np.int64)
-    combos = ((0, 1, 2, 3), (0, 1, 3, 2), (0, 2, 3, 1), (1, 2, 3, 0))
-    faces = np.concatenate([tets[:, list(c[:3])] for c in combos])
-    opposite = np.concatenate([tets[:, c[3]] for c in combos])
-    key = np.sort(faces, axis=1)
-    _, index, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-    keep = index[counts == 1]
-    tri = faces[keep]
-    if nodes is not None:
-        x = np.asarray(nodes, dtype=np.float64)
-        normal = np.cross(x[tri[:, 1]] - x[tri[:, 0]], x[tri[:, 2]] - x[tri[:, 0]])
-        inward = np.einsum("ij,ij->i", normal, x[opposite[keep]] - x[tri[:, 0]]) > 0
-        tri[inward] = tri[inward][:, [0, 2, 1]]
-    return tri
-
-
 def display_surface(nodes, tetrahedra, *, max_triangles: int = MAX_TRIANGLES, source: str | None = None) -> DisplaySurface:
     """The surface to draw of a mesh with ``nodes`` (N, 3) mm and ``tetrahedra`` (T, 4).
 
@@ -91,7 +72,7 @@ def display_surface(nodes, tetrahedra, *, max_triangles: int = MAX_TRIANGLES, so
         raise GeometryError(f"{where(source, 'tetrahedra')}: expected shape (T, 4), got {tets.shape}")
     if tets.min() < 0 or tets.max() >= len(x):
         raise GeometryError(f"{where(source, 'tetrahedra')}: node index out of range [0, {len(x)})")
-    tri = boundary_triangles(tets, x)
+    tri = boundary_faces(x, tets.astype(np.int64))
     n_boundary = len(tri)
     cell = 0.0
     if n_boundary > max_triangles:
